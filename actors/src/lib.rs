@@ -1,0 +1,5 @@
+//! Simulated robots for rwm.
+
+pub mod error;
+pub mod sim;
+pub mod urdf;

@@ -1,0 +1,8 @@
+//! The physics of one environment: a rapier world ([`world`]) and the PD actuators that
+//! drive its joints ([`actuator`]).
+
+pub mod actuator;
+pub mod world;
+
+pub use actuator::{wrap_angle, PdActuator};
+pub use world::{SimConfig, SimWorld, TrackedPoint};

@@ -1,0 +1,372 @@
+//! Loading a robot from a URDF file or string.
+//!
+//! Data flow: URDF text -> `urdf-rs` (XML, with its error text) -> checks done here
+//! (mesh files exist, joint types supported) -> `rapier3d-urdf` (rigid bodies with the URDF
+//! inertias, colliders from the `<collision>` primitives and STL/OBJ/DAE meshes, joints with
+//! their limits) -> [`RobotModel`], which every simulated environment clones into its own
+//! physics world as a multibody (reduced coordinates: joint positions are exact state, not
+//! the result of constraint solving).
+//!
+//! [`urdf_digest`] identifies the robot description on the wire: it is the SHA-256 of the
+//! URDF text, so a learner can tell whether two actors simulate the same robot.
+
+use std::path::{Path, PathBuf};
+
+use rapier3d::prelude::RigidBodyBuilder;
+use rapier3d_urdf::{UrdfLoaderOptions, UrdfRobot};
+use sha2::{Digest, Sha256};
+
+use crate::error::UrdfError;
+
+/// The kind of a URDF joint that the simulator models.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum JointKind {
+    /// Hinge with position limits (rad).
+    Revolute,
+    /// Hinge without limits (rad; the angle is not wrapped by the physics).
+    Continuous,
+    /// Slider with position limits (m).
+    Prismatic,
+    /// Rigid connection (no degree of freedom).
+    Fixed,
+}
+
+impl JointKind {
+    /// True for joints with one degree of freedom.
+    pub fn is_movable(self) -> bool {
+        !matches!(self, JointKind::Fixed)
+    }
+
+    /// True for joints whose coordinate is an angle (rad) rather than a length (m).
+    pub fn is_angular(self) -> bool {
+        matches!(self, JointKind::Revolute | JointKind::Continuous)
+    }
+}
+
+/// One joint as the URDF describes it.
+#[derive(Debug, Clone)]
+pub struct JointSpec {
+    /// URDF joint name.
+    pub name: String,
+    /// Joint type.
+    pub kind: JointKind,
+    /// Parent link name.
+    pub parent: String,
+    /// Child link name.
+    pub child: String,
+    /// Lower position limit (rad or m; `-inf` for continuous joints).
+    pub lower: f64,
+    /// Upper position limit (rad or m; `+inf` for continuous joints).
+    pub upper: f64,
+    /// Effort limit of the actuator, `<limit effort>` (N m or N).
+    pub effort: f64,
+    /// Velocity limit, `<limit velocity>` (rad/s or m/s); recorded, not enforced.
+    pub velocity: f64,
+    /// Viscous joint damping, `<dynamics damping>` (N m s/rad or N s/m; default 0).
+    pub damping: f64,
+    /// Dry joint friction, `<dynamics friction>` (N m or N; default 0).
+    pub friction: f64,
+    /// Index of this joint in the rapier-urdf joint list, `None` if it was merged away
+    /// (a fixed joint to an empty link).
+    pub(crate) rapier_index: Option<usize>,
+}
+
+/// A robot description, parsed once and instantiated in every environment.
+#[derive(Debug, Clone)]
+pub struct RobotModel {
+    /// `<robot name>` from the URDF.
+    pub name: String,
+    /// Where the URDF came from: its path, or `builtin:<name>`.
+    pub origin: String,
+    /// SHA-256 of the URDF text, lower-case hex (64 characters).
+    pub urdf_digest: String,
+    /// All joints, in URDF order.
+    pub joints: Vec<JointSpec>,
+    /// Names of the links that have a rigid body, in the order of `rapier.links`.
+    pub(crate) body_links: Vec<String>,
+    /// Bodies, colliders and joints ready to insert into a physics world.
+    pub(crate) rapier: UrdfRobot,
+}
+
+/// Options for turning a URDF into rigid bodies.
+#[derive(Debug, Clone, Copy)]
+pub struct LoadOptions {
+    /// Fix the root link to the world (default: `true`; set `false` for floating-base robots).
+    pub fixed_base: bool,
+}
+
+impl Default for LoadOptions {
+    fn default() -> Self {
+        Self { fixed_base: true }
+    }
+}
+
+/// SHA-256 of a URDF text as 64 lower-case hex characters.
+pub fn urdf_digest(urdf_text: &str) -> String {
+    let hash = Sha256::digest(urdf_text.as_bytes());
+    hash.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+impl RobotModel {
+    /// Loads a URDF file; meshes are looked up relative to the file's folder.
+    pub fn from_file(path: &Path, options: LoadOptions) -> Result<Self, UrdfError> {
+        let text = std::fs::read_to_string(path).map_err(|source| UrdfError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let mesh_dir = path
+            .parent()
+            .map(Path::to_path_buf)
+            .unwrap_or_else(|| PathBuf::from("."));
+        Self::from_str(&text, &path.display().to_string(), &mesh_dir, options)
+    }
+
+    /// Loads a URDF text. `origin` names it in errors; meshes are looked up under `mesh_dir`.
+    pub fn from_str(
+        text: &str,
+        origin: &str,
+        mesh_dir: &Path,
+        options: LoadOptions,
+    ) -> Result<Self, UrdfError> {
+        let robot = urdf_rs::read_from_string(text).map_err(|e| UrdfError::Malformed {
+            origin: origin.to_string(),
+            message: e.to_string(),
+        })?;
+        check_meshes(&robot, origin, mesh_dir)?;
+        let mut joints = Vec::with_capacity(robot.joints.len());
+        for joint in &robot.joints {
+            joints.push(joint_spec(joint, origin)?);
+        }
+
+        let loader = UrdfLoaderOptions {
+            make_roots_fixed: options.fixed_base,
+            // Bodies never sleep: a sleeping pendulum would ignore the actuator.
+            rigid_body_blueprint: RigidBodyBuilder::dynamic().can_sleep(false),
+            ..UrdfLoaderOptions::default()
+        };
+        let rapier = UrdfRobot::from_robot(&robot, loader, mesh_dir);
+        for (index, joint) in rapier.joints.iter().enumerate() {
+            if let Some(spec) = joints.get_mut(joint.source_urdf_joint_index()) {
+                spec.rapier_index = Some(index);
+            }
+        }
+        let body_links = rapier
+            .links
+            .iter()
+            .map(|link| robot.links[link.urdf_link_index].name.clone())
+            .collect();
+        Ok(Self {
+            name: robot.name.clone(),
+            origin: origin.to_string(),
+            urdf_digest: urdf_digest(text),
+            joints,
+            body_links,
+            rapier,
+        })
+    }
+
+    /// Names of the movable (one degree of freedom) joints, in URDF order.
+    pub fn movable_joints(&self) -> Vec<String> {
+        self.joints
+            .iter()
+            .filter(|j| j.kind.is_movable())
+            .map(|j| j.name.clone())
+            .collect()
+    }
+
+    /// The movable joint called `name`, or an error that lists the movable joints.
+    pub fn joint(&self, name: &str) -> Result<&JointSpec, UrdfError> {
+        self.joints
+            .iter()
+            .find(|j| j.name == name && j.kind.is_movable())
+            .ok_or_else(|| UrdfError::MissingJoint {
+                origin: self.origin.clone(),
+                joint: name.to_string(),
+                available: self.movable_joints(),
+            })
+    }
+
+    /// Index of the body of link `name` in the rapier link list.
+    pub(crate) fn body_index(&self, name: &str) -> Result<usize, UrdfError> {
+        self.body_links
+            .iter()
+            .position(|l| l == name)
+            .ok_or_else(|| UrdfError::MissingLink {
+                origin: self.origin.clone(),
+                link: name.to_string(),
+                available: self.body_links.clone(),
+            })
+    }
+}
+
+fn joint_spec(joint: &urdf_rs::Joint, origin: &str) -> Result<JointSpec, UrdfError> {
+    let kind = match joint.joint_type {
+        urdf_rs::JointType::Revolute => JointKind::Revolute,
+        urdf_rs::JointType::Continuous => JointKind::Continuous,
+        urdf_rs::JointType::Prismatic => JointKind::Prismatic,
+        urdf_rs::JointType::Fixed => JointKind::Fixed,
+        ref other => {
+            return Err(UrdfError::UnsupportedJoint {
+                origin: origin.to_string(),
+                joint: joint.name.clone(),
+                kind: format!("{other:?}").to_lowercase(),
+            })
+        }
+    };
+    let (lower, upper) = if kind == JointKind::Continuous {
+        (f64::NEG_INFINITY, f64::INFINITY)
+    } else {
+        (joint.limit.lower, joint.limit.upper)
+    };
+    let (damping, friction) = joint
+        .dynamics
+        .as_ref()
+        .map_or((0.0, 0.0), |d| (d.damping, d.friction));
+    Ok(JointSpec {
+        name: joint.name.clone(),
+        kind,
+        parent: joint.parent.link.clone(),
+        child: joint.child.link.clone(),
+        lower,
+        upper,
+        effort: joint.limit.effort,
+        velocity: joint.limit.velocity,
+        damping,
+        friction,
+        rapier_index: None,
+    })
+}
+
+/// rapier-urdf skips a mesh it cannot load without telling; we refuse instead, so that a robot
+/// never silently loses its collision shapes.
+fn check_meshes(robot: &urdf_rs::Robot, origin: &str, mesh_dir: &Path) -> Result<(), UrdfError> {
+    for link in &robot.links {
+        for collision in &link.collision {
+            if let urdf_rs::Geometry::Mesh { filename, .. } = &collision.geometry {
+                let resolved = mesh_dir.join(filename);
+                let extension = resolved
+                    .extension()
+                    .and_then(|e| e.to_str())
+                    .map(str::to_ascii_lowercase);
+                if !matches!(extension.as_deref(), Some("stl" | "obj" | "dae")) {
+                    return Err(UrdfError::UnsupportedMesh {
+                        origin: origin.to_string(),
+                        link: link.name.clone(),
+                        mesh: filename.clone(),
+                    });
+                }
+                if !resolved.is_file() {
+                    return Err(UrdfError::MissingMesh {
+                        origin: origin.to_string(),
+                        link: link.name.clone(),
+                        mesh: filename.clone(),
+                        resolved,
+                    });
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const TWO_LINKS: &str = r#"<robot name="arm">
+  <link name="base"><inertial><mass value="1"/><inertia ixx="0.01" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.01"/></inertial></link>
+  <link name="tip">
+    <inertial><origin xyz="0 0 -0.5"/><mass value="1"/><inertia ixx="0.01" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.01"/></inertial>
+    <collision><geometry><box size="0.1 0.1 0.1"/></geometry></collision>
+  </link>
+  <joint name="hinge" type="revolute">
+    <parent link="base"/><child link="tip"/><axis xyz="0 1 0"/>
+    <limit lower="-1" upper="1" effort="3" velocity="5"/><dynamics damping="0.2"/>
+  </joint>
+</robot>"#;
+
+    #[test]
+    fn digest_is_sha256_hex() {
+        // SHA-256("abc"), FIPS 180-2 test vector.
+        assert_eq!(
+            urdf_digest("abc"),
+            "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad"
+        );
+    }
+
+    #[test]
+    fn reads_joints_limits_and_dynamics() {
+        let model = RobotModel::from_str(TWO_LINKS, "test", Path::new("."), LoadOptions::default())
+            .unwrap();
+        assert_eq!(model.name, "arm");
+        let hinge = model.joint("hinge").unwrap();
+        assert_eq!(hinge.kind, JointKind::Revolute);
+        assert_eq!((hinge.lower, hinge.upper, hinge.effort), (-1.0, 1.0, 3.0));
+        assert_eq!(hinge.damping, 0.2);
+        assert!(hinge.rapier_index.is_some());
+        assert_eq!(model.urdf_digest, urdf_digest(TWO_LINKS));
+    }
+
+    #[test]
+    fn missing_file_names_the_path() {
+        let err = RobotModel::from_file(Path::new("/no/such/robot.urdf"), LoadOptions::default())
+            .unwrap_err();
+        let text = err.to_string();
+        assert!(matches!(err, UrdfError::Read { .. }));
+        assert!(text.contains("/no/such/robot.urdf"), "{text}");
+    }
+
+    #[test]
+    fn malformed_xml_names_the_origin_and_the_parser_message() {
+        let err = RobotModel::from_str("<robot name='x'><link", "bad.urdf", Path::new("."), LoadOptions::default())
+            .unwrap_err();
+        let text = err.to_string();
+        assert!(matches!(err, UrdfError::Malformed { .. }));
+        assert!(text.contains("bad.urdf") && text.contains("malformed"), "{text}");
+    }
+
+    #[test]
+    fn missing_joint_lists_the_joints_that_exist() {
+        let model = RobotModel::from_str(TWO_LINKS, "arm.urdf", Path::new("."), LoadOptions::default())
+            .unwrap();
+        let text = model.joint("knee").unwrap_err().to_string();
+        assert!(text.contains("\"knee\"") && text.contains("[\"hinge\"]") && text.contains("arm.urdf"), "{text}");
+    }
+
+    #[test]
+    fn missing_mesh_names_the_mesh_and_where_it_was_looked_for() {
+        let urdf = TWO_LINKS.replace(
+            r#"<box size="0.1 0.1 0.1"/>"#,
+            r#"<mesh filename="meshes/tip.stl"/>"#,
+        );
+        let err = RobotModel::from_str(&urdf, "arm.urdf", Path::new("/tmp/nowhere"), LoadOptions::default())
+            .unwrap_err();
+        let text = err.to_string();
+        assert!(matches!(err, UrdfError::MissingMesh { .. }));
+        assert!(text.contains("meshes/tip.stl") && text.contains("/tmp/nowhere/meshes/tip.stl"), "{text}");
+    }
+
+    #[test]
+    fn loads_an_obj_collision_mesh() {
+        let dir = tempfile::tempdir().unwrap();
+        // A unit cube as a Wavefront OBJ.
+        let obj = "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv 0 0 1\nv 1 0 1\nv 1 1 1\nv 0 1 1\n\
+                   f 1 3 2\nf 1 4 3\nf 5 6 7\nf 5 7 8\nf 1 2 6\nf 1 6 5\nf 2 3 7\nf 2 7 6\n\
+                   f 3 4 8\nf 3 8 7\nf 4 1 5\nf 4 5 8\n";
+        std::fs::write(dir.path().join("cube.obj"), obj).unwrap();
+        let urdf = TWO_LINKS.replace(r#"<box size="0.1 0.1 0.1"/>"#, r#"<mesh filename="cube.obj"/>"#);
+        let path = dir.path().join("arm.urdf");
+        std::fs::write(&path, urdf).unwrap();
+        let model = RobotModel::from_file(&path, LoadOptions::default()).unwrap();
+        let tip = model.body_index("tip").unwrap();
+        assert_eq!(model.rapier.links[tip].colliders.len(), 1, "the mesh became a collider");
+    }
+
+    #[test]
+    fn unsupported_joint_type_is_refused() {
+        let urdf = TWO_LINKS.replace(r#"type="revolute""#, r#"type="floating""#);
+        let err = RobotModel::from_str(&urdf, "arm.urdf", Path::new("."), LoadOptions::default())
+            .unwrap_err();
+        assert!(err.to_string().contains("floating"), "{err}");
+    }
+}

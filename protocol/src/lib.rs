@@ -1,0 +1,32 @@
+//! # rwm-protocol
+//!
+//! Everything that travels between rwm processes, and nothing else (no tch, no rapier):
+//!
+//! - [`keys`]: the zenoh key expressions under `rwm/<cluster>/`, built by functions;
+//!   only subscribers use wildcards.
+//! - [`messages`]: the protobuf messages (generated from `proto/rwm.proto`), their
+//!   versioned encoding ([`Wire`]) and the schema that MCAP files embed.
+//! - [`spec`]: the robot/task spec digest and the check that an actor fits a cluster.
+//! - [`metrics`]: the JSON metrics every process publishes, with fixed names.
+//! - [`session`]: opening a zenoh session on explicit endpoints (multicast off by default).
+//! - [`log`]: MCAP files: the recorder's rotating writer and the dataset reader.
+#![warn(missing_docs)]
+
+pub mod error;
+pub mod keys;
+pub mod log;
+pub mod messages;
+pub mod metrics;
+pub mod session;
+pub mod spec;
+
+pub use error::{DecodeError, KeyError};
+pub use keys::{Keys, Role};
+pub use messages::{
+    ContextRequest, Contexts, RobotSpec, Rollout, TransitionBatch, VectorField, VectorLayout,
+    Weights, Wire,
+};
+
+/// The version of the wire protocol. Every message carries it as field 1; a
+/// receiver refuses messages of another version (counted, never fatal).
+pub const PROTOCOL_VERSION: u32 = 1;

@@ -1,0 +1,199 @@
+//! Reads recorder files back as a dataset.
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+
+use crate::messages::{RobotSpec, TransitionBatch, Wire};
+
+/// What one file held.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FileReport {
+    /// The file.
+    pub path: PathBuf,
+    /// Transition batches read from it.
+    pub batches: usize,
+    /// `Some(reason)` when the file ended early (a killed recorder): everything
+    /// before the reason was read.
+    pub truncated: Option<String>,
+}
+
+/// Specs and transition batches from a set of MCAP files.
+#[derive(Debug, Default)]
+pub struct Dataset {
+    /// Actor id -> its spec.
+    pub specs: BTreeMap<String, RobotSpec>,
+    /// Every batch, in file order.
+    pub batches: Vec<TransitionBatch>,
+    /// One report per file.
+    pub files: Vec<FileReport>,
+    /// Messages that did not decode (counted, skipped).
+    pub bad_messages: usize,
+}
+
+impl Dataset {
+    /// Transitions in all batches.
+    pub fn transitions(&self) -> usize {
+        self.batches.iter().map(|b| b.count as usize).sum()
+    }
+}
+
+/// The `.mcap` files in `path` (sorted) when it is a folder, else `[path]`.
+pub fn mcap_files(path: &Path) -> anyhow::Result<Vec<PathBuf>> {
+    if path.is_dir() {
+        let mut files: Vec<PathBuf> = std::fs::read_dir(path)
+            .with_context(|| format!("cannot list {}", path.display()))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
+            .collect();
+        files.sort();
+        Ok(files)
+    } else if path.exists() {
+        Ok(vec![path.to_owned()])
+    } else {
+        anyhow::bail!("{} does not exist: pass an MCAP file or a folder of them (the recorder's --dir)", path.display())
+    }
+}
+
+/// Reads every file (or folder of files) in `paths`.
+pub fn read_dataset(paths: &[PathBuf]) -> anyhow::Result<Dataset> {
+    let mut data = Dataset::default();
+    for p in paths {
+        for file in mcap_files(p)? {
+            read_file(&file, &mut data)?;
+        }
+    }
+    Ok(data)
+}
+
+fn read_file(path: &Path, data: &mut Dataset) -> anyhow::Result<()> {
+    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let stream = mcap::MessageStream::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())
+        .with_context(|| format!("{} is not an MCAP file", path.display()))?;
+    let mut report = FileReport { path: path.to_owned(), batches: 0, truncated: None };
+    for msg in stream {
+        let msg = match msg {
+            Ok(m) => m,
+            Err(e) => {
+                report.truncated = Some(e.to_string());
+                break;
+            }
+        };
+        let schema = msg.channel.schema.as_ref().map(|s| s.name.as_str());
+        match schema {
+            Some(RobotSpec::NAME) => match RobotSpec::from_bytes(&msg.data) {
+                Ok(s) => {
+                    data.specs.insert(s.actor_id.clone(), s);
+                }
+                Err(_) => data.bad_messages += 1,
+            },
+            Some(TransitionBatch::NAME) => match TransitionBatch::from_bytes(&msg.data) {
+                Ok(b) => {
+                    data.batches.push(b);
+                    report.batches += 1;
+                }
+                Err(_) => data.bad_messages += 1,
+            },
+            _ => {}
+        }
+    }
+    data.files.push(report);
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::log::{LogWriter, LogWriterConfig};
+    use crate::messages::VectorLayout;
+
+    fn spec(id: &str) -> RobotSpec {
+        RobotSpec {
+            actor_id: id.into(),
+            robot: "pendulum".into(),
+            task: "pendulum_swingup".into(),
+            dt: 0.02,
+            observation: Some(VectorLayout::from_fields(&[("q", 2, "rad")])),
+            action: Some(VectorLayout::from_fields(&[("a", 1, "1")])),
+            ..Default::default()
+        }
+    }
+
+    fn batch(id: &str, seq: u64, n: u32) -> TransitionBatch {
+        let n_ = n as usize;
+        TransitionBatch {
+            actor_id: id.into(),
+            seq,
+            count: n,
+            env: (0..n).collect(),
+            episode: vec![seq; n_],
+            step: vec![1; n_],
+            obs: vec![seq as f32; 2 * n_],
+            action: vec![0.5; n_],
+            reward: vec![1.0; n_],
+            next_obs: vec![2.0; 2 * n_],
+            terminated: vec![false; n_],
+            truncated: vec![false; n_],
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn written_files_read_back_exactly_and_rotate() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut cfg = LogWriterConfig::new(dir.path());
+        cfg.max_file_bytes = 20_000;
+        cfg.chunk_bytes = 4096;
+        let mut w = LogWriter::new(cfg).unwrap();
+        for id in ["a", "b"] {
+            w.write_spec(&format!("rwm/t/actor/{id}/spec"), &spec(id), 1).unwrap();
+        }
+        for seq in 0..100 {
+            for id in ["a", "b"] {
+                let mut b = batch(id, seq, 16);
+                let bytes = b.to_bytes();
+                w.write_batch(&format!("rwm/t/actor/{id}/transitions"), &b, &bytes, 10 + seq).unwrap();
+            }
+        }
+        let files = w.finish().unwrap();
+        assert!(files.len() > 1, "expected rotation, got {files:?}");
+        let data = read_dataset(&[dir.path().to_owned()]).unwrap();
+        assert_eq!(data.files.len(), files.len());
+        assert!(data.files.iter().all(|f| f.truncated.is_none()));
+        assert_eq!(data.batches.len(), 200);
+        assert_eq!(data.transitions(), 200 * 16);
+        assert_eq!(data.specs.len(), 2);
+        for id in ["a", "b"] {
+            let seqs: Vec<u64> = data.batches.iter().filter(|b| b.actor_id == id).map(|b| b.seq).collect();
+            assert_eq!(seqs, (0..100).collect::<Vec<_>>());
+        }
+        // Every file repeats the specs, so each one is a dataset on its own.
+        let last = read_dataset(&[files.last().unwrap().clone()]).unwrap();
+        assert_eq!(last.specs.len(), 2);
+    }
+
+    #[test]
+    fn a_file_cut_short_reads_up_to_its_last_flushed_chunk() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut w = LogWriter::new(LogWriterConfig::new(dir.path())).unwrap();
+        w.write_spec("rwm/t/actor/a/spec", &spec("a"), 1).unwrap();
+        for seq in 0..10 {
+            let mut b = batch("a", seq, 8);
+            let bytes = b.to_bytes();
+            w.write_batch("rwm/t/actor/a/transitions", &b, &bytes, seq).unwrap();
+        }
+        w.flush().unwrap();
+        let path = w.current_file().unwrap().to_owned();
+        // Simulate a kill: the writer is leaked, never finished.
+        std::mem::forget(w);
+        let data = read_dataset(&[path]).unwrap();
+        assert_eq!(data.batches.len(), 10);
+        assert_eq!(data.specs.len(), 1);
+    }
+
+    #[test]
+    fn a_missing_path_is_named() {
+        let err = read_dataset(&[PathBuf::from("/nonexistent/x.mcap")]).unwrap_err();
+        assert!(err.to_string().contains("/nonexistent/x.mcap"), "{err}");
+    }
+}

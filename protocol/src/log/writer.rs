@@ -1,0 +1,176 @@
+//! The recorder's MCAP writer.
+use std::collections::{BTreeMap, HashMap};
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+
+use crate::messages::{RobotSpec, TransitionBatch, Wire, FILE_DESCRIPTOR_SET};
+
+/// Where and how the recorder writes.
+#[derive(Debug, Clone)]
+pub struct LogWriterConfig {
+    /// Folder for the files (created if missing).
+    pub dir: PathBuf,
+    /// File name prefix (default: `rwm`).
+    pub prefix: String,
+    /// Start a new file once the current one holds this many message bytes
+    /// (before compression; default: 256 MiB).
+    pub max_file_bytes: u64,
+    /// Uncompressed chunk size in bytes (default: 1 MiB).
+    pub chunk_bytes: u64,
+}
+
+impl LogWriterConfig {
+    /// Defaults for folder `dir`.
+    pub fn new(dir: impl Into<PathBuf>) -> Self {
+        LogWriterConfig { dir: dir.into(), prefix: "rwm".into(), max_file_bytes: 256 << 20, chunk_bytes: 1 << 20 }
+    }
+}
+
+struct OpenFile {
+    path: PathBuf,
+    writer: mcap::Writer<BufWriter<File>>,
+    channels: HashMap<String, u16>,
+    message_bytes: u64,
+}
+
+/// Writes specs and transition batches to a rotating set of MCAP files.
+pub struct LogWriter {
+    config: LogWriterConfig,
+    stamp: String,
+    file_index: u32,
+    current: Option<OpenFile>,
+    /// Spec topic -> encoded spec, repeated at the start of every new file.
+    specs: BTreeMap<String, Vec<u8>>,
+    finished: Vec<PathBuf>,
+    bytes_written: u64,
+}
+
+impl LogWriter {
+    /// A writer; no file is created until the first message.
+    pub fn new(config: LogWriterConfig) -> anyhow::Result<Self> {
+        std::fs::create_dir_all(&config.dir)
+            .with_context(|| format!("cannot create the recording folder {}", config.dir.display()))?;
+        let stamp = format!("{}-{}", crate::metrics::unix_ms() / 1000, std::process::id());
+        Ok(LogWriter { config, stamp, file_index: 0, current: None, specs: BTreeMap::new(), finished: Vec::new(), bytes_written: 0 })
+    }
+
+    /// Files finished so far (the current one is not among them).
+    pub fn finished_files(&self) -> &[PathBuf] {
+        &self.finished
+    }
+
+    /// Message bytes written so far (before compression).
+    pub fn bytes_written(&self) -> u64 {
+        self.bytes_written
+    }
+
+    /// The file being written, if any.
+    pub fn current_file(&self) -> Option<&Path> {
+        self.current.as_ref().map(|f| f.path.as_path())
+    }
+
+    /// Records an actor's spec (also repeated in every later file).
+    pub fn write_spec(&mut self, topic: &str, spec: &RobotSpec, log_time_ns: u64) -> anyhow::Result<()> {
+        let mut spec = spec.clone();
+        let bytes = spec.to_bytes();
+        if self.specs.get(topic) == Some(&bytes) {
+            return Ok(());
+        }
+        self.specs.insert(topic.to_owned(), bytes.clone());
+        let file = self.file()?;
+        write_message(file, topic, RobotSpec::NAME, 0, log_time_ns, log_time_ns, &bytes)?;
+        self.bytes_written += bytes.len() as u64;
+        Ok(())
+    }
+
+    /// Records one encoded transition batch as received (its bytes are not re-encoded).
+    pub fn write_batch(&mut self, topic: &str, batch: &TransitionBatch, encoded: &[u8], log_time_ns: u64) -> anyhow::Result<()> {
+        self.rotate_if_full()?;
+        let file = self.file()?;
+        write_message(file, topic, TransitionBatch::NAME, batch.seq as u32, log_time_ns, batch.sent_unix_ns, encoded)?;
+        self.bytes_written += encoded.len() as u64;
+        Ok(())
+    }
+
+    /// Ends the current chunk and flushes it to disk, so that a crash after this
+    /// loses nothing written before it.
+    pub fn flush(&mut self) -> anyhow::Result<()> {
+        if let Some(f) = self.current.as_mut() {
+            f.writer.flush().with_context(|| format!("flushing {}", f.path.display()))?;
+        }
+        Ok(())
+    }
+
+    /// Finishes the current file (summary, footer) and returns every finished file.
+    pub fn finish(mut self) -> anyhow::Result<Vec<PathBuf>> {
+        self.close_current()?;
+        Ok(self.finished)
+    }
+
+    fn rotate_if_full(&mut self) -> anyhow::Result<()> {
+        if self.current.as_ref().is_some_and(|f| f.message_bytes >= self.config.max_file_bytes) {
+            self.close_current()?;
+        }
+        Ok(())
+    }
+
+    fn close_current(&mut self) -> anyhow::Result<()> {
+        if let Some(mut f) = self.current.take() {
+            f.writer.finish().with_context(|| format!("finishing {}", f.path.display()))?;
+            drop(f.writer);
+            self.finished.push(f.path);
+        }
+        Ok(())
+    }
+
+    fn file(&mut self) -> anyhow::Result<&mut OpenFile> {
+        if self.current.is_none() {
+            let path = self.config.dir.join(format!("{}-{}-{:04}.mcap", self.config.prefix, self.stamp, self.file_index));
+            self.file_index += 1;
+            let out = File::create(&path).with_context(|| format!("cannot create {}", path.display()))?;
+            let writer = mcap::WriteOptions::new()
+                .compression(Some(mcap::Compression::Zstd))
+                .chunk_size(Some(self.config.chunk_bytes))
+                .profile("rwm")
+                .library(concat!("rwm-protocol ", env!("CARGO_PKG_VERSION")))
+                .create(BufWriter::with_capacity(1 << 20, out))
+                .with_context(|| format!("cannot start MCAP file {}", path.display()))?;
+            let mut file = OpenFile { path, writer, channels: HashMap::new(), message_bytes: 0 };
+            for (topic, bytes) in &self.specs {
+                write_message(&mut file, topic, RobotSpec::NAME, 0, 0, 0, bytes)?;
+            }
+            self.current = Some(file);
+        }
+        Ok(self.current.as_mut().expect("opened above"))
+    }
+}
+
+fn write_message(
+    file: &mut OpenFile,
+    topic: &str,
+    message_name: &str,
+    sequence: u32,
+    log_time: u64,
+    publish_time: u64,
+    data: &[u8],
+) -> anyhow::Result<()> {
+    let channel = match file.channels.get(topic) {
+        Some(&c) => c,
+        None => {
+            // One schema record per message type: MCAP schemas name one message,
+            // and the descriptor set they carry describes all of them.
+            let schema = file.writer.add_schema(message_name, "protobuf", FILE_DESCRIPTOR_SET)?;
+            let c = file.writer.add_channel(schema, topic, "protobuf", &BTreeMap::new())?;
+            file.channels.insert(topic.to_owned(), c);
+            c
+        }
+    };
+    file.writer
+        .write_to_known_channel(&mcap::records::MessageHeader { channel_id: channel, sequence, log_time, publish_time }, data)
+        .with_context(|| format!("writing to {}", file.path.display()))?;
+    file.message_bytes += data.len() as u64;
+    Ok(())
+}
