@@ -1,1 +1,54 @@
-fn main() {}
+//! `rwm`: the one binary; each subcommand is one process role (see `roles`).
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+mod policy;
+mod roles;
+mod shell;
+
+/// rwm: learn a neural simulator of a robot from its own data and train policies
+/// inside it (Robotic World Model + MBPO-PPO), as a cluster of processes over zenoh.
+#[derive(Parser, Debug)]
+#[command(name = "rwm", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Start a local cluster (recorder, learner, actors) and supervise it until Ctrl-C.
+    Launch(roles::launch::LaunchArgs),
+    /// Attach one robot actor to a running cluster.
+    Actor(roles::actor::ActorArgs),
+    /// Run the learner role alone.
+    Learner(roles::learner::LearnerArgs),
+    /// Write every transition of every actor to MCAP files.
+    Record(roles::recorder::RecordArgs),
+    /// Live view of every process's metrics (or JSON lines with --json).
+    Metrics(roles::metrics_view::MetricsArgs),
+    /// Benchmarks that print rates.
+    #[command(subcommand)]
+    Bench(roles::bench::BenchCommand),
+}
+
+fn main() -> ExitCode {
+    shell::init_logging();
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Launch(a) => roles::launch::run(a),
+        Command::Actor(a) => roles::actor::run(a),
+        Command::Learner(a) => roles::learner::run(a),
+        Command::Record(a) => roles::recorder::run(a),
+        Command::Metrics(a) => roles::metrics_view::run(a),
+        Command::Bench(c) => roles::bench::run(c),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("rwm: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

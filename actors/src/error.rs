@@ -37,7 +37,9 @@ pub enum UrdfError {
         resolved: PathBuf,
     },
     /// A mesh has a format no loader is compiled in for.
-    #[error("URDF {origin}: link {link:?} uses the mesh {mesh:?}, whose format is not supported; use .stl, .obj or .dae")]
+    #[error(
+        "URDF {origin}: link {link:?} uses the mesh {mesh:?}, whose format is not supported; use .stl, .obj or .dae"
+    )]
     UnsupportedMesh {
         /// Where the URDF came from.
         origin: String,
@@ -67,7 +69,9 @@ pub enum UrdfError {
         available: Vec<String>,
     },
     /// A link the task needs is not in the URDF (or was merged away because it was empty).
-    #[error("URDF {origin} has no link {link:?} with a body (the task reads a point on it); the links are {available:?}")]
+    #[error(
+        "URDF {origin} has no link {link:?} with a body (the task reads a point on it); the links are {available:?}"
+    )]
     MissingLink {
         /// Where the URDF came from.
         origin: String,

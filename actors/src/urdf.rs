@@ -110,28 +110,16 @@ pub fn urdf_digest(urdf_text: &str) -> String {
 impl RobotModel {
     /// Loads a URDF file; meshes are looked up relative to the file's folder.
     pub fn from_file(path: &Path, options: LoadOptions) -> Result<Self, UrdfError> {
-        let text = std::fs::read_to_string(path).map_err(|source| UrdfError::Read {
-            path: path.to_path_buf(),
-            source,
-        })?;
-        let mesh_dir = path
-            .parent()
-            .map(Path::to_path_buf)
-            .unwrap_or_else(|| PathBuf::from("."));
+        let text =
+            std::fs::read_to_string(path).map_err(|source| UrdfError::Read { path: path.to_path_buf(), source })?;
+        let mesh_dir = path.parent().map(Path::to_path_buf).unwrap_or_else(|| PathBuf::from("."));
         Self::from_str(&text, &path.display().to_string(), &mesh_dir, options)
     }
 
     /// Loads a URDF text. `origin` names it in errors; meshes are looked up under `mesh_dir`.
-    pub fn from_str(
-        text: &str,
-        origin: &str,
-        mesh_dir: &Path,
-        options: LoadOptions,
-    ) -> Result<Self, UrdfError> {
-        let robot = urdf_rs::read_from_string(text).map_err(|e| UrdfError::Malformed {
-            origin: origin.to_string(),
-            message: e.to_string(),
-        })?;
+    pub fn from_str(text: &str, origin: &str, mesh_dir: &Path, options: LoadOptions) -> Result<Self, UrdfError> {
+        let robot = urdf_rs::read_from_string(text)
+            .map_err(|e| UrdfError::Malformed { origin: origin.to_string(), message: e.to_string() })?;
         check_meshes(&robot, origin, mesh_dir)?;
         let mut joints = Vec::with_capacity(robot.joints.len());
         for joint in &robot.joints {
@@ -150,11 +138,7 @@ impl RobotModel {
                 spec.rapier_index = Some(index);
             }
         }
-        let body_links = rapier
-            .links
-            .iter()
-            .map(|link| robot.links[link.urdf_link_index].name.clone())
-            .collect();
+        let body_links = rapier.links.iter().map(|link| robot.links[link.urdf_link_index].name.clone()).collect();
         Ok(Self {
             name: robot.name.clone(),
             origin: origin.to_string(),
@@ -167,35 +151,25 @@ impl RobotModel {
 
     /// Names of the movable (one degree of freedom) joints, in URDF order.
     pub fn movable_joints(&self) -> Vec<String> {
-        self.joints
-            .iter()
-            .filter(|j| j.kind.is_movable())
-            .map(|j| j.name.clone())
-            .collect()
+        self.joints.iter().filter(|j| j.kind.is_movable()).map(|j| j.name.clone()).collect()
     }
 
     /// The movable joint called `name`, or an error that lists the movable joints.
     pub fn joint(&self, name: &str) -> Result<&JointSpec, UrdfError> {
-        self.joints
-            .iter()
-            .find(|j| j.name == name && j.kind.is_movable())
-            .ok_or_else(|| UrdfError::MissingJoint {
-                origin: self.origin.clone(),
-                joint: name.to_string(),
-                available: self.movable_joints(),
-            })
+        self.joints.iter().find(|j| j.name == name && j.kind.is_movable()).ok_or_else(|| UrdfError::MissingJoint {
+            origin: self.origin.clone(),
+            joint: name.to_string(),
+            available: self.movable_joints(),
+        })
     }
 
     /// Index of the body of link `name` in the rapier link list.
     pub(crate) fn body_index(&self, name: &str) -> Result<usize, UrdfError> {
-        self.body_links
-            .iter()
-            .position(|l| l == name)
-            .ok_or_else(|| UrdfError::MissingLink {
-                origin: self.origin.clone(),
-                link: name.to_string(),
-                available: self.body_links.clone(),
-            })
+        self.body_links.iter().position(|l| l == name).ok_or_else(|| UrdfError::MissingLink {
+            origin: self.origin.clone(),
+            link: name.to_string(),
+            available: self.body_links.clone(),
+        })
     }
 }
 
@@ -218,10 +192,7 @@ fn joint_spec(joint: &urdf_rs::Joint, origin: &str) -> Result<JointSpec, UrdfErr
     } else {
         (joint.limit.lower, joint.limit.upper)
     };
-    let (damping, friction) = joint
-        .dynamics
-        .as_ref()
-        .map_or((0.0, 0.0), |d| (d.damping, d.friction));
+    let (damping, friction) = joint.dynamics.as_ref().map_or((0.0, 0.0), |d| (d.damping, d.friction));
     Ok(JointSpec {
         name: joint.name.clone(),
         kind,
@@ -244,10 +215,7 @@ fn check_meshes(robot: &urdf_rs::Robot, origin: &str, mesh_dir: &Path) -> Result
         for collision in &link.collision {
             if let urdf_rs::Geometry::Mesh { filename, .. } = &collision.geometry {
                 let resolved = mesh_dir.join(filename);
-                let extension = resolved
-                    .extension()
-                    .and_then(|e| e.to_str())
-                    .map(str::to_ascii_lowercase);
+                let extension = resolved.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
                 if !matches!(extension.as_deref(), Some("stl" | "obj" | "dae")) {
                     return Err(UrdfError::UnsupportedMesh {
                         origin: origin.to_string(),
@@ -288,16 +256,12 @@ mod tests {
     #[test]
     fn digest_is_sha256_hex() {
         // SHA-256("abc"), FIPS 180-2 test vector.
-        assert_eq!(
-            urdf_digest("abc"),
-            "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad"
-        );
+        assert_eq!(urdf_digest("abc"), "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad");
     }
 
     #[test]
     fn reads_joints_limits_and_dynamics() {
-        let model = RobotModel::from_str(TWO_LINKS, "test", Path::new("."), LoadOptions::default())
-            .unwrap();
+        let model = RobotModel::from_str(TWO_LINKS, "test", Path::new("."), LoadOptions::default()).unwrap();
         assert_eq!(model.name, "arm");
         let hinge = model.joint("hinge").unwrap();
         assert_eq!(hinge.kind, JointKind::Revolute);
@@ -309,8 +273,7 @@ mod tests {
 
     #[test]
     fn missing_file_names_the_path() {
-        let err = RobotModel::from_file(Path::new("/no/such/robot.urdf"), LoadOptions::default())
-            .unwrap_err();
+        let err = RobotModel::from_file(Path::new("/no/such/robot.urdf"), LoadOptions::default()).unwrap_err();
         let text = err.to_string();
         assert!(matches!(err, UrdfError::Read { .. }));
         assert!(text.contains("/no/such/robot.urdf"), "{text}");
@@ -327,20 +290,16 @@ mod tests {
 
     #[test]
     fn missing_joint_lists_the_joints_that_exist() {
-        let model = RobotModel::from_str(TWO_LINKS, "arm.urdf", Path::new("."), LoadOptions::default())
-            .unwrap();
+        let model = RobotModel::from_str(TWO_LINKS, "arm.urdf", Path::new("."), LoadOptions::default()).unwrap();
         let text = model.joint("knee").unwrap_err().to_string();
         assert!(text.contains("\"knee\"") && text.contains("[\"hinge\"]") && text.contains("arm.urdf"), "{text}");
     }
 
     #[test]
     fn missing_mesh_names_the_mesh_and_where_it_was_looked_for() {
-        let urdf = TWO_LINKS.replace(
-            r#"<box size="0.1 0.1 0.1"/>"#,
-            r#"<mesh filename="meshes/tip.stl"/>"#,
-        );
-        let err = RobotModel::from_str(&urdf, "arm.urdf", Path::new("/tmp/nowhere"), LoadOptions::default())
-            .unwrap_err();
+        let urdf = TWO_LINKS.replace(r#"<box size="0.1 0.1 0.1"/>"#, r#"<mesh filename="meshes/tip.stl"/>"#);
+        let err =
+            RobotModel::from_str(&urdf, "arm.urdf", Path::new("/tmp/nowhere"), LoadOptions::default()).unwrap_err();
         let text = err.to_string();
         assert!(matches!(err, UrdfError::MissingMesh { .. }));
         assert!(text.contains("meshes/tip.stl") && text.contains("/tmp/nowhere/meshes/tip.stl"), "{text}");
@@ -365,8 +324,7 @@ mod tests {
     #[test]
     fn unsupported_joint_type_is_refused() {
         let urdf = TWO_LINKS.replace(r#"type="revolute""#, r#"type="floating""#);
-        let err = RobotModel::from_str(&urdf, "arm.urdf", Path::new("."), LoadOptions::default())
-            .unwrap_err();
+        let err = RobotModel::from_str(&urdf, "arm.urdf", Path::new("."), LoadOptions::default()).unwrap_err();
         assert!(err.to_string().contains("floating"), "{err}");
     }
 }

@@ -15,7 +15,9 @@ pub enum DecodeError {
         source: prost::DecodeError,
     },
     /// The message was encoded by a peer speaking another protocol version.
-    #[error("{message}: protocol version {got}, this build speaks {expected}; run the same rwm version on every machine")]
+    #[error(
+        "{message}: protocol version {got}, this build speaks {expected}; run the same rwm version on every machine"
+    )]
     Version {
         /// Full protobuf name of the message.
         message: &'static str,

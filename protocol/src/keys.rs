@@ -126,6 +126,16 @@ impl Keys {
     pub fn all_imaginer_rollouts(&self) -> String {
         format!("{}/imaginer/*/rollouts", self.prefix)
     }
+    /// `recorder/<id>/progress`: queryable; JSON map actor id -> batches written
+    /// (the next expected sequence number), so an actor can confirm before it exits
+    /// that everything it sent is on disk.
+    pub fn recorder_progress(&self, recorder: &str) -> String {
+        format!("{}/recorder/{recorder}/progress", self.prefix)
+    }
+    /// Wildcard over every recorder's progress queryable.
+    pub fn all_recorder_progress(&self) -> String {
+        format!("{}/recorder/*/progress", self.prefix)
+    }
     /// `metrics/<role>/<id>`: JSON scalars.
     pub fn metrics(&self, role: Role, id: &str) -> String {
         format!("{}/metrics/{role}/{id}", self.prefix)

@@ -23,8 +23,7 @@ pub mod spec;
 pub use error::{DecodeError, KeyError};
 pub use keys::{Keys, Role};
 pub use messages::{
-    ContextRequest, Contexts, RobotSpec, Rollout, TransitionBatch, VectorField, VectorLayout,
-    Weights, Wire,
+    ContextRequest, Contexts, RobotSpec, Rollout, TransitionBatch, VectorField, VectorLayout, Weights, Wire,
 };
 
 /// The version of the wire protocol. Every message carries it as field 1; a

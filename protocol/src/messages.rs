@@ -112,7 +112,10 @@ mod shape {
                 let mut end = 0;
                 for f in &l.fields {
                     if f.offset != end {
-                        return Err(format!("{name} layout: field {:?} starts at {}, expected {end}", f.name, f.offset));
+                        return Err(format!(
+                            "{name} layout: field {:?} starts at {}, expected {end}",
+                            f.name, f.offset
+                        ));
                     }
                     end += f.size;
                 }
@@ -392,14 +395,9 @@ mod tests {
     #[test]
     fn descriptor_set_describes_every_message() {
         let pool = prost_reflect::DescriptorPool::decode(FILE_DESCRIPTOR_SET).unwrap();
-        for name in [
-            RobotSpec::NAME,
-            TransitionBatch::NAME,
-            Weights::NAME,
-            ContextRequest::NAME,
-            Contexts::NAME,
-            Rollout::NAME,
-        ] {
+        for name in
+            [RobotSpec::NAME, TransitionBatch::NAME, Weights::NAME, ContextRequest::NAME, Contexts::NAME, Rollout::NAME]
+        {
             let desc = pool.get_message_by_name(name).unwrap_or_else(|| panic!("{name} missing"));
             assert_eq!(desc.get_field(1).unwrap().name(), "protocol_version");
         }

@@ -37,9 +37,9 @@ impl NetConfig {
     /// Checks the endpoints' form (`proto/host:port`), naming the bad one.
     pub fn validate(&self) -> anyhow::Result<()> {
         for e in self.listen.iter().chain(&self.connect) {
-            let ok = e
-                .split_once('/')
-                .is_some_and(|(proto, addr)| !proto.is_empty() && addr.rsplit_once(':').is_some_and(|(_, p)| p.parse::<u16>().is_ok()));
+            let ok = e.split_once('/').is_some_and(|(proto, addr)| {
+                !proto.is_empty() && addr.rsplit_once(':').is_some_and(|(_, p)| p.parse::<u16>().is_ok())
+            });
             if !ok {
                 bail!("endpoint {e:?} is not of the form PROTO/HOST:PORT, e.g. tcp/127.0.0.1:7447");
             }

@@ -13,8 +13,7 @@
 //! (J^T w), which for such a pair is exactly `tau` on the joint's coordinate.
 
 use rapier3d::prelude::{
-    ColliderBuilder, MultibodyJointHandle, PhysicsWorld, RigidBodyBuilder, RigidBodyHandle,
-    Vector,
+    ColliderBuilder, MultibodyJointHandle, PhysicsWorld, RigidBodyBuilder, RigidBodyHandle, Vector,
 };
 use rapier3d_urdf::UrdfMultibodyOptions;
 
@@ -35,11 +34,7 @@ pub struct SimConfig {
 
 impl Default for SimConfig {
     fn default() -> Self {
-        Self {
-            physics_dt: 1.0 / 200.0,
-            gravity: [0.0, 0.0, -9.81],
-            ground_half_extents: [20.0, 20.0, 0.05],
-        }
+        Self { physics_dt: 1.0 / 200.0, gravity: [0.0, 0.0, -9.81], ground_half_extents: [20.0, 20.0, 0.05] }
     }
 }
 
@@ -56,8 +51,6 @@ pub struct TrackedPoint {
 #[derive(Debug, Clone, Copy)]
 struct BoundJoint {
     handle: MultibodyJointHandle,
-    /// Index into the multibody's generalized coordinates.
-    assembly_id: usize,
     /// Index of the free axis in rapier's 6-vector of joint coordinates.
     coord: usize,
     angular: bool,
@@ -90,14 +83,8 @@ impl SimWorld {
         physics.integration_parameters.dt = config.physics_dt;
 
         let [hx, hy, hz] = config.ground_half_extents;
-        let ground = physics
-            .bodies
-            .insert(RigidBodyBuilder::fixed().translation(Vector::new(0.0, 0.0, -hz)));
-        physics.colliders.insert_with_parent(
-            ColliderBuilder::cuboid(hx, hy, hz).build(),
-            ground,
-            &mut physics.bodies,
-        );
+        let ground = physics.bodies.insert(RigidBodyBuilder::fixed().translation(Vector::new(0.0, 0.0, -hz)));
+        physics.colliders.insert_with_parent(ColliderBuilder::cuboid(hx, hy, hz).build(), ground, &mut physics.bodies);
 
         let handles = model.rapier.clone().insert_using_multibody_joints(
             &mut physics.bodies,
@@ -106,22 +93,25 @@ impl SimWorld {
             UrdfMultibodyOptions::DISABLE_SELF_CONTACTS,
         );
 
+        // A multibody learns that its root is fixed (and drops the root's 6 free coordinates,
+        // which renumbers the others) at its first forward kinematics: do it now.
+        for joint in &handles.joints {
+            if let Some((multibody, _)) = joint.joint.and_then(|h| physics.multibody_joints.get_mut(h)) {
+                multibody.forward_kinematics(&physics.bodies, true);
+                multibody.update_rigid_bodies(&mut physics.bodies, true);
+            }
+        }
+
         // The URDF's joint damping and friction replace rapier's default damping.
         let mut multibody_handles = vec![None; model.joints.len()];
         for (i, spec) in model.joints.iter().enumerate() {
             if !spec.kind.is_movable() {
                 continue;
             }
-            let not_a_tree = || UrdfError::NotATree {
-                origin: model.origin.clone(),
-                joint: spec.name.clone(),
-            };
+            let not_a_tree = || UrdfError::NotATree { origin: model.origin.clone(), joint: spec.name.clone() };
             let index = spec.rapier_index.ok_or_else(not_a_tree)?;
             let handle = handles.joints[index].joint.ok_or_else(not_a_tree)?;
-            let (multibody, link_id) = physics
-                .multibody_joints
-                .get_mut(handle)
-                .ok_or_else(not_a_tree)?;
+            let (multibody, link_id) = physics.multibody_joints.get_mut(handle).ok_or_else(not_a_tree)?;
             let assembly_id = multibody.link(link_id).ok_or_else(not_a_tree)?.assembly_id();
             multibody.damping_mut()[assembly_id] = spec.damping as f32;
             multibody.frictions_mut()[assembly_id] = spec.friction as f32;
@@ -131,22 +121,15 @@ impl SimWorld {
         let mut joints = Vec::with_capacity(joint_names.len());
         for name in joint_names {
             let spec = model.joint(name)?;
-            let position = model
-                .joints
-                .iter()
-                .position(|j| j.name == *name)
-                .and_then(|i| multibody_handles[i]);
+            let position = model.joints.iter().position(|j| j.name == *name).and_then(|i| multibody_handles[i]);
             let Some((index, handle)) = position else {
                 return Err(UrdfError::NotATree { origin: model.origin.clone(), joint: name.clone() });
             };
-            let not_a_tree =
-                || UrdfError::NotATree { origin: model.origin.clone(), joint: name.clone() };
+            let not_a_tree = || UrdfError::NotATree { origin: model.origin.clone(), joint: name.clone() };
             let (multibody, link_id) = physics.multibody_joints.get(handle).ok_or_else(not_a_tree)?;
             let link = multibody.link(link_id).ok_or_else(not_a_tree)?;
             let data = &link.joint.data;
-            let free = (0..6)
-                .find(|a| data.locked_axes.bits() & (1 << a) == 0)
-                .ok_or_else(not_a_tree)?;
+            let free = (0..6).find(|a| data.locked_axes.bits() & (1 << a) == 0).ok_or_else(not_a_tree)?;
             let unit = match free % 3 {
                 0 => Vector::X,
                 1 => Vector::Y,
@@ -154,7 +137,6 @@ impl SimWorld {
             };
             joints.push(BoundJoint {
                 handle,
-                assembly_id: link.assembly_id(),
                 coord: free,
                 angular: spec.kind.is_angular(),
                 parent: handles.joints[index].link1,
@@ -191,8 +173,8 @@ impl SimWorld {
             if let Some((multibody, link_id)) = self.physics.multibody_joints.get(joint.handle) {
                 if let Some(link) = multibody.link(link_id) {
                     q[j] = link.joint.coords()[joint.coord];
+                    qdot[j] = multibody.generalized_velocity()[link.assembly_id()];
                 }
-                qdot[j] = multibody.generalized_velocity()[joint.assembly_id];
             }
         }
     }
@@ -207,13 +189,15 @@ impl SimWorld {
             let Some((multibody, link_id)) = physics.multibody_joints.get_mut(joint.handle) else {
                 continue;
             };
-            let Some(current) = multibody.link(link_id).map(|l| l.joint.coords()[joint.coord]) else {
+            let Some((current, assembly_id)) =
+                multibody.link(link_id).map(|l| (l.joint.coords()[joint.coord], l.assembly_id()))
+            else {
                 continue;
             };
             let mut displacement = vec![0.0; multibody.ndofs()];
-            displacement[joint.assembly_id] = q[j] - current;
+            displacement[assembly_id] = q[j] - current;
             multibody.apply_displacements(&displacement);
-            multibody.generalized_velocity_mut()[joint.assembly_id] = qdot[j];
+            multibody.generalized_velocity_mut()[assembly_id] = qdot[j];
             multibody.forward_kinematics(&physics.bodies, false);
             multibody.update_rigid_bodies(&mut physics.bodies, true);
         }
@@ -345,17 +329,19 @@ mod tests {
         let mut w = world(HINGE, "hinge");
         let pd = PdActuator { kp: 60.0, kd: 4.0, effort: 20.0, wrap_error: false };
         let (q, qd, tau) = hold(&mut w, &pd, 0.8, 600);
-        // Gravity needs m g l sin(q) = 9.81 * 0.5 * sin(0.8) = 3.52 N m: the PD offset is tau/Kp.
-        let expected_tau = 9.81 * 0.5 * 0.8f32.sin();
-        assert!((tau - expected_tau).abs() < 0.1, "tau {tau} expected {expected_tau}");
-        assert!((q - (0.8 - tau / 60.0)).abs() < 0.01, "q {q}");
+        // At rest the PD torque balances gravity, m g l sin(q) with m g l = 9.81 * 0.5,
+        // and the steady-state error is tau / Kp.
+        assert!((tau - 9.81 * 0.5 * q.sin()).abs() < 0.02, "tau {tau} at q {q}");
+        assert!((q - (0.8 - tau / 60.0)).abs() < 1e-3, "q {q}");
         assert!(qd.abs() < 1e-3, "qdot {qd}");
     }
 
     #[test]
     fn effort_limit_really_limits() {
         let mut w = world(HINGE, "hinge");
-        // 2 N m cannot hold the arm beyond asin(2 / 4.905) = 0.42 rad from hanging.
+        // A saturated PD gives a constant 2 N m. From rest at q = 0 the arm swings (no
+        // damping) up to the angle where the work equals the potential energy:
+        // tau * q = m g l (1 - cos q), far below the target 1.5 rad.
         let pd = PdActuator { kp: 100.0, kd: 5.0, effort: 2.0, wrap_error: false };
         let mut max_q: f32 = 0.0;
         let (mut q, mut qd) = ([0.0], [0.0]);
@@ -367,9 +353,17 @@ mod tests {
             w.step();
             max_q = max_q.max(q[0]);
         }
-        let equilibrium = (2.0f32 / (9.81 * 0.5)).asin();
-        assert!((q[0] - equilibrium).abs() < 0.02, "settles at {} not {equilibrium}", q[0]);
-        assert!(max_q < 2.0 * equilibrium + 0.05, "overshoot to {max_q}");
+        let mgl = 9.81 * 0.5;
+        let (mut lo, mut hi) = (0.1f32, 3.0f32);
+        for _ in 0..50 {
+            let mid = 0.5 * (lo + hi);
+            if 2.0 * mid > mgl * (1.0 - mid.cos()) {
+                lo = mid
+            } else {
+                hi = mid
+            }
+        }
+        assert!((max_q - lo).abs() < 0.02, "swings to {max_q}, energy says {lo}");
     }
 
     #[test]

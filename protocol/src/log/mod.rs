@@ -10,7 +10,9 @@
 //! `rwm/default/actor/a0/transitions`; message encoding is `protobuf`, schema
 //! encoding `protobuf` with the `FileDescriptorSet` of `rwm.proto`.
 pub mod reader;
+pub mod sequence;
 pub mod writer;
 
-pub use reader::{read_dataset, Dataset, FileReport};
+pub use reader::{mcap_files, read_dataset, Dataset, FileReport};
+pub use sequence::{Sequences, Verdict};
 pub use writer::{LogWriter, LogWriterConfig};

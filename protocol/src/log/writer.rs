@@ -54,7 +54,15 @@ impl LogWriter {
         std::fs::create_dir_all(&config.dir)
             .with_context(|| format!("cannot create the recording folder {}", config.dir.display()))?;
         let stamp = format!("{}-{}", crate::metrics::unix_ms() / 1000, std::process::id());
-        Ok(LogWriter { config, stamp, file_index: 0, current: None, specs: BTreeMap::new(), finished: Vec::new(), bytes_written: 0 })
+        Ok(LogWriter {
+            config,
+            stamp,
+            file_index: 0,
+            current: None,
+            specs: BTreeMap::new(),
+            finished: Vec::new(),
+            bytes_written: 0,
+        })
     }
 
     /// Files finished so far (the current one is not among them).
@@ -87,7 +95,13 @@ impl LogWriter {
     }
 
     /// Records one encoded transition batch as received (its bytes are not re-encoded).
-    pub fn write_batch(&mut self, topic: &str, batch: &TransitionBatch, encoded: &[u8], log_time_ns: u64) -> anyhow::Result<()> {
+    pub fn write_batch(
+        &mut self,
+        topic: &str,
+        batch: &TransitionBatch,
+        encoded: &[u8],
+        log_time_ns: u64,
+    ) -> anyhow::Result<()> {
         self.rotate_if_full()?;
         let file = self.file()?;
         write_message(file, topic, TransitionBatch::NAME, batch.seq as u32, log_time_ns, batch.sent_unix_ns, encoded)?;
@@ -128,7 +142,8 @@ impl LogWriter {
 
     fn file(&mut self) -> anyhow::Result<&mut OpenFile> {
         if self.current.is_none() {
-            let path = self.config.dir.join(format!("{}-{}-{:04}.mcap", self.config.prefix, self.stamp, self.file_index));
+            let path =
+                self.config.dir.join(format!("{}-{}-{:04}.mcap", self.config.prefix, self.stamp, self.file_index));
             self.file_index += 1;
             let out = File::create(&path).with_context(|| format!("cannot create {}", path.display()))?;
             let writer = mcap::WriteOptions::new()
@@ -169,7 +184,10 @@ fn write_message(
         }
     };
     file.writer
-        .write_to_known_channel(&mcap::records::MessageHeader { channel_id: channel, sequence, log_time, publish_time }, data)
+        .write_to_known_channel(
+            &mcap::records::MessageHeader { channel_id: channel, sequence, log_time, publish_time },
+            data,
+        )
         .with_context(|| format!("writing to {}", file.path.display()))?;
     file.message_bytes += data.len() as u64;
     Ok(())

@@ -1,0 +1,122 @@
+//! Tasks: what the vectors mean and how a transition is rewarded.
+//!
+//! A [`Task`] is a function of the world-model state only (o_t, a_t, o_{t+1}, c_{t+1},
+//! command), never of the simulator, so that an imagination process computes the same
+//! reward and termination from *predicted* vectors as the simulator does from real ones
+//! (SPEC section 6). The simulator side of a task (which joints it drives, how an episode
+//! starts, how o_t is measured) is the separate [`SimTask`] trait.
+//!
+//! - [`layout`] — named fields of the flat vectors.
+//! - [`sim_task`] — binding a task to a simulated robot.
+//! - [`pendulum`] — `pendulum_swingup`.
+//! - [`cartpole`] — `cartpole_swingup`.
+
+pub mod cartpole;
+pub mod layout;
+pub mod pendulum;
+pub mod sim_task;
+
+pub use cartpole::CartpoleSwingup;
+pub use layout::{Field, Layout, TaskLayouts};
+pub use pendulum::PendulumSwingup;
+pub use sim_task::{ActuatorRole, JointRole, Sensors, SimTask};
+
+use rand::RngCore;
+
+/// The most reward terms a task may have (the length of [`RewardOutput::terms`]).
+pub const MAX_REWARD_TERMS: usize = 12;
+
+/// Per-environment memory of a reward (previous action for the action rate, previous
+/// joint velocity for the joint acceleration, contact timers for feet air time).
+///
+/// Its contents are the task's business (each task documents them); holders only create it
+/// with [`Task::new_reward_state`] at an episode start and pass it back at every step.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct RewardState {
+    /// Task-defined scratch values.
+    pub values: Vec<f32>,
+}
+
+/// One reward term: its name (for logs: `reward/<name>`) and its weight.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RewardTerm {
+    /// Term name.
+    pub name: &'static str,
+    /// Weight the term's value is multiplied by (before the multiplication by dt).
+    pub weight: f32,
+}
+
+/// The reward of one transition.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RewardOutput {
+    /// r_t = dt * sum_i weight_i * term_i.
+    pub reward: f32,
+    /// The episode ends at o_{t+1} (failure, not time-out).
+    pub terminated: bool,
+    /// `terms[i]` = dt * weight_i * term_i for the task's [`Task::reward_terms`]`[i]`;
+    /// unused entries are 0. They sum to `reward`.
+    pub terms: [f32; MAX_REWARD_TERMS],
+}
+
+/// A task's vectors, reward and termination, as functions of world-model state only.
+pub trait Task: Send + Sync {
+    /// Task name, e.g. `pendulum_swingup`.
+    fn name(&self) -> &str;
+
+    /// Layouts of the task's vectors.
+    fn layouts(&self) -> &TaskLayouts;
+
+    /// Control steps in an episode before a time-out.
+    fn episode_steps(&self) -> usize;
+
+    /// Control period (s).
+    fn dt(&self) -> f64;
+
+    /// The reward terms, in the order of [`RewardOutput::terms`].
+    fn reward_terms(&self) -> &[RewardTerm];
+
+    /// A fresh per-environment reward state (for stateful terms such as feet air time,
+    /// joint acceleration or action rate), for the start of an episode.
+    fn new_reward_state(&self) -> RewardState;
+
+    /// r_t (already multiplied by dt) and whether the episode terminates, from o_t, a_t,
+    /// o_{t+1}, c_{t+1} and the command; updates `state` for the next step.
+    ///
+    /// Shapes: `obs`, `next_obs`: `[obs_dim]`; `action`: `[act_dim]`;
+    /// `next_privileged`: `[priv_dim]` (contact flags as 0/1); `command`: `[cmd_dim]`.
+    fn reward(
+        &self,
+        state: &mut RewardState,
+        obs: &[f32],
+        action: &[f32],
+        next_obs: &[f32],
+        next_privileged: &[f32],
+        command: &[f32],
+    ) -> RewardOutput;
+
+    /// The policy's input: observation ++ command ++ last action.
+    ///
+    /// Shapes: `obs`: `[obs_dim]`; `command`: `[cmd_dim]`; `last_action`: `[act_dim]`;
+    /// `out`: `[pobs_dim]`.
+    fn policy_observation(&self, obs: &[f32], command: &[f32], last_action: &[f32], out: &mut [f32]) {
+        let (o, rest) = out.split_at_mut(obs.len());
+        o.copy_from_slice(obs);
+        let (c, a) = rest.split_at_mut(command.len());
+        c.copy_from_slice(command);
+        a.copy_from_slice(last_action);
+    }
+
+    /// A command for a new episode (empty for tasks without one).
+    fn sample_command(&self, rng: &mut dyn RngCore) -> Vec<f32>;
+}
+
+/// Sums weighted terms into a [`RewardOutput`]: `terms[i] = dt * weights[i] * values[i]`.
+pub(crate) fn weighted_reward(dt: f64, terms: &[RewardTerm], values: &[f32], terminated: bool) -> RewardOutput {
+    let mut out = RewardOutput { reward: 0.0, terminated, terms: [0.0; MAX_REWARD_TERMS] };
+    for (i, (term, value)) in terms.iter().zip(values).enumerate().take(MAX_REWARD_TERMS) {
+        let weighted = dt as f32 * term.weight * value;
+        out.terms[i] = weighted;
+        out.reward += weighted;
+    }
+    out
+}

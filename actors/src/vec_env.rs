@@ -1,0 +1,512 @@
+//! [`VecEnv`]: N simulated environments of one robot and task, stepped together.
+//!
+//! Per control step (dt = 0.02 s) and environment:
+//! 1. clip a_t to [-1, 1]; joint targets q* = default + scale * a_t;
+//! 2. 4 physics substeps of 5 ms, each: read q, qdot; tau = PD(q*, q, qdot) clamped to the
+//!    effort limit (passive joints: 0); apply tau; step the rapier world;
+//! 3. measure o_{t+1}, c_{t+1} ([`SimTask::observe`]); r_t and the termination from
+//!    [`crate::task::Task::reward`] (the same function an imaginer calls on predictions);
+//!    time-out when t + 1 reaches the episode length;
+//! 4. append the row; if the episode ended, reset: random start ([`SimTask::reset_state`]),
+//!    new command, zero last action, fresh reward state, step 0, episode + 1.
+//!
+//! Each environment has its own RNG seeded from (seed, env index), so the same seed gives
+//! the same trajectories, whatever the number of threads.
+
+use rand::rngs::StdRng;
+use rand::SeedableRng;
+
+use crate::error::{ActorError, RobotError};
+use crate::robot::{Robot, RobotInfo};
+use crate::sim::{PdActuator, SimConfig, SimWorld};
+use crate::step_batch::{StepBatch, Transition};
+use crate::task::{RewardState, Sensors, SimTask};
+use crate::urdf::RobotModel;
+
+/// One actuated joint: which joint, its PD, and how an action element maps to its target.
+#[derive(Debug, Clone, Copy)]
+struct Actuation {
+    joint: usize,
+    pd: PdActuator,
+    default_position: f32,
+    action_scale: f32,
+}
+
+/// What every environment shares while stepping.
+#[derive(Clone, Copy)]
+struct Shared<'a> {
+    task: &'a dyn SimTask,
+    actuation: &'a [Actuation],
+    substeps: usize,
+    episode_steps: u32,
+}
+
+impl<'a> Shared<'a> {
+    fn new(task: &'a dyn SimTask, actuation: &'a [Actuation], info: &RobotInfo) -> Self {
+        let episode_steps = u32::try_from(info.episode_steps).unwrap_or(u32::MAX);
+        Self { task, actuation, substeps: info.substeps, episode_steps }
+    }
+}
+
+/// The state and buffers of one environment.
+struct Env {
+    world: SimWorld,
+    rng: StdRng,
+    episode: u64,
+    step: u32,
+    /// o_t. Shape: `[obs_dim]`.
+    obs: Vec<f32>,
+    command: Vec<f32>,
+    last_action: Vec<f32>,
+    reward_state: RewardState,
+    // Physics scratch, `[num_joints]` and `[num_points]`.
+    q: Vec<f32>,
+    qdot: Vec<f32>,
+    effort: Vec<f32>,
+    points: Vec<[f32; 3]>,
+    targets: Vec<f32>,
+    /// c at a reset (not recorded). Shape: `[priv_dim]`.
+    privileged: Vec<f32>,
+    /// The transition of the last step (its o_t, a_t, command are `row_*`).
+    row_obs: Vec<f32>,
+    row_action: Vec<f32>,
+    row_command: Vec<f32>,
+    row_next_obs: Vec<f32>,
+    row_next_privileged: Vec<f32>,
+    row_reward: f32,
+    row_step: u32,
+    row_episode: u64,
+    row_terminated: bool,
+    row_truncated: bool,
+}
+
+/// SplitMix64: decorrelates the per-environment seeds.
+fn mix_seed(seed: u64, env: u64) -> u64 {
+    let mut z = seed ^ env.wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+impl Env {
+    /// Starts a new episode (does not touch the episode counter).
+    fn reset(&mut self, shared: &Shared<'_>) {
+        let task = shared.task;
+        task.reset_state(&mut self.rng, &mut self.q, &mut self.qdot);
+        self.world.set_joint_state(&self.q, &self.qdot);
+        self.effort.fill(0.0);
+        self.world.set_joint_efforts(&self.effort);
+        self.world.joint_state(&mut self.q, &mut self.qdot);
+        self.world.point_positions(&mut self.points);
+        let sensors = Sensors { q: &self.q, qdot: &self.qdot, effort: &self.effort, points: &self.points };
+        // c_0 is not part of any row; row_next_privileged keeps c_{t+1} of the ended episode.
+        task.observe(&sensors, &mut self.obs, &mut self.privileged);
+        self.command = task.sample_command(&mut self.rng);
+        self.last_action.fill(0.0);
+        self.reward_state = task.new_reward_state();
+        self.step = 0;
+    }
+
+    /// One control step with `action` (already checked finite), then a reset if it ended.
+    fn step(&mut self, shared: &Shared<'_>, action: &[f32]) {
+        let task = shared.task;
+        self.row_obs.copy_from_slice(&self.obs);
+        self.row_command.clone_from(&self.command);
+        for (slot, &a) in self.row_action.iter_mut().zip(action) {
+            *slot = a.clamp(-1.0, 1.0);
+        }
+        // Actuators are in action order: action element k drives actuator k.
+        for ((target, act), &a) in self.targets.iter_mut().zip(shared.actuation).zip(&self.row_action) {
+            *target = act.default_position + act.action_scale * a;
+        }
+
+        for _ in 0..shared.substeps {
+            self.world.joint_state(&mut self.q, &mut self.qdot);
+            for (act, &target) in shared.actuation.iter().zip(&self.targets) {
+                let j = act.joint;
+                self.effort[j] = act.pd.effort(target, self.q[j], self.qdot[j]);
+            }
+            self.world.set_joint_efforts(&self.effort);
+            self.world.step();
+        }
+
+        self.world.joint_state(&mut self.q, &mut self.qdot);
+        self.world.point_positions(&mut self.points);
+        let sensors = Sensors { q: &self.q, qdot: &self.qdot, effort: &self.effort, points: &self.points };
+        task.observe(&sensors, &mut self.row_next_obs, &mut self.row_next_privileged);
+        let finite = self.row_next_obs.iter().chain(&self.row_next_privileged).all(|v| v.is_finite());
+        if !finite {
+            // A physics blow-up: end the episode and keep NaN out of the data.
+            tracing::warn!(episode = self.episode, step = self.step, "non-finite state, resetting");
+            self.row_next_obs.iter_mut().chain(self.row_next_privileged.iter_mut()).for_each(|v| {
+                if !v.is_finite() {
+                    *v = 0.0;
+                }
+            });
+        }
+        let reward = task.reward(
+            &mut self.reward_state,
+            &self.row_obs,
+            &self.row_action,
+            &self.row_next_obs,
+            &self.row_next_privileged,
+            &self.row_command,
+        );
+        self.row_reward = reward.reward;
+        self.row_terminated = reward.terminated || !finite;
+        self.row_truncated = !self.row_terminated && self.step + 1 >= shared.episode_steps;
+        self.row_step = self.step;
+        self.row_episode = self.episode;
+        self.last_action.copy_from_slice(&self.row_action);
+
+        if self.row_terminated || self.row_truncated {
+            self.episode += 1;
+            self.reset(shared);
+        } else {
+            self.obs.copy_from_slice(&self.row_next_obs);
+            self.step += 1;
+        }
+    }
+}
+
+/// N simulated environments of one robot and task (the simulated [`Robot`]).
+pub struct VecEnv {
+    info: RobotInfo,
+    task: Box<dyn SimTask>,
+    actuation: Vec<Actuation>,
+    envs: Vec<Env>,
+    /// Shape: `[num_envs, pobs_dim]`.
+    policy_obs: Vec<f32>,
+    threads: usize,
+}
+
+impl VecEnv {
+    /// `num_envs` copies of `model` running `task`, seeded by `seed`, all reset.
+    pub fn new(model: &RobotModel, task: Box<dyn SimTask>, num_envs: usize, seed: u64) -> Result<Self, ActorError> {
+        if num_envs == 0 {
+            return Err(ActorError::Config("num_envs is 0; give at least 1 environment".into()));
+        }
+        let substeps = task.substeps();
+        if substeps == 0 {
+            return Err(ActorError::Config(format!("task {} has 0 physics substeps", task.name())));
+        }
+        let layouts = task.layouts().clone();
+        let joint_names: Vec<String> = task.joints().iter().map(|r| r.joint.clone()).collect();
+        let mut actuation = Vec::new();
+        for (j, role) in task.joints().iter().enumerate() {
+            let spec = model.joint(&role.joint)?;
+            if let Some(act) = &role.actuator {
+                if spec.effort.is_nan() || spec.effort <= 0.0 {
+                    return Err(crate::error::UrdfError::NoEffortLimit {
+                        origin: model.origin.clone(),
+                        joint: spec.name.clone(),
+                        effort: spec.effort,
+                    }
+                    .into());
+                }
+                actuation.push(Actuation {
+                    joint: j,
+                    pd: PdActuator { kp: act.kp, kd: act.kd, effort: spec.effort as f32, wrap_error: act.wrap_error },
+                    default_position: act.default_position,
+                    action_scale: act.action_scale,
+                });
+            }
+        }
+        if actuation.len() != layouts.action.dim {
+            return Err(ActorError::Config(format!(
+                "task {} drives {} joints but its action has {} elements",
+                task.name(),
+                actuation.len(),
+                layouts.action.dim
+            )));
+        }
+        let config = SimConfig { physics_dt: (task.dt() / substeps as f64) as f32, ..SimConfig::default() };
+        let n_joints = joint_names.len();
+        let n_points = task.tracked_points().len();
+        let (obs_dim, act_dim, priv_dim) = (layouts.observation.dim, layouts.action.dim, layouts.privileged.dim);
+        let mut envs = Vec::with_capacity(num_envs);
+        for i in 0..num_envs {
+            envs.push(Env {
+                world: SimWorld::new(model, &joint_names, task.tracked_points(), &config)?,
+                rng: StdRng::seed_from_u64(mix_seed(seed, i as u64)),
+                episode: 0,
+                step: 0,
+                obs: vec![0.0; obs_dim],
+                command: Vec::new(),
+                last_action: vec![0.0; act_dim],
+                reward_state: task.new_reward_state(),
+                q: vec![0.0; n_joints],
+                qdot: vec![0.0; n_joints],
+                effort: vec![0.0; n_joints],
+                points: vec![[0.0; 3]; n_points],
+                targets: vec![0.0; actuation.len()],
+                privileged: vec![0.0; priv_dim],
+                row_obs: vec![0.0; obs_dim],
+                row_action: vec![0.0; act_dim],
+                row_command: Vec::new(),
+                row_next_obs: vec![0.0; obs_dim],
+                row_next_privileged: vec![0.0; priv_dim],
+                row_reward: 0.0,
+                row_step: 0,
+                row_episode: 0,
+                row_terminated: false,
+                row_truncated: false,
+            });
+        }
+        let info = RobotInfo {
+            robot: model.name.clone(),
+            task: task.name().to_string(),
+            urdf_digest: model.urdf_digest.clone(),
+            dt: task.dt(),
+            substeps,
+            num_envs,
+            episode_steps: task.episode_steps(),
+            layouts,
+        };
+        let mut vec_env = Self {
+            policy_obs: vec![0.0; num_envs * info.layouts.policy_observation.dim],
+            info,
+            task,
+            actuation,
+            envs,
+            threads: 1,
+        };
+        let shared = Shared::new(vec_env.task.as_ref(), &vec_env.actuation, &vec_env.info);
+        for env in vec_env.envs.iter_mut() {
+            env.reset(&shared);
+        }
+        vec_env.update_policy_observations();
+        Ok(vec_env)
+    }
+
+    /// Steps the environments on `threads` OS threads (default 1; results do not depend on it).
+    pub fn set_threads(&mut self, threads: usize) {
+        self.threads = threads.max(1);
+    }
+
+    /// The task.
+    pub fn task(&self) -> &dyn SimTask {
+        self.task.as_ref()
+    }
+
+    /// Current o_t of every environment. Shape: `[num_envs, obs_dim]`.
+    pub fn observations(&self) -> Vec<f32> {
+        self.envs.iter().flat_map(|e| e.obs.iter().copied()).collect()
+    }
+
+    /// Teleports environment `env` to joint positions `q` and velocities `qdot` (in the
+    /// task's joint order) without starting a new episode; for tests and demonstrations.
+    pub fn set_joint_state(&mut self, env: usize, q: &[f32], qdot: &[f32]) {
+        let task = self.task.as_ref();
+        if let Some(e) = self.envs.get_mut(env) {
+            e.world.set_joint_state(q, qdot);
+            e.effort.fill(0.0);
+            e.world.joint_state(&mut e.q, &mut e.qdot);
+            e.world.point_positions(&mut e.points);
+            let sensors = Sensors { q: &e.q, qdot: &e.qdot, effort: &e.effort, points: &e.points };
+            task.observe(&sensors, &mut e.obs, &mut e.privileged);
+        }
+        self.update_policy_observations();
+    }
+
+    fn update_policy_observations(&mut self) {
+        let dim = self.info.layouts.policy_observation.dim;
+        for (env, out) in self.envs.iter().zip(self.policy_obs.chunks_exact_mut(dim)) {
+            self.task.policy_observation(&env.obs, &env.command, &env.last_action, out);
+        }
+    }
+}
+
+impl Robot for VecEnv {
+    fn info(&self) -> &RobotInfo {
+        &self.info
+    }
+
+    fn policy_observations(&self) -> &[f32] {
+        &self.policy_obs
+    }
+
+    fn step(&mut self, actions: &[f32], out: &mut StepBatch) -> Result<(), RobotError> {
+        let n = self.envs.len();
+        let act_dim = self.info.layouts.action.dim;
+        if actions.len() != n * act_dim {
+            return Err(RobotError::ActionShape { got: actions.len(), expected: n * act_dim, num_envs: n, act_dim });
+        }
+        if let Some(i) = actions.iter().position(|a| !a.is_finite()) {
+            return Err(RobotError::NonFiniteAction { env: i / act_dim, index: i % act_dim, value: actions[i] });
+        }
+        let fresh = StepBatch::new(&self.info.layouts);
+        if out.is_empty() {
+            (out.obs_dim, out.act_dim, out.priv_dim, out.cmd_dim) =
+                (fresh.obs_dim, fresh.act_dim, fresh.priv_dim, fresh.cmd_dim);
+        } else if (out.obs_dim, out.act_dim, out.priv_dim, out.cmd_dim)
+            != (fresh.obs_dim, fresh.act_dim, fresh.priv_dim, fresh.cmd_dim)
+        {
+            return Err(RobotError::Backend(format!(
+                "the StepBatch holds rows of dims (obs {}, act {}, priv {}, cmd {}) but this robot makes ({}, {}, {}, {}); clear it or use StepBatch::new(info.layouts)",
+                out.obs_dim, out.act_dim, out.priv_dim, out.cmd_dim, fresh.obs_dim, fresh.act_dim, fresh.priv_dim, fresh.cmd_dim
+            )));
+        }
+
+        let shared = Shared::new(self.task.as_ref(), &self.actuation, &self.info);
+        let threads = self.threads.min(n);
+        if threads <= 1 {
+            for (env, action) in self.envs.iter_mut().zip(actions.chunks_exact(act_dim.max(1))) {
+                env.step(&shared, action);
+            }
+        } else {
+            let per_thread = n.div_ceil(threads);
+            std::thread::scope(|scope| {
+                for (envs, actions) in self.envs.chunks_mut(per_thread).zip(actions.chunks(per_thread * act_dim)) {
+                    let shared = &shared;
+                    scope.spawn(move || {
+                        for (env, action) in envs.iter_mut().zip(actions.chunks_exact(act_dim.max(1))) {
+                            env.step(shared, action);
+                        }
+                    });
+                }
+            });
+        }
+
+        for (i, env) in self.envs.iter().enumerate() {
+            out.push(&Transition {
+                env: i as u32,
+                episode: env.row_episode,
+                step: env.row_step,
+                obs: &env.row_obs,
+                action: &env.row_action,
+                reward: env.row_reward,
+                next_obs: &env.row_next_obs,
+                next_privileged: &env.row_next_privileged,
+                terminated: env.row_terminated,
+                truncated: env.row_truncated,
+                command: &env.row_command,
+            });
+        }
+        self.update_policy_observations();
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::robot_by_name;
+
+    fn run(env: &mut VecEnv, actions: &[f32], steps: usize) -> StepBatch {
+        let mut batch = StepBatch::new(&env.info().layouts);
+        for _ in 0..steps {
+            env.step(actions, &mut batch).unwrap();
+        }
+        batch
+    }
+
+    #[test]
+    fn same_seed_same_batches_whatever_the_threads() {
+        let mut a = robot_by_name("cartpole", None, 5, 42).unwrap();
+        let mut b = robot_by_name("cartpole", None, 5, 42).unwrap();
+        b.set_threads(2);
+        let mut c = robot_by_name("cartpole", None, 5, 43).unwrap();
+        let actions: Vec<f32> = (0..5).map(|i| 0.3 * i as f32 - 0.6).collect();
+        let (ba, bb, bc) = (run(&mut a, &actions, 30), run(&mut b, &actions, 30), run(&mut c, &actions, 30));
+        assert!(ba.is_consistent() && ba.len() == 150);
+        assert_eq!(ba, bb);
+        assert_ne!(ba.obs, bc.obs);
+        assert_eq!(a.policy_observations(), b.policy_observations());
+    }
+
+    #[test]
+    fn rows_chain_and_policy_observation_is_state_plus_last_action() {
+        let mut env = robot_by_name("pendulum", None, 3, 1).unwrap();
+        let actions = [0.5, -2.0, 0.0];
+        let mut batch = StepBatch::new(&env.info().layouts);
+        env.step(&actions, &mut batch).unwrap();
+        env.step(&actions, &mut batch).unwrap();
+        for e in 0..3 {
+            let (first, second) = (batch.get(e).unwrap(), batch.get(3 + e).unwrap());
+            assert_eq!(first.next_obs, second.obs, "o_{{t+1}} of a row is o_t of the next");
+            assert_eq!((first.step, second.step), (0, 1));
+        }
+        assert_eq!(batch.get(1).map(|t| t.action.to_vec()), Some(vec![-1.0]), "actions are clipped");
+        let pobs = &env.policy_observations()[..5];
+        assert_eq!(&pobs[..4], batch.get(3).unwrap().next_obs);
+        assert_eq!(pobs[4], 0.5);
+    }
+
+    #[test]
+    fn time_out_resets_step_and_counts_episodes() {
+        let mut env = robot_by_name("pendulum", None, 2, 7).unwrap();
+        let steps = env.info().episode_steps;
+        let batch = run(&mut env, &[0.0, 0.0], steps + 3);
+        let rows: Vec<_> = (0..batch.len()).filter_map(|i| batch.get(i)).filter(|t| t.env == 1).collect();
+        let last = &rows[steps - 1];
+        assert_eq!((last.step as usize, last.episode, last.truncated, last.terminated), (steps - 1, 0, true, false));
+        assert!(rows[..steps - 1].iter().all(|t| !t.truncated && !t.terminated));
+        let next = &rows[steps];
+        assert_eq!((next.step, next.episode), (0, 1));
+        assert_ne!(next.obs, last.next_obs, "a fresh random start, not the final observation");
+        assert_eq!(rows[steps + 2].step, 2);
+    }
+
+    #[test]
+    fn cartpole_terminates_at_the_rail_limit_and_resets() {
+        let mut env = robot_by_name("cartpole", None, 1, 0).unwrap();
+        // Cart at 1.78 m moving outwards at 2 m/s, pushed outwards: it passes 1.8 m.
+        env.set_joint_state(0, &[1.78, 0.0], &[2.0, 0.0]);
+        let mut batch = StepBatch::new(&env.info().layouts);
+        let mut ended = None;
+        for _ in 0..20 {
+            env.step(&[1.0], &mut batch).unwrap();
+            if let Some(t) = batch.get(batch.len() - 1).filter(|t| t.terminated) {
+                ended = Some((t.next_obs[0], t.episode));
+                break;
+            }
+        }
+        let (x, episode) = ended.expect("the cart left the rail limit");
+        assert!(x > 1.8, "terminated at x = {x}");
+        assert_eq!(episode, 0);
+        env.step(&[0.0], &mut batch).unwrap();
+        let t = batch.get(batch.len() - 1).unwrap();
+        assert_eq!((t.step, t.episode), (0, 1));
+        assert!(t.obs[0].abs() <= 0.2, "reset near the rail centre, x = {}", t.obs[0]);
+    }
+
+    #[test]
+    fn pendulum_hangs_still_under_zero_action() {
+        let mut env = robot_by_name("pendulum", None, 1, 0).unwrap();
+        env.set_joint_state(0, &[0.0], &[0.0]);
+        let batch = run(&mut env, &[0.0], 200);
+        let last = batch.get(199).unwrap();
+        // cos theta = -1 hanging, no velocity, no torque.
+        assert!((last.next_obs[0] + 1.0).abs() < 1e-5 && last.next_obs[1].abs() < 1e-3, "{:?}", last.next_obs);
+        assert!(last.next_obs[2].abs() < 1e-3 && last.next_obs[3].abs() < 1e-3, "{:?}", last.next_obs);
+        assert!((last.next_privileged[0] + 1.0).abs() < 1e-3);
+    }
+
+    #[test]
+    fn pendulum_is_underactuated() {
+        // Full effort held constant (target upright) tilts the pole but never lifts it:
+        // the tip stays well below the hinge.
+        for a in [1.0, -1.0] {
+            let mut env = robot_by_name("pendulum", None, 1, 0).unwrap();
+            env.set_joint_state(0, &[0.0], &[0.0]);
+            let batch = run(&mut env, &[a], 400);
+            let highest = batch.next_privileged.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+            let max_torque = batch.next_obs.chunks(4).map(|o| o[3].abs()).fold(0.0, f32::max);
+            assert!(highest < -0.3, "tip reached {highest} m with a = {a}");
+            assert!((max_torque - 2.0).abs() < 1e-6, "torque saturates at the 2 N m limit: {max_torque}");
+        }
+    }
+
+    #[test]
+    fn bad_actions_are_refused() {
+        let mut env = robot_by_name("pendulum", None, 2, 0).unwrap();
+        let mut batch = StepBatch::default();
+        let err = env.step(&[0.0], &mut batch).unwrap_err().to_string();
+        assert!(err.contains("1 values") && err.contains("2 x 1"), "{err}");
+        let err = env.step(&[0.0, f32::NAN], &mut batch).unwrap_err().to_string();
+        assert!(err.contains("environment 1") && err.contains("NaN"), "{err}");
+        env.step(&[0.0, 0.0], &mut batch).unwrap();
+        assert_eq!((batch.len(), batch.obs_dim), (2, 4), "an empty default batch takes the robot's dims");
+    }
+}

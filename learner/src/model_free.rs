@@ -1,0 +1,446 @@
+//! The model-free baseline: PPO directly on the simulator (SPEC section 8, "PPO
+//! (high-fidelity sim)"), and the swing-up success test every policy is judged by.
+//!
+//! Data flow per iteration: E simulated environments ([`rwm_actors::robot_by_name`]) ->
+//! T steps of sampled actions ([`collect_rollout`], which also bootstraps time-outs with
+//! V of the final observation) -> [`RolloutBatch`] -> [`Ppo::update`] ->
+//! [`IterationReport`] to the caller's hook (and every `eval_every` iterations an
+//! [`evaluate_upright`] run of the deterministic policy in a separate, freshly seeded
+//! simulator).
+//!
+//! The same PPO settings serve MBPO-PPO inside the world model; only the source of the
+//! rollouts differs.
+
+use std::collections::VecDeque;
+use std::time::Instant;
+
+use rwm_actors::{robot_by_name, ActorError, Robot, RobotError, StepBatch, VecEnv};
+use rwm_nets::policy::{ActorCritic, PolicyConfig};
+use serde::{Deserialize, Serialize};
+use tch::Tensor;
+
+use crate::ppo::{Ppo, PpoConfig, PpoError, RolloutBatch, UpdateStats};
+
+/// Errors of the baseline.
+#[derive(Debug, thiserror::Error)]
+pub enum ModelFreeError {
+    /// The robot or task could not be built.
+    #[error(transparent)]
+    Actor(#[from] ActorError),
+    /// A simulator step failed.
+    #[error(transparent)]
+    Robot(#[from] RobotError),
+    /// PPO failed.
+    #[error(transparent)]
+    Ppo(#[from] PpoError),
+    /// libtorch failed.
+    #[error("libtorch: {0}")]
+    Torch(#[from] tch::TchError),
+    /// A setting that cannot work.
+    #[error("model-free config: {0}")]
+    Config(String),
+}
+
+/// Settings of the model-free baseline.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct ModelFreeConfig {
+    /// Built-in robot name or URDF path (default: `pendulum`).
+    pub robot: String,
+    /// Task; `None`: the robot's default task (default: `None`).
+    pub task: Option<String>,
+    /// Parallel environments E (default: 64).
+    pub envs: usize,
+    /// Steps per environment per iteration T (default: 32).
+    pub steps_per_iteration: usize,
+    /// Stop after this many iterations (default: 1000).
+    pub iterations: usize,
+    /// Stop once this much wall time has passed, in seconds (default: none).
+    pub budget_seconds: Option<f64>,
+    /// Hidden sizes of actor and critic (default: 128, 128, 128).
+    pub hidden: Vec<usize>,
+    /// Initial action standard deviation (default: 1.0).
+    pub init_std: f64,
+    /// PPO settings (default: the paper's).
+    pub ppo: PpoConfig,
+    /// Seed of the simulator and of libtorch (default: 0).
+    pub seed: u64,
+    /// Simulator threads (default: 1).
+    pub sim_threads: usize,
+    /// Run [`evaluate_upright`] every this many iterations, and after the last; 0: never
+    /// (default: 0).
+    pub eval_every: usize,
+    /// The evaluation's settings.
+    pub eval: EvalConfig,
+    /// Stop early once an evaluation's success fraction reaches this (default: none).
+    pub stop_at_success: Option<f64>,
+}
+
+impl Default for ModelFreeConfig {
+    fn default() -> Self {
+        Self {
+            robot: "pendulum".into(),
+            task: None,
+            envs: 64,
+            steps_per_iteration: 32,
+            iterations: 1000,
+            budget_seconds: None,
+            hidden: vec![128, 128, 128],
+            init_std: 1.0,
+            ppo: PpoConfig::default(),
+            seed: 0,
+            sim_threads: 1,
+            eval_every: 0,
+            eval: EvalConfig::default(),
+            stop_at_success: None,
+        }
+    }
+}
+
+/// Settings of [`evaluate_upright`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct EvalConfig {
+    /// Episodes, run in parallel from random hanging starts (default: 16).
+    pub episodes: usize,
+    /// Episode length in seconds (default: 10; at most the task's episode length).
+    pub seconds: f64,
+    /// The final window judged, in seconds (default: 2).
+    pub final_seconds: f64,
+    /// |theta| below which the pole counts as upright, in rad (default: 0.2).
+    pub tolerance_rad: f64,
+    /// Seed of the evaluation simulator (default: 1_000_003, apart from training seeds).
+    pub seed: u64,
+}
+
+impl Default for EvalConfig {
+    fn default() -> Self {
+        Self { episodes: 16, seconds: 10.0, final_seconds: 2.0, tolerance_rad: 0.2, seed: 1_000_003 }
+    }
+}
+
+/// The success test of a swing-up policy.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EvalReport {
+    /// Fraction of the final window with |theta| < tolerance, averaged over episodes
+    /// (success: >= 0.9).
+    pub success_fraction: f64,
+    /// Per-episode fractions. Shape: `[episodes]`.
+    pub episode_fractions: Vec<f64>,
+    /// Mean undiscounted return of the episodes.
+    pub mean_return: f64,
+    /// Episodes that terminated early (spun out, left the rail); they count as not upright
+    /// from then on.
+    pub terminated_episodes: usize,
+}
+
+/// What one training iteration did (CleanRL's `charts/…` and `losses/…`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct IterationReport {
+    /// Iteration index, from 0.
+    pub iteration: usize,
+    /// Real transitions used so far (`charts/global_step`).
+    pub transitions: u64,
+    /// Wall time since the start, in seconds, evaluations excluded.
+    pub wall_s: f64,
+    /// Wall time spent in evaluations so far, in seconds.
+    pub eval_s: f64,
+    /// Mean undiscounted return of the last E finished episodes (`charts/episodic_return`);
+    /// `None` before any episode finished.
+    pub mean_episode_return: Option<f64>,
+    /// Episodes finished so far.
+    pub episodes: u64,
+    /// PPO statistics of this iteration's update.
+    pub update: UpdateStats,
+    /// This iteration's evaluation, if one ran.
+    pub eval: Option<EvalReport>,
+}
+
+/// A policy trained by [`train`].
+#[derive(Debug)]
+pub struct TrainedPolicy {
+    /// PPO with the final policy (publish with `weights_bytes` / `config_json`).
+    pub ppo: Ppo,
+    /// The last iteration's report.
+    pub last: Option<IterationReport>,
+    /// The best evaluation seen, if any ran.
+    pub best_eval: Option<EvalReport>,
+}
+
+/// Undiscounted returns of finished episodes, per environment.
+#[derive(Debug)]
+struct EpisodeTracker {
+    running: Vec<f64>,
+    recent: VecDeque<f64>,
+    window: usize,
+    finished: u64,
+}
+
+impl EpisodeTracker {
+    fn new(envs: usize) -> Self {
+        Self { running: vec![0.0; envs], recent: VecDeque::new(), window: envs.max(1), finished: 0 }
+    }
+
+    fn record(&mut self, env: usize, reward: f32, done: bool) {
+        self.running[env] += f64::from(reward);
+        if done {
+            if self.recent.len() == self.window {
+                self.recent.pop_front();
+            }
+            self.recent.push_back(self.running[env]);
+            self.running[env] = 0.0;
+            self.finished += 1;
+        }
+    }
+
+    fn mean(&self) -> Option<f64> {
+        (!self.recent.is_empty()).then(|| self.recent.iter().sum::<f64>() / self.recent.len() as f64)
+    }
+}
+
+/// Collects T steps of every environment with sampled actions (rsl_rl's `act` +
+/// `process_env_step`); time-outs get V(o_final) of the final policy observation, rebuilt
+/// from the row's o_{t+1}, command and executed action.
+fn collect_rollout(
+    env: &mut VecEnv,
+    ppo: &Ppo,
+    steps: usize,
+    tracker: &mut EpisodeTracker,
+    scratch: &mut StepBatch,
+) -> Result<RolloutBatch, ModelFreeError> {
+    let info = env.info().clone();
+    let (e, o, a) = (info.num_envs, info.layouts.policy_observation.dim, info.layouts.action.dim);
+    let n = steps * e;
+    let mut batch = RolloutBatch {
+        steps,
+        envs: e,
+        obs_dim: o,
+        act_dim: a,
+        policy_obs: Vec::with_capacity(n * o),
+        actions: Vec::with_capacity(n * a),
+        log_probs: Vec::with_capacity(n),
+        values: Vec::with_capacity(n),
+        rewards: Vec::with_capacity(n),
+        terminated: Vec::with_capacity(n),
+        truncated: Vec::with_capacity(n),
+        timeout_values: vec![0.0; n],
+        last_values: Vec::new(),
+    };
+    let mut final_obs = vec![0.0f32; o];
+    for t in 0..steps {
+        let obs = env.policy_observations().to_vec();
+        let sample = ppo.act(&Tensor::from_slice(&obs).view([e as i64, o as i64]));
+        let actions: Vec<f32> = Vec::try_from(sample.actions.reshape([-1]))?;
+        batch.policy_obs.extend_from_slice(&obs);
+        batch.log_probs.extend(Vec::<f32>::try_from(&sample.log_prob)?);
+        batch.values.extend(Vec::<f32>::try_from(&sample.value)?);
+        // The environment clips a_t to [-1, 1]; PPO keeps the sample it was drawn as.
+        scratch.clear();
+        env.step(&actions, scratch)?;
+        batch.actions.extend_from_slice(&actions);
+
+        let mut timed_out = Vec::new();
+        for i in 0..e {
+            let Some(row) = scratch.get(i) else { continue };
+            batch.rewards.push(row.reward);
+            batch.terminated.push(row.terminated);
+            batch.truncated.push(row.truncated);
+            tracker.record(i, row.reward, row.terminated || row.truncated);
+            if row.truncated {
+                env.task().policy_observation(row.next_obs, row.command, row.action, &mut final_obs);
+                timed_out.push((i, final_obs.clone()));
+            }
+        }
+        if !timed_out.is_empty() {
+            let flat: Vec<f32> = timed_out.iter().flat_map(|(_, x)| x.iter().copied()).collect();
+            let values = ppo.value(&Tensor::from_slice(&flat).view([timed_out.len() as i64, o as i64]));
+            let values: Vec<f32> = Vec::try_from(&values)?;
+            for ((i, _), v) in timed_out.iter().zip(values) {
+                batch.timeout_values[t * e + i] = v;
+            }
+        }
+    }
+    let last = Tensor::from_slice(env.policy_observations()).view([e as i64, o as i64]);
+    batch.last_values = Vec::try_from(&ppo.value(&last))?;
+    Ok(batch)
+}
+
+/// Trains a policy with PPO on the simulator; `on_iteration` sees every iteration's report.
+pub fn train(
+    cfg: &ModelFreeConfig,
+    mut on_iteration: impl FnMut(&IterationReport),
+) -> Result<TrainedPolicy, ModelFreeError> {
+    if cfg.envs == 0 || cfg.steps_per_iteration == 0 {
+        return Err(ModelFreeError::Config(format!(
+            "envs {} and steps_per_iteration {} must be at least 1",
+            cfg.envs, cfg.steps_per_iteration
+        )));
+    }
+    tch::manual_seed(cfg.seed as i64);
+    let mut env = robot_by_name(&cfg.robot, cfg.task.as_deref(), cfg.envs, cfg.seed)?;
+    env.set_threads(cfg.sim_threads);
+    let layouts = env.info().layouts.clone();
+    let policy_config = PolicyConfig {
+        hidden: cfg.hidden.clone(),
+        init_std: cfg.init_std,
+        ..PolicyConfig::new(layouts.policy_observation.dim, layouts.action.dim)
+    };
+    let mut ppo = Ppo::new(&policy_config, &cfg.ppo)?;
+    let mut tracker = EpisodeTracker::new(cfg.envs);
+    let mut scratch = StepBatch::new(&layouts);
+    let start = Instant::now();
+    let mut eval_s = 0.0;
+    let mut last = None;
+    let mut best_eval: Option<EvalReport> = None;
+
+    for iteration in 0..cfg.iterations {
+        let batch = collect_rollout(&mut env, &ppo, cfg.steps_per_iteration, &mut tracker, &mut scratch)?;
+        let update = ppo.update(&batch)?;
+
+        let is_last = iteration + 1 == cfg.iterations
+            || cfg.budget_seconds.is_some_and(|b| start.elapsed().as_secs_f64() - eval_s >= b);
+        let eval_now = cfg.eval_every > 0 && ((iteration + 1) % cfg.eval_every == 0 || is_last);
+        let eval = if eval_now {
+            let t0 = Instant::now();
+            let report = evaluate_upright(&cfg.robot, cfg.task.as_deref(), ppo.policy(), &cfg.eval)?;
+            eval_s += t0.elapsed().as_secs_f64();
+            Some(report)
+        } else {
+            None
+        };
+        if let Some(e) = &eval {
+            if best_eval.as_ref().is_none_or(|b| e.success_fraction > b.success_fraction) {
+                best_eval = Some(e.clone());
+            }
+        }
+        let report = IterationReport {
+            iteration,
+            transitions: ((iteration + 1) * cfg.steps_per_iteration * cfg.envs) as u64,
+            wall_s: start.elapsed().as_secs_f64() - eval_s,
+            eval_s,
+            mean_episode_return: tracker.mean(),
+            episodes: tracker.finished,
+            update,
+            eval,
+        };
+        on_iteration(&report);
+        let solved = matches!((&report.eval, cfg.stop_at_success), (Some(e), Some(s)) if e.success_fraction >= s);
+        last = Some(report);
+        if is_last || solved {
+            break;
+        }
+    }
+    Ok(TrainedPolicy { ppo, last, best_eval })
+}
+
+/// Runs the deterministic policy mu(o) in the true simulator for `cfg.episodes` episodes
+/// from the task's random hanging starts, and reports the fraction of the final
+/// `final_seconds` with the pole within `tolerance_rad` of upright.
+///
+/// The pole angle is theta = atan2(sin_theta, cos_theta), read from the observation
+/// fields `cos_theta` and `sin_theta` (both swing-up tasks document theta = 0 upright).
+pub fn evaluate_upright(
+    robot: &str,
+    task: Option<&str>,
+    policy: &ActorCritic,
+    cfg: &EvalConfig,
+) -> Result<EvalReport, ModelFreeError> {
+    let mut env = robot_by_name(robot, task, cfg.episodes.max(1), cfg.seed)?;
+    let info = env.info().clone();
+    let field = |name: &str| {
+        info.layouts.observation.get(name).map(|f| f.offset).ok_or_else(|| {
+            ModelFreeError::Config(format!(
+                "task {} has no observation field {name:?} (fields: {:?}); evaluate_upright needs cos_theta and sin_theta",
+                info.task,
+                info.layouts.observation.fields.iter().map(|f| f.name.as_str()).collect::<Vec<_>>()
+            ))
+        })
+    };
+    let (cos_at, sin_at) = (field("cos_theta")?, field("sin_theta")?);
+    let steps = (cfg.seconds / info.dt).round() as usize;
+    if steps == 0 || steps > info.episode_steps {
+        return Err(ModelFreeError::Config(format!(
+            "evaluation of {} s is {steps} steps; it must be between 1 and the task's episode of {} steps",
+            cfg.seconds, info.episode_steps
+        )));
+    }
+    let final_steps = ((cfg.final_seconds / info.dt).round() as usize).clamp(1, steps);
+    let (e, o) = (info.num_envs, info.layouts.policy_observation.dim);
+    let obs_dim = info.layouts.observation.dim;
+
+    let mut upright = vec![0usize; e];
+    let mut returns = vec![0.0f64; e];
+    let mut alive = vec![true; e];
+    let mut terminated = 0;
+    let mut rows = StepBatch::new(&info.layouts);
+    for t in 0..steps {
+        let obs = Tensor::from_slice(env.policy_observations()).view([e as i64, o as i64]);
+        let actions: Vec<f32> = Vec::try_from(tch::no_grad(|| policy.act_deterministic(&obs)).reshape([-1]))?;
+        rows.clear();
+        env.step(&actions, &mut rows)?;
+        for i in 0..e {
+            if !alive[i] {
+                continue;
+            }
+            returns[i] += f64::from(rows.reward[i]);
+            // Row t holds o_{t+1}, at time (t + 1) dt: the final window is t >= steps - final_steps.
+            let next = &rows.next_obs[i * obs_dim..(i + 1) * obs_dim];
+            let theta = f64::from(next[sin_at]).atan2(f64::from(next[cos_at]));
+            if t >= steps - final_steps && theta.abs() < cfg.tolerance_rad {
+                upright[i] += 1;
+            }
+            if rows.terminated[i] {
+                terminated += 1;
+                alive[i] = false;
+            } else if rows.truncated[i] {
+                alive[i] = false;
+            }
+        }
+    }
+    let episode_fractions: Vec<f64> = upright.iter().map(|&u| u as f64 / final_steps as f64).collect();
+    Ok(EvalReport {
+        success_fraction: episode_fractions.iter().sum::<f64>() / e as f64,
+        episode_fractions,
+        mean_return: returns.iter().sum::<f64>() / e as f64,
+        terminated_episodes: terminated,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn untrained_policy_does_not_swing_up() {
+        tch::set_num_threads(1);
+        tch::manual_seed(0);
+        let vs = tch::nn::VarStore::new(tch::Device::Cpu);
+        let policy = ActorCritic::new(&vs.root(), &PolicyConfig::new(5, 1));
+        let cfg = EvalConfig { episodes: 4, ..EvalConfig::default() };
+        let report = evaluate_upright("pendulum", None, &policy, &cfg).unwrap();
+        assert_eq!(report.episode_fractions.len(), 4);
+        assert!(report.success_fraction < 0.1, "{report:?}");
+        let err = evaluate_upright("pendulum", None, &policy, &EvalConfig { seconds: 20.0, ..cfg }).unwrap_err();
+        assert!(err.to_string().contains("1000 steps"), "{err}");
+    }
+
+    /// CleanRL-style smoke run: a small budget of PPO on the pendulum lifts the mean episode
+    /// return clearly above the untrained policy's.
+    #[test]
+    fn smoke_ppo_on_the_pendulum_improves_the_return() {
+        tch::set_num_threads(1);
+        let cfg = ModelFreeConfig { envs: 32, steps_per_iteration: 32, iterations: 100, ..ModelFreeConfig::default() };
+        let mut returns = Vec::new();
+        let trained = train(&cfg, |r| {
+            if let Some(m) = r.mean_episode_return {
+                returns.push((r.episodes, m));
+            }
+        })
+        .unwrap();
+        let last = trained.last.unwrap();
+        assert_eq!(last.transitions, 100 * 32 * 32);
+        let first = returns.first().map(|r| r.1).unwrap();
+        let final_return = returns.last().map(|r| r.1).unwrap();
+        assert!(final_return > first + 1.0, "returns by episodes finished: {returns:?}");
+    }
+}

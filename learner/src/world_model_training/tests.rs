@@ -1,0 +1,204 @@
+//! Smoke and learning tests of dual-autoregressive training on pendulum data from the
+//! simulator (rwm-actors), with a tiny model (GRU 1 x 32) so that they run in seconds.
+
+use super::*;
+use crate::replay::ReplayBuffer;
+use rand::rngs::StdRng;
+use rand::SeedableRng;
+use rwm_actors::{robot_by_name, Exploration, ExplorationConfig, Robot, StepBatch};
+use rwm_protocol::TransitionBatch;
+
+/// `steps` control steps of `envs` pendulums under exploration, as one replay buffer.
+fn pendulum_replay(envs: usize, steps: usize, seed: u64) -> ReplayBuffer {
+    let mut env = robot_by_name("pendulum", None, envs, seed).unwrap();
+    let layouts = env.info().layouts.clone();
+    let (o, a, c) = (layouts.observation.dim, layouts.action.dim, layouts.privileged.dim);
+    let mut explore = Exploration::new(ExplorationConfig::default(), envs, a, env.info().dt as f32, seed);
+    let mut actions = vec![0.0; envs * a];
+    let mut rows = StepBatch::new(&layouts);
+    let mut replay = ReplayBuffer::new(envs * steps);
+    for _ in 0..steps {
+        explore.act(&mut actions);
+        rows.clear();
+        env.step(&actions, &mut rows).unwrap();
+        let batch = TransitionBatch {
+            actor_id: "sim".into(),
+            count: rows.len() as u32,
+            env: rows.env.clone(),
+            episode: rows.episode.clone(),
+            step: rows.step.clone(),
+            obs: rows.obs.clone(),
+            action: rows.action.clone(),
+            reward: rows.reward.clone(),
+            next_obs: rows.next_obs.clone(),
+            next_privileged: rows.next_privileged.clone(),
+            terminated: rows.terminated.clone(),
+            truncated: rows.truncated.clone(),
+            command: rows.command.clone(),
+            ..Default::default()
+        };
+        replay.add_batch(&batch, o, a, c).unwrap();
+    }
+    replay
+}
+
+fn tiny_model(replay: &ReplayBuffer) -> WorldModelConfig {
+    let d = replay.dims().unwrap();
+    WorldModelConfig {
+        gru_hidden: 32,
+        gru_layers: 1,
+        head_hidden: 32,
+        ..WorldModelConfig::new(d.obs, d.act, d.privileged, vec![])
+    }
+}
+
+fn tiny_training(loss: ObsLoss) -> TrainConfig {
+    TrainConfig { history: 8, forecast: 4, lr: 3e-3, weight_decay: 0.0, batch: 64, loss, ..TrainConfig::default() }
+}
+
+/// Trains for `steps` steps; returns the trainer.
+fn train(replay: &ReplayBuffer, cfg: TrainConfig, steps: usize, seed: u64) -> WorldModelTrainer {
+    tch::manual_seed(seed as i64);
+    let mut trainer = WorldModelTrainer::new(cfg, tiny_model(replay), Device::Cpu).unwrap();
+    trainer.set_normalization_from(replay).unwrap();
+    let mut rng = StdRng::seed_from_u64(seed);
+    let len = trainer.config().window_len();
+    for _ in 0..steps {
+        let w = replay.sample_windows(trainer.config().batch, len, &mut rng).unwrap();
+        let stats = trainer.train_step(&w).unwrap();
+        assert!(stats.loss.is_finite(), "loss diverged: {stats:?}");
+    }
+    trainer
+}
+
+#[test]
+fn learns_pendulum_dynamics_better_than_no_change_with_calibrated_sigma() {
+    tch::set_num_threads(1);
+    let data = pendulum_replay(16, 400, 1);
+    let held_out = pendulum_replay(8, 300, 2);
+    let cfg = TrainConfig { batch: 128, ..tiny_training(ObsLoss::GaussianNll) };
+    let trainer = train(&data, cfg, 1500, 3);
+    let mut rng = StdRng::seed_from_u64(4);
+    let w = held_out.sample_windows(1024, trainer.config().window_len(), &mut rng).unwrap();
+    let baseline = trainer.no_change_relative_error(&w).unwrap();
+    let sampled = trainer.evaluate(&w).unwrap();
+    let mean = trainer.evaluate_with(&w, Feedback::Mean).unwrap();
+    eprintln!(
+        "held out: no-change error {baseline:.4}, sampled {sampled:?}, mean-feedback error {:.4}",
+        mean.relative_error
+    );
+    assert!(sampled.relative_error < 0.5 * baseline, "error {} vs no-change {baseline}", sampled.relative_error);
+    assert!(mean.relative_error < 0.5 * baseline, "error {} vs no-change {baseline}", mean.relative_error);
+    assert!(
+        (0.8..=1.0).contains(&sampled.coverage_2sigma),
+        "2-sigma coverage {} (1-sigma {})",
+        sampled.coverage_2sigma,
+        sampled.coverage_1sigma
+    );
+}
+
+/// The release's sampled-MSE loss drives sigma to its floor (SPEC section 3, "known
+/// defect"); the Gaussian NLL does not.
+#[test]
+fn regression_sampled_mse_collapses_sigma_nll_keeps_it() {
+    tch::set_num_threads(1);
+    let data = pendulum_replay(8, 300, 5);
+    let mut rng = StdRng::seed_from_u64(6);
+    let mse = train(&data, tiny_training(ObsLoss::SampledMse), 200, 7);
+    let nll = train(&data, tiny_training(ObsLoss::GaussianNll), 200, 7);
+    let w = data.sample_windows(512, mse.config().window_len(), &mut rng).unwrap();
+    let (s_mse, s_nll) = (mse.evaluate(&w).unwrap(), nll.evaluate(&w).unwrap());
+    eprintln!(
+        "sigma: sampled-MSE {:.4} (2-sigma coverage {:.3}), NLL {:.4} ({:.3})",
+        s_mse.mean_std, s_mse.coverage_2sigma, s_nll.mean_std, s_nll.coverage_2sigma
+    );
+    assert!(s_mse.mean_std < s_nll.mean_std, "{} vs {}", s_mse.mean_std, s_nll.mean_std);
+    assert!(s_mse.coverage_2sigma < s_nll.coverage_2sigma);
+}
+
+#[test]
+fn checkpoint_round_trip_restores_model_optimizer_and_counters() {
+    tch::set_num_threads(1);
+    let data = pendulum_replay(4, 120, 8);
+    let trainer = train(&data, tiny_training(ObsLoss::GaussianNll), 5, 9);
+    let dir = tempfile::tempdir().unwrap();
+    trainer.save(dir.path()).unwrap();
+    let mut loaded = WorldModelTrainer::load(dir.path(), Device::Cpu).unwrap();
+    assert_eq!(loaded.steps(), 5);
+    assert_eq!(loaded.weights_bytes().unwrap(), trainer.weights_bytes().unwrap());
+    assert_eq!(loaded.config_json(), trainer.config_json());
+    let w = data.sample_windows(16, trainer.config().window_len(), &mut StdRng::seed_from_u64(10)).unwrap();
+    let a = trainer.evaluate_with(&w, Feedback::Mean).unwrap();
+    let b = loaded.evaluate_with(&w, Feedback::Mean).unwrap();
+    assert_eq!(a.loss, b.loss);
+    // The restored moments continue the same trajectory as the original optimizer.
+    let mut original = trainer;
+    tch::manual_seed(11);
+    original.train_step(&w).unwrap();
+    tch::manual_seed(11);
+    loaded.train_step(&w).unwrap();
+    assert_eq!(loaded.weights_bytes().unwrap(), original.weights_bytes().unwrap());
+}
+
+#[test]
+fn teacher_forcing_and_shape_errors() {
+    tch::set_num_threads(1);
+    let data = pendulum_replay(2, 60, 12);
+    let cfg = TrainConfig { forecast: 1, ..tiny_training(ObsLoss::GaussianNll) };
+    assert_eq!(cfg.window_len(), 8);
+    let mut trainer = WorldModelTrainer::new(cfg, tiny_model(&data), Device::Cpu).unwrap();
+    let mut rng = StdRng::seed_from_u64(13);
+    let stats = trainer.train_step(&data.sample_windows(8, 8, &mut rng).unwrap()).unwrap();
+    assert_eq!(stats.relative_error_per_step.len(), 1);
+    let err = trainer.train_step(&data.sample_windows(8, 7, &mut rng).unwrap()).unwrap_err().to_string();
+    assert!(err.contains("need 8"), "{err}");
+    assert!(WorldModelTrainer::new(
+        TrainConfig { forecast: 0, ..TrainConfig::default() },
+        tiny_model(&data),
+        Device::Cpu
+    )
+    .is_err());
+}
+
+#[test]
+#[ignore]
+fn diagnose_per_dimension() {
+    tch::set_num_threads(2);
+    let data = pendulum_replay(16, 400, 1);
+    let held_out = pendulum_replay(8, 300, 2);
+    let steps: usize = std::env::var("DIAG_STEPS").ok().and_then(|s| s.parse().ok()).unwrap_or(1500);
+    let lr: f64 = std::env::var("DIAG_LR").ok().and_then(|s| s.parse().ok()).unwrap_or(3e-3);
+    let forecast: usize = std::env::var("DIAG_N").ok().and_then(|s| s.parse().ok()).unwrap_or(4);
+    let cfg = TrainConfig { batch: 128, lr, forecast, ..tiny_training(ObsLoss::GaussianNll) };
+    let trainer = train(&data, cfg, steps, 3);
+    let w = held_out.sample_windows(1024, trainer.config().window_len(), &mut StdRng::seed_from_u64(4)).unwrap();
+    let t = trainer.to_tensors(&w).unwrap();
+    let m = trainer.config().history as i64;
+    tch::no_grad(|| {
+        let (pred, _) = trainer.model.warm_up_normalized(&t.obs_n.narrow(1, 0, m), &t.act_n.narrow(1, 0, m));
+        let target = t.next_obs_n.select(1, m - 1);
+        let err = (&pred.mean_normalized - &target).abs().mean_dim(0, false, Kind::Float);
+        let still = (t.obs_n.select(1, m - 1) - &target).abs().mean_dim(0, false, Kind::Float);
+        let sigma = pred.std_normalized().mean_dim(0, false, Kind::Float);
+        let mag = target.abs().mean_dim(0, false, Kind::Float);
+        eprintln!(
+            "k=1 per dim |mean err| {:?}\n no-change {:?}\n sigma {:?}\n |o| {:?}",
+            Vec::<f32>::try_from(&err).unwrap(),
+            Vec::<f32>::try_from(&still).unwrap(),
+            Vec::<f32>::try_from(&sigma).unwrap(),
+            Vec::<f32>::try_from(&mag).unwrap()
+        );
+    });
+    let s = trainer.evaluate(&w).unwrap();
+    let mean = trainer.evaluate_with(&w, Feedback::Mean).unwrap();
+    eprintln!(
+        "no-change {:.4} sampled {:.4} {:?} mean {:.4} {:?} cov {:.3} {:.3}",
+        trainer.no_change_relative_error(&w).unwrap(),
+        s.relative_error,
+        s.relative_error_per_step,
+        mean.relative_error,
+        mean.relative_error_per_step,
+        s.coverage_1sigma,
+        s.coverage_2sigma
+    );
+}

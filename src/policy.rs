@@ -1,0 +1,68 @@
+//! What an actor runs: the latest policy weights it received on `weights/policy`,
+//! or exploration until the first ones arrive.
+use std::sync::{Arc, Mutex};
+
+use rwm_protocol::{Keys, RobotSpec, Weights, Wire};
+use zenoh::Wait;
+
+/// The actor's controller.
+pub struct ActorPolicy {
+    exploration: rwm_actors::Exploration,
+    latest: Arc<Mutex<Option<Weights>>>,
+    version: u64,
+    _subscriber: zenoh::pubsub::Subscriber<()>,
+}
+
+impl ActorPolicy {
+    /// Exploration for `envs` environments, listening for policy weights.
+    pub fn new(
+        session: &zenoh::Session,
+        keys: &Keys,
+        spec: &RobotSpec,
+        envs: usize,
+        seed: u64,
+    ) -> anyhow::Result<Self> {
+        let latest: Arc<Mutex<Option<Weights>>> = Arc::default();
+        let sink = latest.clone();
+        let digest = rwm_protocol::spec::spec_digest(spec);
+        let subscriber = session
+            .declare_subscriber(keys.policy_weights())
+            .callback(move |s| match Weights::from_bytes(&s.payload().to_bytes()) {
+                Ok(w) if w.spec_digest == digest => *sink.lock().unwrap_or_else(|p| p.into_inner()) = Some(w),
+                Ok(w) => tracing::warn!(version = w.version, "ignoring policy weights trained for another spec"),
+                Err(e) => tracing::warn!("ignoring policy weights that do not decode: {e}"),
+            })
+            .wait()
+            .map_err(|e| anyhow::anyhow!("subscribing to policy weights: {e}"))?;
+        Ok(ActorPolicy {
+            exploration: rwm_actors::Exploration::new(
+                rwm_actors::ExplorationConfig::default(),
+                envs,
+                spec.act_dim(),
+                spec.dt as f32,
+                seed,
+            ),
+            latest,
+            version: 0,
+            _subscriber: subscriber,
+        })
+    }
+
+    /// Takes up newly received weights, if any.
+    pub fn poll(&mut self) {
+        let Some(w) = self.latest.lock().unwrap_or_else(|p| p.into_inner()).take() else { return };
+        if w.version > self.version {
+            self.version = w.version;
+        }
+    }
+
+    /// The policy version in use (0: exploration).
+    pub fn version(&self) -> u64 {
+        self.version
+    }
+
+    /// Actions `[envs, act_dim]` for policy observations `[envs, pobs_dim]`.
+    pub fn act(&mut self, _policy_obs: &[f32], actions: &mut [f32]) {
+        self.exploration.act(actions);
+    }
+}

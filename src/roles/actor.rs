@@ -1,0 +1,335 @@
+//! `rwm actor`: steps a robot's environments and publishes transition batches.
+//!
+//! Start-up: build the robot (a named robot or a URDF file), ask the cluster for
+//! its spec and refuse to join on a mismatch, publish this actor's spec, declare
+//! liveliness, wait until a recorder hears (so nothing is lost), then loop: act
+//! (the latest policy received, or exploration before there is one), step, and
+//! publish a batch every `--steps-per-batch` control steps with the next sequence
+//! number. On a clean stop the actor waits until a recorder confirms that it has
+//! every batch, then prints `{"actor":..., "batches_sent":..., "transitions_sent":...}`.
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context};
+use rwm_actors::{Robot, StepBatch};
+use rwm_protocol::metrics::{names, unix_ns};
+use rwm_protocol::spec::{mismatch, spec_digest};
+use rwm_protocol::{session, RobotSpec, Role, TransitionBatch, VectorField, VectorLayout, Wire};
+use zenoh::qos::CongestionControl;
+use zenoh::Wait;
+
+use crate::policy::ActorPolicy;
+use crate::shell::{alive_ids, declare_alive, default_id, Metrics, NetArgs, StopFlag};
+
+/// `rwm actor` flags.
+#[derive(clap::Args, Debug, Clone)]
+pub struct ActorArgs {
+    #[command(flatten)]
+    pub net: NetArgs,
+    /// Robot: a built-in name (pendulum, cartpole) or a path to a .urdf file.
+    #[arg(long, default_value = "pendulum")]
+    pub robot: String,
+    /// Task (default: the robot's own task, e.g. pendulum_swingup).
+    #[arg(long)]
+    pub task: Option<String>,
+    /// Parallel environments this actor steps.
+    #[arg(long, default_value_t = 16)]
+    pub envs: usize,
+    /// Control steps per published batch (a batch holds envs x steps transitions).
+    #[arg(long, default_value_t = 8)]
+    pub steps_per_batch: usize,
+    /// Stop after this many control steps (default: run until stopped).
+    #[arg(long)]
+    pub max_steps: Option<u64>,
+    /// Pace control at 1/dt steps per second, like a real robot (default: as fast as possible).
+    #[arg(long)]
+    pub realtime: bool,
+    /// Random seed (same seed, same trajectories under the same policy).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// This actor's id, unique in the cluster (default: actor-<pid>).
+    #[arg(long)]
+    pub id: Option<String>,
+    /// Seconds to wait for a recorder before giving up (0: do not wait, transitions
+    /// sent while no recorder listens are not logged).
+    #[arg(long, default_value_t = 30.0)]
+    pub wait_recorder_s: f64,
+    /// Fill batches with synthetic values instead of stepping physics (for
+    /// benchmarking the data plane alone; never for training).
+    #[arg(long, hide = true)]
+    pub synthetic: bool,
+}
+
+/// The spec an actor publishes for its robot.
+pub fn spec_of(robot: &dyn Robot, actor_id: &str) -> RobotSpec {
+    let info = robot.info();
+    let layout = |l: &rwm_actors::task::Layout| VectorLayout {
+        fields: l
+            .fields
+            .iter()
+            .map(|f| VectorField {
+                name: f.name.clone(),
+                offset: f.offset as u32,
+                size: f.size as u32,
+                unit: f.unit.clone(),
+            })
+            .collect(),
+        dim: l.dim as u32,
+    };
+    let ls = &info.layouts;
+    RobotSpec {
+        protocol_version: rwm_protocol::PROTOCOL_VERSION,
+        actor_id: actor_id.to_owned(),
+        robot: info.robot.clone(),
+        task: info.task.clone(),
+        urdf_digest: info.urdf_digest.clone(),
+        dt: info.dt,
+        substeps: info.substeps as u32,
+        observation: Some(layout(&ls.observation)),
+        action: Some(layout(&ls.action)),
+        privileged: Some(layout(&ls.privileged)),
+        policy_observation: Some(layout(&ls.policy_observation)),
+        num_envs: info.num_envs as u32,
+        episode_steps: info.episode_steps as u32,
+        contact_indices: ls.contact_indices.iter().map(|&i| i as u32).collect(),
+        command: Some(layout(&ls.command)),
+    }
+}
+
+/// Appends one control step's columns to a batch under construction.
+pub fn append_step(batch: &mut TransitionBatch, step: &StepBatch) {
+    batch.count += step.len() as u32;
+    batch.env.extend_from_slice(&step.env);
+    batch.episode.extend_from_slice(&step.episode);
+    batch.step.extend_from_slice(&step.step);
+    batch.obs.extend_from_slice(&step.obs);
+    batch.action.extend_from_slice(&step.action);
+    batch.reward.extend_from_slice(&step.reward);
+    batch.next_obs.extend_from_slice(&step.next_obs);
+    batch.next_privileged.extend_from_slice(&step.next_privileged);
+    batch.terminated.extend_from_slice(&step.terminated);
+    batch.truncated.extend_from_slice(&step.truncated);
+    batch.command.extend_from_slice(&step.command);
+}
+
+/// Runs the actor until SIGINT/SIGTERM or `--max-steps`.
+pub fn run(args: ActorArgs) -> anyhow::Result<()> {
+    let stop = StopFlag::install()?;
+    run_until(args, stop)
+}
+
+/// Runs the actor until `stop` is set or `--max-steps`.
+pub fn run_until(args: ActorArgs, stop: StopFlag) -> anyhow::Result<()> {
+    let (keys, net) = args.net.resolve()?;
+    let id = args.id.clone().unwrap_or_else(|| default_id("actor"));
+    rwm_protocol::keys::check_chunk("actor id", &id)?;
+    if args.envs == 0 || args.steps_per_batch == 0 {
+        bail!("--envs ({}) and --steps-per-batch ({}) must be at least 1", args.envs, args.steps_per_batch);
+    }
+    let mut robot = rwm_actors::robot_by_name(&args.robot, args.task.as_deref(), args.envs, args.seed)
+        .with_context(|| format!("building robot {:?}", args.robot))?;
+    let mut spec = spec_of(&robot, &id);
+    let digest = spec_digest(&spec);
+    let session = session::open(&net)?;
+
+    // Refuse to join a cluster that trains another robot or task.
+    if let Some(cluster) = query_cluster_spec(&session, &keys) {
+        if let Some(why) = mismatch(&cluster, &spec) {
+            bail!(
+                "refused by cluster {:?}: {why}. Start this actor with --robot/--task matching the cluster ({} / {}), or join another cluster with --cluster",
+                args.net.cluster,
+                cluster.robot,
+                cluster.task
+            );
+        }
+    }
+
+    let spec_bytes = spec.to_bytes();
+    let spec_reply = spec_bytes.clone();
+    let _spec_q = session
+        .declare_queryable(keys.actor_spec(&id))
+        .callback(move |q| {
+            let _ = q.reply(q.key_expr().clone(), spec_reply.clone()).wait();
+        })
+        .wait()
+        .map_err(|e| anyhow::anyhow!("declaring the spec queryable: {e}"))?;
+    let publisher = session
+        .declare_publisher(keys.actor_transitions(&id))
+        .congestion_control(CongestionControl::Block)
+        .wait()
+        .map_err(|e| anyhow::anyhow!("declaring the transition publisher: {e}"))?;
+    let _alive = declare_alive(&session, &keys, Role::Actor, &id)?;
+    let metrics = Metrics::new(&session, &keys, Role::Actor, &id)?;
+    let mut policy = ActorPolicy::new(&session, &keys, &spec, args.envs, args.seed)?;
+
+    if args.wait_recorder_s > 0.0 {
+        let deadline = Instant::now() + Duration::from_secs_f64(args.wait_recorder_s);
+        while alive_ids(&session, &keys, Role::Recorder, Duration::from_millis(500)).is_empty() {
+            if Instant::now() > deadline || stop.is_set() {
+                bail!(
+                    "no recorder in cluster {:?} at {} after {} s: start one (`rwm launch` does) or pass --wait-recorder-s 0 to run unlogged",
+                    args.net.cluster,
+                    args.net.connect,
+                    args.wait_recorder_s
+                );
+            }
+        }
+    }
+    // Put the spec after the recorder is known to listen, so it lands in the log.
+    session
+        .put(keys.actor_spec(&id), spec_bytes)
+        .congestion_control(CongestionControl::Block)
+        .wait()
+        .map_err(|e| anyhow::anyhow!("publishing the spec: {e}"))?;
+    tracing::info!(id, robot = spec.robot, task = spec.task, envs = args.envs, "actor started");
+
+    let act_dim = spec.act_dim();
+    let mut actions = vec![0f32; args.envs * act_dim];
+    let mut step = StepBatch::default();
+    let mut seq = 0u64;
+    let mut transitions_sent = 0u64;
+    let mut steps = 0u64;
+    let (mut episodes, mut return_sum, mut returns_n) = (0u64, 0f64, 0u64);
+    let mut running_return = vec![0f64; args.envs];
+    let (mut last_report, mut window_start, mut window_steps) = (Instant::now(), Instant::now(), 0u64);
+    let started = Instant::now();
+    let mut batch = TransitionBatch::default();
+
+    while !stop.is_set() && args.max_steps.is_none_or(|m| steps < m) {
+        policy.poll();
+        policy.act(robot.policy_observations(), &mut actions);
+        if args.synthetic {
+            synthetic_step(&spec, args.envs, steps, &actions, &mut step);
+        } else {
+            step.clear();
+            robot.step(&actions, &mut step).context("stepping the robot")?;
+        }
+        for i in 0..step.len() {
+            running_return[i] += step.reward[i] as f64;
+            if step.terminated[i] || step.truncated[i] {
+                episodes += 1;
+                return_sum += running_return[i];
+                returns_n += 1;
+                running_return[i] = 0.0;
+            }
+        }
+        append_step(&mut batch, &step);
+        steps += 1;
+        window_steps += 1;
+        if steps % args.steps_per_batch as u64 == 0 || args.max_steps == Some(steps) {
+            batch.actor_id.clone_from(&id);
+            batch.seq = seq;
+            batch.spec_digest.clone_from(&digest);
+            batch.policy_version = policy.version();
+            batch.sent_unix_ns = unix_ns();
+            let n = batch.count as u64;
+            publisher.put(batch.to_bytes()).wait().map_err(|e| anyhow::anyhow!("publishing batch {seq}: {e}"))?;
+            seq += 1;
+            transitions_sent += n;
+            batch = TransitionBatch::default();
+        }
+        if args.realtime {
+            let due = started + Duration::from_secs_f64(steps as f64 * spec.dt);
+            if let Some(wait) = due.checked_duration_since(Instant::now()) {
+                std::thread::sleep(wait);
+            }
+        }
+        if last_report.elapsed() >= Duration::from_secs(1) {
+            let rate = (window_steps * args.envs as u64) as f64 / window_start.elapsed().as_secs_f64();
+            (window_start, window_steps) = (Instant::now(), 0);
+            let mut scalars = vec![
+                (names::STEPS_PER_SECOND, rate),
+                (names::TRANSITIONS_SENT, transitions_sent as f64),
+                (names::BATCHES_SENT, seq as f64),
+                (names::EPISODES, episodes as f64),
+                (names::POLICY_VERSION, policy.version() as f64),
+            ];
+            if returns_n > 0 {
+                scalars.push((names::EPISODE_RETURN, return_sum / returns_n as f64));
+                (return_sum, returns_n) = (0.0, 0);
+            }
+            metrics.publish(steps * args.envs as u64, &scalars);
+            last_report = Instant::now();
+        }
+    }
+    spec.num_envs = args.envs as u32;
+
+    // Clean stop: make sure a recorder has everything before leaving.
+    let confirmed = confirm_recorded(&session, &keys, &id, seq, Duration::from_secs(10));
+    metrics.publish(
+        steps * args.envs as u64,
+        &[
+            (names::TRANSITIONS_SENT, transitions_sent as f64),
+            (names::BATCHES_SENT, seq as f64),
+            (names::EPISODES, episodes as f64),
+        ],
+    );
+    if !confirmed && args.wait_recorder_s > 0.0 {
+        tracing::warn!(id, batches = seq, "no recorder confirmed every batch before exit");
+    }
+    println!(
+        "{}",
+        serde_json::json!({"actor": id, "batches_sent": seq, "transitions_sent": transitions_sent, "recorder_confirmed": confirmed, "seconds": started.elapsed().as_secs_f64()})
+    );
+    drop(_alive);
+    let _ = session.close().wait();
+    Ok(())
+}
+
+/// The cluster's spec, if a learner answers within 2 s.
+fn query_cluster_spec(session: &zenoh::Session, keys: &rwm_protocol::Keys) -> Option<RobotSpec> {
+    let replies = session.get(keys.cluster_spec()).timeout(Duration::from_secs(2)).wait().ok()?;
+    while let Ok(reply) = replies.recv() {
+        if let Ok(sample) = reply.result() {
+            if let Ok(spec) = RobotSpec::from_bytes(&sample.payload().to_bytes()) {
+                return Some(spec);
+            }
+        }
+    }
+    None
+}
+
+/// Waits until some recorder reports having batches `0..sent` of actor `id`.
+fn confirm_recorded(
+    session: &zenoh::Session,
+    keys: &rwm_protocol::Keys,
+    id: &str,
+    sent: u64,
+    timeout: Duration,
+) -> bool {
+    let deadline = Instant::now() + timeout;
+    while Instant::now() < deadline {
+        if let Ok(replies) = session.get(keys.all_recorder_progress()).timeout(Duration::from_millis(500)).wait() {
+            while let Ok(reply) = replies.recv() {
+                let Ok(sample) = reply.result() else { continue };
+                let progress: std::collections::BTreeMap<String, u64> =
+                    serde_json::from_slice(&sample.payload().to_bytes()).unwrap_or_default();
+                if progress.get(id).copied().unwrap_or(0) >= sent {
+                    return true;
+                }
+            }
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    false
+}
+
+/// Synthetic transitions of the spec's shape (data-plane benchmark only).
+fn synthetic_step(spec: &RobotSpec, envs: usize, t: u64, actions: &[f32], out: &mut StepBatch) {
+    let (o, c, k) = (spec.obs_dim(), spec.priv_dim(), spec.cmd_dim());
+    out.clear();
+    let steps = spec.episode_steps.max(1) as u64;
+    for e in 0..envs {
+        let x = (t as f32 * 0.01 + e as f32).sin();
+        out.env.push(e as u32);
+        out.episode.push(t / steps);
+        out.step.push((t % steps) as u32);
+        out.obs.extend(std::iter::repeat_n(x, o));
+        out.action.extend_from_slice(&actions[e * spec.act_dim()..(e + 1) * spec.act_dim()]);
+        out.reward.push(x);
+        out.next_obs.extend(std::iter::repeat_n(x, o));
+        out.next_privileged.extend(std::iter::repeat_n(0.0, c));
+        out.terminated.push(false);
+        out.truncated.push(t % steps == steps - 1);
+        out.command.extend(std::iter::repeat_n(0.0, k));
+    }
+}

@@ -1,0 +1,9 @@
+//! One module per process role; each is a thin shell around a pure core
+//! (rwm-actors, rwm-learner, rwm-imaginer, rwm-protocol's log) that owns the
+//! zenoh plumbing, signals, metrics and liveliness.
+pub mod actor;
+pub mod bench;
+pub mod launch;
+pub mod learner;
+pub mod metrics_view;
+pub mod recorder;

@@ -1,0 +1,211 @@
+//! `rwm record`: writes every transition of every actor to MCAP, exactly once.
+//!
+//! Data flow: zenoh callbacks push `(key, bytes)` into a bounded channel (a full
+//! channel blocks the callback, which backs pressure up to the actors' Block
+//! publishers instead of dropping); one writer thread decodes, checks sequence
+//! numbers, and appends the *received bytes* to the current MCAP file. Chunks are
+//! flushed every `--flush-ms`, so a killed recorder loses at most that much and
+//! leaves a file that `mcap recover` (or rwm's reader) can read up to its last chunk.
+use std::path::PathBuf;
+use std::sync::mpsc::{sync_channel, RecvTimeoutError};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use rwm_protocol::log::{LogWriter, LogWriterConfig, Sequences, Verdict};
+use rwm_protocol::metrics::{names, unix_ns};
+use rwm_protocol::{session, RobotSpec, Role, TransitionBatch, Wire};
+use zenoh::Wait;
+
+use crate::shell::{declare_alive, default_id, BadMessages, Metrics, NetArgs, StopFlag};
+
+/// `rwm record` flags.
+#[derive(clap::Args, Debug, Clone)]
+pub struct RecordArgs {
+    #[command(flatten)]
+    pub net: NetArgs,
+    /// Folder for the MCAP files (created if missing).
+    #[arg(long, default_value = "runs/recordings")]
+    pub dir: PathBuf,
+    /// Start a new file when the current one holds this many MiB of messages.
+    #[arg(long, default_value_t = 256)]
+    pub max_file_mb: u64,
+    /// Flush the current chunk to disk at least this often (bounds what a crash loses).
+    #[arg(long, default_value_t = 1000)]
+    pub flush_ms: u64,
+    /// This recorder's id (default: recorder-<pid>).
+    #[arg(long)]
+    pub id: Option<String>,
+}
+
+enum Inbox {
+    Transitions { key: String, bytes: Vec<u8>, at_ns: u64 },
+    Spec { key: String, bytes: Vec<u8> },
+}
+
+/// Runs the recorder until SIGINT/SIGTERM, then finishes the file.
+pub fn run(args: RecordArgs) -> anyhow::Result<()> {
+    let stop = StopFlag::install()?;
+    run_until(args, stop)
+}
+
+/// Runs the recorder until `stop` is set.
+pub fn run_until(args: RecordArgs, stop: StopFlag) -> anyhow::Result<()> {
+    let (keys, net) = args.net.resolve()?;
+    let id = args.id.clone().unwrap_or_else(|| default_id("recorder"));
+    rwm_protocol::keys::check_chunk("recorder id", &id)?;
+    let mut config = LogWriterConfig::new(&args.dir);
+    config.max_file_bytes = args.max_file_mb.max(1) << 20;
+    let mut writer = LogWriter::new(config)?;
+    let session = session::open(&net)?;
+
+    let (tx, rx) = sync_channel::<Inbox>(1024);
+    let tx_t = tx.clone();
+    let _transitions = session
+        .declare_subscriber(keys.all_actor_transitions())
+        .callback(move |s| {
+            let _ = tx_t.send(Inbox::Transitions {
+                key: s.key_expr().as_str().to_owned(),
+                bytes: s.payload().to_bytes().into_owned(),
+                at_ns: unix_ns(),
+            });
+        })
+        .wait()
+        .map_err(|e| anyhow::anyhow!("subscribing to transitions: {e}"))?;
+    let _specs = session
+        .declare_subscriber(keys.all_actor_specs())
+        .callback(move |s| {
+            let _ = tx.send(Inbox::Spec {
+                key: s.key_expr().as_str().to_owned(),
+                bytes: s.payload().to_bytes().into_owned(),
+            });
+        })
+        .wait()
+        .map_err(|e| anyhow::anyhow!("subscribing to specs: {e}"))?;
+
+    // Progress, for actors that confirm before they exit: actor -> next expected seq.
+    let progress: Arc<Mutex<std::collections::BTreeMap<String, u64>>> = Arc::default();
+    let progress_q = progress.clone();
+    let _progress = session
+        .declare_queryable(keys.recorder_progress(&id))
+        .callback(move |q| {
+            let json = serde_json::to_vec(&*progress_q.lock().unwrap_or_else(|p| p.into_inner())).unwrap_or_default();
+            let _ = q.reply(q.key_expr().clone(), json).wait();
+        })
+        .wait()
+        .map_err(|e| anyhow::anyhow!("declaring the progress queryable: {e}"))?;
+    // Declared after the subscribers: an actor that sees this token knows it is heard.
+    let _alive = declare_alive(&session, &keys, Role::Recorder, &id)?;
+    let metrics = Metrics::new(&session, &keys, Role::Recorder, &id)?;
+    tracing::info!(id, dir = %args.dir.display(), "recording {}", keys.all_actor_transitions());
+
+    let mut seqs = Sequences::default();
+    let mut specs: std::collections::BTreeMap<String, RobotSpec> = Default::default();
+    let mut bad = BadMessages::new();
+    let mut refused = 0u64;
+    let flush_every = Duration::from_millis(args.flush_ms.max(10));
+    let (mut last_flush, mut last_report, started) = (Instant::now(), Instant::now(), Instant::now());
+    let (mut window_start, mut window_transitions) = (Instant::now(), 0u64);
+    let mut draining_since: Option<Instant> = None;
+
+    loop {
+        if stop.is_set() && draining_since.is_none() {
+            draining_since = Some(Instant::now());
+        }
+        match rx.recv_timeout(Duration::from_millis(50)) {
+            Ok(Inbox::Spec { key, bytes }) => match RobotSpec::from_bytes(&bytes) {
+                Ok(spec) => {
+                    writer.write_spec(&key, &spec, unix_ns())?;
+                    specs.insert(spec.actor_id.clone(), spec);
+                }
+                Err(e) => bad.record(&key, &e),
+            },
+            Ok(Inbox::Transitions { key, bytes, at_ns }) => {
+                let batch = match TransitionBatch::from_bytes(&bytes) {
+                    Ok(b) => b,
+                    Err(e) => {
+                        bad.record(&key, &e);
+                        continue;
+                    }
+                };
+                if keys.actor_of(&key) != Some(batch.actor_id.as_str()) {
+                    bad.record(&key, &format!("batch names actor {:?}, key names another", batch.actor_id));
+                    continue;
+                }
+                if let Some(spec) = specs.get(&batch.actor_id) {
+                    if let Err(e) = batch.check_against(spec) {
+                        refused += 1;
+                        bad.record(&key, &e);
+                        continue;
+                    }
+                }
+                match seqs.observe(&batch.actor_id, batch.seq, batch.count as u64) {
+                    Verdict::Duplicate => continue,
+                    Verdict::Gap { missing } => {
+                        tracing::warn!(actor = batch.actor_id, seq = batch.seq, missing, "gap in the actor's sequence")
+                    }
+                    Verdict::InOrder => {}
+                }
+                writer.write_batch(&key, &batch, &bytes, at_ns)?;
+                window_transitions += batch.count as u64;
+                progress
+                    .lock()
+                    .unwrap_or_else(|p| p.into_inner())
+                    .insert(batch.actor_id.clone(), seqs.actors()[&batch.actor_id].next);
+            }
+            Err(RecvTimeoutError::Timeout) => {
+                // Stop once the queue has been quiet for a moment after the signal.
+                if draining_since.is_some_and(|t| t.elapsed() > Duration::from_millis(300)) {
+                    break;
+                }
+            }
+            Err(RecvTimeoutError::Disconnected) => break,
+        }
+        if last_flush.elapsed() >= flush_every {
+            writer.flush()?;
+            last_flush = Instant::now();
+        }
+        if last_report.elapsed() >= Duration::from_secs(1) {
+            let rate = window_transitions as f64 / window_start.elapsed().as_secs_f64();
+            (window_start, window_transitions) = (Instant::now(), 0);
+            metrics.publish(
+                seqs.transitions(),
+                &[
+                    (names::STEPS_PER_SECOND, rate),
+                    (names::RECORDED, seqs.transitions() as f64),
+                    (names::GAPS, seqs.missing() as f64),
+                    (names::DUPLICATES, seqs.duplicates() as f64),
+                    (names::BYTES_WRITTEN, writer.bytes_written() as f64),
+                    (names::FILES, writer.finished_files().len() as f64),
+                    (names::BAD_MESSAGES, bad.count() as f64),
+                    (names::REFUSED, refused as f64),
+                ],
+            );
+            last_report = Instant::now();
+        }
+    }
+    drop(_alive);
+    let files = writer.finish().context("finishing the MCAP file")?;
+    metrics.publish(
+        seqs.transitions(),
+        &[
+            (names::RECORDED, seqs.transitions() as f64),
+            (names::GAPS, seqs.missing() as f64),
+            (names::FILES, files.len() as f64),
+            (names::BAD_MESSAGES, bad.count() as f64),
+        ],
+    );
+    let summary = serde_json::json!({
+        "recorder": id,
+        "transitions": seqs.transitions(),
+        "gaps": seqs.missing(),
+        "duplicates": seqs.duplicates(),
+        "bad_messages": bad.count(),
+        "seconds": started.elapsed().as_secs_f64(),
+        "files": files.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
+        "actors": seqs.actors().iter().map(|(a, s)| (a.clone(), serde_json::json!({"batches": s.written, "transitions": s.transitions, "missing": s.missing}))).collect::<serde_json::Map<_, _>>(),
+    });
+    println!("{summary}");
+    let _ = session.close().wait();
+    Ok(())
+}

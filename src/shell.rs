@@ -1,0 +1,182 @@
+//! What every process shell shares: network flags, the stop flag, metrics
+//! publishing, liveliness tokens.
+use std::collections::BTreeMap;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, OnceLock};
+use std::time::Duration;
+
+use anyhow::Context;
+use rwm_protocol::metrics::MetricsMessage;
+use rwm_protocol::session::{NetConfig, DEFAULT_ENDPOINT};
+use rwm_protocol::{Keys, Role};
+use zenoh::qos::CongestionControl;
+use zenoh::Wait;
+
+/// How a role joins its cluster.
+#[derive(clap::Args, Debug, Clone)]
+pub struct NetArgs {
+    /// Endpoint of the cluster to join (the launcher listens there), e.g. tcp/127.0.0.1:7447.
+    #[arg(long, default_value = DEFAULT_ENDPOINT)]
+    pub connect: String,
+    /// Cluster name: the `<cluster>` in every key `rwm/<cluster>/...`.
+    #[arg(long, default_value = "default")]
+    pub cluster: String,
+    /// Also find peers by multicast scouting (off by default: explicit endpoints only).
+    #[arg(long)]
+    pub multicast: bool,
+}
+
+impl NetArgs {
+    /// The validated keys and network configuration.
+    pub fn resolve(&self) -> anyhow::Result<(Keys, NetConfig)> {
+        let keys = Keys::new(&self.cluster)?;
+        let mut net = NetConfig::connect(&self.connect);
+        net.multicast = self.multicast;
+        net.validate()?;
+        Ok((keys, net))
+    }
+}
+
+/// A process-wide flag set by SIGINT, SIGTERM or SIGHUP.
+#[derive(Clone)]
+pub struct StopFlag(Arc<AtomicBool>);
+
+impl StopFlag {
+    /// The flag, with the signal handler installed on first use.
+    pub fn install() -> anyhow::Result<StopFlag> {
+        static FLAG: OnceLock<Arc<AtomicBool>> = OnceLock::new();
+        if let Some(f) = FLAG.get() {
+            return Ok(StopFlag(f.clone()));
+        }
+        let flag = Arc::new(AtomicBool::new(false));
+        let f2 = flag.clone();
+        ctrlc::set_handler(move || f2.store(true, Ordering::SeqCst)).context("installing the signal handler")?;
+        let _ = FLAG.set(flag.clone());
+        Ok(StopFlag(flag))
+    }
+    /// A flag no signal sets (for in-process use and tests).
+    pub fn manual() -> StopFlag {
+        StopFlag(Arc::new(AtomicBool::new(false)))
+    }
+    /// Whether a stop was asked for.
+    pub fn is_set(&self) -> bool {
+        self.0.load(Ordering::SeqCst)
+    }
+    /// Asks for a stop.
+    pub fn set(&self) {
+        self.0.store(true, Ordering::SeqCst);
+    }
+    /// Sleeps up to `d`, waking early on a stop; returns whether a stop was asked for.
+    pub fn sleep(&self, d: Duration) -> bool {
+        let end = std::time::Instant::now() + d;
+        while std::time::Instant::now() < end {
+            if self.is_set() {
+                return true;
+            }
+            std::thread::sleep(Duration::from_millis(10).min(end - std::time::Instant::now()));
+        }
+        self.is_set()
+    }
+}
+
+/// Publishes one process's metrics on `metrics/<role>/<id>` (may drop under load).
+pub struct Metrics {
+    publisher: zenoh::pubsub::Publisher<'static>,
+    role: Role,
+    id: String,
+}
+
+impl Metrics {
+    /// A publisher for `role`/`id`.
+    pub fn new(session: &zenoh::Session, keys: &Keys, role: Role, id: &str) -> anyhow::Result<Metrics> {
+        let publisher = session
+            .declare_publisher(keys.metrics(role, id))
+            .congestion_control(CongestionControl::Drop)
+            .wait()
+            .map_err(|e| anyhow::anyhow!("declaring the metrics publisher: {e}"))?;
+        Ok(Metrics { publisher, role, id: id.to_owned() })
+    }
+
+    /// Publishes `scalars` at `step`.
+    pub fn publish(&self, step: u64, scalars: &[(&str, f64)]) {
+        let scalars: BTreeMap<String, f64> = scalars.iter().map(|&(k, v)| (k.to_owned(), v)).collect();
+        let msg = MetricsMessage::now(self.role.as_str(), &self.id, step, scalars);
+        if let Err(e) = self.publisher.put(msg.to_bytes()).wait() {
+            tracing::debug!("metrics dropped: {e}");
+        }
+    }
+}
+
+/// Declares this process alive on `alive/<role>/<id>` until dropped.
+pub fn declare_alive(
+    session: &zenoh::Session,
+    keys: &Keys,
+    role: Role,
+    id: &str,
+) -> anyhow::Result<zenoh::liveliness::LivelinessToken> {
+    session
+        .liveliness()
+        .declare_token(keys.alive(role, id))
+        .wait()
+        .map_err(|e| anyhow::anyhow!("declaring liveliness {}: {e}", keys.alive(role, id)))
+}
+
+/// Ids of the processes of `role` currently alive.
+pub fn alive_ids(session: &zenoh::Session, keys: &Keys, role: Role, timeout: Duration) -> Vec<String> {
+    let Ok(replies) = session.liveliness().get(keys.alive_of(role)).timeout(timeout).wait() else {
+        return Vec::new();
+    };
+    let mut ids = Vec::new();
+    while let Ok(reply) = replies.recv() {
+        if let Ok(sample) = reply.result() {
+            if let Some((_, id)) = keys.role_and_id(sample.key_expr().as_str()) {
+                ids.push(id.to_owned());
+            }
+        }
+    }
+    ids
+}
+
+/// A default process id: `<prefix>-<pid>`.
+pub fn default_id(prefix: &str) -> String {
+    format!("{prefix}-{}", std::process::id())
+}
+
+/// Logs to stderr, level from `RUST_LOG` (default `info`, zenoh at `warn`).
+pub fn init_logging() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn,zenoh_transport=warn"));
+    let _ =
+        tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_target(false).try_init();
+}
+
+/// Counts a bad message and logs it, at most once per second per process.
+pub struct BadMessages {
+    count: u64,
+    last_log: Option<std::time::Instant>,
+}
+
+impl BadMessages {
+    /// No bad message yet.
+    pub fn new() -> Self {
+        BadMessages { count: 0, last_log: None }
+    }
+    /// Counts one and logs it (rate-limited).
+    pub fn record(&mut self, key: &str, err: &dyn std::fmt::Display) {
+        self.count += 1;
+        if self.last_log.is_none_or(|t| t.elapsed() > Duration::from_secs(1)) {
+            tracing::warn!(key, total = self.count, "dropped a message that does not decode: {err}");
+            self.last_log = Some(std::time::Instant::now());
+        }
+    }
+    /// How many so far.
+    pub fn count(&self) -> u64 {
+        self.count
+    }
+}
+
+impl Default for BadMessages {
+    fn default() -> Self {
+        Self::new()
+    }
+}

@@ -1,0 +1,172 @@
+//! Helpers for the end-to-end tests: real `rwm` processes over real zenoh
+//! sessions on loopback, each test on its own free port and cluster name.
+#![allow(dead_code, missing_docs, clippy::unwrap_used)]
+
+use std::collections::BTreeMap;
+use std::io::Read;
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use rwm_protocol::metrics::MetricsMessage;
+use rwm_protocol::session::{free_local_port, open, NetConfig};
+use rwm_protocol::{Keys, Role};
+use zenoh::Wait;
+
+pub const RWM: &str = env!("CARGO_BIN_EXE_rwm");
+
+/// A router session owned by the test (the hub the processes connect to), which
+/// also collects every metrics message.
+pub struct Hub {
+    pub endpoint: String,
+    pub cluster: String,
+    pub keys: Keys,
+    pub session: zenoh::Session,
+    pub metrics: Arc<Mutex<Vec<(String, MetricsMessage)>>>,
+    _sub: zenoh::pubsub::Subscriber<()>,
+}
+
+impl Hub {
+    pub fn new(name: &str) -> Hub {
+        let port = free_local_port().unwrap();
+        let endpoint = format!("tcp/127.0.0.1:{port}");
+        let cluster = format!("{name}-{port}");
+        let keys = Keys::new(&cluster).unwrap();
+        let session = open(&NetConfig::listen(&endpoint)).unwrap();
+        let metrics: Arc<Mutex<Vec<(String, MetricsMessage)>>> = Arc::default();
+        let sink = metrics.clone();
+        let sub = session
+            .declare_subscriber(keys.all_metrics())
+            .callback(move |s| {
+                if let Ok(m) = MetricsMessage::from_bytes(&s.payload().to_bytes()) {
+                    sink.lock().unwrap().push((s.key_expr().as_str().to_owned(), m));
+                }
+            })
+            .wait()
+            .unwrap();
+        Hub { endpoint, cluster, keys, session, metrics, _sub: sub }
+    }
+
+    pub fn net_args(&self) -> Vec<String> {
+        vec!["--connect".into(), self.endpoint.clone(), "--cluster".into(), self.cluster.clone()]
+    }
+
+    /// Starts `rwm <args> --connect ... --cluster ...`, stdout and stderr piped.
+    pub fn spawn(&self, args: &[&str]) -> Child {
+        Command::new(RWM)
+            .args(args)
+            .args(self.net_args())
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap()
+    }
+
+    pub fn is_alive(&self, role: Role, id: &str) -> bool {
+        let replies = self
+            .session
+            .liveliness()
+            .get(self.keys.alive(role, id))
+            .timeout(Duration::from_millis(500))
+            .wait()
+            .unwrap();
+        let mut found = false;
+        while let Ok(r) = replies.recv() {
+            found |= r.result().is_ok();
+        }
+        found
+    }
+
+    pub fn wait_alive(&self, role: Role, id: &str, timeout: Duration) {
+        let end = Instant::now() + timeout;
+        while !self.is_alive(role, id) {
+            assert!(Instant::now() < end, "{role} {id} did not come alive within {timeout:?}");
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    /// The last value of metric `name` reported by `role`/`id`.
+    pub fn last_metric(&self, role: Role, id: &str, name: &str) -> Option<f64> {
+        let key = self.keys.metrics(role, id);
+        self.metrics
+            .lock()
+            .unwrap()
+            .iter()
+            .rev()
+            .filter(|(k, _)| *k == key)
+            .find_map(|(_, m)| m.scalars.get(name).copied())
+    }
+
+    /// Roles that published at least one metrics message.
+    pub fn roles_heard(&self) -> Vec<String> {
+        let mut roles: Vec<String> = self.metrics.lock().unwrap().iter().map(|(_, m)| m.role.clone()).collect();
+        roles.sort();
+        roles.dedup();
+        roles
+    }
+
+    pub fn wait_metric(&self, role: Role, id: &str, name: &str, pred: impl Fn(f64) -> bool, timeout: Duration) -> f64 {
+        let end = Instant::now() + timeout;
+        loop {
+            if let Some(v) = self.last_metric(role, id, name) {
+                if pred(v) {
+                    return v;
+                }
+            }
+            assert!(
+                Instant::now() < end,
+                "metric {name} of {role} {id} never satisfied the condition (last {:?})",
+                self.last_metric(role, id, name)
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+}
+
+#[allow(unsafe_code)]
+pub fn interrupt(child: &Child) {
+    // SAFETY: kill(2) on a child we spawned.
+    unsafe {
+        libc::kill(child.id() as i32, libc::SIGINT);
+    }
+}
+
+/// Waits for a child to exit (killing it after `timeout`) and returns (success, stdout, stderr).
+pub fn finish(mut child: Child, timeout: Duration) -> (bool, String, String) {
+    let end = Instant::now() + timeout;
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        if Instant::now() > end {
+            let _ = child.kill();
+            break child.wait().unwrap();
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let mut out = String::new();
+    let mut err = String::new();
+    child.stdout.take().unwrap().read_to_string(&mut out).unwrap();
+    child.stderr.take().unwrap().read_to_string(&mut err).unwrap();
+    (status.success(), out, err)
+}
+
+/// The last JSON object printed on stdout.
+pub fn last_json(stdout: &str) -> serde_json::Value {
+    stdout
+        .lines()
+        .rev()
+        .find_map(|l| serde_json::from_str::<serde_json::Value>(l).ok().filter(|v| v.is_object()))
+        .unwrap_or_else(|| panic!("no JSON summary in stdout:\n{stdout}"))
+}
+
+pub fn count_by_actor(dir: &Path) -> BTreeMap<String, Vec<(u64, u32)>> {
+    let data = rwm_protocol::log::read_dataset(&[dir.to_owned()]).unwrap();
+    let mut m: BTreeMap<String, Vec<(u64, u32)>> = BTreeMap::new();
+    for b in &data.batches {
+        m.entry(b.actor_id.clone()).or_default().push((b.seq, b.count));
+    }
+    m
+}
