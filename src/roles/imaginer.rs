@@ -1,0 +1,239 @@
+//! `rwm imaginer`: one worker of the imagination pool.
+//!
+//! Loop: take the latest world model and policy weights (zenoh subscribers keep the
+//! newest of each), ask the learner for start histories on `replay/contexts`, roll the
+//! policy out inside the model (`rwm_imaginer::imagine`), and publish the rollout on
+//! `imaginer/<id>/rollouts` tagged with the policy and model versions it came from.
+//! Workers share nothing but the learner, so more workers give proportionally more
+//! imagined steps per second (until the cores run out), and a dead worker is simply
+//! missed.
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use rwm_imaginer::{imagine, ImaginationConfig};
+use rwm_nets::policy::{ActorCritic, PolicyConfig};
+use rwm_nets::weights::load_safetensors;
+use rwm_nets::world_model::{WorldModel, WorldModelConfig};
+use rwm_protocol::{session, ContextRequest, Contexts, RobotSpec, Role, Weights, Wire};
+use zenoh::qos::CongestionControl;
+use zenoh::Wait;
+
+use crate::shell::{declare_alive, default_id, Metrics, NetArgs, StopFlag};
+
+/// `rwm imaginer` flags.
+#[derive(clap::Args, Debug, Clone)]
+pub struct ImaginerArgs {
+    #[command(flatten)]
+    pub net: NetArgs,
+    /// Imagined environments per rollout (paper: 4096 over the whole pool).
+    #[arg(long, default_value_t = 256)]
+    pub envs: usize,
+    /// Imagined steps per rollout, T (paper: 100).
+    #[arg(long, default_value_t = 100)]
+    pub steps: usize,
+    /// History length M the GRU is warmed up on.
+    #[arg(long, default_value_t = 32)]
+    pub history: usize,
+    /// This imaginer's id.
+    #[arg(long)]
+    pub id: Option<String>,
+    /// Random seed.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Stop after this many rollouts (default: run until stopped).
+    #[arg(long)]
+    pub max_rollouts: Option<u64>,
+}
+
+struct Nets {
+    model: WorldModel,
+    _model_vs: tch::nn::VarStore,
+    model_version: u64,
+    policy: ActorCritic,
+    _policy_vs: tch::nn::VarStore,
+    policy_version: u64,
+}
+
+/// Runs until SIGINT/SIGTERM.
+pub fn run(args: ImaginerArgs) -> anyhow::Result<()> {
+    let stop = StopFlag::install()?;
+    tch::set_num_threads(1);
+    tch::manual_seed(args.seed as i64);
+    let (keys, net) = args.net.resolve()?;
+    let id = args.id.clone().unwrap_or_else(|| default_id("imaginer"));
+    rwm_protocol::keys::check_chunk("imaginer id", &id)?;
+    let session = session::open(&net)?;
+
+    let latest_model: Arc<Mutex<Option<Weights>>> = Arc::default();
+    let latest_policy: Arc<Mutex<Option<Weights>>> = Arc::default();
+    let _subs = [(keys.world_model_weights(), latest_model.clone()), (keys.policy_weights(), latest_policy.clone())]
+        .into_iter()
+        .map(|(key, sink)| {
+            session
+                .declare_subscriber(key.clone())
+                .callback(move |s| match Weights::from_bytes(&s.payload().to_bytes()) {
+                    Ok(w) => *sink.lock().unwrap_or_else(|p| p.into_inner()) = Some(w),
+                    Err(e) => tracing::warn!("ignoring weights on {key} that do not decode: {e}"),
+                })
+                .wait()
+                .map_err(|e| anyhow::anyhow!("subscribing to weights: {e}"))
+        })
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let publisher = session
+        .declare_publisher(keys.imaginer_rollouts(&id))
+        .congestion_control(CongestionControl::Block)
+        .wait()
+        .map_err(|e| anyhow::anyhow!("declaring the rollout publisher: {e}"))?;
+    let _alive = declare_alive(&session, &keys, Role::Imaginer, &id)?;
+    let metrics = Metrics::new(&session, &keys, Role::Imaginer, &id)?;
+    // The learner's spec tells which task's reward code to run.
+    let spec = wait_cluster_spec(&session, &keys, &stop)?;
+    let task = rwm_actors::task_by_name(&spec.task).with_context(|| format!("the cluster's task {:?}", spec.task))?;
+    tracing::info!(id, task = spec.task, envs = args.envs, steps = args.steps, "imaginer started");
+
+    let mut nets: Option<Nets> = None;
+    let mut rng = <rand::rngs::StdRng as rand::SeedableRng>::seed_from_u64(args.seed);
+    let cfg = ImaginationConfig { steps: args.steps, ..Default::default() };
+    let (mut rollouts, mut steps_total) = (0u64, 0u64);
+    let (mut last_report, mut window_start, mut window_steps) = (Instant::now(), Instant::now(), 0u64);
+    while !stop.is_set() && args.max_rollouts.is_none_or(|m| rollouts < m) {
+        let fresh = |slot: &Mutex<Option<Weights>>, have: u64| -> Option<Weights> {
+            let g = slot.lock().unwrap_or_else(|p| p.into_inner());
+            g.as_ref().filter(|w| w.version != have).cloned()
+        };
+        let (have_m, have_p) = nets.as_ref().map_or((0, 0), |n| (n.model_version, n.policy_version));
+        let (m, p) = (fresh(&latest_model, have_m), fresh(&latest_policy, have_p));
+        nets = match (nets.take(), m, p) {
+            (None, Some(m), Some(p)) => Some(build(&m, &p)?),
+            (None, _, _) => None,
+            (Some(n), m, p) => Some(update(n, m, p)?),
+        };
+        let Some(n) = nets.as_ref() else {
+            stop.sleep(Duration::from_millis(100));
+            continue;
+        };
+        let count = args.envs + args.envs / 4;
+        let Some(contexts) = request_contexts(&session, &keys, &id, count, args.history) else {
+            stop.sleep(Duration::from_millis(200));
+            continue;
+        };
+        let (mut rollout, stats) = imagine(&n.model, &n.policy, task.as_ref(), &contexts, args.envs, &cfg, &mut rng)?;
+        rollout.imaginer_id.clone_from(&id);
+        rollout.policy_version = n.policy_version;
+        rollout.model_version = n.model_version;
+        publisher.put(rollout.to_bytes()).wait().map_err(|e| anyhow::anyhow!("publishing a rollout: {e}"))?;
+        rollouts += 1;
+        steps_total += stats.steps as u64;
+        window_steps += stats.steps as u64;
+        if last_report.elapsed() >= Duration::from_secs(1) {
+            let rate = window_steps as f64 / window_start.elapsed().as_secs_f64();
+            (window_start, window_steps) = (Instant::now(), 0);
+            metrics.publish(
+                steps_total,
+                &[
+                    ("charts/steps_per_second", rate),
+                    ("imaginer/rollouts", rollouts as f64),
+                    ("charts/imagined_reward_per_step", stats.mean_reward),
+                    ("imaginer/terminations", stats.terminations as f64),
+                    ("imaginer/policy_version", n.policy_version as f64),
+                    ("imaginer/model_version", n.model_version as f64),
+                ],
+            );
+            last_report = Instant::now();
+        }
+    }
+    println!("{}", serde_json::json!({"imaginer": id, "rollouts": rollouts, "imagined_steps": steps_total}));
+    drop(_alive);
+    let _ = session.close().wait();
+    Ok(())
+}
+
+fn build_model(w: &Weights) -> anyhow::Result<(tch::nn::VarStore, WorldModel)> {
+    let cfg = WorldModelConfig::from_json(&w.architecture_json)?;
+    let mut vs = tch::nn::VarStore::new(tch::Device::Cpu);
+    let model = WorldModel::new(&vs.root(), &cfg)?;
+    load_safetensors(&mut vs, &w.safetensors).with_context(|| format!("world model version {}", w.version))?;
+    Ok((vs, model))
+}
+
+fn build_policy(w: &Weights) -> anyhow::Result<(tch::nn::VarStore, ActorCritic)> {
+    let cfg = PolicyConfig::from_json(&w.architecture_json)?;
+    let mut vs = tch::nn::VarStore::new(tch::Device::Cpu);
+    let policy = ActorCritic::new(&vs.root(), &cfg);
+    load_safetensors(&mut vs, &w.safetensors).with_context(|| format!("policy version {}", w.version))?;
+    Ok((vs, policy))
+}
+
+fn build(m: &Weights, p: &Weights) -> anyhow::Result<Nets> {
+    let (model_vs, model) = build_model(m)?;
+    let (policy_vs, policy) = build_policy(p)?;
+    Ok(Nets {
+        model,
+        _model_vs: model_vs,
+        model_version: m.version,
+        policy,
+        _policy_vs: policy_vs,
+        policy_version: p.version,
+    })
+}
+
+fn update(mut n: Nets, model: Option<Weights>, policy: Option<Weights>) -> anyhow::Result<Nets> {
+    if let Some(m) = model {
+        let cfg = WorldModelConfig::from_json(&m.architecture_json)?;
+        if &cfg == n.model.config() {
+            load_safetensors(&mut n._model_vs, &m.safetensors)?;
+        } else {
+            (n._model_vs, n.model) = build_model(&m)?;
+        }
+        n.model_version = m.version;
+    }
+    if let Some(p) = policy {
+        (n._policy_vs, n.policy) = build_policy(&p)?;
+        n.policy_version = p.version;
+    }
+    Ok(n)
+}
+
+fn request_contexts(
+    session: &zenoh::Session,
+    keys: &rwm_protocol::Keys,
+    id: &str,
+    count: usize,
+    history: usize,
+) -> Option<Contexts> {
+    let mut req = ContextRequest {
+        imaginer_id: id.to_owned(),
+        count: count as u32,
+        history: history as u32,
+        ..Default::default()
+    };
+    let replies = session.get(keys.replay_contexts()).payload(req.to_bytes()).timeout(Duration::from_secs(5)).wait().ok()?;
+    while let Ok(reply) = replies.recv() {
+        match reply.result() {
+            Ok(s) => match Contexts::from_bytes(&s.payload().to_bytes()) {
+                Ok(c) => return Some(c),
+                Err(e) => tracing::warn!("start histories that do not decode: {e}"),
+            },
+            Err(e) => tracing::debug!("learner has no start histories yet: {}", String::from_utf8_lossy(&e.payload().to_bytes())),
+        }
+    }
+    None
+}
+
+fn wait_cluster_spec(session: &zenoh::Session, keys: &rwm_protocol::Keys, stop: &StopFlag) -> anyhow::Result<RobotSpec> {
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while !stop.is_set() && Instant::now() < deadline {
+        if let Ok(replies) = session.get(keys.cluster_spec()).timeout(Duration::from_secs(2)).wait() {
+            while let Ok(reply) = replies.recv() {
+                if let Ok(s) = reply.result() {
+                    if let Ok(spec) = RobotSpec::from_bytes(&s.payload().to_bytes()) {
+                        return Ok(spec);
+                    }
+                }
+            }
+        }
+        stop.sleep(Duration::from_millis(200));
+    }
+    anyhow::bail!("no learner answered {} within 60 s: start the learner first (`rwm launch` does)", keys.cluster_spec())
+}
