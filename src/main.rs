@@ -24,6 +24,8 @@ enum Command {
     Actor(roles::actor::ActorArgs),
     /// Run the learner role alone.
     Learner(roles::learner::LearnerArgs),
+    /// Run one imagination worker (rolls the policy out inside the world model).
+    Imaginer(roles::imaginer::ImaginerArgs),
     /// Write every transition of every actor to MCAP files.
     Record(roles::recorder::RecordArgs),
     /// Live view of every process's metrics (or JSON lines with --json).
@@ -40,6 +42,7 @@ fn main() -> ExitCode {
         Command::Launch(a) => roles::launch::run(a),
         Command::Actor(a) => roles::actor::run(a),
         Command::Learner(a) => roles::learner::run(a),
+        Command::Imaginer(a) => roles::imaginer::run(a),
         Command::Record(a) => roles::recorder::run(a),
         Command::Metrics(a) => roles::metrics_view::run(a),
         Command::Bench(c) => roles::bench::run(c),

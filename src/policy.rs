@@ -9,6 +9,8 @@ use zenoh::Wait;
 pub struct ActorPolicy {
     exploration: rwm_actors::Exploration,
     latest: Arc<Mutex<Option<Weights>>>,
+    runner: Option<rwm_nets::policy::PolicyRunner>,
+    act_dim: usize,
     version: u64,
     _subscriber: zenoh::pubsub::Subscriber<()>,
 }
@@ -43,6 +45,8 @@ impl ActorPolicy {
                 seed,
             ),
             latest,
+            runner: None,
+            act_dim: spec.act_dim(),
             version: 0,
             _subscriber: subscriber,
         })
@@ -51,8 +55,15 @@ impl ActorPolicy {
     /// Takes up newly received weights, if any.
     pub fn poll(&mut self) {
         let Some(w) = self.latest.lock().unwrap_or_else(|p| p.into_inner()).take() else { return };
-        if w.version > self.version {
-            self.version = w.version;
+        if w.version <= self.version {
+            return;
+        }
+        match rwm_nets::policy::PolicyRunner::new(&w.architecture_json, &w.safetensors, false) {
+            Ok(runner) => {
+                self.runner = Some(runner);
+                self.version = w.version;
+            }
+            Err(e) => tracing::warn!(version = w.version, "cannot run these policy weights: {e}"),
         }
     }
 
@@ -62,7 +73,19 @@ impl ActorPolicy {
     }
 
     /// Actions `[envs, act_dim]` for policy observations `[envs, pobs_dim]`.
-    pub fn act(&mut self, _policy_obs: &[f32], actions: &mut [f32]) {
+    pub fn act(&mut self, policy_obs: &[f32], actions: &mut [f32]) {
+        let envs = actions.len() / self.act_dim.max(1);
+        if let Some(runner) = &self.runner {
+            match runner.act(policy_obs, envs) {
+                Ok(a) if a.len() == actions.len() => {
+                    actions.copy_from_slice(&a);
+                    return;
+                }
+                Ok(a) => tracing::warn!("the policy returned {} actions, expected {}", a.len(), actions.len()),
+                Err(e) => tracing::warn!("the policy failed: {e}"),
+            }
+            self.runner = None;
+        }
         self.exploration.act(actions);
     }
 }

@@ -54,17 +54,9 @@ impl StopFlag {
         let _ = FLAG.set(flag.clone());
         Ok(StopFlag(flag))
     }
-    /// A flag no signal sets (for in-process use and tests).
-    pub fn manual() -> StopFlag {
-        StopFlag(Arc::new(AtomicBool::new(false)))
-    }
     /// Whether a stop was asked for.
     pub fn is_set(&self) -> bool {
         self.0.load(Ordering::SeqCst)
-    }
-    /// Asks for a stop.
-    pub fn set(&self) {
-        self.0.store(true, Ordering::SeqCst);
     }
     /// Sleeps up to `d`, waking early on a stop; returns whether a stop was asked for.
     pub fn sleep(&self, d: Duration) -> bool {

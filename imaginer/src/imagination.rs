@@ -68,7 +68,10 @@ pub fn imagine(
     let (o, a, c, k) = (layouts.observation.dim, layouts.action.dim, layouts.privileged.dim, layouts.command.dim);
     let p = layouts.policy_observation.dim;
     let (count, m) = (contexts.count as usize, contexts.history as usize);
-    anyhow::ensure!(count >= envs && envs > 0, "{count} start histories for {envs} environments: ask the learner for at least as many");
+    anyhow::ensure!(
+        count >= envs && envs > 0,
+        "{count} start histories for {envs} environments: ask the learner for at least as many"
+    );
     anyhow::ensure!(m >= 2, "history length {m} is too short (at least 2 steps)");
     anyhow::ensure!(
         contexts.obs.len() == count * m * o && contexts.action.len() == count * m * a,
@@ -133,7 +136,12 @@ pub fn imagine(
     for t in 0..t_steps {
         // Policy observation from the predicted state, the command and the last action.
         for e in 0..envs {
-            task.policy_observation(&obs[e * o..(e + 1) * o], &state[e].command, &last_action[e * a..(e + 1) * a], &mut pobs[e * p..(e + 1) * p]);
+            task.policy_observation(
+                &obs[e * o..(e + 1) * o],
+                &state[e].command,
+                &last_action[e * a..(e + 1) * a],
+                &mut pobs[e * p..(e + 1) * p],
+            );
         }
         let pobs_t = Tensor::from_slice(&pobs).view([envs as i64, p as i64]).to(device);
         let sample = policy.act(&pobs_t);
@@ -153,13 +161,14 @@ pub fn imagine(
         hidden = new_hidden;
         let mut restarts: Vec<(usize, usize)> = Vec::new();
         for e in 0..envs {
+            let EnvState { reward, command } = &mut state[e];
             let r = task.reward(
-                &mut state[e].reward,
+                reward,
                 &obs[e * o..(e + 1) * o],
                 &applied[e * a..(e + 1) * a],
                 &next_obs[e * o..(e + 1) * o],
                 &next_priv[e * c..(e + 1) * c],
-                &state[e].command,
+                command,
             );
             let terminated = r.terminated || term_prob[e] > 0.5;
             let truncated = !terminated && t + 1 == t_steps;
@@ -187,7 +196,12 @@ pub fn imagine(
     }
     // Bootstrap value of the observation after the last step (time-out).
     for e in 0..envs {
-        task.policy_observation(&obs[e * o..(e + 1) * o], &state[e].command, &last_action[e * a..(e + 1) * a], &mut pobs[e * p..(e + 1) * p]);
+        task.policy_observation(
+            &obs[e * o..(e + 1) * o],
+            &state[e].command,
+            &last_action[e * a..(e + 1) * a],
+            &mut pobs[e * p..(e + 1) * p],
+        );
     }
     let last_values = to_vec(&policy.value(&Tensor::from_slice(&pobs).view([envs as i64, p as i64]).to(device)));
     let last_row = (t_steps - 1) * envs;

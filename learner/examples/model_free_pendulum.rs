@@ -5,7 +5,8 @@
 //! Prints one line per iteration (`charts/…`, `losses/…` names) and a summary.
 //!
 //! Usage: `cargo run --release -p rwm-learner --example model_free_pendulum -- [budget_s]
-//! [envs] [steps_per_iteration] [seed]` (defaults: 600 s, 64 envs, 32 steps, seed 0).
+//! [envs] [steps_per_iteration] [seed] [keep]` (defaults: 600 s, 64 envs, 32 steps, seed 0;
+//! `keep`: go on training after the first success, to see whether it holds).
 use std::process::ExitCode;
 
 use rwm_learner::model_free::{train, ModelFreeConfig};
@@ -25,7 +26,7 @@ fn main() -> ExitCode {
         seed: arg(4, 0),
         iterations: usize::MAX,
         eval_every: 10,
-        stop_at_success: Some(0.9),
+        stop_at_success: if std::env::args().nth(5).as_deref() == Some("keep") { None } else { Some(0.9) },
         ..ModelFreeConfig::default()
     };
     println!("config: {}", serde_json::to_string(&cfg).unwrap_or_default());

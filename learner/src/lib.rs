@@ -9,6 +9,7 @@
 //! - [`model_free`]: the baseline: PPO directly on the simulator.
 #![warn(missing_docs)]
 
+pub mod mbpo;
 pub mod model_free;
 pub mod ppo;
 pub mod replay;

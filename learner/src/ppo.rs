@@ -7,7 +7,7 @@
 //! (GAE; time-outs bootstrapped) -> [`Ppo::update`]: `epochs` passes over the T*E samples
 //! in `minibatches` shuffled minibatches, each a gradient step on the clipped surrogate
 //! plus the clipped value loss minus the entropy bonus, the learning rate adapted to the
-//! KL divergence between the rollout's policy and the current one -> [`UpdateStats`].
+//! exact KL divergence between the policy the update started from and the current one -> [`UpdateStats`].
 //! After the update the observation normalizer takes in the batch's observations, so the
 //! next rollouts (and the next update) see the new statistics; the update itself runs
 //! against the statistics the rollout was collected with, so its ratios start at 1.
@@ -303,6 +303,20 @@ pub fn value_loss(value: &Tensor, old_value: &Tensor, returns: &Tensor, clip: Op
     }
 }
 
+/// KL(N(mu_0, sigma_0^2) || N(mu_1, sigma_1^2)) of diagonal Gaussians, summed over
+/// dimensions: sum_i [ ln(sigma_1 / sigma_0) + (sigma_0^2 + (mu_0 - mu_1)^2) / (2 sigma_1^2) - 1/2 ].
+///
+/// Shapes: `mean_*`: `[B, a]`; `log_std_*`: `[a]` -> `[B]`.
+pub fn gaussian_kl(mean_0: &Tensor, log_std_0: &Tensor, mean_1: &Tensor, log_std_1: &Tensor) -> Tensor {
+    let var_0 = (log_std_0 * 2.0).exp();
+    let var_1 = (log_std_1 * 2.0).exp();
+    ((log_std_1 - log_std_0) + (var_0 + (mean_0 - mean_1).square()) / (var_1 * 2.0) - 0.5).sum_dim_intlist(
+        -1,
+        false,
+        Kind::Float,
+    )
+}
+
 /// The adaptive learning rate rule (rsl_rl): kl > 2 * target: lr / 1.5; kl < target / 2:
 /// lr * 1.5; clamped to [min_lr, max_lr].
 pub fn adapt_learning_rate(lr: f64, kl: f64, config: &PpoConfig) -> f64 {
@@ -325,7 +339,8 @@ pub struct UpdateStats {
     pub value_loss: f64,
     /// Mean policy entropy (`losses/entropy`).
     pub entropy: f64,
-    /// Approximate KL(pi_old || pi), k3 estimator mean((r - 1) - ln r) (`losses/approx_kl`).
+    /// Approximate KL(pi_old || pi), k3 estimator mean((r - 1) - ln r) (`losses/approx_kl`);
+    /// the learning rate follows the exact Gaussian KL to the policy the update started from.
     pub approx_kl: f64,
     /// Fraction of samples whose ratio left [1 - eps, 1 + eps] (`losses/clipfrac`).
     pub clip_fraction: f64,
@@ -430,6 +445,10 @@ impl Ppo {
             advantages = (&advantages - advantages.mean(Kind::Float)) / (advantages.std(true) + 1e-8);
         }
 
+        // The policy as the update begins, for the KL of the adaptive learning rate.
+        let start_mean = tch::no_grad(|| self.policy.act_deterministic(&obs));
+        let start_log_std = self.policy.log_std().detach().copy();
+
         let minibatch_size = (n / cfg.minibatches as i64).max(1);
         let mut sums = UpdateStats::default();
         let mut count = 0.0f64;
@@ -447,13 +466,20 @@ impl Ppo {
                 // log r_t = log pi(a|o) - log pi_old(a|o)
                 let log_ratio = &eval.log_prob - old_log_probs.index_select(0, &idx);
                 let ratio = log_ratio.exp();
-                // KL ~ mean((r - 1) - ln r)  (Schulman's k3 estimator; CleanRL)
+                // KL ~ mean((r - 1) - ln r)  (Schulman's k3 estimator; CleanRL), for the logs.
                 let approx_kl = tch::no_grad(|| ((&ratio - 1.0) - &log_ratio).mean(Kind::Float).double_value(&[]));
-                if !approx_kl.is_finite() {
-                    return Err(PpoError::NonFinite { what: "approx_kl", value: approx_kl, epoch, minibatch });
+                // The learning rate follows the exact KL between the Gaussians of the policy
+                // as the update began and now (rsl_rl): far less noisy than the estimator.
+                let kl = tch::no_grad(|| {
+                    gaussian_kl(&start_mean.index_select(0, &idx), &start_log_std, &eval.mean, self.policy.log_std())
+                        .mean(Kind::Float)
+                        .double_value(&[])
+                });
+                if !kl.is_finite() {
+                    return Err(PpoError::NonFinite { what: "kl", value: kl, epoch, minibatch });
                 }
                 if cfg.adaptive_lr {
-                    self.learning_rate = adapt_learning_rate(self.learning_rate, approx_kl, &cfg);
+                    self.learning_rate = adapt_learning_rate(self.learning_rate, kl, &cfg);
                     self.optimizer.set_lr(self.learning_rate);
                 }
 
@@ -657,6 +683,18 @@ mod tests {
         assert!((clipped - (3.24 + 0.81) / 2.0).abs() < 1e-5, "{clipped}");
         let plain = value_loss(&v, &old, &ret, None).double_value(&[]);
         assert!((plain - (1.0 + 0.81) / 2.0).abs() < 1e-5, "{plain}");
+    }
+
+    #[test]
+    fn gaussian_kl_is_zero_for_equal_policies_and_matches_the_formula() {
+        let m0 = Tensor::from_slice(&[0.0f32, 1.0]).view([1, 2]);
+        let m1 = Tensor::from_slice(&[1.0f32, 1.0]).view([1, 2]);
+        let s0 = Tensor::from_slice(&[0.0f32, 0.0]);
+        let s1 = Tensor::from_slice(&[2.0f32.ln(), 0.0]);
+        assert!(gaussian_kl(&m0, &s0, &m0, &s0).abs().max().double_value(&[]) < 1e-7);
+        // Dim 0: ln 2 + (1 + 1) / 8 - 1/2; dim 1: 0.
+        let want = 2.0f64.ln() + 0.25 - 0.5;
+        assert!((gaussian_kl(&m0, &s0, &m1, &s1).double_value(&[0]) - want).abs() < 1e-6);
     }
 
     #[test]

@@ -113,6 +113,8 @@ pub struct ActionSample {
 /// What PPO needs of the current policy on stored samples.
 #[derive(Debug)]
 pub struct Evaluation {
+    /// mu(o). Shape: `[B, act_dim]`.
+    pub mean: Tensor,
     /// log pi(a | o). Shape: `[B]`.
     pub log_prob: Tensor,
     /// Entropy of pi(. | o). Shape: `[B]`.
@@ -220,6 +222,11 @@ impl ActorCritic {
         self.log_std.exp()
     }
 
+    /// log sigma (the trainable variable itself). Shape: `[act_dim]`.
+    pub fn log_std(&self) -> &Tensor {
+        &self.log_std
+    }
+
     /// Samples a ~ N(mu(o), sigma^2) with its log-probability and the value V(o).
     ///
     /// Shape: `obs`: `[B, obs_dim]`.
@@ -243,7 +250,7 @@ impl ActorCritic {
         // H = sum_i (1/2 + ln(2 pi)/2 + log sigma_i), the same for every o.
         let entropy = (&self.log_std + (0.5 + HALF_LOG_TWO_PI)).sum(Kind::Float).expand([mean.size()[0]], false);
         let value = self.critic.forward(&x).squeeze_dim(-1);
-        Evaluation { log_prob, entropy, value }
+        Evaluation { mean, log_prob, entropy, value }
     }
 
     /// log N(a; mu, sigma^2) = sum_i [ -(a_i - mu_i)^2 / (2 sigma_i^2) - log sigma_i - ln(2 pi)/2 ].

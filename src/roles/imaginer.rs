@@ -208,20 +208,28 @@ fn request_contexts(
         history: history as u32,
         ..Default::default()
     };
-    let replies = session.get(keys.replay_contexts()).payload(req.to_bytes()).timeout(Duration::from_secs(5)).wait().ok()?;
+    let replies =
+        session.get(keys.replay_contexts()).payload(req.to_bytes()).timeout(Duration::from_secs(5)).wait().ok()?;
     while let Ok(reply) = replies.recv() {
         match reply.result() {
             Ok(s) => match Contexts::from_bytes(&s.payload().to_bytes()) {
                 Ok(c) => return Some(c),
                 Err(e) => tracing::warn!("start histories that do not decode: {e}"),
             },
-            Err(e) => tracing::debug!("learner has no start histories yet: {}", String::from_utf8_lossy(&e.payload().to_bytes())),
+            Err(e) => tracing::debug!(
+                "learner has no start histories yet: {}",
+                String::from_utf8_lossy(&e.payload().to_bytes())
+            ),
         }
     }
     None
 }
 
-fn wait_cluster_spec(session: &zenoh::Session, keys: &rwm_protocol::Keys, stop: &StopFlag) -> anyhow::Result<RobotSpec> {
+fn wait_cluster_spec(
+    session: &zenoh::Session,
+    keys: &rwm_protocol::Keys,
+    stop: &StopFlag,
+) -> anyhow::Result<RobotSpec> {
     let deadline = Instant::now() + Duration::from_secs(60);
     while !stop.is_set() && Instant::now() < deadline {
         if let Ok(replies) = session.get(keys.cluster_spec()).timeout(Duration::from_secs(2)).wait() {
@@ -235,5 +243,8 @@ fn wait_cluster_spec(session: &zenoh::Session, keys: &rwm_protocol::Keys, stop: 
         }
         stop.sleep(Duration::from_millis(200));
     }
-    anyhow::bail!("no learner answered {} within 60 s: start the learner first (`rwm launch` does)", keys.cluster_spec())
+    anyhow::bail!(
+        "no learner answered {} within 60 s: start the learner first (`rwm launch` does)",
+        keys.cluster_spec()
+    )
 }

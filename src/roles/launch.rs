@@ -43,6 +43,16 @@ pub struct LaunchArgs {
     /// Number of actors to start (overrides `actors.count`).
     #[arg(long)]
     pub actors: Option<usize>,
+    /// Number of imaginers to start (overrides `imaginers.count`; 0 with --ingest-only
+    /// runs the data plane alone).
+    #[arg(long)]
+    pub imaginers: Option<usize>,
+    /// The learner only ingests and counts transitions (overrides `learner.ingest_only`).
+    #[arg(long)]
+    pub ingest_only: bool,
+    /// Pace actors at real time (true) or run them flat out (false) (overrides `actors.realtime`).
+    #[arg(long)]
+    pub realtime: Option<bool>,
     /// Stop by itself after this many seconds (overrides `duration_s`).
     #[arg(long)]
     pub duration: Option<f64>,
@@ -61,7 +71,7 @@ pub struct ClusterConfig {
     pub endpoint: String,
     /// Folder for recordings and logs (default: runs/<unix time>).
     pub run_dir: Option<PathBuf>,
-    /// Stop after this many seconds (default: run until Ctrl-C).
+    /// Stop after this many seconds (default: 600; none: run until Ctrl-C).
     pub duration_s: Option<f64>,
     /// The robot and task the cluster trains.
     pub robot: RobotConfig,
@@ -69,6 +79,52 @@ pub struct ClusterConfig {
     pub actors: ActorsConfig,
     /// The recorder.
     pub recorder: RecorderConfig,
+    /// The learner.
+    pub learner: LearnerConfig,
+    /// The imagination pool.
+    pub imaginers: ImaginersConfig,
+    /// Stop when the learner's true-simulator evaluation reaches this fraction of the
+    /// last 2 s upright (default: 0.9; swing-up tasks only; none: never).
+    pub stop_at_upright_fraction: Option<f64>,
+}
+
+/// Learner settings.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LearnerConfig {
+    /// MBPO settings as JSON overlaying the defaults of `MbpoConfig` (default: none).
+    pub mbpo_json: Option<String>,
+    /// Seconds between true-simulator evaluations (default: 10).
+    pub eval_every_s: f64,
+    /// Seconds between checkpoints (default: 60).
+    pub checkpoint_every_s: f64,
+    /// Only ingest transitions, no training (default: false).
+    pub ingest_only: bool,
+}
+
+/// Imagination pool settings.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ImaginersConfig {
+    /// Workers (default: 2).
+    pub count: usize,
+    /// Imagined environments per worker (default: 256).
+    pub envs: usize,
+    /// Imagined steps per rollout, T (default: 100).
+    pub steps: usize,
+    /// History M the GRU warms up on (default: 16, the demo world model's M).
+    pub history: usize,
+}
+
+impl Default for LearnerConfig {
+    fn default() -> Self {
+        LearnerConfig { mbpo_json: None, eval_every_s: 10.0, checkpoint_every_s: 60.0, ingest_only: false }
+    }
+}
+impl Default for ImaginersConfig {
+    fn default() -> Self {
+        ImaginersConfig { count: 2, envs: 256, steps: 100, history: 16 }
+    }
 }
 
 /// Which robot and task.
@@ -85,13 +141,13 @@ pub struct RobotConfig {
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ActorsConfig {
-    /// How many (default: 2).
+    /// How many (default: 1).
     pub count: usize,
     /// Environments per actor (default: 16).
     pub envs: usize,
     /// Control steps per published batch (default: 8).
     pub steps_per_batch: usize,
-    /// Pace control at real time (default: false).
+    /// Pace control at real time, like real robots (default: true).
     pub realtime: bool,
 }
 
@@ -111,10 +167,13 @@ impl Default for ClusterConfig {
             cluster: "default".into(),
             endpoint: DEFAULT_ENDPOINT.into(),
             run_dir: None,
-            duration_s: None,
+            duration_s: Some(600.0),
             robot: RobotConfig::default(),
             actors: ActorsConfig::default(),
             recorder: RecorderConfig::default(),
+            learner: LearnerConfig::default(),
+            imaginers: ImaginersConfig::default(),
+            stop_at_upright_fraction: Some(0.9),
         }
     }
 }
@@ -125,7 +184,7 @@ impl Default for RobotConfig {
 }
 impl Default for ActorsConfig {
     fn default() -> Self {
-        ActorsConfig { count: 2, envs: 16, steps_per_batch: 8, realtime: false }
+        ActorsConfig { count: 1, envs: 16, steps_per_batch: 8, realtime: true }
     }
 }
 impl Default for RecorderConfig {
@@ -156,6 +215,15 @@ impl ClusterConfig {
         if let Some(n) = args.actors {
             c.actors.count = n;
         }
+        if let Some(n) = args.imaginers {
+            c.imaginers.count = n;
+        }
+        if args.ingest_only {
+            c.learner.ingest_only = true;
+        }
+        if let Some(r) = args.realtime {
+            c.actors.realtime = r;
+        }
         if let Some(d) = args.duration {
             c.duration_s = Some(d);
         }
@@ -174,6 +242,7 @@ impl ClusterConfig {
 struct ChildProc {
     role: Role,
     id: String,
+    args: Vec<String>,
     child: Child,
     log: PathBuf,
 }
@@ -238,7 +307,7 @@ pub fn run(args: LaunchArgs) -> anyhow::Result<()> {
     eprintln!("rwm: cluster {:?} on {} (run folder {})", config.cluster, config.endpoint, run_dir.display());
 
     let mut children: Vec<ChildProc> = Vec::new();
-    let result = (|| -> anyhow::Result<()> {
+    let result = (|| -> anyhow::Result<Outcome> {
         let mut rec =
             vec!["record".to_owned(), "--id".into(), "recorder".into(), "--dir".into(), mcap_dir.display().to_string()];
         rec.extend([
@@ -252,6 +321,15 @@ pub fn run(args: LaunchArgs) -> anyhow::Result<()> {
         wait_alive(&state, &mut children, &stop, Role::Recorder, "recorder")?;
 
         let mut lrn = vec!["learner".to_owned(), "--id".into(), "learner".into()];
+        lrn.extend(["--checkpoint-dir".into(), run_dir.join("checkpoints").display().to_string()]);
+        lrn.extend(["--eval-every-s".into(), config.learner.eval_every_s.to_string()]);
+        lrn.extend(["--checkpoint-every-s".into(), config.learner.checkpoint_every_s.to_string()]);
+        if let Some(j) = &config.learner.mbpo_json {
+            lrn.extend(["--mbpo-json".into(), j.clone()]);
+        }
+        if config.learner.ingest_only {
+            lrn.push("--ingest-only".into());
+        }
         lrn.extend(robot_args.iter().cloned());
         lrn.extend(net.iter().cloned());
         children.push(spawn(&exe, Role::Learner, "learner", &lrn, &logs)?);
@@ -273,24 +351,95 @@ pub fn run(args: LaunchArgs) -> anyhow::Result<()> {
             a.extend(net.iter().cloned());
             children.push(spawn(&exe, Role::Actor, &id, &a, &logs)?);
         }
+        let imaginers = if config.learner.ingest_only { 0 } else { config.imaginers.count };
+        for i in 0..imaginers {
+            let id = format!("imaginer-{i}");
+            let mut a = vec!["imaginer".to_owned(), "--id".into(), id.clone(), "--seed".into(), (100 + i).to_string()];
+            a.extend([
+                "--envs".into(),
+                config.imaginers.envs.to_string(),
+                "--steps".into(),
+                config.imaginers.steps.to_string(),
+            ]);
+            a.extend(["--history".into(), config.imaginers.history.to_string()]);
+            a.extend(net.iter().cloned());
+            children.push(spawn(&exe, Role::Imaginer, &id, &a, &logs)?);
+        }
         for i in 0..config.actors.count {
             wait_alive(&state, &mut children, &stop, Role::Actor, &format!("actor-{i}"))?;
+        }
+        for i in 0..imaginers {
+            wait_alive(&state, &mut children, &stop, Role::Imaginer, &format!("imaginer-{i}"))?;
         }
         eprintln!(
             "rwm: {} actor(s) running; attach more with `rwm actor --connect {} --cluster {}`; watch with `rwm metrics --connect {}`; Ctrl-C stops",
             config.actors.count, config.endpoint, config.cluster, config.endpoint
         );
-        supervise(&state, &mut children, &stop, config.duration_s)
+        supervise(&state, &mut children, &stop, &config, &exe, &logs)
     })();
 
     shutdown(&mut children);
-    let summary = read_last_json(&logs.join("recorder.log"));
-    if let Some(s) = &summary {
-        eprintln!("rwm: recorded {} transitions ({} gaps) in {}", s["transitions"], s["gaps"], mcap_dir.display());
-    }
     drop(_token);
     let _ = session.close().wait();
-    result
+    let outcome = result?;
+    let recorder = read_last_json(&logs.join("recorder.log"));
+    if let Some(s) = &recorder {
+        eprintln!("rwm: recorded {} transitions ({} gaps) in {}", s["transitions"], s["gaps"], mcap_dir.display());
+    }
+    let learner = read_last_json(&logs.join("learner.log"));
+    let evaluation =
+        if config.learner.ingest_only { Ok(None) } else { final_evaluation(&config, &run_dir.join("checkpoints")) };
+    match &evaluation {
+        Ok(Some(e)) => eprintln!(
+            "rwm: final evaluation in the true simulator ({} episodes of {} s from hanging starts): upright (|theta| < {} rad) {:.1} % of the last {} s, mean return {:.2}",
+            e.episodes, e.seconds, e.tolerance_rad, 100.0 * e.upright_fraction, e.final_seconds, e.mean_return
+        ),
+        Ok(None) => eprintln!("rwm: no policy to evaluate"),
+        Err(e) => eprintln!("rwm: final evaluation failed: {e:#}"),
+    }
+    let summary = serde_json::json!({
+        "outcome": outcome,
+        "recorder": recorder,
+        "learner": learner,
+        "final_evaluation": evaluation.ok().flatten(),
+        "run_dir": run_dir.display().to_string(),
+    });
+    println!("{summary}");
+    Ok(())
+}
+
+/// The final evaluation printed by `rwm launch`.
+#[derive(Debug, Clone, Serialize)]
+struct FinalEvaluation {
+    episodes: usize,
+    seconds: f64,
+    final_seconds: f64,
+    tolerance_rad: f64,
+    upright_fraction: f64,
+    mean_return: f64,
+    policy_checkpoint: String,
+}
+
+/// Evaluates the newest checkpointed policy in the true simulator (swing-up tasks).
+fn final_evaluation(config: &ClusterConfig, checkpoints: &Path) -> anyhow::Result<Option<FinalEvaluation>> {
+    let Some(ckpt) = rwm_learner::mbpo::Mbpo::latest_checkpoint(checkpoints) else { return Ok(None) };
+    let ppo = rwm_learner::ppo::Ppo::load(&ckpt.join("policy"))?;
+    let cfg = rwm_learner::model_free::EvalConfig::default();
+    let r = rwm_learner::model_free::evaluate_upright(
+        &config.robot.name,
+        config.robot.task.as_deref(),
+        ppo.policy(),
+        &cfg,
+    )?;
+    Ok(Some(FinalEvaluation {
+        episodes: cfg.episodes,
+        seconds: cfg.seconds,
+        final_seconds: cfg.final_seconds,
+        tolerance_rad: cfg.tolerance_rad,
+        upright_fraction: r.success_fraction,
+        mean_return: r.mean_return,
+        policy_checkpoint: ckpt.display().to_string(),
+    }))
 }
 
 #[derive(Default)]
@@ -312,7 +461,7 @@ fn spawn(exe: &Path, role: Role, id: &str, args: &[String], logs: &Path) -> anyh
         .process_group(0)
         .spawn()
         .with_context(|| format!("starting the {role} {id}"))?;
-    Ok(ChildProc { role, id: id.to_owned(), child, log })
+    Ok(ChildProc { role, id: id.to_owned(), args: args.to_vec(), child, log })
 }
 
 fn wait_alive(
@@ -348,37 +497,78 @@ fn wait_alive(
     }
 }
 
+/// What the supervision loop saw when it returned.
+#[derive(Debug, Default, Clone, Serialize)]
+struct Outcome {
+    /// The stop condition that ended the run.
+    reason: String,
+    /// Seconds from the start of supervision to the first successful evaluation.
+    success_after_s: Option<f64>,
+    /// Real transitions the learner had ingested then.
+    real_transitions_at_success: Option<f64>,
+    /// Policy version evaluated then.
+    policy_version_at_success: Option<f64>,
+}
+
 fn supervise(
     state: &Mutex<ClusterState>,
     children: &mut Vec<ChildProc>,
     stop: &StopFlag,
-    duration: Option<f64>,
-) -> anyhow::Result<()> {
+    config: &ClusterConfig,
+    exe: &Path,
+    logs: &Path,
+) -> anyhow::Result<Outcome> {
     let started = Instant::now();
     let tty = std::io::stderr().is_terminal();
     let mut last_line = Instant::now();
+    let mut outcome = Outcome::default();
     loop {
         if stop.sleep(Duration::from_millis(200)) {
-            eprintln!("\nrwm: stopping");
-            return Ok(());
+            outcome.reason = "interrupted".into();
+            break;
         }
-        if duration.is_some_and(|d| started.elapsed().as_secs_f64() >= d) {
-            eprintln!("\nrwm: duration reached, stopping");
-            return Ok(());
+        if config.duration_s.is_some_and(|d| started.elapsed().as_secs_f64() >= d) {
+            outcome.reason = "time budget reached".into();
+            break;
+        }
+        if let Some(target) = config.stop_at_upright_fraction {
+            let g = state.lock().unwrap_or_else(|p| p.into_inner());
+            let learner = g.metrics.iter().find(|((r, _), _)| *r == Role::Learner).map(|(_, m)| m);
+            if let Some(m) = learner {
+                if m.scalars.get("eval/upright_fraction").is_some_and(|&f| f >= target) {
+                    outcome.reason = format!(
+                        "success: the policy keeps the pole upright >= {target} of the last 2 s in the true simulator"
+                    );
+                    outcome.success_after_s = Some(started.elapsed().as_secs_f64());
+                    outcome.real_transitions_at_success = m.scalars.get(names::INGESTED).copied();
+                    outcome.policy_version_at_success = m.scalars.get("eval/policy_version").copied();
+                    break;
+                }
+            }
         }
         let mut i = 0;
         while i < children.len() {
             if let Ok(Some(status)) = children[i].child.try_wait() {
                 let c = children.remove(i);
-                if c.role == Role::Actor {
-                    eprintln!("\nrwm: actor {} exited ({status}); the cluster goes on", c.id);
-                    continue;
+                match c.role {
+                    Role::Actor => eprintln!("\nrwm: actor {} exited ({status}); the cluster goes on", c.id),
+                    Role::Imaginer => {
+                        eprintln!("\nrwm: imaginer {} exited ({status}); starting a replacement", c.id);
+                        children.push(spawn(exe, c.role, &c.id, &c.args, logs)?);
+                    }
+                    _ => bail!(
+                        "the {} {} exited ({status}); its log {}:\n{}",
+                        c.role,
+                        c.id,
+                        c.log.display(),
+                        tail(&c.log, 15)
+                    ),
                 }
-                bail!("the {} {} exited ({status}); its log {}:\n{}", c.role, c.id, c.log.display(), tail(&c.log, 15));
+                continue;
             }
             i += 1;
         }
-        if last_line.elapsed() >= Duration::from_secs(if tty { 1 } else { 5 }) {
+        if last_line.elapsed() >= Duration::from_secs(if tty { 1 } else { 10 }) {
             let line = progress_line(&state.lock().unwrap_or_else(|p| p.into_inner()), started.elapsed());
             if tty {
                 eprint!("\r\x1b[2K{line}");
@@ -388,20 +578,32 @@ fn supervise(
             last_line = Instant::now();
         }
     }
+    eprintln!("\nrwm: stopping ({})", outcome.reason);
+    Ok(outcome)
 }
 
 fn progress_line(s: &ClusterState, elapsed: Duration) -> String {
     let sum = |role: Role, name: &str| -> f64 {
         s.metrics.iter().filter(|((r, _), _)| *r == role).filter_map(|(_, m)| m.scalars.get(name)).sum()
     };
+    let learner = |name: &str| -> Option<f64> {
+        s.metrics.iter().find(|((r, _), _)| *r == Role::Learner).and_then(|(_, m)| m.scalars.get(name).copied())
+    };
     let actors = s.alive.iter().filter(|(r, _)| *r == Role::Actor).count();
+    let imaginers = s.alive.iter().filter(|(r, _)| *r == Role::Imaginer).count();
+    let opt = |v: Option<f64>, digits: usize| v.map_or("-".to_owned(), |v| format!("{v:.digits$}"));
     format!(
-        "[{:>5.0} s] actors {actors} | {:>9.0} steps/s | recorded {:>10.0} | gaps {} | learner {:>10.0}",
+        "[{:>4.0} s] actors {actors} ({:.0} steps/s) recorded {:.0} gaps {} | imaginers {imaginers} ({:.0} steps/s) | policy v{} | wm err {} | return real {} imagined/step {} | upright {}",
         elapsed.as_secs_f64(),
         sum(Role::Actor, names::STEPS_PER_SECOND),
         sum(Role::Recorder, names::RECORDED),
         sum(Role::Recorder, names::GAPS),
-        sum(Role::Learner, names::INGESTED),
+        sum(Role::Imaginer, names::STEPS_PER_SECOND),
+        opt(learner("learner/policy_version"), 0),
+        opt(learner("world_model/relative_error"), 3),
+        opt(learner("charts/real_return"), 1),
+        opt(learner("charts/imagined_reward_per_step"), 4),
+        opt(learner("eval/upright_fraction"), 2),
     )
 }
 

@@ -76,8 +76,11 @@ fn learns_pendulum_dynamics_better_than_no_change_with_calibrated_sigma() {
     tch::set_num_threads(1);
     let data = pendulum_replay(16, 400, 1);
     let held_out = pendulum_replay(8, 300, 2);
-    let cfg = TrainConfig { batch: 128, ..tiny_training(ObsLoss::GaussianNll) };
-    let trainer = train(&data, cfg, 1500, 3);
+    // The joint-torque element flips sign where the PD error wraps at +-pi (a target of
+    // upright while hanging), so the model only beats "no change" on it once it has
+    // learned that boundary: about 1500 steps at this learning rate.
+    let cfg = TrainConfig { batch: 128, lr: 1e-2, ..tiny_training(ObsLoss::GaussianNll) };
+    let trainer = train(&data, cfg, 2000, 3);
     let mut rng = StdRng::seed_from_u64(4);
     let w = held_out.sample_windows(1024, trainer.config().window_len(), &mut rng).unwrap();
     let baseline = trainer.no_change_relative_error(&w).unwrap();
@@ -88,7 +91,7 @@ fn learns_pendulum_dynamics_better_than_no_change_with_calibrated_sigma() {
         mean.relative_error
     );
     assert!(sampled.relative_error < 0.5 * baseline, "error {} vs no-change {baseline}", sampled.relative_error);
-    assert!(mean.relative_error < 0.5 * baseline, "error {} vs no-change {baseline}", mean.relative_error);
+    assert!(mean.relative_error < 0.4 * baseline, "error {} vs no-change {baseline}", mean.relative_error);
     assert!(
         (0.8..=1.0).contains(&sampled.coverage_2sigma),
         "2-sigma coverage {} (1-sigma {})",
@@ -158,47 +161,4 @@ fn teacher_forcing_and_shape_errors() {
         Device::Cpu
     )
     .is_err());
-}
-
-#[test]
-#[ignore]
-fn diagnose_per_dimension() {
-    tch::set_num_threads(2);
-    let data = pendulum_replay(16, 400, 1);
-    let held_out = pendulum_replay(8, 300, 2);
-    let steps: usize = std::env::var("DIAG_STEPS").ok().and_then(|s| s.parse().ok()).unwrap_or(1500);
-    let lr: f64 = std::env::var("DIAG_LR").ok().and_then(|s| s.parse().ok()).unwrap_or(3e-3);
-    let forecast: usize = std::env::var("DIAG_N").ok().and_then(|s| s.parse().ok()).unwrap_or(4);
-    let cfg = TrainConfig { batch: 128, lr, forecast, ..tiny_training(ObsLoss::GaussianNll) };
-    let trainer = train(&data, cfg, steps, 3);
-    let w = held_out.sample_windows(1024, trainer.config().window_len(), &mut StdRng::seed_from_u64(4)).unwrap();
-    let t = trainer.to_tensors(&w).unwrap();
-    let m = trainer.config().history as i64;
-    tch::no_grad(|| {
-        let (pred, _) = trainer.model.warm_up_normalized(&t.obs_n.narrow(1, 0, m), &t.act_n.narrow(1, 0, m));
-        let target = t.next_obs_n.select(1, m - 1);
-        let err = (&pred.mean_normalized - &target).abs().mean_dim(0, false, Kind::Float);
-        let still = (t.obs_n.select(1, m - 1) - &target).abs().mean_dim(0, false, Kind::Float);
-        let sigma = pred.std_normalized().mean_dim(0, false, Kind::Float);
-        let mag = target.abs().mean_dim(0, false, Kind::Float);
-        eprintln!(
-            "k=1 per dim |mean err| {:?}\n no-change {:?}\n sigma {:?}\n |o| {:?}",
-            Vec::<f32>::try_from(&err).unwrap(),
-            Vec::<f32>::try_from(&still).unwrap(),
-            Vec::<f32>::try_from(&sigma).unwrap(),
-            Vec::<f32>::try_from(&mag).unwrap()
-        );
-    });
-    let s = trainer.evaluate(&w).unwrap();
-    let mean = trainer.evaluate_with(&w, Feedback::Mean).unwrap();
-    eprintln!(
-        "no-change {:.4} sampled {:.4} {:?} mean {:.4} {:?} cov {:.3} {:.3}",
-        trainer.no_change_relative_error(&w).unwrap(),
-        s.relative_error,
-        s.relative_error_per_step,
-        mean.relative_error,
-        mean.relative_error_per_step,
-        s.coverage_1sigma,
-        s.coverage_2sigma
-    );
 }
