@@ -54,6 +54,11 @@ impl StopFlag {
         let _ = FLAG.set(flag.clone());
         Ok(StopFlag(flag))
     }
+    /// A flag no signal sets (for tests).
+    #[cfg(test)]
+    pub fn manual() -> StopFlag {
+        StopFlag(Arc::new(AtomicBool::new(false)))
+    }
     /// Whether a stop was asked for.
     pub fn is_set(&self) -> bool {
         self.0.load(Ordering::SeqCst)

@@ -24,7 +24,25 @@ pub struct Hub {
     pub keys: Keys,
     pub session: zenoh::Session,
     pub metrics: Arc<Mutex<Vec<(String, MetricsMessage)>>>,
+    spawned: Mutex<Vec<u32>>,
     _sub: zenoh::pubsub::Subscriber<()>,
+}
+
+impl Drop for Hub {
+    /// A failing test must not leave processes behind.
+    #[allow(unsafe_code)]
+    fn drop(&mut self) {
+        // Only after a failure: a passing test has reaped its children itself.
+        if !std::thread::panicking() {
+            return;
+        }
+        for &pid in self.spawned.lock().unwrap_or_else(|p| p.into_inner()).iter() {
+            // SAFETY: kill(2) on a process this hub spawned; ESRCH once it has exited.
+            unsafe {
+                libc::kill(pid as i32, libc::SIGKILL);
+            }
+        }
+    }
 }
 
 impl Hub {
@@ -45,7 +63,7 @@ impl Hub {
             })
             .wait()
             .unwrap();
-        Hub { endpoint, cluster, keys, session, metrics, _sub: sub }
+        Hub { endpoint, cluster, keys, session, metrics, spawned: Mutex::new(Vec::new()), _sub: sub }
     }
 
     pub fn net_args(&self) -> Vec<String> {
@@ -54,14 +72,16 @@ impl Hub {
 
     /// Starts `rwm <args> --connect ... --cluster ...`, stdout and stderr piped.
     pub fn spawn(&self, args: &[&str]) -> Child {
-        Command::new(RWM)
+        let child = Command::new(RWM)
             .args(args)
             .args(self.net_args())
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
             .spawn()
-            .unwrap()
+            .unwrap();
+        self.spawned.lock().unwrap().push(child.id());
+        child
     }
 
     pub fn is_alive(&self, role: Role, id: &str) -> bool {

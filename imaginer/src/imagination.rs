@@ -205,9 +205,9 @@ pub fn imagine(
     }
     let last_values = to_vec(&policy.value(&Tensor::from_slice(&pobs).view([envs as i64, p as i64]).to(device)));
     let last_row = (t_steps - 1) * envs;
-    for e in 0..envs {
+    for (e, &v) in last_values.iter().enumerate().take(envs) {
         if out.truncated[last_row + e] {
-            out.timeout_value[last_row + e] = last_values[e];
+            out.timeout_value[last_row + e] = v;
         }
     }
     out.last_policy_obs = pobs;

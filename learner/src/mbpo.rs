@@ -56,6 +56,11 @@ pub struct MbpoConfig {
     pub publish_model_every: u64,
     /// Fresh rollouts per PPO update (default: 2, one per imaginer of the default pool).
     pub rollouts_per_update: usize,
+    /// Accept rollouts made with a policy up to this many versions older than the
+    /// current one (default: 1). PPO's ratio uses the log-probabilities stored with the
+    /// rollout, so a one-version lag stays within its clipped trust region, and the
+    /// imaginers' in-flight work is not thrown away at every update.
+    pub max_policy_lag: u64,
     /// Recompute the world model's normalization when D has grown this many times since
     /// the last time (default: 2.0; the statistics are otherwise fixed, as in the release).
     pub renormalize_growth: f64,
@@ -79,6 +84,7 @@ impl Default for MbpoConfig {
             warmup_model_steps: 300,
             publish_model_every: 50,
             rollouts_per_update: 2,
+            max_policy_lag: 1,
             renormalize_growth: 2.0,
             seed: 0,
         }
@@ -231,7 +237,7 @@ impl Mbpo {
     pub fn model_due(&self) -> bool {
         let s = self.trainer.steps();
         s >= self.cfg.warmup_model_steps.min(self.cfg.publish_model_every)
-            && (self.counters.model_version == 0 || s % self.cfg.publish_model_every == 0)
+            && (self.counters.model_version == 0 || s.is_multiple_of(self.cfg.publish_model_every))
     }
 
     /// The world-model weights under a new version.
@@ -260,7 +266,10 @@ impl Mbpo {
     /// The policy weights under a new version (the first one, or after an update).
     pub fn publish_policy(&mut self) -> anyhow::Result<Weights> {
         self.counters.policy_version += 1;
-        self.pending.clear();
+        let oldest = self.counters.policy_version.saturating_sub(self.cfg.max_policy_lag);
+        let before = self.pending.len();
+        self.pending.retain(|r| r.policy_version >= oldest);
+        self.counters.stale_rollouts += (before - self.pending.len()) as u64;
         self.policy_weights()
     }
 
@@ -283,9 +292,14 @@ impl Mbpo {
         Ok(c)
     }
 
-    /// Step 4: an imagined rollout from an imaginer.
+    /// Step 4: an imagined rollout from an imaginer (stale when older than
+    /// `max_policy_lag` versions).
     pub fn add_rollout(&mut self, rollout: Rollout) -> RolloutVerdict {
-        if rollout.policy_version != self.counters.policy_version || self.counters.policy_version == 0 {
+        let current = self.counters.policy_version;
+        if current == 0
+            || rollout.policy_version > current
+            || rollout.policy_version + self.cfg.max_policy_lag < current
+        {
             self.counters.stale_rollouts += 1;
             return RolloutVerdict::Stale;
         }

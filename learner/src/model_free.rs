@@ -61,6 +61,9 @@ pub struct ModelFreeConfig {
     pub hidden: Vec<usize>,
     /// Initial action standard deviation (default: 1.0).
     pub init_std: f64,
+    /// Factor on the actor's initial output layer (default: 1.0; see
+    /// [`PolicyConfig::actor_output_gain`]).
+    pub actor_output_gain: f64,
     /// PPO settings (default: the paper's).
     pub ppo: PpoConfig,
     /// Seed of the simulator and of libtorch (default: 0).
@@ -87,6 +90,7 @@ impl Default for ModelFreeConfig {
             budget_seconds: None,
             hidden: vec![128, 128, 128],
             init_std: 1.0,
+            actor_output_gain: 1.0,
             ppo: PpoConfig::default(),
             seed: 0,
             sim_threads: 1,
@@ -283,6 +287,7 @@ pub fn train(
     let policy_config = PolicyConfig {
         hidden: cfg.hidden.clone(),
         init_std: cfg.init_std,
+        actor_output_gain: cfg.actor_output_gain,
         ..PolicyConfig::new(layouts.policy_observation.dim, layouts.action.dim)
     };
     let mut ppo = Ppo::new(&policy_config, &cfg.ppo)?;

@@ -147,7 +147,7 @@ impl PpoConfig {
         if self.epochs == 0 || self.minibatches == 0 {
             return bad(format!("epochs {} and minibatches {} must be at least 1", self.epochs, self.minibatches));
         }
-        if !(self.learning_rate > 0.0) || !(self.min_lr > 0.0) || self.min_lr > self.max_lr {
+        if !positive(self.learning_rate) || !positive(self.min_lr) || self.min_lr > self.max_lr {
             return bad(format!(
                 "learning rates must be positive with min_lr <= max_lr (got lr {}, min {}, max {})",
                 self.learning_rate, self.min_lr, self.max_lr
@@ -156,7 +156,7 @@ impl PpoConfig {
         if !(0.0..=1.0).contains(&self.gamma) || !(0.0..=1.0).contains(&self.lambda) {
             return bad(format!("gamma {} and lambda {} must be in [0, 1]", self.gamma, self.lambda));
         }
-        if !(self.clip > 0.0) {
+        if !positive(self.clip) {
             return bad(format!("clip {} must be positive", self.clip));
         }
         Ok(())
@@ -576,6 +576,11 @@ impl Ppo {
 struct CheckpointState {
     ppo: PpoConfig,
     learning_rate: f64,
+}
+
+/// `x > 0` (false for NaN, which is what the checks need).
+fn positive(x: f64) -> bool {
+    x > 0.0
 }
 
 #[cfg(test)]

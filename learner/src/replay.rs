@@ -256,7 +256,7 @@ impl ReplayBuffer {
         priv_dim: usize,
     ) -> Result<usize, ReplayError> {
         let n = batch.count as usize;
-        let cmd = if n == 0 { 0 } else { batch.command.len() / n };
+        let cmd = batch.command.len().checked_div(n).unwrap_or(0);
         let dims = Dims { obs: obs_dim, act: act_dim, privileged: priv_dim, cmd };
         check_batch(batch, &dims)?;
         match self.dims {
@@ -506,6 +506,7 @@ fn check_batch(batch: &TransitionBatch, d: &Dims) -> Result<(), ReplayError> {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
     use rand::rngs::StdRng;

@@ -298,6 +298,8 @@ impl WorldModelTrainer {
     }
 
     /// Steps 1-3 of the module doc on one batch.
+    // tch's `+=` on tensors is an in-place op; the sums stay functional so autograd sees a plain graph.
+    #[allow(clippy::assign_op_pattern)]
     fn rollout(&self, w: &WindowTensors, feedback: Feedback) -> Rollout {
         let (m, n) = (self.cfg.history as i64, self.cfg.forecast as i64);
         let batch = w.obs_n.size()[0] as f64;
@@ -517,4 +519,5 @@ fn relative_error(predicted: &Tensor, target: &Tensor) -> Tensor {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests;

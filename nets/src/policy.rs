@@ -35,7 +35,7 @@ const NORMALIZED_CLIP: f64 = 10.0;
 #[derive(Debug, thiserror::Error)]
 pub enum PolicyError {
     /// The JSON architecture did not parse.
-    #[error("the policy config JSON does not parse: {0}; it must be a PolicyConfig such as {{\"obs_dim\":5,\"act_dim\":1,\"hidden\":[128,128,128],\"init_std\":1.0,\"activation\":\"elu\"}}")]
+    #[error("the policy config JSON does not parse: {0}; it must be a PolicyConfig such as {{\"obs_dim\":5,\"act_dim\":1,\"hidden\":[128,128,128],\"init_std\":1.0,\"activation\":\"elu\"}} (actor_output_gain optional)")]
     Config(#[from] serde_json::Error),
     /// The weights did not load into the architecture.
     #[error("the policy weights do not fit the config (obs_dim {obs_dim}, act_dim {act_dim}, hidden {hidden:?}): {message}; publish the config and the weights of the same network")]
@@ -79,12 +79,29 @@ pub struct PolicyConfig {
     pub init_std: f64,
     /// Activation (default: ELU).
     pub activation: Activation,
+    /// Factor on the actor's initial output layer (default: 1.0, libtorch's init as in
+    /// rsl_rl; CleanRL uses 0.01). On the pendulum swing-up the random initial mean
+    /// functions of gain 1 explore much better: with 0.01 the policy starts as pure white
+    /// noise, which barely excites the pole, and one seed in three hung still for good.
+    #[serde(default = "unit_gain")]
+    pub actor_output_gain: f64,
+}
+
+fn unit_gain() -> f64 {
+    1.0
 }
 
 impl PolicyConfig {
-    /// The paper's architecture (128, 128, 128, ELU, initial std 1.0) for these widths.
+    /// The paper's architecture (128, 128, 128, ELU, initial std 1.0, default init) for these widths.
     pub fn new(obs_dim: usize, act_dim: usize) -> Self {
-        Self { obs_dim, act_dim, hidden: vec![128, 128, 128], init_std: 1.0, activation: Activation::Elu }
+        Self {
+            obs_dim,
+            act_dim,
+            hidden: vec![128, 128, 128],
+            init_std: 1.0,
+            activation: Activation::Elu,
+            actor_output_gain: 1.0,
+        }
     }
 
     /// The config as JSON.
@@ -152,8 +169,9 @@ impl ActorCritic {
         let (o, a) = (config.obs_dim as i64, config.act_dim as i64);
         let actor = Mlp::new(&(path / "actor"), config.obs_dim, &config.hidden, config.act_dim, config.activation);
         let critic = Mlp::new(&(path / "critic"), config.obs_dim, &config.hidden, 1, config.activation);
-        // Start near the zero action: mu(o) ~ 0 for all o, the spread set by init_std alone.
-        actor.scale_output_layer(0.01);
+        if config.actor_output_gain != 1.0 {
+            actor.scale_output_layer(config.actor_output_gain);
+        }
         let log_std = path.var("log_std", &[a], nn::Init::Const(config.init_std.max(1e-6).ln()));
         let norm = path / "obs_norm";
         let normalizer = ObsNormalizer {

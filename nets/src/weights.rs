@@ -165,6 +165,7 @@ fn view_to_tensor(name: &str, view: &TensorView<'_>) -> Result<Tensor, WeightsEr
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
     use tch::nn;

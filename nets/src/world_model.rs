@@ -131,7 +131,7 @@ impl WorldModelConfig {
                 self.max_log_std_init, self.min_log_std_init
             )));
         }
-        if !(self.min_normalizer_std > 0.0) {
+        if self.min_normalizer_std.is_nan() || self.min_normalizer_std <= 0.0 {
             return Err(WorldModelError::Config(format!(
                 "min_normalizer_std must be positive, got {}",
                 self.min_normalizer_std
@@ -372,7 +372,7 @@ impl WorldModel {
             for (_, values, _, var, is_std) in checks {
                 let values: Vec<f32> =
                     if is_std { values.iter().map(|v| v.max(floor)).collect() } else { values.to_vec() };
-                let _ = var.shallow_clone().copy_(&Tensor::from_slice(&values).to_device(self.device));
+                var.shallow_clone().copy_(&Tensor::from_slice(&values).to_device(self.device));
             }
         });
         Ok(())
@@ -518,6 +518,7 @@ impl WorldModel {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
     use crate::weights::{load_safetensors, to_safetensors};

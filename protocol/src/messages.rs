@@ -87,7 +87,7 @@ mod shape {
         if rows == 0 {
             return if len == 0 { Ok(0) } else { Err(format!("{name} has {len} values for 0 rows")) };
         }
-        if len % rows != 0 {
+        if !len.is_multiple_of(rows) {
             return Err(format!("{name} has {len} values, not a multiple of {rows} rows"));
         }
         Ok(len / rows)

@@ -203,13 +203,13 @@ pub fn run_until(args: ActorArgs, stop: StopFlag) -> anyhow::Result<()> {
             step.clear();
             robot.step(&actions, &mut step).context("stepping the robot")?;
         }
-        for i in 0..step.len() {
-            running_return[i] += step.reward[i] as f64;
+        for (i, ret) in running_return.iter_mut().enumerate().take(step.len()) {
+            *ret += step.reward[i] as f64;
             if step.terminated[i] || step.truncated[i] {
                 episodes += 1;
-                return_sum += running_return[i];
+                return_sum += *ret;
                 returns_n += 1;
-                running_return[i] = 0.0;
+                *ret = 0.0;
             }
         }
         append_step(&mut batch, &step);

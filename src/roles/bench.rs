@@ -152,7 +152,7 @@ fn data_plane(actors: usize, envs: usize, steps_per_batch: usize, seconds: f64) 
     let out = recorder.wait_with_output()?;
     let rec = last_json(&String::from_utf8_lossy(&out.stdout)).context("the recorder printed no report")?;
     let recorded = rec["transitions"].as_u64().unwrap_or(0);
-    let data = rwm_protocol::log::read_dataset(&[dir.clone()])?;
+    let data = rwm_protocol::log::read_dataset(std::slice::from_ref(&dir))?;
     let bytes: u64 = data.files.iter().filter_map(|f| std::fs::metadata(&f.path).ok()).map(|m| m.len()).sum();
     println!("  sent by actors      {sent}");
     println!("  recorded            {recorded} (gaps {}, duplicates {})", rec["gaps"], rec["duplicates"]);

@@ -77,6 +77,10 @@ pub fn run(args: LearnerArgs) -> anyhow::Result<()> {
         Some(path) => {
             let m = Mbpo::load_checkpoint(&path, &cluster_spec)?;
             tracing::info!(checkpoint = %path.display(), policy_version = m.counters().policy_version, "resumed");
+            println!(
+                "{}",
+                serde_json::json!({"resumed_from": path.display().to_string(), "policy_version": m.counters().policy_version, "model_version": m.counters().model_version})
+            );
             m
         }
         None => Mbpo::new(cfg, &cluster_spec)?,

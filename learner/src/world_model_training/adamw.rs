@@ -135,8 +135,8 @@ impl AdamW {
         tch::no_grad(|| {
             for (name, p, m, v) in &mut self.params {
                 if let (Some(ms), Some(vs)) = (find(&format!("m/{name}")), find(&format!("v/{name}"))) {
-                    let _ = m.copy_(&ms.to_device(p.device()));
-                    let _ = v.copy_(&vs.to_device(p.device()));
+                    m.copy_(&ms.to_device(p.device()));
+                    v.copy_(&vs.to_device(p.device()));
                 }
             }
         });
@@ -146,6 +146,7 @@ impl AdamW {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
     use tch::{nn, Device, Kind};

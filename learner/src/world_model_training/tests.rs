@@ -78,9 +78,9 @@ fn learns_pendulum_dynamics_better_than_no_change_with_calibrated_sigma() {
     let held_out = pendulum_replay(8, 300, 2);
     // The joint-torque element flips sign where the PD error wraps at +-pi (a target of
     // upright while hanging), so the model only beats "no change" on it once it has
-    // learned that boundary: about 1500 steps at this learning rate.
+    // learned that boundary: 1500 to 2500 steps at this learning rate, depending on the seed.
     let cfg = TrainConfig { batch: 128, lr: 1e-2, ..tiny_training(ObsLoss::GaussianNll) };
-    let trainer = train(&data, cfg, 2000, 3);
+    let trainer = train(&data, cfg, 3000, 3);
     let mut rng = StdRng::seed_from_u64(4);
     let w = held_out.sample_windows(1024, trainer.config().window_len(), &mut rng).unwrap();
     let baseline = trainer.no_change_relative_error(&w).unwrap();

@@ -1,0 +1,104 @@
+//! The learning plane end to end: learner, imaginers, actor and recorder as separate
+//! processes over zenoh on loopback.
+#![allow(clippy::unwrap_used, missing_docs)]
+
+mod common;
+
+use std::time::Duration;
+
+use common::*;
+use rwm_protocol::Role;
+
+/// Small and quick: the world model trains after 2,000 real transitions.
+const MBPO: &str = r#"{"min_transitions":2000,"warmup_model_steps":60,"publish_model_every":20}"#;
+
+#[test]
+fn a_killed_imaginer_is_missed_and_a_restarted_learner_resumes_its_policy_version() {
+    let hub = Hub::new("learn");
+    let dir = tempfile::tempdir().unwrap();
+    let (rec_dir, ckpt) = (dir.path().join("mcap"), dir.path().join("ckpt"));
+    let ckpt_s = ckpt.display().to_string();
+    let recorder = hub.spawn(&["record", "--id", "rec", "--dir", rec_dir.to_str().unwrap()]);
+    hub.wait_alive(Role::Recorder, "rec", Duration::from_secs(30));
+    let learner_args =
+        ["learner", "--id", "lrn", "--mbpo-json", MBPO, "--checkpoint-dir", &ckpt_s, "--eval-every-s", "0"];
+    let learner = hub.spawn(&learner_args);
+    hub.wait_alive(Role::Learner, "lrn", Duration::from_secs(30));
+    let actor = hub.spawn(&["actor", "--id", "a0", "--envs", "8", "--realtime"]);
+    let imaginer = |id: &str| hub.spawn(&["imaginer", "--id", id, "--envs", "64", "--steps", "32", "--history", "16"]);
+    let (i0, mut i1) = (imaginer("i0"), imaginer("i1"));
+
+    let wait_version = |at_least: f64, secs: u64| {
+        hub.wait_metric(Role::Learner, "lrn", "learner/policy_version", |v| v >= at_least, Duration::from_secs(secs))
+    };
+    let v = wait_version(3.0, 120);
+    // Imaginers report which versions they roll out with.
+    hub.wait_metric(Role::Imaginer, "i1", "imaginer/policy_version", |p| p >= 1.0, Duration::from_secs(30));
+
+    // One imaginer dies hard: training goes on with the other.
+    i1.kill().unwrap();
+    i1.wait().unwrap();
+    let after_kill = wait_version(v + 3.0, 120);
+    assert!(after_kill >= v + 3.0);
+
+    // A clean stop writes a checkpoint; a new learner resumes from it with the same version.
+    interrupt(&learner);
+    let (ok, out, err) = finish(learner, Duration::from_secs(60));
+    assert!(ok, "{err}");
+    let stopped = last_json(&out);
+    let version = stopped["policy_version"].as_u64().unwrap();
+    assert!(version >= after_kill as u64, "{stopped}");
+    assert!(stopped["checkpoint"].is_string(), "{stopped}");
+
+    let learner = hub.spawn(&learner_args);
+    hub.wait_alive(Role::Learner, "lrn", Duration::from_secs(30));
+    let resumed_version = hub.wait_metric(
+        Role::Learner,
+        "lrn",
+        "learner/policy_version",
+        |p| p >= version as f64,
+        Duration::from_secs(60),
+    );
+    interrupt(&learner);
+    let (ok, out, err) = finish(learner, Duration::from_secs(60));
+    assert!(ok, "{err}");
+    let resumed: serde_json::Value = out.lines().find_map(|l| serde_json::from_str(l).ok()).unwrap();
+    assert_eq!(resumed["policy_version"].as_u64(), Some(version), "{out}");
+    assert!(resumed_version >= version as f64);
+
+    for c in [actor, i0] {
+        interrupt(&c);
+        let (ok, _, err) = finish(c, Duration::from_secs(30));
+        assert!(ok, "{err}");
+    }
+    interrupt(&recorder);
+    assert!(finish(recorder, Duration::from_secs(30)).0);
+}
+
+#[test]
+fn a_short_mbpo_run_beats_the_untrained_policy_in_the_true_simulator() {
+    // The untrained policy, evaluated the same way the launcher evaluates the trained one.
+    tch::manual_seed(0);
+    let spec_env = rwm_actors::robot_by_name("pendulum", None, 1, 0).unwrap();
+    let info = rwm_actors::Robot::info(&spec_env).clone();
+    let vs = tch::nn::VarStore::new(tch::Device::Cpu);
+    let mut cfg = rwm_nets::policy::PolicyConfig::new(info.layouts.policy_observation.dim, info.layouts.action.dim);
+    cfg.hidden = vec![64, 64];
+    let untrained = rwm_nets::policy::ActorCritic::new(&vs.root(), &cfg);
+    let eval = rwm_learner::model_free::EvalConfig::default();
+    let before = rwm_learner::model_free::evaluate_upright("pendulum", None, &untrained, &eval).unwrap();
+
+    let port = rwm_protocol::session::free_local_port().unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let out = std::process::Command::new(RWM)
+        .args(["launch", "--listen", &format!("tcp/127.0.0.1:{port}"), "--cluster", &format!("mbpo-{port}")])
+        .args(["--duration", "100", "--run-dir", dir.path().to_str().unwrap()])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    let summary = last_json(&String::from_utf8_lossy(&out.stdout));
+    let after = summary["final_evaluation"]["mean_return"].as_f64().unwrap_or_else(|| panic!("{summary}\n{err}"));
+    // Returns are in [0, 10] for a 10 s episode (reward <= dt per step).
+    assert!(after > before.mean_return + 1.0, "trained {after:.2} vs untrained {:.2}\n{err}", before.mean_return);
+}
