@@ -3,4 +3,4 @@
 cd "$(dirname "$0")/.."
 source scripts/env.sh
 cargo build --release --bin rwm
-cargo test --release --workspace --all-targets "$@"
+cargo test --release --workspace "$@"

@@ -82,8 +82,7 @@ fn a_short_mbpo_run_beats_the_untrained_policy_in_the_true_simulator() {
     let spec_env = rwm_actors::robot_by_name("pendulum", None, 1, 0).unwrap();
     let info = rwm_actors::Robot::info(&spec_env).clone();
     let vs = tch::nn::VarStore::new(tch::Device::Cpu);
-    let mut cfg = rwm_nets::policy::PolicyConfig::new(info.layouts.policy_observation.dim, info.layouts.action.dim);
-    cfg.hidden = vec![64, 64];
+    let cfg = rwm_nets::policy::PolicyConfig::new(info.layouts.policy_observation.dim, info.layouts.action.dim);
     let untrained = rwm_nets::policy::ActorCritic::new(&vs.root(), &cfg);
     let eval = rwm_learner::model_free::EvalConfig::default();
     let before = rwm_learner::model_free::evaluate_upright("pendulum", None, &untrained, &eval).unwrap();

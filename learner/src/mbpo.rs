@@ -42,7 +42,7 @@ pub struct MbpoConfig {
     pub gru_layers: usize,
     /// Head hidden units (paper: 128; default: 64).
     pub head_hidden: usize,
-    /// Policy and value hidden layers (paper: 128, 128, 128; default: 64, 64).
+    /// Policy and value hidden layers (paper and default: 128, 128, 128).
     pub policy_hidden: Vec<usize>,
     /// Initial policy std (default: 1.0).
     pub policy_init_std: f64,
@@ -57,9 +57,9 @@ pub struct MbpoConfig {
     /// Fresh rollouts per PPO update (default: 2, one per imaginer of the default pool).
     pub rollouts_per_update: usize,
     /// Accept rollouts made with a policy up to this many versions older than the
-    /// current one (default: 1). PPO's ratio uses the log-probabilities stored with the
-    /// rollout, so a one-version lag stays within its clipped trust region, and the
-    /// imaginers' in-flight work is not thrown away at every update.
+    /// current one (default: 0, strictly on-policy). PPO's ratio uses the log-probabilities
+    /// stored with the rollout, so a lag of 1 keeps the imaginers' in-flight work; on the
+    /// swing-up it made training collapse in our runs, so it is off by default.
     pub max_policy_lag: u64,
     /// Recompute the world model's normalization when D has grown this many times since
     /// the last time (default: 2.0; the statistics are otherwise fixed, as in the release).
@@ -77,14 +77,14 @@ impl Default for MbpoConfig {
             gru_hidden: 64,
             gru_layers: 1,
             head_hidden: 64,
-            policy_hidden: vec![64, 64],
+            policy_hidden: vec![128, 128, 128],
             policy_init_std: 1.0,
             ppo: PpoConfig::default(),
             min_transitions: 10_000,
             warmup_model_steps: 300,
             publish_model_every: 50,
             rollouts_per_update: 2,
-            max_policy_lag: 1,
+            max_policy_lag: 0,
             renormalize_growth: 2.0,
             seed: 0,
         }

@@ -6,6 +6,10 @@
 //!   MCAP, with the loss check: the recorder's count must equal what the actors sent.
 //!   Actors run with `--synthetic` (batches of the pendulum's shape without
 //!   physics) so the figure measures the data plane, not the simulator.
+//! - `rwm bench imagination`: imagined steps per second at 4096 environments for one
+//!   and for two workers (threads of one process, one libtorch thread each).
+//! - `rwm bench compare`: real transitions and wall time MBPO-PPO (`rwm launch`) and
+//!   model-free PPO each need to reach the swing-up success level (paper Table 1, small).
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -42,6 +46,36 @@ pub enum BenchCommand {
         #[arg(long, default_value_t = 10.0)]
         seconds: f64,
     },
+    /// Imagined steps/s for 1 and 2 workers.
+    Imagination {
+        /// Imagined environments per worker.
+        #[arg(long, default_value_t = 4096)]
+        envs: usize,
+        /// Imagined steps per rollout.
+        #[arg(long, default_value_t = 100)]
+        steps: usize,
+        /// GRU hidden units (paper: 256).
+        #[arg(long, default_value_t = 256)]
+        gru_hidden: usize,
+        /// GRU layers (paper: 2).
+        #[arg(long, default_value_t = 2)]
+        gru_layers: usize,
+        /// Rollouts per worker to time.
+        #[arg(long, default_value_t = 2)]
+        rollouts: usize,
+    },
+    /// MBPO-PPO vs model-free PPO on the default task: real transitions and wall time to success.
+    Compare {
+        /// Wall-time budget for each method, seconds.
+        #[arg(long, default_value_t = 600.0)]
+        budget_s: f64,
+        /// Seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Skip the MBPO run (only model-free).
+        #[arg(long)]
+        skip_mbpo: bool,
+    },
 }
 
 /// Runs one benchmark.
@@ -51,6 +85,10 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
         BenchCommand::DataPlane { actors, envs, steps_per_batch, seconds } => {
             data_plane(actors, envs, steps_per_batch, seconds)
         }
+        BenchCommand::Imagination { envs, steps, gru_hidden, gru_layers, rollouts } => {
+            imagination(envs, steps, gru_hidden, gru_layers, rollouts)
+        }
+        BenchCommand::Compare { budget_s, seed, skip_mbpo } => compare(budget_s, seed, skip_mbpo),
     }
 }
 
@@ -184,4 +222,146 @@ fn wait_for(session: &zenoh::Session, keys: &Keys, role: Role) -> anyhow::Result
 
 fn last_json(stdout: &str) -> Option<serde_json::Value> {
     stdout.lines().rev().find_map(|l| serde_json::from_str::<serde_json::Value>(l).ok().filter(|v| v.is_object()))
+}
+
+fn imagination(envs: usize, steps: usize, gru_hidden: usize, gru_layers: usize, rollouts: usize) -> anyhow::Result<()> {
+    tch::set_num_threads(1);
+    let task = rwm_actors::task_by_name("pendulum_swingup")?;
+    let l = task.layouts().clone();
+    let (o, a) = (l.observation.dim, l.action.dim);
+    println!(
+        "rwm bench imagination: task {}, {envs} envs x {steps} steps per rollout, GRU {gru_layers}x{gru_hidden}, heads 128, policy 128x3 ELU, CPU, 1 libtorch thread per worker",
+        task.name()
+    );
+    let history = 32usize;
+    let run_worker = |seed: u64| -> anyhow::Result<f64> {
+        tch::manual_seed(seed as i64);
+        let mut cfg = rwm_nets::world_model::WorldModelConfig::new(o, a, l.privileged.dim, l.contact_indices.clone());
+        cfg.gru_hidden = gru_hidden;
+        cfg.gru_layers = gru_layers;
+        let vs = tch::nn::VarStore::new(tch::Device::Cpu);
+        let model = rwm_nets::world_model::WorldModel::new(&vs.root(), &cfg)?;
+        let pvs = tch::nn::VarStore::new(tch::Device::Cpu);
+        let policy = rwm_nets::policy::ActorCritic::new(
+            &pvs.root(),
+            &rwm_nets::policy::PolicyConfig::new(l.policy_observation.dim, a),
+        );
+        // Start histories from the real simulator.
+        let mut env = rwm_actors::robot_by_name("pendulum", None, envs, seed)?;
+        let mut explore = rwm_actors::Exploration::new(rwm_actors::ExplorationConfig::default(), envs, a, 0.02, seed);
+        let mut actions = vec![0f32; envs * a];
+        let mut out = StepBatch::default();
+        let mut hist_o = vec![0f32; envs * history * o];
+        let mut hist_a = vec![0f32; envs * history * a];
+        for t in 0..history {
+            explore.act(&mut actions);
+            out.clear();
+            env.step(&actions, &mut out)?;
+            for e in 0..envs {
+                hist_o[(e * history + t) * o..(e * history + t + 1) * o].copy_from_slice(&out.obs[e * o..(e + 1) * o]);
+                hist_a[(e * history + t) * a..(e * history + t + 1) * a]
+                    .copy_from_slice(&out.action[e * a..(e + 1) * a]);
+            }
+        }
+        let contexts = rwm_protocol::Contexts {
+            count: envs as u32,
+            history: history as u32,
+            obs: hist_o,
+            action: hist_a,
+            ..Default::default()
+        };
+        let cfg_i = rwm_imaginer::ImaginationConfig { steps, ..Default::default() };
+        let mut rng = <rand::rngs::StdRng as rand::SeedableRng>::seed_from_u64(seed);
+        rwm_imaginer::imagine(&model, &policy, task.as_ref(), &contexts, envs, &cfg_i, &mut rng)?;
+        let t = Instant::now();
+        for _ in 0..rollouts {
+            rwm_imaginer::imagine(&model, &policy, task.as_ref(), &contexts, envs, &cfg_i, &mut rng)?;
+        }
+        Ok((rollouts * envs * steps) as f64 / t.elapsed().as_secs_f64())
+    };
+    let mut single = 0.0;
+    for workers in [1usize, 2] {
+        let rates: Vec<f64> = std::thread::scope(|s| {
+            let handles: Vec<_> = (0..workers).map(|w| s.spawn(move || run_worker(w as u64))).collect();
+            handles
+                .into_iter()
+                .map(|h| h.join().map_err(|_| anyhow::anyhow!("a worker panicked"))?)
+                .collect::<anyhow::Result<Vec<f64>>>()
+        })?;
+        let total: f64 = rates.iter().sum();
+        if workers == 1 {
+            single = total;
+        }
+        println!("  {workers} worker(s): {total:>10.0} imagined steps/s  ({:.2}x one worker)", total / single);
+    }
+    Ok(())
+}
+
+fn compare(budget_s: f64, seed: u64, skip_mbpo: bool) -> anyhow::Result<()> {
+    println!("rwm bench compare: pendulum_swingup, success = upright (|theta| < 0.2 rad) >= 90 % of the last 2 s of 10 s episodes, 16 episodes, true simulator; budget {budget_s} s each");
+    let mut rows: Vec<(String, Option<f64>, Option<f64>, String)> = Vec::new();
+    if !skip_mbpo {
+        let port = free_local_port()?;
+        let dir = std::env::temp_dir().join(format!("rwm-compare-{port}"));
+        let exe = std::env::current_exe()?;
+        let started = Instant::now();
+        let out = Command::new(&exe)
+            .args(["launch", "--listen", &format!("tcp/127.0.0.1:{port}"), "--cluster", &format!("compare-{port}")])
+            .args(["--duration", &budget_s.to_string(), "--run-dir", &dir.display().to_string()])
+            .stdin(Stdio::null())
+            .stderr(Stdio::inherit())
+            .output()
+            .context("running rwm launch")?;
+        let summary = last_json(&String::from_utf8_lossy(&out.stdout)).context("rwm launch printed no summary")?;
+        let o = &summary["outcome"];
+        let final_frac = summary["final_evaluation"]["upright_fraction"].as_f64();
+        rows.push((
+            "MBPO-PPO (rwm launch)".into(),
+            o["real_transitions_at_success"].as_f64(),
+            o["success_after_s"].as_f64(),
+            format!(
+                "final upright {:.2}, whole run {:.0} s",
+                final_frac.unwrap_or(f64::NAN),
+                started.elapsed().as_secs_f64()
+            ),
+        ));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+    let cfg = rwm_learner::model_free::ModelFreeConfig {
+        budget_seconds: Some(budget_s),
+        iterations: usize::MAX,
+        eval_every: 10,
+        stop_at_success: Some(0.9),
+        seed,
+        ..Default::default()
+    };
+    let mut last_print = Instant::now();
+    let trained = rwm_learner::model_free::train(&cfg, |r| {
+        if last_print.elapsed() > Duration::from_secs(10) {
+            eprintln!(
+                "  model-free: {} transitions, {:.0} s, return {:?}",
+                r.transitions, r.wall_s, r.mean_episode_return
+            );
+            last_print = Instant::now();
+        }
+    })?;
+    let last = trained.last.as_ref();
+    let solved = trained.best_eval.as_ref().is_some_and(|e| e.success_fraction >= 0.9);
+    rows.push((
+        "model-free PPO (simulator)".into(),
+        solved.then(|| last.map(|l| l.transitions as f64)).flatten(),
+        solved.then(|| last.map(|l| l.wall_s + l.eval_s)).flatten(),
+        format!("best upright {:.2}", trained.best_eval.as_ref().map_or(f64::NAN, |e| e.success_fraction)),
+    ));
+    println!("  {:<28} {:>18} {:>14}  notes", "method", "real transitions", "wall time s");
+    for (name, tr, wall, note) in &rows {
+        let f = |v: &Option<f64>| v.map_or("not reached".to_owned(), |v| format!("{v:.0}"));
+        println!("  {name:<28} {:>18} {:>14}  {note}", f(tr), f(wall));
+    }
+    if let (Some(m), Some(f)) = (rows.first().and_then(|r| r.1), rows.last().and_then(|r| r.1)) {
+        if rows.len() == 2 {
+            println!("  model-free / MBPO real transitions: {:.1}x", f / m);
+        }
+    }
+    Ok(())
 }

@@ -94,7 +94,8 @@ pub struct ClusterConfig {
 pub struct LearnerConfig {
     /// MBPO settings as JSON overlaying the defaults of `MbpoConfig` (default: none).
     pub mbpo_json: Option<String>,
-    /// Seconds between true-simulator evaluations (default: 10).
+    /// Seconds between true-simulator evaluations (default: 3). The best evaluated
+    /// policy is kept for the final evaluation, which uses other starting states.
     pub eval_every_s: f64,
     /// Seconds between checkpoints (default: 60).
     pub checkpoint_every_s: f64,
@@ -108,9 +109,10 @@ pub struct LearnerConfig {
 pub struct ImaginersConfig {
     /// Workers (default: 2).
     pub count: usize,
-    /// Imagined environments per worker (default: 256).
+    /// Imagined environments per worker (default: 64; paper: 4096 in all).
     pub envs: usize,
-    /// Imagined steps per rollout, T (default: 100).
+    /// Imagined steps per rollout, T (default: 32; paper: 100). Short rollouts mean
+    /// frequent PPO updates, which is what the swing-up needs on 2 cores.
     pub steps: usize,
     /// History M the GRU warms up on (default: 16, the demo world model's M).
     pub history: usize,
@@ -118,12 +120,12 @@ pub struct ImaginersConfig {
 
 impl Default for LearnerConfig {
     fn default() -> Self {
-        LearnerConfig { mbpo_json: None, eval_every_s: 10.0, checkpoint_every_s: 60.0, ingest_only: false }
+        LearnerConfig { mbpo_json: None, eval_every_s: 3.0, checkpoint_every_s: 60.0, ingest_only: false }
     }
 }
 impl Default for ImaginersConfig {
     fn default() -> Self {
-        ImaginersConfig { count: 2, envs: 256, steps: 100, history: 16 }
+        ImaginersConfig { count: 2, envs: 64, steps: 32, history: 16 }
     }
 }
 
@@ -417,20 +419,35 @@ struct FinalEvaluation {
     tolerance_rad: f64,
     upright_fraction: f64,
     mean_return: f64,
-    policy_checkpoint: String,
+    /// The policy folder evaluated.
+    policy: String,
+    /// How the learner selected it (its own evaluation), when it did.
+    selection: Option<serde_json::Value>,
 }
 
-/// Evaluates the newest checkpointed policy in the true simulator (swing-up tasks).
+/// Evaluates the learner's best evaluated policy (or, without one, the newest
+/// checkpointed policy) in the true simulator, from starting states other than the
+/// ones the learner's evaluations used (another seed).
 fn final_evaluation(config: &ClusterConfig, checkpoints: &Path) -> anyhow::Result<Option<FinalEvaluation>> {
-    let Some(ckpt) = rwm_learner::mbpo::Mbpo::latest_checkpoint(checkpoints) else { return Ok(None) };
-    let ppo = rwm_learner::ppo::Ppo::load(&ckpt.join("policy"))?;
-    let cfg = rwm_learner::model_free::EvalConfig::default();
+    let best = checkpoints.join("best_policy");
+    let dir = if best.join("policy.safetensors").exists() {
+        best
+    } else {
+        match rwm_learner::mbpo::Mbpo::latest_checkpoint(checkpoints) {
+            Some(c) => c.join("policy"),
+            None => return Ok(None),
+        }
+    };
+    let ppo = rwm_learner::ppo::Ppo::load(&dir)?;
+    let cfg = rwm_learner::model_free::EvalConfig { seed: 7_000_001, ..Default::default() };
     let r = rwm_learner::model_free::evaluate_upright(
         &config.robot.name,
         config.robot.task.as_deref(),
         ppo.policy(),
         &cfg,
     )?;
+    let selection =
+        std::fs::read_to_string(dir.join("selection.json")).ok().and_then(|t| serde_json::from_str(&t).ok());
     Ok(Some(FinalEvaluation {
         episodes: cfg.episodes,
         seconds: cfg.seconds,
@@ -438,7 +455,8 @@ fn final_evaluation(config: &ClusterConfig, checkpoints: &Path) -> anyhow::Resul
         tolerance_rad: cfg.tolerance_rad,
         upright_fraction: r.success_fraction,
         mean_return: r.mean_return,
-        policy_checkpoint: ckpt.display().to_string(),
+        policy: dir.display().to_string(),
+        selection,
     }))
 }
 

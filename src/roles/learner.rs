@@ -179,7 +179,22 @@ pub fn run(args: LearnerArgs) -> anyhow::Result<()> {
             && last_eval.elapsed().as_secs_f64() >= args.eval_every_s
         {
             match evaluate_upright(&args.robot, args.task.as_deref(), mbpo.ppo().policy(), &EvalConfig::default()) {
-                Ok(r) => s.last_eval = Some((r.success_fraction, r.mean_return, mbpo.counters().policy_version)),
+                Ok(r) => {
+                    let version = mbpo.counters().policy_version;
+                    s.last_eval = Some((r.success_fraction, r.mean_return, version));
+                    // Keep the best evaluated policy: training oscillates, and the launcher's
+                    // final evaluation (on other starting states) judges this one.
+                    if s.best_eval.is_none_or(|b| r.success_fraction > b) {
+                        s.best_eval = Some(r.success_fraction);
+                        let dir = args.checkpoint_dir.join("best_policy");
+                        mbpo.ppo().save(&dir)?;
+                        let note = serde_json::json!({
+                            "policy_version": version, "upright_fraction": r.success_fraction, "mean_return": r.mean_return,
+                            "real_transitions": s.ingested, "wall_s": started.elapsed().as_secs_f64(),
+                        });
+                        std::fs::write(dir.join("selection.json"), note.to_string())?;
+                    }
+                }
                 Err(e) => tracing::warn!("evaluation failed: {e}"),
             }
             last_eval = Instant::now();
@@ -209,6 +224,7 @@ pub fn run(args: LearnerArgs) -> anyhow::Result<()> {
             "policy_version": c.policy_version, "model_version": c.model_version, "stale_rollouts": c.stale_rollouts,
             "imagined_transitions": c.imagined_transitions, "checkpoint": ckpt,
             "last_eval_upright_fraction": s.last_eval.map(|e| e.0),
+            "best_eval_upright_fraction": s.best_eval,
         })
     );
     drop(_alive);
@@ -227,6 +243,7 @@ struct LoopState {
     last_wm: Option<rwm_learner::world_model_training::TrainStats>,
     last_update: Option<(rwm_learner::ppo::UpdateStats, f64)>,
     last_eval: Option<(f64, f64, u64)>,
+    best_eval: Option<f64>,
 }
 
 #[allow(clippy::too_many_arguments)]
