@@ -177,3 +177,28 @@ impl Default for BadMessages {
         Self::new()
     }
 }
+
+/// The first `RobotSpec` that answers a query on `key` within `timeout`.
+pub fn query_spec(session: &zenoh::Session, key: String, timeout: Duration) -> Option<rwm_protocol::RobotSpec> {
+    use rwm_protocol::Wire;
+    let replies = session.get(key).timeout(timeout).wait().ok()?;
+    while let Ok(reply) = replies.recv() {
+        if let Ok(sample) = reply.result() {
+            if let Ok(spec) = rwm_protocol::RobotSpec::from_bytes(&sample.payload().to_bytes()) {
+                return Some(spec);
+            }
+        }
+    }
+    None
+}
+
+/// Which robot and task a role works with.
+#[derive(clap::Args, Debug, Clone)]
+pub struct RobotArgs {
+    /// Robot: a built-in name (pendulum, cartpole) or a path to a .urdf file.
+    #[arg(long, default_value = "pendulum")]
+    pub robot: String,
+    /// Task (default: the robot's own task, e.g. pendulum_swingup).
+    #[arg(long)]
+    pub task: Option<String>,
+}

@@ -135,14 +135,7 @@ pub fn imagine(
 
     for t in 0..t_steps {
         // Policy observation from the predicted state, the command and the last action.
-        for e in 0..envs {
-            task.policy_observation(
-                &obs[e * o..(e + 1) * o],
-                &state[e].command,
-                &last_action[e * a..(e + 1) * a],
-                &mut pobs[e * p..(e + 1) * p],
-            );
-        }
+        policy_observations(task, &obs, &state, &last_action, &mut pobs);
         let pobs_t = Tensor::from_slice(&pobs).view([envs as i64, p as i64]).to(device);
         let sample = policy.act(&pobs_t);
         // The robot clips actions to [-1, 1]; the model sees what the robot would do.
@@ -195,14 +188,7 @@ pub fn imagine(
         }
     }
     // Bootstrap value of the observation after the last step (time-out).
-    for e in 0..envs {
-        task.policy_observation(
-            &obs[e * o..(e + 1) * o],
-            &state[e].command,
-            &last_action[e * a..(e + 1) * a],
-            &mut pobs[e * p..(e + 1) * p],
-        );
-    }
+    policy_observations(task, &obs, &state, &last_action, &mut pobs);
     let last_values = to_vec(&policy.value(&Tensor::from_slice(&pobs).view([envs as i64, p as i64]).to(device)));
     let last_row = (t_steps - 1) * envs;
     for (e, &v) in last_values.iter().enumerate().take(envs) {
@@ -214,6 +200,20 @@ pub fn imagine(
     stats.steps = t_steps * envs;
     stats.mean_reward /= stats.steps.max(1) as f64;
     Ok((out, stats))
+}
+
+/// Fills `out` `[E, pobs]` from `obs` `[E, o]`, each env's command and `last_action` `[E, a]`.
+fn policy_observations(task: &dyn Task, obs: &[f32], state: &[EnvState], last_action: &[f32], out: &mut [f32]) {
+    let l = task.layouts();
+    let (o, a, p) = (l.observation.dim, l.action.dim, l.policy_observation.dim);
+    for (e, s) in state.iter().enumerate() {
+        task.policy_observation(
+            &obs[e * o..(e + 1) * o],
+            &s.command,
+            &last_action[e * a..(e + 1) * a],
+            &mut out[e * p..(e + 1) * p],
+        );
+    }
 }
 
 fn to_vec(t: &Tensor) -> Vec<f32> {

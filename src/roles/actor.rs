@@ -18,19 +18,15 @@ use zenoh::qos::CongestionControl;
 use zenoh::Wait;
 
 use crate::policy::ActorPolicy;
-use crate::shell::{alive_ids, declare_alive, default_id, Metrics, NetArgs, StopFlag};
+use crate::shell::{alive_ids, declare_alive, default_id, query_spec, Metrics, NetArgs, RobotArgs, StopFlag};
 
 /// `rwm actor` flags.
 #[derive(clap::Args, Debug, Clone)]
 pub struct ActorArgs {
     #[command(flatten)]
     pub net: NetArgs,
-    /// Robot: a built-in name (pendulum, cartpole) or a path to a .urdf file.
-    #[arg(long, default_value = "pendulum")]
-    pub robot: String,
-    /// Task (default: the robot's own task, e.g. pendulum_swingup).
-    #[arg(long)]
-    pub task: Option<String>,
+    #[command(flatten)]
+    pub robot: RobotArgs,
     /// Parallel environments this actor steps.
     #[arg(long, default_value_t = 16)]
     pub envs: usize,
@@ -125,14 +121,14 @@ pub fn run_until(args: ActorArgs, stop: StopFlag) -> anyhow::Result<()> {
     if args.envs == 0 || args.steps_per_batch == 0 {
         bail!("--envs ({}) and --steps-per-batch ({}) must be at least 1", args.envs, args.steps_per_batch);
     }
-    let mut robot = rwm_actors::robot_by_name(&args.robot, args.task.as_deref(), args.envs, args.seed)
-        .with_context(|| format!("building robot {:?}", args.robot))?;
+    let mut robot = rwm_actors::robot_by_name(&args.robot.robot, args.robot.task.as_deref(), args.envs, args.seed)
+        .with_context(|| format!("building robot {:?}", args.robot.robot))?;
     let mut spec = spec_of(&robot, &id);
     let digest = spec_digest(&spec);
     let session = session::open(&net)?;
 
     // Refuse to join a cluster that trains another robot or task.
-    if let Some(cluster) = query_cluster_spec(&session, &keys) {
+    if let Some(cluster) = query_spec(&session, keys.cluster_spec(), Duration::from_secs(2)) {
         if let Some(why) = mismatch(&cluster, &spec) {
             bail!(
                 "refused by cluster {:?}: {why}. Start this actor with --robot/--task matching the cluster ({} / {}), or join another cluster with --cluster",
@@ -273,19 +269,6 @@ pub fn run_until(args: ActorArgs, stop: StopFlag) -> anyhow::Result<()> {
     drop(_alive);
     let _ = session.close().wait();
     Ok(())
-}
-
-/// The cluster's spec, if a learner answers within 2 s.
-fn query_cluster_spec(session: &zenoh::Session, keys: &rwm_protocol::Keys) -> Option<RobotSpec> {
-    let replies = session.get(keys.cluster_spec()).timeout(Duration::from_secs(2)).wait().ok()?;
-    while let Ok(reply) = replies.recv() {
-        if let Ok(sample) = reply.result() {
-            if let Ok(spec) = RobotSpec::from_bytes(&sample.payload().to_bytes()) {
-                return Some(spec);
-            }
-        }
-    }
-    None
 }
 
 /// Waits until some recorder reports having batches `0..sent` of actor `id`.

@@ -19,7 +19,7 @@ use rwm_protocol::{session, ContextRequest, Contexts, RobotSpec, Role, Weights, 
 use zenoh::qos::CongestionControl;
 use zenoh::Wait;
 
-use crate::shell::{declare_alive, default_id, Metrics, NetArgs, StopFlag};
+use crate::shell::{declare_alive, default_id, query_spec, Metrics, NetArgs, StopFlag};
 
 /// `rwm imaginer` flags.
 #[derive(clap::Args, Debug, Clone)]
@@ -232,14 +232,8 @@ fn wait_cluster_spec(
 ) -> anyhow::Result<RobotSpec> {
     let deadline = Instant::now() + Duration::from_secs(60);
     while !stop.is_set() && Instant::now() < deadline {
-        if let Ok(replies) = session.get(keys.cluster_spec()).timeout(Duration::from_secs(2)).wait() {
-            while let Ok(reply) = replies.recv() {
-                if let Ok(s) = reply.result() {
-                    if let Ok(spec) = RobotSpec::from_bytes(&s.payload().to_bytes()) {
-                        return Ok(spec);
-                    }
-                }
-            }
+        if let Some(spec) = query_spec(session, keys.cluster_spec(), Duration::from_secs(2)) {
+            return Ok(spec);
         }
         stop.sleep(Duration::from_millis(200));
     }

@@ -22,19 +22,16 @@ use rwm_protocol::{session, ContextRequest, RobotSpec, Role, Rollout, Transition
 use zenoh::qos::CongestionControl;
 use zenoh::Wait;
 
-use crate::shell::{declare_alive, default_id, BadMessages, Metrics, NetArgs, StopFlag};
+use crate::shell::{declare_alive, default_id, query_spec, BadMessages, Metrics, NetArgs, RobotArgs, StopFlag};
 
 /// `rwm learner` flags.
 #[derive(clap::Args, Debug, Clone)]
 pub struct LearnerArgs {
     #[command(flatten)]
     pub net: NetArgs,
-    /// Robot the cluster trains: a built-in name or a .urdf path.
-    #[arg(long, default_value = "pendulum")]
-    pub robot: String,
-    /// Task (default: the robot's own task).
-    #[arg(long)]
-    pub task: Option<String>,
+    /// The robot and task the cluster trains.
+    #[command(flatten)]
+    pub robot: RobotArgs,
     /// This learner's id.
     #[arg(long)]
     pub id: Option<String>,
@@ -61,7 +58,7 @@ pub fn run(args: LearnerArgs) -> anyhow::Result<()> {
     tch::set_num_threads(1);
     let (keys, net) = args.net.resolve()?;
     let id = args.id.clone().unwrap_or_else(|| default_id("learner"));
-    let robot = rwm_actors::robot_by_name(&args.robot, args.task.as_deref(), 1, 0)?;
+    let robot = rwm_actors::robot_by_name(&args.robot.robot, args.robot.task.as_deref(), 1, 0)?;
     let cluster_spec = crate::roles::actor::spec_of(&robot, "cluster");
     drop(robot);
     let cluster_digest = spec_digest(&cluster_spec);
@@ -178,7 +175,12 @@ pub fn run(args: LearnerArgs) -> anyhow::Result<()> {
             && mbpo.counters().policy_version > 0
             && last_eval.elapsed().as_secs_f64() >= args.eval_every_s
         {
-            match evaluate_upright(&args.robot, args.task.as_deref(), mbpo.ppo().policy(), &EvalConfig::default()) {
+            match evaluate_upright(
+                &args.robot.robot,
+                args.robot.task.as_deref(),
+                mbpo.ppo().policy(),
+                &EvalConfig::default(),
+            ) {
                 Ok(r) => {
                     let version = mbpo.counters().policy_version;
                     s.last_eval = Some((r.success_fraction, r.mean_return, version));
@@ -273,7 +275,7 @@ fn drain_transitions(
         if batch.spec_digest != digest {
             let n = s.refused.entry(batch.actor_id.clone()).or_default();
             if *n == 0 {
-                let why = actor_spec(session, keys, &batch.actor_id)
+                let why = query_spec(session, keys.actor_spec(&batch.actor_id), Duration::from_secs(1))
                     .and_then(|spec| mismatch(cluster, &spec))
                     .unwrap_or_else(|| "its spec digest differs from the cluster's".to_owned());
                 tracing::warn!(actor = batch.actor_id, "refusing transitions: {why}");
@@ -367,18 +369,6 @@ fn publish_metrics(metrics: &Metrics, mbpo: &Mbpo, s: &mut LoopState, started: I
         ]);
     }
     metrics.publish(c.policy_version, &v);
-}
-
-fn actor_spec(session: &zenoh::Session, keys: &rwm_protocol::Keys, actor: &str) -> Option<RobotSpec> {
-    let replies = session.get(keys.actor_spec(actor)).timeout(Duration::from_secs(1)).wait().ok()?;
-    while let Ok(reply) = replies.recv() {
-        if let Ok(s) = reply.result() {
-            if let Ok(spec) = RobotSpec::from_bytes(&s.payload().to_bytes()) {
-                return Some(spec);
-            }
-        }
-    }
-    None
 }
 
 /// Overlays `patch` onto `base` (objects merged key by key).
