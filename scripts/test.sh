@@ -3,4 +3,7 @@
 cd "$(dirname "$0")/.."
 source scripts/env.sh
 cargo build --release --bin rwm
-cargo test --release --workspace "$@"
+cargo test --release --workspace --exclude rwm-learner "$@"
+# The learner's tests train small networks from seeds; libtorch's random generator is
+# one per process, so they run one at a time to stay reproducible.
+cargo test --release -p rwm-learner "$@" -- --test-threads=1
