@@ -33,6 +33,9 @@ enum Command {
     /// Benchmarks that print rates.
     #[command(subcommand)]
     Bench(roles::bench::BenchCommand),
+    /// Evaluations on recorded data (world models against baselines).
+    #[command(subcommand)]
+    Eval(roles::eval::EvalCommand),
 }
 
 fn main() -> ExitCode {
@@ -46,6 +49,7 @@ fn main() -> ExitCode {
         Command::Record(a) => roles::recorder::run(a),
         Command::Metrics(a) => roles::metrics_view::run(a),
         Command::Bench(c) => roles::bench::run(c),
+        Command::Eval(c) => roles::eval::run(c),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,0 +1,278 @@
+//! Writes an [`EvalResults`] as `results.csv` (tidy: one number per row), `results.md`
+//! (the tables and the paper's claims checked on this data), `results.json` (everything)
+//! and the SVG plots of [`super::plots`].
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::Context as _;
+
+use super::config::ModelKind;
+use super::plots;
+use super::results::{EvalResults, Spread};
+
+/// Name of the "no change" reference in tables, CSV and plots.
+pub const NO_CHANGE: &str = "no-change";
+
+/// Writes every output file into `dir` (created); returns their paths. `command` is the
+/// command line that produced the results, quoted in `results.md`.
+pub fn write_all(results: &EvalResults, dir: &Path, command: &str) -> anyhow::Result<Vec<PathBuf>> {
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create the output folder {}", dir.display()))?;
+    let mut files = Vec::new();
+    let mut write = |name: &str, text: String| -> anyhow::Result<()> {
+        let path = dir.join(name);
+        std::fs::write(&path, text).with_context(|| format!("cannot write {}", path.display()))?;
+        files.push(path);
+        Ok(())
+    };
+    write("results.csv", csv(results))?;
+    write("results.md", markdown(results, command))?;
+    write("results.json", serde_json::to_string_pretty(results)?)?;
+    files.extend(plots::write_all(results, dir)?);
+    Ok(files)
+}
+
+/// The forecast steps the tables show: 1, N, 50, 100 and H, those within H.
+pub fn table_steps(results: &EvalResults) -> Vec<usize> {
+    let h = results.config.horizon;
+    let mut steps: Vec<usize> =
+        [1, results.config.forecast, 50, 100, h].into_iter().filter(|&k| k >= 1 && k <= h).collect();
+    steps.sort_unstable();
+    steps.dedup();
+    steps
+}
+
+/// `section,model,history,forecast,noise,step,seeds,mean,std`, one row per number.
+pub fn csv(r: &EvalResults) -> String {
+    let mut out = String::from("section,model,history,forecast,noise,step,seeds,mean,std\n");
+    let cfg = &r.config;
+    let mut row = |section: &str,
+                   model: &str,
+                   m: usize,
+                   n: usize,
+                   noise: Option<f64>,
+                   step: Option<usize>,
+                   seeds: usize,
+                   s: Spread| {
+        let noise = noise.map_or(String::new(), |v| v.to_string());
+        let step = step.map_or(String::new(), |v| v.to_string());
+        let _ = writeln!(out, "{section},{model},{m},{n},{noise},{step},{seeds},{},{}", s.mean, s.std);
+    };
+    for kind in r.models() {
+        let (name, n, seeds) = (kind.name(), cfg.training_forecast(kind), r.runs_of(kind).count());
+        for (k, s) in r.error_curve(kind).into_iter().enumerate() {
+            row("error", name, cfg.history, n, Some(0.0), Some(k + 1), seeds, s);
+        }
+        for level in r.noise_levels().into_iter().skip(1) {
+            let curve = r.noise_curve(kind, level);
+            for (k, s) in curve.iter().enumerate() {
+                row("noise", name, cfg.history, n, Some(level), Some(k + 1), seeds, *s);
+            }
+        }
+        if let Some((one, two)) = r.coverage_curves(kind) {
+            for (k, s) in one.into_iter().enumerate() {
+                row("coverage_1sigma", name, cfg.history, n, Some(0.0), Some(k + 1), seeds, s);
+            }
+            for (k, s) in two.into_iter().enumerate() {
+                row("coverage_2sigma", name, cfg.history, n, Some(0.0), Some(k + 1), seeds, s);
+            }
+        }
+        row("train_seconds", name, cfg.history, n, None, None, seeds, r.train_seconds(kind));
+    }
+    for (k, e) in r.no_change.relative_error.iter().enumerate() {
+        row("error", NO_CHANGE, cfg.history, 0, Some(0.0), Some(k + 1), 1, Spread { mean: *e, std: 0.0 });
+    }
+    for c in &r.grid {
+        let one = |v: f64| Spread { mean: v, std: 0.0 };
+        row("grid_error", ModelKind::RwmAr.name(), c.history, c.forecast, Some(0.0), None, 1, one(c.mean_error));
+        row("grid_train_seconds", ModelKind::RwmAr.name(), c.history, c.forecast, None, None, 1, one(c.train_seconds));
+    }
+    out
+}
+
+fn pm(s: Spread) -> String {
+    format!("{:.4} ± {:.4}", s.mean, s.std)
+}
+
+/// The tables and the claims, as markdown.
+pub fn markdown(r: &EvalResults, command: &str) -> String {
+    let cfg = &r.config;
+    let d = &r.data;
+    let mut md = String::new();
+    let _ = writeln!(md, "# World-model evaluation: {} / {}\n", d.robot, d.task);
+    let _ = writeln!(md, "Command: `{command}`\n");
+    let _ = writeln!(
+        md,
+        "Data: {} training episodes ({} transitions), {} held-out episodes ({} transitions); {} held-out windows, each warmed up on M = {} true steps and forecast H = {} steps autoregressively (means fed back). Relative error e_k = sum|o' - o| / sum|o| in normalized space, sums over windows and dimensions (SPEC section 5).\n",
+        d.train_episodes, d.train_transitions, d.held_out_episodes, d.held_out_transitions, d.eval_windows, cfg.history, cfg.horizon
+    );
+    let _ = writeln!(
+        md,
+        "Training: {} iterations x batch {}, AdamW lr {} (weight decay {}, grad-norm clip {:?}), AR models N = {}, TF models N = 1; {} seed(s) from {}, mean ± std over seeds. Wall time of the suite: {:.0} s.\n",
+        cfg.iterations, cfg.batch, cfg.lr, cfg.weight_decay, cfg.max_grad_norm, cfg.forecast, cfg.seeds, cfg.first_seed, r.wall_seconds
+    );
+
+    let steps = table_steps(r);
+    let _ = writeln!(md, "## Relative autoregressive error on held-out trajectories\n");
+    let header: Vec<String> = steps.iter().map(|k| format!("e at k={k}")).collect();
+    let _ = writeln!(md, "| model | {} | mean e, k=1..{} | train s |", header.join(" | "), cfg.horizon);
+    let _ = writeln!(md, "|---|{}---|---|", "---|".repeat(steps.len()));
+    for kind in r.models() {
+        let cells: Vec<String> = steps.iter().map(|&k| r.error_at(kind, k).map_or("-".into(), pm)).collect();
+        let _ = writeln!(
+            md,
+            "| {} | {} | {} | {:.1} |",
+            kind.name(),
+            cells.join(" | "),
+            pm(r.mean_error(kind)),
+            r.train_seconds(kind).mean
+        );
+    }
+    let cells: Vec<String> =
+        steps.iter().map(|&k| r.no_change.error_at(k).map_or("-".into(), |e| format!("{e:.4}"))).collect();
+    let _ = writeln!(md, "| {NO_CHANGE} | {} | {:.4} | - |\n", cells.join(" | "), r.no_change.mean_error());
+
+    let levels = r.noise_levels();
+    let _ = writeln!(
+        md,
+        "## Noise robustness: mean e over k=1..{} with Gaussian noise on observations and actions\n",
+        cfg.horizon
+    );
+    let heads: Vec<String> = levels.iter().map(|l| format!("σ={l}")).collect();
+    let _ = writeln!(md, "| model | {} |", heads.join(" | "));
+    let _ = writeln!(md, "|---|{}", "---|".repeat(levels.len()));
+    for kind in r.models() {
+        let cells: Vec<String> = levels.iter().map(|&l| pm(noise_mean(r, kind, l))).collect();
+        let _ = writeln!(md, "| {} | {} |", kind.name(), cells.join(" | "));
+    }
+    md.push('\n');
+
+    let _ = writeln!(md, "## Calibration of the predicted sigma (fraction of true values within 1 and 2 sigma; 0.683 / 0.954 when calibrated)\n");
+    let _ = writeln!(md, "| model | 1σ at k=1 | 2σ at k=1 | 1σ mean k=1..{h} | 2σ mean k=1..{h} |", h = cfg.horizon);
+    let _ = writeln!(md, "|---|---|---|---|---|");
+    for kind in r.models() {
+        if let Some((one, two)) = r.coverage_curves(kind) {
+            let avg = |c: &[Spread]| c.iter().map(|s| s.mean).sum::<f64>() / c.len().max(1) as f64;
+            let _ = writeln!(
+                md,
+                "| {} | {} | {} | {:.3} | {:.3} |",
+                kind.name(),
+                pm(one[0]),
+                pm(two[0]),
+                avg(&one),
+                avg(&two)
+            );
+        }
+    }
+    let _ = writeln!(
+        md,
+        "\nThe baselines (MLP, RSSM decoder, transformer) are trained with the squared error and predict no sigma.\n"
+    );
+
+    if !r.grid.is_empty() {
+        let _ = writeln!(
+            md,
+            "## RWM over history M x forecast N (seed {}, {} iterations each)\n",
+            cfg.first_seed, cfg.grid_iterations
+        );
+        for (title, pick) in [("mean e, k=1..H", 0), ("training seconds", 1)] {
+            let _ = writeln!(md, "{title}:\n");
+            let _ = writeln!(
+                md,
+                "| M \\ N | {} |",
+                cfg.grid_forecast.iter().map(|n| n.to_string()).collect::<Vec<_>>().join(" | ")
+            );
+            let _ = writeln!(md, "|---|{}", "---|".repeat(cfg.grid_forecast.len()));
+            for &m in &cfg.grid_history {
+                let cells: Vec<String> = cfg
+                    .grid_forecast
+                    .iter()
+                    .map(|&n| {
+                        r.grid.iter().find(|c| c.history == m && c.forecast == n).map_or("-".into(), |c| {
+                            if pick == 0 {
+                                format!("{:.4}", c.mean_error)
+                            } else {
+                                format!("{:.1}", c.train_seconds)
+                            }
+                        })
+                    })
+                    .collect();
+                let _ = writeln!(md, "| {m} | {} |", cells.join(" | "));
+            }
+            md.push('\n');
+        }
+    }
+
+    let _ = writeln!(md, "## The paper's claims on this data\n");
+    for line in claims(r) {
+        let _ = writeln!(md, "- {line}");
+    }
+    md
+}
+
+/// Mean e over the horizon under noise `level` (0: clean), over seeds.
+pub fn noise_mean(r: &EvalResults, kind: ModelKind, level: f64) -> Spread {
+    let values: Vec<f64> = r
+        .runs_of(kind)
+        .filter_map(|run| {
+            if level == 0.0 {
+                Some(run.clean.mean_error())
+            } else {
+                run.noisy.iter().find(|c| c.level == level).map(|c| super::metrics::mean(&c.relative_error))
+            }
+        })
+        .collect();
+    Spread::of(&values)
+}
+
+/// Each claim the issue names, checked: "holds" or "does not hold", with the numbers.
+pub fn claims(r: &EvalResults) -> Vec<String> {
+    let verdict = |ok: bool| if ok { "**holds**" } else { "**does not hold**" };
+    let mut lines = Vec::new();
+    let models = r.models();
+    let has = |k: ModelKind| models.contains(&k);
+    if has(ModelKind::RwmAr) {
+        for k in [50usize, 100] {
+            let Some(ar) = r.error_at(ModelKind::RwmAr, k) else { continue };
+            let best_other = models
+                .iter()
+                .filter(|&&m| m != ModelKind::RwmAr)
+                .filter_map(|&m| r.error_at(m, k).map(|s| (m.name(), s.mean)))
+                .chain(r.no_change.error_at(k).map(|e| (NO_CHANGE, e)))
+                .min_by(|a, b| a.1.total_cmp(&b.1));
+            if let Some((name, e)) = best_other {
+                lines.push(format!(
+                    "RWM-AR has the lowest mean error at step {k}: {} (rwm-ar {:.4}, best other {name} {e:.4})",
+                    verdict(ar.mean < e),
+                    ar.mean
+                ));
+            }
+        }
+        if has(ModelKind::RwmTf) {
+            let (ar, tf) = (r.mean_error(ModelKind::RwmAr).mean, r.mean_error(ModelKind::RwmTf).mean);
+            lines.push(format!(
+                "RWM-AR beats RWM-TF (mean e over the horizon): {} (ar {ar:.4}, tf {tf:.4})",
+                verdict(ar < tf)
+            ));
+        }
+        let levels = r.noise_levels();
+        if let (true, Some(&top)) = (has(ModelKind::MlpAr), levels.last()) {
+            if top > 0.0 {
+                let growth = |k| noise_mean(r, k, top).mean - noise_mean(r, k, 0.0).mean;
+                let (g_rwm, g_mlp) = (growth(ModelKind::RwmAr), growth(ModelKind::MlpAr));
+                lines.push(format!(
+                    "RWM's error grows more slowly with noise than the AR MLP's (increase of mean e from σ=0 to σ={top}): {} (rwm-ar +{g_rwm:.4}, mlp-ar +{g_mlp:.4})",
+                    verdict(g_rwm < g_mlp)
+                ));
+            }
+        }
+        let (rwm, none) = (r.mean_error(ModelKind::RwmAr).mean, r.no_change.mean_error());
+        lines.push(format!(
+            "RWM-AR beats the no-change predictor: {} (rwm-ar {rwm:.4}, no-change {none:.4})",
+            verdict(rwm < none)
+        ));
+    } else {
+        lines.push("rwm-ar was not among the models: no claim checked".into());
+    }
+    lines
+}

@@ -1,0 +1,186 @@
+//! Everything one evaluation run measured, and its summaries over seeds.
+
+use serde::Serialize;
+
+use super::config::{EvalConfig, ModelKind};
+use super::metrics::{mean_std, ForecastScores};
+
+/// What the data held and how it was split.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct DataSummary {
+    /// Robot and task of the dataset.
+    pub robot: String,
+    /// Task name.
+    pub task: String,
+    /// Episodes on each side of the split.
+    pub train_episodes: usize,
+    /// Held-out episodes.
+    pub held_out_episodes: usize,
+    /// Transitions on each side.
+    pub train_transitions: usize,
+    /// Held-out transitions.
+    pub held_out_transitions: usize,
+    /// Held-out windows every model is scored on.
+    pub eval_windows: usize,
+}
+
+/// A named slice of the observation vector (the dataset's layout).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ObsField {
+    /// Field name, e.g. `joint_vel`.
+    pub name: String,
+    /// First index in o.
+    pub offset: usize,
+    /// Elements.
+    pub size: usize,
+    /// Unit.
+    pub unit: String,
+}
+
+/// The error curve under one noise scale.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct NoiseCurve {
+    /// Noise standard deviation, normalized space.
+    pub level: f64,
+    /// e_k, k = 1 .. H.
+    pub relative_error: Vec<f64>,
+}
+
+/// One model trained with one seed, scored on the held-out windows.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ModelRun {
+    /// The model.
+    pub kind: ModelKind,
+    /// Its seed.
+    pub seed: u64,
+    /// Training wall-clock seconds.
+    pub train_seconds: f64,
+    /// Loss of the last training iteration.
+    pub final_loss: f64,
+    /// Scores without noise (mean fed back).
+    pub clean: ForecastScores,
+    /// Error curves with noise on the inputs, one per level.
+    pub noisy: Vec<NoiseCurve>,
+}
+
+/// One cell of the M x N ablation of RWM (paper Fig. S8).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct GridCell {
+    /// History horizon M.
+    pub history: usize,
+    /// Forecast horizon N.
+    pub forecast: usize,
+    /// e averaged over the H evaluated steps.
+    pub mean_error: f64,
+    /// Training wall-clock seconds.
+    pub train_seconds: f64,
+}
+
+/// One held-out window in raw units, for the trajectory plot (paper Fig. 3 left).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TrajectorySample {
+    /// The model that predicted it.
+    pub model: String,
+    /// True history o_{s-M} .. o_{s-1}. Shape: `[M][obs]`.
+    pub history: Vec<Vec<f64>>,
+    /// True future o_s .. o_{s+H-1}. Shape: `[H][obs]`.
+    pub truth: Vec<Vec<f64>>,
+    /// Predicted means. Shape: `[H][obs]`.
+    pub predicted: Vec<Vec<f64>>,
+    /// Predicted sigma, raw units, when the model has one. Shape: `[H][obs]`.
+    pub predicted_std: Option<Vec<Vec<f64>>>,
+}
+
+/// The results of [`super::run_suite`].
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct EvalResults {
+    /// The settings.
+    pub config: EvalConfig,
+    /// The data.
+    pub data: DataSummary,
+    /// The observation layout.
+    pub obs_fields: Vec<ObsField>,
+    /// Every model x seed.
+    pub runs: Vec<ModelRun>,
+    /// The "no change" predictor o'_{s+k-1} = o_{s-1} (deterministic, one run).
+    pub no_change: ForecastScores,
+    /// The ablation grid (first seed).
+    pub grid: Vec<GridCell>,
+    /// A forecast to draw.
+    pub trajectory: Option<TrajectorySample>,
+    /// Wall-clock seconds of the whole suite.
+    pub wall_seconds: f64,
+}
+
+/// Mean and spread over seeds.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Spread {
+    /// Mean over seeds.
+    pub mean: f64,
+    /// Sample standard deviation over seeds (0 for one seed).
+    pub std: f64,
+}
+
+impl Spread {
+    /// Over `values`.
+    pub fn of(values: &[f64]) -> Self {
+        let (mean, std) = mean_std(values);
+        Self { mean, std }
+    }
+}
+
+impl EvalResults {
+    /// The models in the order they were configured, each once.
+    pub fn models(&self) -> Vec<ModelKind> {
+        self.config.models.iter().copied().filter(|k| self.runs.iter().any(|r| r.kind == *k)).collect()
+    }
+
+    /// The runs of one model.
+    pub fn runs_of(&self, kind: ModelKind) -> impl Iterator<Item = &ModelRun> {
+        self.runs.iter().filter(move |r| r.kind == kind)
+    }
+
+    /// e_k over seeds, k = 1 .. H.
+    pub fn error_curve(&self, kind: ModelKind) -> Vec<Spread> {
+        self.per_step(kind, |r| Some(&r.clean.relative_error))
+    }
+
+    /// Coverage curves (1 sigma, 2 sigma) over seeds, for a model with a sigma.
+    pub fn coverage_curves(&self, kind: ModelKind) -> Option<(Vec<Spread>, Vec<Spread>)> {
+        let one = self.per_step(kind, |r| r.clean.coverage_1sigma.as_ref());
+        let two = self.per_step(kind, |r| r.clean.coverage_2sigma.as_ref());
+        (!one.is_empty()).then_some((one, two))
+    }
+
+    /// The error curve under noise `level`, over seeds.
+    pub fn noise_curve(&self, kind: ModelKind, level: f64) -> Vec<Spread> {
+        self.per_step(kind, |r| r.noisy.iter().find(|c| c.level == level).map(|c| &c.relative_error))
+    }
+
+    /// e at step k (1-based), over seeds.
+    pub fn error_at(&self, kind: ModelKind, k: usize) -> Option<Spread> {
+        let v: Vec<f64> = self.runs_of(kind).filter_map(|r| r.clean.error_at(k)).collect();
+        (!v.is_empty()).then(|| Spread::of(&v))
+    }
+
+    /// e averaged over steps 1 .. H, over seeds.
+    pub fn mean_error(&self, kind: ModelKind) -> Spread {
+        Spread::of(&self.runs_of(kind).map(|r| r.clean.mean_error()).collect::<Vec<_>>())
+    }
+
+    /// Training seconds over seeds.
+    pub fn train_seconds(&self, kind: ModelKind) -> Spread {
+        Spread::of(&self.runs_of(kind).map(|r| r.train_seconds).collect::<Vec<_>>())
+    }
+
+    /// Noise levels evaluated, 0 first.
+    pub fn noise_levels(&self) -> Vec<f64> {
+        std::iter::once(0.0).chain(self.config.noise_levels.iter().copied().filter(|l| *l != 0.0)).collect()
+    }
+
+    fn per_step<'a>(&'a self, kind: ModelKind, pick: impl Fn(&'a ModelRun) -> Option<&'a Vec<f64>>) -> Vec<Spread> {
+        let curves: Vec<&Vec<f64>> = self.runs_of(kind).filter_map(pick).collect();
+        let len = curves.iter().map(|c| c.len()).min().unwrap_or(0);
+        (0..len).map(|k| Spread::of(&curves.iter().map(|c| c[k]).collect::<Vec<_>>())).collect()
+    }
+}

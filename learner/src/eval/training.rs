@@ -1,0 +1,159 @@
+//! Builds and trains one model of the comparison: RWM through the learner's own
+//! [`WorldModelTrainer`] (the code the MBPO learner runs), the baselines through
+//! [`BaselineTrainer`]. Both draw their windows from the training buffer with a seeded
+//! `StdRng`, after `tch::manual_seed(seed)`.
+
+use std::time::Instant;
+
+use rand::rngs::StdRng;
+use rand::SeedableRng;
+use rwm_nets::baselines::mlp_dynamics::{MlpDynamics, MlpDynamicsConfig};
+use rwm_nets::baselines::rssm::{Rssm, RssmConfig};
+use rwm_nets::baselines::transformer::{TransformerConfig, TransformerDynamics};
+use rwm_nets::baselines::ForecastModel;
+use rwm_nets::world_model::WorldModelConfig;
+use tch::Device;
+
+use super::baseline_training::{BaselineTrainConfig, BaselineTrainer};
+use super::config::{EvalConfig, Family, ModelKind};
+use super::normalizer::Normalizer;
+use crate::replay::ReplayBuffer;
+use crate::world_model_training::{TrainConfig, WorldModelTrainer};
+
+/// One training job: which model, with which horizons, for how long.
+#[derive(Debug, Clone)]
+pub struct Job {
+    /// The model.
+    pub kind: ModelKind,
+    /// History horizon M.
+    pub history: usize,
+    /// Forecast horizon N of training.
+    pub forecast: usize,
+    /// Iterations.
+    pub iterations: usize,
+    /// Seed of the initialization, the window draws and the reparameterization noise.
+    pub seed: u64,
+}
+
+/// A model after training.
+pub struct TrainedModel {
+    /// The job that trained it.
+    pub job: Job,
+    /// Wall-clock seconds of training.
+    pub seconds: f64,
+    /// Loss of the last iteration.
+    pub final_loss: f64,
+    trained: Trained,
+}
+
+enum Trained {
+    Rwm(Box<WorldModelTrainer>),
+    Baseline(BaselineTrainer),
+}
+
+impl TrainedModel {
+    /// The model as a forecaster.
+    pub fn forecaster(&self) -> &dyn ForecastModel {
+        match &self.trained {
+            Trained::Rwm(t) => t.model(),
+            Trained::Baseline(t) => t.model(),
+        }
+    }
+}
+
+/// Trains `job` on `train`; `on_iteration(iteration, loss)` after each iteration.
+pub fn train(
+    job: &Job,
+    cfg: &EvalConfig,
+    train: &ReplayBuffer,
+    norm: &Normalizer,
+    on_iteration: &mut dyn FnMut(usize, f64),
+) -> anyhow::Result<TrainedModel> {
+    tch::manual_seed(job.seed as i64);
+    let mut rng = StdRng::seed_from_u64(job.seed);
+    let dims = train.dims().ok_or_else(|| anyhow::anyhow!("the training split is empty"))?;
+    let (o, a) = (dims.obs, dims.act);
+    let s = &cfg.sizes;
+    let start = Instant::now();
+    let mut final_loss = f64::NAN;
+    let trained = match job.kind.family() {
+        Family::Rwm => {
+            let model = WorldModelConfig {
+                gru_hidden: s.rwm_gru_hidden,
+                gru_layers: s.rwm_gru_layers,
+                head_hidden: s.rwm_head_hidden,
+                // The comparison is on o only; the privileged heads train on c as in the learner.
+                ..WorldModelConfig::new(o, a, dims.privileged, Vec::new())
+            };
+            let train_cfg = TrainConfig {
+                history: job.history,
+                forecast: job.forecast,
+                lr: cfg.lr,
+                weight_decay: cfg.weight_decay,
+                batch: cfg.batch,
+                max_grad_norm: cfg.max_grad_norm,
+                ..TrainConfig::default()
+            };
+            let mut trainer = WorldModelTrainer::new(train_cfg, model, Device::Cpu)?;
+            trainer.set_normalization_from(train)?;
+            let len = trainer.config().window_len();
+            for i in 0..job.iterations {
+                let w = train.sample_windows(cfg.batch, len, &mut rng)?;
+                final_loss = trainer.train_step(&w)?.loss;
+                anyhow::ensure!(final_loss.is_finite(), "{} training diverged at iteration {i}", job.kind.name());
+                on_iteration(i + 1, final_loss);
+            }
+            Trained::Rwm(Box::new(trainer))
+        }
+        family => {
+            let train_cfg = BaselineTrainConfig {
+                history: job.history,
+                forecast: job.forecast,
+                lr: cfg.lr,
+                weight_decay: cfg.weight_decay,
+                max_grad_norm: cfg.max_grad_norm,
+            };
+            let mut trainer =
+                BaselineTrainer::new(train_cfg, Device::Cpu, |p| -> anyhow::Result<Box<dyn ForecastModel>> {
+                    Ok(match family {
+                        Family::Mlp => Box::new(MlpDynamics::new(
+                            p,
+                            &MlpDynamicsConfig { hidden: s.mlp_hidden.clone(), ..MlpDynamicsConfig::new(o, a) },
+                        )),
+                        Family::Rssm => Box::new(Rssm::new(
+                            p,
+                            &RssmConfig {
+                                gru_hidden: s.rssm_gru_hidden,
+                                gru_layers: s.rssm_gru_layers,
+                                latent_vars: s.rssm_latent_vars,
+                                classes: s.rssm_classes,
+                                head_hidden: s.rssm_head_hidden,
+                                ..RssmConfig::new(o, a)
+                            },
+                        )),
+                        _ => Box::new(
+                            TransformerDynamics::new(
+                                p,
+                                &TransformerConfig {
+                                    d_model: s.transformer_d,
+                                    heads: s.transformer_heads,
+                                    layers: s.transformer_layers,
+                                    context: s.transformer_context,
+                                    ..TransformerConfig::new(o, a)
+                                },
+                            )
+                            .map_err(anyhow::Error::msg)?,
+                        ),
+                    })
+                })?;
+            let len = trainer.window_len();
+            for i in 0..job.iterations {
+                let w = train.sample_windows(cfg.batch, len, &mut rng)?;
+                final_loss = trainer.train_step(&w, norm)?;
+                on_iteration(i + 1, final_loss);
+            }
+            Trained::Baseline(trainer)
+        }
+    };
+    Ok(TrainedModel { job: job.clone(), seconds: start.elapsed().as_secs_f64(), final_loss, trained })
+}

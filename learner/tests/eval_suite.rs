@@ -1,0 +1,208 @@
+//! End to end: pendulum episodes from the simulator -> an MCAP file written with the
+//! recorder's writer -> read back -> the whole evaluation suite with tiny sizes -> every
+//! output file exists and parses, a trained RWM beats "no change" on held-out data, and
+//! the same seed gives the same numbers.
+
+#![allow(clippy::unwrap_used)]
+
+use std::path::Path;
+
+use rwm_actors::{robot_by_name, Exploration, ExplorationConfig, Robot, StepBatch};
+use rwm_learner::eval::config::ModelSizes;
+use rwm_learner::eval::report::write_all;
+use rwm_learner::eval::{run_suite, EvalConfig, ModelKind};
+use rwm_protocol::log::{read_dataset, LogWriter, LogWriterConfig};
+use rwm_protocol::{RobotSpec, TransitionBatch, VectorField, VectorLayout, Wire};
+
+/// `steps` control steps of `envs` exploring pendulums, recorded to one MCAP file in `dir`.
+fn record_pendulum(dir: &Path, envs: usize, steps: usize, seed: u64) {
+    let mut env = robot_by_name("pendulum", None, envs, seed).unwrap();
+    let info = env.info().clone();
+    let layout = |l: &rwm_actors::Layout| VectorLayout {
+        fields: l
+            .fields
+            .iter()
+            .map(|f| VectorField {
+                name: f.name.clone(),
+                offset: f.offset as u32,
+                size: f.size as u32,
+                unit: f.unit.clone(),
+            })
+            .collect(),
+        dim: l.dim as u32,
+    };
+    let l = &info.layouts;
+    let spec = RobotSpec {
+        protocol_version: rwm_protocol::PROTOCOL_VERSION,
+        actor_id: "sim".into(),
+        robot: info.robot.clone(),
+        task: info.task.clone(),
+        dt: info.dt,
+        observation: Some(layout(&l.observation)),
+        action: Some(layout(&l.action)),
+        privileged: Some(layout(&l.privileged)),
+        policy_observation: Some(layout(&l.policy_observation)),
+        command: Some(layout(&l.command)),
+        num_envs: envs as u32,
+        ..Default::default()
+    };
+    let mut writer = LogWriter::new(LogWriterConfig::new(dir)).unwrap();
+    writer.write_spec("rwm/test/actor/sim/spec", &spec, 0).unwrap();
+    let mut explore = Exploration::new(ExplorationConfig::default(), envs, l.action.dim, info.dt as f32, seed);
+    let mut actions = vec![0.0; envs * l.action.dim];
+    let mut rows = StepBatch::new(l);
+    for seq in 0..steps as u64 {
+        explore.act(&mut actions);
+        rows.clear();
+        env.step(&actions, &mut rows).unwrap();
+        let mut batch = TransitionBatch {
+            protocol_version: rwm_protocol::PROTOCOL_VERSION,
+            actor_id: "sim".into(),
+            seq,
+            count: rows.len() as u32,
+            env: rows.env.clone(),
+            episode: rows.episode.clone(),
+            step: rows.step.clone(),
+            obs: rows.obs.clone(),
+            action: rows.action.clone(),
+            reward: rows.reward.clone(),
+            next_obs: rows.next_obs.clone(),
+            next_privileged: rows.next_privileged.clone(),
+            terminated: rows.terminated.clone(),
+            truncated: rows.truncated.clone(),
+            command: rows.command.clone(),
+            ..Default::default()
+        };
+        let bytes = batch.to_bytes();
+        writer.write_batch("rwm/test/actor/sim/transitions", &batch, &bytes, seq + 1).unwrap();
+    }
+    writer.finish().unwrap();
+}
+
+fn tiny_sizes() -> ModelSizes {
+    ModelSizes {
+        rwm_gru_hidden: 32,
+        rwm_gru_layers: 1,
+        rwm_head_hidden: 32,
+        mlp_hidden: vec![32, 32],
+        rssm_gru_hidden: 32,
+        rssm_gru_layers: 1,
+        rssm_latent_vars: 2,
+        rssm_classes: 8,
+        rssm_head_hidden: 32,
+        transformer_d: 16,
+        transformer_heads: 4,
+        transformer_layers: 1,
+        transformer_context: 8,
+    }
+}
+
+fn tiny_config() -> EvalConfig {
+    EvalConfig {
+        models: ModelKind::ALL.to_vec(),
+        seeds: 2,
+        history: 8,
+        forecast: 4,
+        horizon: 24,
+        iterations: 120,
+        batch: 32,
+        lr: 3e-3,
+        eval_windows: 64,
+        grid_history: vec![4, 8],
+        grid_forecast: vec![1, 4],
+        grid_iterations: 60,
+        sizes: tiny_sizes(),
+        ..EvalConfig::default()
+    }
+}
+
+#[test]
+fn whole_suite_on_a_tiny_pendulum_dataset() {
+    tch::set_num_threads(1);
+    let data_dir = tempfile::tempdir().unwrap();
+    record_pendulum(data_dir.path(), 8, 260, 1);
+    let dataset = read_dataset(&[data_dir.path().to_owned()]).unwrap();
+    assert_eq!(dataset.transitions(), 8 * 260);
+
+    let cfg = tiny_config();
+    let mut reports = 0usize;
+    let results = run_suite(&dataset, &cfg, &mut |p| {
+        assert!(p.iteration <= p.iterations && p.job <= p.jobs && p.loss.is_finite(), "{p:?}");
+        reports += 1;
+    })
+    .unwrap();
+    assert_eq!(reports, 8 * 2 * 120 + 4 * 60, "one progress report per iteration");
+    assert_eq!(results.runs.len(), 8 * 2);
+    assert_eq!(results.grid.len(), 4);
+
+    let out = tempfile::tempdir().unwrap();
+    let files = write_all(&results, out.path(), "test").unwrap();
+    for name in [
+        "results.csv",
+        "results.md",
+        "results.json",
+        "error_vs_step.svg",
+        "noise.svg",
+        "calibration.svg",
+        "grid_error.svg",
+        "grid_time.svg",
+        "trajectories.svg",
+    ] {
+        let path = out.path().join(name);
+        assert!(files.contains(&path), "{name} not reported in {files:?}");
+        let text = std::fs::read_to_string(&path).unwrap();
+        if name.ends_with(".svg") {
+            assert!(text.contains("<svg"), "{name} is not SVG");
+            assert!(text.trim_end().ends_with("</svg>"), "{name} is not closed");
+            assert!(
+                text.contains("<text") && (text.contains("<polyline") || text.contains("<rect")),
+                "{name} is empty"
+            );
+        }
+    }
+    // CSV: a header and rows of 9 fields whose numbers parse.
+    let csv = std::fs::read_to_string(out.path().join("results.csv")).unwrap();
+    let mut lines = csv.lines();
+    assert_eq!(lines.next().unwrap(), "section,model,history,forecast,noise,step,seeds,mean,std");
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    assert!(rows.iter().all(|r| r.len() == 9 && r[7].parse::<f64>().is_ok() && r[8].parse::<f64>().is_ok()));
+    let error_rows = rows.iter().filter(|r| r[0] == "error" && r[1] == "rwm-ar").count();
+    assert_eq!(error_rows, 24, "one error row per forecast step");
+    for section in ["noise", "coverage_1sigma", "coverage_2sigma", "grid_error", "grid_train_seconds", "train_seconds"]
+    {
+        assert!(rows.iter().any(|r| r[0] == section), "no {section} rows");
+    }
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.path().join("results.json")).unwrap()).unwrap();
+    assert_eq!(json["runs"].as_array().unwrap().len(), 16);
+    let md = std::fs::read_to_string(out.path().join("results.md")).unwrap();
+    assert!(md.contains("| rwm-ar |") && md.contains("| no-change |") && md.contains("M \\ N"), "{md}");
+
+    // A trained RWM beats "no change" on held-out trajectories, for every seed.
+    let none = results.no_change.mean_error();
+    for run in results.runs.iter().filter(|r| r.kind == ModelKind::RwmAr) {
+        let rwm = run.clean.mean_error();
+        eprintln!("held out, H 24: rwm-ar seed {} {rwm:.4}, no-change {none:.4}", run.seed);
+        assert!(rwm < none, "rwm-ar seed {} error {rwm} is not below no-change {none}", run.seed);
+    }
+    let cov = results.runs[0].clean.coverage_2sigma.as_ref().unwrap()[0];
+    assert!((0.0..=1.0).contains(&cov));
+
+    // Same seed, same numbers: a smaller suite twice.
+    let small = EvalConfig {
+        models: vec![ModelKind::RwmAr, ModelKind::RssmAr],
+        seeds: 1,
+        iterations: 20,
+        grid_history: vec![],
+        ..tiny_config()
+    };
+    let a = run_suite(&dataset, &small, &mut |_| {}).unwrap();
+    let b = run_suite(&dataset, &small, &mut |_| {}).unwrap();
+    assert_eq!(a.runs.len(), 2);
+    for (x, y) in a.runs.iter().zip(&b.runs) {
+        assert_eq!(x.clean, y.clean, "{:?} differs between two runs with seed {}", x.kind, x.seed);
+        assert_eq!(x.noisy, y.noisy);
+    }
+    let c = run_suite(&dataset, &EvalConfig { first_seed: 5, ..small }, &mut |_| {}).unwrap();
+    assert_ne!(a.runs[0].clean, c.runs[0].clean, "another seed gives other numbers");
+}

@@ -1,0 +1,233 @@
+//! `rwm eval world-model`: the shell around the evaluation suite
+//! (`rwm_learner::eval`): reads the MCAP dataset, runs the suite with progress on
+//! stderr, writes the tables and plots, and names the output folder when it finishes.
+use std::io::Write as _;
+use std::path::PathBuf;
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use anyhow::Context;
+use rwm_learner::eval::config::ModelSizes;
+use rwm_learner::eval::report::write_all;
+use rwm_learner::eval::{run_suite, EvalConfig, ModelKind, Progress};
+
+/// `rwm eval` subcommands.
+#[derive(clap::Subcommand, Debug, Clone)]
+pub enum EvalCommand {
+    /// Train RWM-AR, RWM-TF and the MLP, RSSM and transformer baselines on a recorded
+    /// dataset and compare their autoregressive error on held-out episodes (paper Fig. 3, 4, S8).
+    WorldModel(WorldModelArgs),
+}
+
+/// Settings of `rwm eval world-model` (defaults: the paper's architectures, a CPU-sized budget).
+#[derive(clap::Args, Debug, Clone)]
+pub struct WorldModelArgs {
+    /// MCAP files or folders of them (a recorder's `--dir`, e.g. runs/<t>/mcap).
+    #[arg(long, required = true, num_args = 1..)]
+    pub dataset: Vec<PathBuf>,
+    /// Models: rwm-ar, rwm-tf, mlp-ar, mlp-tf, rssm-ar, rssm-tf, transformer-ar,
+    /// transformer-tf (mlp, rssm, transformer mean -ar). The no-change reference is always included.
+    #[arg(long, value_delimiter = ',', default_value = "rwm-ar,rwm-tf,mlp,rssm,transformer")]
+    pub models: Vec<String>,
+    /// Seeds per model (results are mean ± std over them).
+    #[arg(long, default_value_t = 3)]
+    pub seeds: usize,
+    /// First seed (seeds are first, first + 1, ...).
+    #[arg(long, default_value_t = 0)]
+    pub first_seed: u64,
+    /// Output folder (default: runs/eval-<unix time>).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Forecast steps H evaluated on held-out windows.
+    #[arg(long, default_value_t = 100)]
+    pub steps: usize,
+    /// History horizon M (warm-up steps) of training and evaluation.
+    #[arg(long, default_value_t = 32)]
+    pub history: usize,
+    /// Forecast horizon N of autoregressive training (teacher-forced models use 1).
+    #[arg(long, default_value_t = 8)]
+    pub forecast: usize,
+    /// Training iterations per model.
+    #[arg(long, default_value_t = 500)]
+    pub iterations: usize,
+    /// Windows per training iteration.
+    #[arg(long, default_value_t = 256)]
+    pub batch: usize,
+    /// AdamW learning rate.
+    #[arg(long, default_value_t = 1e-3)]
+    pub lr: f64,
+    /// AdamW weight decay.
+    #[arg(long, default_value_t = 1e-5)]
+    pub weight_decay: f64,
+    /// Global gradient-norm clip for every model (0: none).
+    #[arg(long, default_value_t = 10.0)]
+    pub max_grad_norm: f64,
+    /// Share of episodes held out.
+    #[arg(long, default_value_t = 0.2)]
+    pub held_out: f64,
+    /// Held-out windows scored.
+    #[arg(long, default_value_t = 256)]
+    pub eval_windows: usize,
+    /// Noise scales on observations and actions (normalized space).
+    #[arg(long, value_delimiter = ',', default_value = "0.1,0.2,0.4,0.5,0.8")]
+    pub noise: Vec<f64>,
+    /// History horizons M of the RWM ablation grid.
+    #[arg(long, value_delimiter = ',', default_value = "4,8,16,32")]
+    pub grid_history: Vec<usize>,
+    /// Forecast horizons N of the ablation grid.
+    #[arg(long, value_delimiter = ',', default_value = "1,2,4,8")]
+    pub grid_forecast: Vec<usize>,
+    /// Iterations per grid cell (default: --iterations).
+    #[arg(long)]
+    pub grid_iterations: Option<usize>,
+    /// Skip the M x N grid.
+    #[arg(long)]
+    pub no_grid: bool,
+    /// libtorch CPU threads.
+    #[arg(long, default_value_t = 2)]
+    pub threads: i32,
+    /// RWM GRU hidden units.
+    #[arg(long, default_value_t = 256)]
+    pub rwm_hidden: usize,
+    /// RWM GRU layers.
+    #[arg(long, default_value_t = 2)]
+    pub rwm_layers: usize,
+    /// RWM head hidden units.
+    #[arg(long, default_value_t = 128)]
+    pub rwm_head: usize,
+    /// MLP hidden layers.
+    #[arg(long, value_delimiter = ',', default_value = "256,256")]
+    pub mlp_hidden: Vec<usize>,
+    /// RSSM GRU hidden units.
+    #[arg(long, default_value_t = 256)]
+    pub rssm_hidden: usize,
+    /// RSSM GRU layers.
+    #[arg(long, default_value_t = 2)]
+    pub rssm_layers: usize,
+    /// RSSM categorical latent variables.
+    #[arg(long, default_value_t = 2)]
+    pub rssm_latent_vars: usize,
+    /// RSSM classes per latent variable.
+    #[arg(long, default_value_t = 32)]
+    pub rssm_classes: usize,
+    /// RSSM prior / posterior / decoder hidden units.
+    #[arg(long, default_value_t = 256)]
+    pub rssm_head: usize,
+    /// Transformer width d.
+    #[arg(long, default_value_t = 64)]
+    pub transformer_d: usize,
+    /// Transformer heads.
+    #[arg(long, default_value_t = 8)]
+    pub transformer_heads: usize,
+    /// Transformer blocks.
+    #[arg(long, default_value_t = 2)]
+    pub transformer_layers: usize,
+    /// Transformer context (steps in view).
+    #[arg(long, default_value_t = 32)]
+    pub transformer_context: usize,
+}
+
+impl WorldModelArgs {
+    /// The suite's configuration.
+    fn config(&self) -> anyhow::Result<EvalConfig> {
+        let models = self.models.iter().map(|m| ModelKind::parse(m.trim())).collect::<anyhow::Result<Vec<_>>>()?;
+        let cfg = EvalConfig {
+            models,
+            seeds: self.seeds,
+            first_seed: self.first_seed,
+            history: self.history,
+            forecast: self.forecast,
+            horizon: self.steps,
+            iterations: self.iterations,
+            batch: self.batch,
+            lr: self.lr,
+            weight_decay: self.weight_decay,
+            max_grad_norm: (self.max_grad_norm > 0.0).then_some(self.max_grad_norm),
+            held_out_fraction: self.held_out,
+            eval_windows: self.eval_windows,
+            noise_levels: self.noise.clone(),
+            grid_history: if self.no_grid { Vec::new() } else { self.grid_history.clone() },
+            grid_forecast: self.grid_forecast.clone(),
+            grid_iterations: self.grid_iterations.unwrap_or(self.iterations),
+            sizes: ModelSizes {
+                rwm_gru_hidden: self.rwm_hidden,
+                rwm_gru_layers: self.rwm_layers,
+                rwm_head_hidden: self.rwm_head,
+                mlp_hidden: self.mlp_hidden.clone(),
+                rssm_gru_hidden: self.rssm_hidden,
+                rssm_gru_layers: self.rssm_layers,
+                rssm_latent_vars: self.rssm_latent_vars,
+                rssm_classes: self.rssm_classes,
+                rssm_head_hidden: self.rssm_head,
+                transformer_d: self.transformer_d,
+                transformer_heads: self.transformer_heads,
+                transformer_layers: self.transformer_layers,
+                transformer_context: self.transformer_context,
+            },
+        };
+        cfg.validate()?;
+        Ok(cfg)
+    }
+}
+
+/// Runs one `rwm eval` command.
+pub fn run(cmd: EvalCommand) -> anyhow::Result<()> {
+    match cmd {
+        EvalCommand::WorldModel(args) => world_model(args),
+    }
+}
+
+fn world_model(args: WorldModelArgs) -> anyhow::Result<()> {
+    let cfg = args.config()?;
+    tch::set_num_threads(args.threads.max(1));
+    let started = Instant::now();
+    let dataset = rwm_protocol::log::read_dataset(&args.dataset)?;
+    anyhow::ensure!(dataset.transitions() > 0, "the dataset {:?} holds no transitions", args.dataset);
+    eprintln!(
+        "rwm eval world-model: {} transitions from {} file(s); models {}; {} seed(s); M {} N {} H {}",
+        dataset.transitions(),
+        dataset.files.len(),
+        cfg.models.iter().map(|m| m.name()).collect::<Vec<_>>().join(", "),
+        cfg.seeds,
+        cfg.history,
+        cfg.forecast,
+        cfg.horizon
+    );
+    let out = match &args.out {
+        Some(dir) => dir.clone(),
+        None => {
+            let t = SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_secs());
+            PathBuf::from("runs").join(format!("eval-{t}"))
+        }
+    };
+    let mut last_print = Instant::now() - Duration::from_secs(60);
+    let results = run_suite(&dataset, &cfg, &mut |p| print_progress(p, &mut last_print))?;
+    let command = std::env::args().collect::<Vec<_>>().join(" ");
+    let files = write_all(&results, &out, &command).with_context(|| format!("writing results to {}", out.display()))?;
+    eprintln!();
+    let md = std::fs::read_to_string(out.join("results.md")).unwrap_or_default();
+    println!("{md}");
+    println!("rwm eval world-model: done in {:.0} s; results in {}:", started.elapsed().as_secs_f64(), out.display());
+    for f in files {
+        println!("  {}", f.display());
+    }
+    Ok(())
+}
+
+/// One stderr line per job start, every 2 s and at each job's end: iteration, loss, ETA.
+fn print_progress(p: &Progress<'_>, last_print: &mut Instant) {
+    let finished = p.iteration == p.iterations;
+    if !(p.iteration == 1 || finished || last_print.elapsed() >= Duration::from_secs(2)) {
+        return;
+    }
+    *last_print = Instant::now();
+    let eta = p.job_seconds / p.iteration.max(1) as f64 * (p.iterations - p.iteration) as f64;
+    let mut err = std::io::stderr().lock();
+    let _ = write!(
+        err,
+        "\r[{}/{}] {:<22} iteration {:>5}/{} loss {:>10.4}  {:>6.1} s, ETA {:>6.1} s  (suite {:.0} s)   ",
+        p.job, p.jobs, p.label, p.iteration, p.iterations, p.loss, p.job_seconds, eta, p.suite_seconds
+    );
+    if finished {
+        let _ = writeln!(err);
+    }
+}
