@@ -90,6 +90,16 @@ pub enum UrdfError {
         /// The effort limit read.
         effort: f64,
     },
+    /// The task's floating base is not the root link of the URDF tree.
+    #[error("URDF {origin}: the task's base link {link:?} is not the root of the kinematic tree (the root is {root:?}); name the root link as the base, or reorder the URDF so that the base is the root")]
+    BaseNotRoot {
+        /// Where the URDF came from.
+        origin: String,
+        /// The base link the task asked for.
+        link: String,
+        /// The root link of the URDF.
+        root: String,
+    },
     /// The physics engine did not build a joint (e.g. it closes a kinematic loop).
     #[error("URDF {origin}: joint {joint:?} could not be inserted as a multibody joint (a kinematic loop?); robots must be kinematic trees")]
     NotATree {

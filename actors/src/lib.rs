@@ -11,17 +11,19 @@
 //! - [`error`] — error types.
 //! - [`urdf`] — loading URDF robots, `urdf_digest`.
 //! - [`sim`] — physics world and PD actuators.
-//! - [`task`] — the `Task` trait, layouts, `pendulum_swingup`, `cartpole_swingup`.
+//! - [`task`] — the `Task` trait, layouts, `pendulum_swingup`, `cartpole_swingup`, `anymal_velocity`.
 //! - [`step_batch`] — columnar transitions.
 //! - [`robot`] — the `Robot` trait (simulated or real).
 //! - [`vec_env`] — `VecEnv`.
 //! - [`exploration`] — smooth random actions.
+//! - [`scripted_gait`] — a scripted trot, the legged robots' data-collection policy.
 
 #![cfg_attr(test, allow(clippy::unwrap_used))]
 
 pub mod error;
 pub mod exploration;
 pub mod robot;
+pub mod scripted_gait;
 pub mod sim;
 pub mod step_batch;
 pub mod task;
@@ -33,6 +35,7 @@ use std::path::Path;
 pub use error::{ActorError, RobotError, UrdfError};
 pub use exploration::{Exploration, ExplorationConfig};
 pub use robot::{Robot, RobotInfo};
+pub use scripted_gait::{GaitConfig, ScriptedGait};
 pub use step_batch::{StepBatch, Transition};
 pub use task::{Field, Layout, RewardOutput, RewardState, RewardTerm, SimTask, Task, TaskLayouts};
 pub use urdf::{urdf_digest, LoadOptions, RobotModel};
@@ -50,19 +53,21 @@ pub struct BuiltinRobot {
 }
 
 /// The robots shipped with the crate.
-pub const BUILTIN_ROBOTS: [BuiltinRobot; 2] = [
+pub const BUILTIN_ROBOTS: [BuiltinRobot; 3] = [
     BuiltinRobot { name: "pendulum", urdf: include_str!("../robots/pendulum.urdf"), default_task: "pendulum_swingup" },
     BuiltinRobot { name: "cartpole", urdf: include_str!("../robots/cartpole.urdf"), default_task: "cartpole_swingup" },
+    BuiltinRobot { name: "anymal", urdf: include_str!("../robots/anymal.urdf"), default_task: "anymal_velocity" },
 ];
 
 /// Names of the tasks [`task_by_name`] knows.
-pub const TASKS: [&str; 2] = ["pendulum_swingup", "cartpole_swingup"];
+pub const TASKS: [&str; 3] = ["pendulum_swingup", "cartpole_swingup", "anymal_velocity"];
 
 /// The task called `name` with its default settings, as a simulator task.
 pub fn sim_task_by_name(name: &str) -> Result<Box<dyn SimTask>, ActorError> {
     match name {
         "pendulum_swingup" => Ok(Box::new(task::PendulumSwingup::default())),
         "cartpole_swingup" => Ok(Box::new(task::CartpoleSwingup::default())),
+        "anymal_velocity" => Ok(Box::new(task::AnymalVelocity::default())),
         _ => Err(ActorError::UnknownTask { name: name.to_string(), known: TASKS.to_vec() }),
     }
 }
@@ -73,6 +78,7 @@ pub fn task_by_name(name: &str) -> Result<Box<dyn Task>, ActorError> {
     match name {
         "pendulum_swingup" => Ok(Box::new(task::PendulumSwingup::default())),
         "cartpole_swingup" => Ok(Box::new(task::CartpoleSwingup::default())),
+        "anymal_velocity" => Ok(Box::new(task::AnymalVelocity::default())),
         _ => Err(ActorError::UnknownTask { name: name.to_string(), known: TASKS.to_vec() }),
     }
 }
@@ -101,7 +107,7 @@ pub fn robot_model_by_name(name_or_path: &str) -> Result<(RobotModel, Option<&'s
 
 /// `num_envs` simulated copies of a robot running a task, seeded by `seed`.
 ///
-/// `name_or_path` is a built-in robot (`pendulum`, `cartpole`) or a path to a `.urdf`
+/// `name_or_path` is a built-in robot (`pendulum`, `cartpole`, `anymal`) or a path to a `.urdf`
 /// file; `task` names the task (default for a built-in robot: the task it is made for; a
 /// URDF path needs one, and its joint names must match the task's).
 pub fn robot_by_name(name_or_path: &str, task: Option<&str>, num_envs: usize, seed: u64) -> Result<VecEnv, ActorError> {

@@ -1,14 +1,19 @@
 //! [`VecEnv`]: N simulated environments of one robot and task, stepped together.
 //!
 //! Per control step (dt = 0.02 s) and environment:
-//! 1. clip a_t to [-1, 1]; joint targets q* = default + scale * a_t;
+//! 1. clip a_t to [-1, 1]; joint targets q* = default + scale * a_t; a floating base may
+//!    get a push ([`SimTask::push`]);
 //! 2. 4 physics substeps of 5 ms, each: read q, qdot; tau = PD(q*, q, qdot) clamped to the
 //!    effort limit (passive joints: 0); apply tau; step the rapier world;
-//! 3. measure o_{t+1}, c_{t+1} ([`SimTask::observe`]); r_t and the termination from
-//!    [`crate::task::Task::reward`] (the same function an imaginer calls on predictions);
-//!    time-out when t + 1 reaches the episode length;
-//! 4. append the row; if the episode ended, reset: random start ([`SimTask::reset_state`]),
-//!    new command, zero last action, fresh reward state, step 0, episode + 1.
+//! 3. measure o_{t+1}, c_{t+1} ([`SimTask::observe`], or [`SimTask::observe_body`] with
+//!    the base state and contact forces for a floating base); r_t and the termination from
+//!    [`crate::task::Task::reward`] (the same function an imaginer calls on predictions),
+//!    or'd with [`SimTask::body_terminated`]; time-out when t + 1 reaches the episode length;
+//! 4. append the row; if the episode ended, reset: episode physics
+//!    ([`SimTask::episode_physics`]: friction, added base mass), random start
+//!    ([`SimTask::reset_state`], and [`SimTask::reset_base`] lowered onto the ground), new
+//!    command, zero last action, fresh reward state, step 0, episode + 1; otherwise a new
+//!    command every [`SimTask::command_period_steps`].
 //!
 //! Each environment has its own RNG seeded from (seed, env index), so the same seed gives
 //! the same trajectories, whatever the number of threads.
@@ -18,9 +23,10 @@ use rand::SeedableRng;
 
 use crate::error::{ActorError, RobotError};
 use crate::robot::{Robot, RobotInfo};
+use crate::sim::{BaseState, WorldBinding};
 use crate::sim::{PdActuator, SimConfig, SimWorld};
 use crate::step_batch::{StepBatch, Transition};
-use crate::task::{RewardState, Sensors, SimTask};
+use crate::task::{BodySensors, RewardState, Sensors, SimTask};
 use crate::urdf::RobotModel;
 
 /// One actuated joint: which joint, its PD, and how an action element maps to its target.
@@ -64,6 +70,9 @@ struct Env {
     qdot: Vec<f32>,
     effort: Vec<f32>,
     points: Vec<[f32; 3]>,
+    /// Shape: `[num_contact_links]`.
+    contact_forces: Vec<f32>,
+    base: BaseState,
     targets: Vec<f32>,
     /// c at a reset (not recorded). Shape: `[priv_dim]`.
     privileged: Vec<f32>,
@@ -88,23 +97,55 @@ fn mix_seed(seed: u64, env: u64) -> u64 {
     z ^ (z >> 31)
 }
 
+/// Gap (m) between the ground and the lowest collider of a floating robot at an episode start.
+const START_CLEARANCE: f32 = 0.005;
+
 impl Env {
     /// Starts a new episode (does not touch the episode counter).
     fn reset(&mut self, shared: &Shared<'_>) {
         let task = shared.task;
+        if let Some(physics) = task.episode_physics(&mut self.rng) {
+            self.world.set_friction(physics.friction);
+            self.world.set_added_base_mass(physics.added_base_mass);
+        }
         task.reset_state(&mut self.rng, &mut self.q, &mut self.qdot);
         self.world.set_joint_state(&self.q, &self.qdot);
+        if task.floating_base().is_some() {
+            let base = task.reset_base(&mut self.rng);
+            self.world.set_base_state(&base);
+            self.world.place_above_ground(START_CLEARANCE);
+        }
         self.effort.fill(0.0);
         self.world.set_joint_efforts(&self.effort);
-        self.world.joint_state(&mut self.q, &mut self.qdot);
-        self.world.point_positions(&mut self.points);
-        let sensors = Sensors { q: &self.q, qdot: &self.qdot, effort: &self.effort, points: &self.points };
         // c_0 is not part of any row; row_next_privileged keeps c_{t+1} of the ended episode.
-        task.observe(&sensors, &mut self.obs, &mut self.privileged);
+        self.contact_forces.fill(0.0);
+        let mut obs = std::mem::take(&mut self.obs);
+        let mut privileged = std::mem::take(&mut self.privileged);
+        self.measure(task, &mut obs, &mut privileged, false);
+        (self.obs, self.privileged) = (obs, privileged);
         self.command = task.sample_command(&mut self.rng);
         self.last_action.fill(0.0);
         self.reward_state = task.new_reward_state();
         self.step = 0;
+    }
+
+    /// Reads the sensors into o and c; returns the body termination. `contacts`: read the
+    /// contact forces of the last physics step (not at a reset, before any step).
+    fn measure(&mut self, task: &dyn SimTask, obs: &mut [f32], privileged: &mut [f32], contacts: bool) -> bool {
+        self.world.joint_state(&mut self.q, &mut self.qdot);
+        self.world.point_positions(&mut self.points);
+        let sensors = Sensors { q: &self.q, qdot: &self.qdot, effort: &self.effort, points: &self.points };
+        if task.floating_base().is_none() {
+            task.observe(&sensors, obs, privileged);
+            return false;
+        }
+        if contacts {
+            self.world.contact_forces(&mut self.contact_forces);
+        }
+        self.base = self.world.base_state().unwrap_or_default();
+        let body = BodySensors { base: &self.base, contact_forces: &self.contact_forces };
+        task.observe_body(&sensors, &body, obs, privileged);
+        task.body_terminated(&body)
     }
 
     /// One control step with `action` (already checked finite), then a reset if it ended.
@@ -119,6 +160,9 @@ impl Env {
         for ((target, act), &a) in self.targets.iter_mut().zip(shared.actuation).zip(&self.row_action) {
             *target = act.default_position + act.action_scale * a;
         }
+        if let Some(dv) = task.push(&mut self.rng, self.step) {
+            self.world.push_base(dv);
+        }
 
         for _ in 0..shared.substeps {
             self.world.joint_state(&mut self.q, &mut self.qdot);
@@ -130,10 +174,10 @@ impl Env {
             self.world.step();
         }
 
-        self.world.joint_state(&mut self.q, &mut self.qdot);
-        self.world.point_positions(&mut self.points);
-        let sensors = Sensors { q: &self.q, qdot: &self.qdot, effort: &self.effort, points: &self.points };
-        task.observe(&sensors, &mut self.row_next_obs, &mut self.row_next_privileged);
+        let mut next_obs = std::mem::take(&mut self.row_next_obs);
+        let mut next_privileged = std::mem::take(&mut self.row_next_privileged);
+        let body_terminated = self.measure(task, &mut next_obs, &mut next_privileged, true);
+        (self.row_next_obs, self.row_next_privileged) = (next_obs, next_privileged);
         let finite = self.row_next_obs.iter().chain(&self.row_next_privileged).all(|v| v.is_finite());
         if !finite {
             // A physics blow-up: end the episode and keep NaN out of the data.
@@ -153,7 +197,7 @@ impl Env {
             &self.row_command,
         );
         self.row_reward = reward.reward;
-        self.row_terminated = reward.terminated || !finite;
+        self.row_terminated = reward.terminated || body_terminated || !finite;
         self.row_truncated = !self.row_terminated && self.step + 1 >= shared.episode_steps;
         self.row_step = self.step;
         self.row_episode = self.episode;
@@ -165,6 +209,9 @@ impl Env {
         } else {
             self.obs.copy_from_slice(&self.row_next_obs);
             self.step += 1;
+            if task.command_period_steps().is_some_and(|p| p > 0 && self.step % p == 0) {
+                self.command = task.sample_command(&mut self.rng);
+            }
         }
     }
 }
@@ -224,10 +271,17 @@ impl VecEnv {
         let n_joints = joint_names.len();
         let n_points = task.tracked_points().len();
         let (obs_dim, act_dim, priv_dim) = (layouts.observation.dim, layouts.action.dim, layouts.privileged.dim);
+        let floating = task.floating_base();
         let mut envs = Vec::with_capacity(num_envs);
         for i in 0..num_envs {
+            let binding = WorldBinding {
+                joints: &joint_names,
+                points: task.tracked_points(),
+                floating_base: floating.map(|f| f.base_link.as_str()),
+                contact_links: floating.map_or(&[], |f| f.contact_links.as_slice()),
+            };
             envs.push(Env {
-                world: SimWorld::new(model, &joint_names, task.tracked_points(), &config)?,
+                world: SimWorld::bind(model, &binding, &config)?,
                 rng: StdRng::seed_from_u64(mix_seed(seed, i as u64)),
                 episode: 0,
                 step: 0,
@@ -239,6 +293,8 @@ impl VecEnv {
                 qdot: vec![0.0; n_joints],
                 effort: vec![0.0; n_joints],
                 points: vec![[0.0; 3]; n_points],
+                contact_forces: vec![0.0; floating.map_or(0, |f| f.contact_links.len())],
+                base: BaseState::default(),
                 targets: vec![0.0; actuation.len()],
                 privileged: vec![0.0; priv_dim],
                 row_obs: vec![0.0; obs_dim],
@@ -301,10 +357,32 @@ impl VecEnv {
         if let Some(e) = self.envs.get_mut(env) {
             e.world.set_joint_state(q, qdot);
             e.effort.fill(0.0);
-            e.world.joint_state(&mut e.q, &mut e.qdot);
-            e.world.point_positions(&mut e.points);
-            let sensors = Sensors { q: &e.q, qdot: &e.qdot, effort: &e.effort, points: &e.points };
-            task.observe(&sensors, &mut e.obs, &mut e.privileged);
+            let (mut obs, mut privileged) = (std::mem::take(&mut e.obs), std::mem::take(&mut e.privileged));
+            e.measure(task, &mut obs, &mut privileged, false);
+            (e.obs, e.privileged) = (obs, privileged);
+        }
+        self.update_policy_observations();
+    }
+
+    /// The floating base's pose and velocity in environment `env` (`None` for a fixed root).
+    pub fn base_state(&self, env: usize) -> Option<BaseState> {
+        self.envs.get(env)?.world.base_state()
+    }
+
+    /// Total mass of the robot in environment `env` (kg), with any mass added this episode.
+    pub fn robot_mass(&self, env: usize) -> Option<f32> {
+        Some(self.envs.get(env)?.world.robot_mass())
+    }
+
+    /// Teleports the floating base of environment `env` to `base` without starting a new
+    /// episode; for tests and demonstrations (no effect on a fixed root).
+    pub fn set_base_state(&mut self, env: usize, base: &BaseState) {
+        let task = self.task.as_ref();
+        if let Some(e) = self.envs.get_mut(env) {
+            e.world.set_base_state(base);
+            let (mut obs, mut privileged) = (std::mem::take(&mut e.obs), std::mem::take(&mut e.privileged));
+            e.measure(task, &mut obs, &mut privileged, false);
+            (e.obs, e.privileged) = (obs, privileged);
         }
         self.update_policy_observations();
     }

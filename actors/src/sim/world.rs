@@ -11,9 +11,18 @@
 //!
 //! The multibody maps these body wrenches to generalized forces through its Jacobians
 //! (J^T w), which for such a pair is exactly `tau` on the joint's coordinate.
+//!
+//! A legged robot binds more ([`WorldBinding`]): a **floating base** (its root link turns
+//! dynamic, so the multibody gains 6 free coordinates: the base position and orientation,
+//! with the base's linear and angular velocity in the world frame as generalized velocity
+//! 0..6), and **contact links**, whose normal contact force against the ground (N) the world
+//! reports as the sum of the normal impulses of the last physics step divided by its length.
+//! Domain randomization acts here too: friction of every collider, mass added to the base,
+//! velocity pushes on the base.
 
 use rapier3d::prelude::{
-    ColliderBuilder, MultibodyJointHandle, PhysicsWorld, RigidBodyBuilder, RigidBodyHandle, Vector,
+    ColliderBuilder, ColliderHandle, MassProperties, MultibodyJointHandle, PhysicsWorld, Pose, RigidBodyBuilder,
+    RigidBodyHandle, RigidBodyType, Rotation, Vector,
 };
 use rapier3d_urdf::UrdfMultibodyOptions;
 
@@ -28,14 +37,89 @@ pub struct SimConfig {
     /// Gravity (default: `[0, 0, -9.81]` m/s^2).
     pub gravity: [f32; 3],
     /// Half extents of the ground cuboid, whose top face is the plane z = 0
-    /// (default: `[20, 20, 0.05]` m).
+    /// (default: `[100, 100, 0.05]` m: a legged robot walking at 2 m/s stays on it for a
+    /// 20 s episode from any start near the origin).
     pub ground_half_extents: [f32; 3],
 }
 
 impl Default for SimConfig {
     fn default() -> Self {
-        Self { physics_dt: 1.0 / 200.0, gravity: [0.0, 0.0, -9.81], ground_half_extents: [20.0, 20.0, 0.05] }
+        Self { physics_dt: 1.0 / 200.0, gravity: [0.0, 0.0, -9.81], ground_half_extents: [100.0, 100.0, 0.05] }
     }
+}
+
+/// The pose and velocity of a floating base, in the world frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BaseState {
+    /// Position of the base link's origin (m).
+    pub position: [f32; 3],
+    /// Orientation as a unit quaternion `[x, y, z, w]` (base frame to world frame).
+    pub rotation: [f32; 4],
+    /// Linear velocity of the base's centre of mass (m/s, world frame; rapier's free-root
+    /// velocity).
+    pub linear_velocity: [f32; 3],
+    /// Angular velocity (rad/s, world frame).
+    pub angular_velocity: [f32; 3],
+}
+
+impl Default for BaseState {
+    /// At the origin, upright, at rest.
+    fn default() -> Self {
+        Self {
+            position: [0.0; 3],
+            rotation: [0.0, 0.0, 0.0, 1.0],
+            linear_velocity: [0.0; 3],
+            angular_velocity: [0.0; 3],
+        }
+    }
+}
+
+impl BaseState {
+    /// `v` (world frame) expressed in the base frame: R^T v.
+    pub fn to_base_frame(&self, v: [f32; 3]) -> [f32; 3] {
+        let [x, y, z, w] = self.rotation;
+        // Rotating by the conjugate quaternion (-x, -y, -z, w).
+        rotate([-x, -y, -z, w], v)
+    }
+
+    /// `v` (base frame) expressed in the world frame: R v.
+    pub fn to_world_frame(&self, v: [f32; 3]) -> [f32; 3] {
+        rotate(self.rotation, v)
+    }
+}
+
+/// Rotates `v` by the unit quaternion `q = [x, y, z, w]`: v' = v + 2 w (u x v) + 2 u x (u x v).
+fn rotate(q: [f32; 4], v: [f32; 3]) -> [f32; 3] {
+    let u = [q[0], q[1], q[2]];
+    let w = q[3];
+    let cross =
+        |a: [f32; 3], b: [f32; 3]| [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]];
+    let t = cross(u, v).map(|c| 2.0 * c);
+    let ut = cross(u, t);
+    [v[0] + w * t[0] + ut[0], v[1] + w * t[1] + ut[1], v[2] + w * t[2] + ut[2]]
+}
+
+/// What of the robot a world binds to, besides physics settings.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct WorldBinding<'a> {
+    /// Movable joints, in the order of every joint vector.
+    pub joints: &'a [String],
+    /// Points on links whose world positions the world reports.
+    pub points: &'a [TrackedPoint],
+    /// The root link, if it floats (a legged robot); `None` keeps the root fixed to the world.
+    pub floating_base: Option<&'a str>,
+    /// Links whose ground-contact force the world reports, in the order of
+    /// [`SimWorld::contact_forces`].
+    pub contact_links: &'a [String],
+}
+
+/// The floating base: its body, the multibody it roots, and its mass as loaded.
+#[derive(Debug, Clone, Copy)]
+struct FloatingBase {
+    body: RigidBodyHandle,
+    /// Any joint of the multibody (the handle by which rapier finds it).
+    multibody: MultibodyJointHandle,
+    mass: MassProperties,
 }
 
 /// A point fixed on a link whose world position the world reports.
@@ -67,24 +151,42 @@ pub struct SimWorld {
     physics: PhysicsWorld,
     joints: Vec<BoundJoint>,
     points: Vec<(RigidBodyHandle, Vector)>,
+    ground: ColliderHandle,
+    base: Option<FloatingBase>,
+    /// Colliders of each contact link.
+    contact_links: Vec<Vec<ColliderHandle>>,
+    /// Every collider of the robot.
+    robot_colliders: Vec<ColliderHandle>,
+    /// Every body of the robot.
+    robot_bodies: Vec<RigidBodyHandle>,
 }
 
 impl SimWorld {
     /// Builds a world holding `model` above a ground plane, bound to the movable joints
-    /// `joint_names` (in that order) and to the points `points`.
+    /// `joint_names` (in that order) and to the points `points`, with the root fixed.
     pub fn new(
         model: &RobotModel,
         joint_names: &[String],
         points: &[TrackedPoint],
         config: &SimConfig,
     ) -> Result<Self, UrdfError> {
+        Self::bind(model, &WorldBinding { joints: joint_names, points, ..WorldBinding::default() }, config)
+    }
+
+    /// Builds a world holding `model` above a ground plane, bound as `binding` says.
+    pub fn bind(model: &RobotModel, binding: &WorldBinding<'_>, config: &SimConfig) -> Result<Self, UrdfError> {
+        let (joint_names, points) = (binding.joints, binding.points);
         let mut physics = PhysicsWorld::new();
         physics.gravity = Vector::from_array(config.gravity);
         physics.integration_parameters.dt = config.physics_dt;
 
         let [hx, hy, hz] = config.ground_half_extents;
-        let ground = physics.bodies.insert(RigidBodyBuilder::fixed().translation(Vector::new(0.0, 0.0, -hz)));
-        physics.colliders.insert_with_parent(ColliderBuilder::cuboid(hx, hy, hz).build(), ground, &mut physics.bodies);
+        let ground_body = physics.bodies.insert(RigidBodyBuilder::fixed().translation(Vector::new(0.0, 0.0, -hz)));
+        let ground = physics.colliders.insert_with_parent(
+            ColliderBuilder::cuboid(hx, hy, hz).build(),
+            ground_body,
+            &mut physics.bodies,
+        );
 
         let handles = model.rapier.clone().insert_using_multibody_joints(
             &mut physics.bodies,
@@ -93,8 +195,20 @@ impl SimWorld {
             UrdfMultibodyOptions::DISABLE_SELF_CONTACTS,
         );
 
-        // A multibody learns that its root is fixed (and drops the root's 6 free coordinates,
-        // which renumbers the others) at its first forward kinematics: do it now.
+        // The URDF loads with a fixed root; a floating base is made dynamic here, before the
+        // first forward kinematics gives its multibody the 6 free root coordinates.
+        let base_body = match binding.floating_base {
+            Some(link) => {
+                let body = handles.links[model.body_index(link)?].body;
+                if let Some(rb) = physics.bodies.get_mut(body) {
+                    rb.set_body_type(RigidBodyType::Dynamic, true);
+                }
+                Some(body)
+            }
+            None => None,
+        };
+        // A multibody learns whether its root is fixed (and drops or adds the root's 6 free
+        // coordinates, which renumbers the others) at its first forward kinematics: do it now.
         for joint in &handles.joints {
             if let Some((multibody, _)) = joint.joint.and_then(|h| physics.multibody_joints.get_mut(h)) {
                 multibody.forward_kinematics(&physics.bodies, true);
@@ -152,7 +266,49 @@ impl SimWorld {
             let body = handles.links[model.body_index(&point.link)?].body;
             bound_points.push((body, Vector::from_array(point.local)));
         }
-        Ok(Self { physics, joints, points: bound_points })
+
+        let base = match (base_body, binding.floating_base) {
+            (Some(body), Some(link)) => {
+                let joint = handles.joints.iter().find_map(|j| j.joint);
+                let multibody = joint.filter(|&h| {
+                    physics.multibody_joints.get(h).is_some_and(|(mb, _)| mb.root().rigid_body_handle() == body)
+                });
+                let Some(multibody) = multibody else {
+                    let root = handles.joints.iter().find_map(|j| j.joint).and_then(|h| {
+                        let (mb, _) = physics.multibody_joints.get(h)?;
+                        let root = mb.root().rigid_body_handle();
+                        let index = handles.links.iter().position(|l| l.body == root)?;
+                        model.body_links.get(index).cloned()
+                    });
+                    return Err(UrdfError::BaseNotRoot {
+                        origin: model.origin.clone(),
+                        link: link.to_string(),
+                        root: root.unwrap_or_default(),
+                    });
+                };
+                // rapier computes a body's mass (the URDF inertial, as additional mass) at the first
+                // step; the base's is needed now, as the reference for added mass.
+                let colliders = &physics.colliders;
+                let mass = physics
+                    .bodies
+                    .get_mut(body)
+                    .map(|rb| {
+                        rb.recompute_mass_properties_from_colliders(colliders);
+                        rb.mass_properties().local_mprops
+                    })
+                    .unwrap_or_default();
+                Some(FloatingBase { body, multibody, mass })
+            }
+            _ => None,
+        };
+        let mut contact_links = Vec::with_capacity(binding.contact_links.len());
+        for link in binding.contact_links {
+            let index = model.body_index(link)?;
+            contact_links.push(handles.links[index].colliders.iter().map(|c| c.handle).collect());
+        }
+        let robot_colliders = handles.links.iter().flat_map(|l| l.colliders.iter().map(|c| c.handle)).collect();
+        let robot_bodies = handles.links.iter().map(|l| l.body).collect();
+        Ok(Self { physics, joints, points: bound_points, ground, base, contact_links, robot_colliders, robot_bodies })
     }
 
     /// Number of bound joints.
@@ -249,6 +405,122 @@ impl SimWorld {
                 }
             }
         }
+    }
+
+    /// The floating base's pose and velocity (`None` for a fixed root).
+    pub fn base_state(&self) -> Option<BaseState> {
+        let base = self.base?;
+        let rb = self.physics.bodies.get(base.body)?;
+        let (multibody, _) = self.physics.multibody_joints.get(base.multibody)?;
+        let v = multibody.generalized_velocity();
+        let pose = rb.position();
+        let r = pose.rotation;
+        Some(BaseState {
+            position: pose.translation.to_array(),
+            rotation: [r.x, r.y, r.z, r.w],
+            linear_velocity: [v[0], v[1], v[2]],
+            angular_velocity: [v[3], v[4], v[5]],
+        })
+    }
+
+    /// Teleports the floating base to `state` (joint coordinates unchanged); no effect on a
+    /// fixed root.
+    pub fn set_base_state(&mut self, state: &BaseState) {
+        let Some(base) = self.base else { return };
+        let physics = &mut self.physics;
+        let [x, y, z, w] = state.rotation;
+        let pose = Pose::from_parts(Vector::from_array(state.position), Rotation::from_xyzw(x, y, z, w).normalize());
+        if let Some(rb) = physics.bodies.get_mut(base.body) {
+            rb.set_position(pose, true);
+        }
+        if let Some((multibody, _)) = physics.multibody_joints.get_mut(base.multibody) {
+            let mut v = multibody.generalized_velocity_mut();
+            for i in 0..3 {
+                v[i] = state.linear_velocity[i];
+                v[3 + i] = state.angular_velocity[i];
+            }
+            multibody.forward_kinematics(&physics.bodies, true);
+            multibody.update_rigid_bodies(&mut physics.bodies, true);
+        }
+    }
+
+    /// Adds `dv` (m/s, world frame) to the floating base's linear velocity (a push).
+    pub fn push_base(&mut self, dv: [f32; 3]) {
+        let Some(base) = self.base else { return };
+        if let Some((multibody, _)) = self.physics.multibody_joints.get_mut(base.multibody) {
+            let mut v = multibody.generalized_velocity_mut();
+            for (i, d) in dv.iter().enumerate() {
+                v[i] += d;
+            }
+        }
+    }
+
+    /// Lifts (or lowers) the floating base so that the lowest point of the robot's colliders
+    /// is `clearance` (m) above the ground plane z = 0.
+    pub fn place_above_ground(&mut self, clearance: f32) {
+        let Some(mut state) = self.base_state() else { return };
+        let colliders = &self.physics.colliders;
+        let bodies = &self.physics.bodies;
+        let lowest = self
+            .robot_colliders
+            .iter()
+            .filter_map(|&h| {
+                let co = colliders.get(h)?;
+                let rb = bodies.get(co.parent()?)?;
+                let pose = *rb.position() * co.position_wrt_parent().copied().unwrap_or(Pose::IDENTITY);
+                Some(co.shape().compute_aabb(&pose).mins.z)
+            })
+            .fold(f32::INFINITY, f32::min);
+        if lowest.is_finite() {
+            state.position[2] += clearance - lowest;
+            self.set_base_state(&state);
+        }
+    }
+
+    /// Normal contact force (N) between each contact link and the ground during the last
+    /// physics step. Shape: `out`: `[num_contact_links]`.
+    pub fn contact_forces(&self, out: &mut [f32]) {
+        let narrow = &self.physics.narrow_phase;
+        let dt = self.physics.integration_parameters.dt;
+        for (slot, colliders) in out.iter_mut().zip(&self.contact_links) {
+            let impulse: f32 = colliders
+                .iter()
+                .filter_map(|&c| narrow.contact_pair(self.ground, c))
+                .map(|pair| pair.total_impulse_magnitude())
+                .sum();
+            *slot = impulse / dt;
+        }
+    }
+
+    /// Sets the friction coefficient of every robot collider and of the ground (so that
+    /// rapier's default averaging rule gives `friction` for their contacts).
+    pub fn set_friction(&mut self, friction: f32) {
+        for &h in self.robot_colliders.iter().chain(std::iter::once(&self.ground)) {
+            if let Some(co) = self.physics.colliders.get_mut(h) {
+                co.set_friction(friction);
+            }
+        }
+    }
+
+    /// Sets the floating base's mass to its URDF mass plus `added` (kg), scaling its
+    /// inertia in proportion; no effect on a fixed root.
+    pub fn set_added_base_mass(&mut self, added: f32) {
+        let Some(base) = self.base else { return };
+        let mut mass = base.mass;
+        let loaded = mass.mass();
+        mass.set_mass((loaded + added).max(0.1 * loaded), true);
+        if let Some(rb) = self.physics.bodies.get_mut(base.body) {
+            rb.set_additional_mass_properties(mass, true);
+        }
+    }
+
+    /// Total mass of the robot's bodies (kg).
+    pub fn robot_mass(&self) -> f32 {
+        self.robot_bodies
+            .iter()
+            .filter_map(|&h| self.physics.bodies.get(h))
+            .map(|rb| rb.mass_properties().local_mprops.mass())
+            .sum()
     }
 
     /// Advances the physics by one step ([`SimConfig::physics_dt`]).
@@ -388,5 +660,16 @@ mod tests {
         let mut p = [[0.0; 3]];
         w.point_positions(&mut p);
         assert!(p[0][2].abs() < 1e-6, "base origin at z = 0, got {:?}", p[0]);
+    }
+
+    #[test]
+    fn base_frame_rotation_is_the_inverse_of_the_base_rotation() {
+        // 90 degrees about z: world +x is base -y.
+        let h = std::f32::consts::FRAC_1_SQRT_2;
+        let base = BaseState { rotation: [0.0, 0.0, h, h], ..BaseState::default() };
+        let v = base.to_base_frame([1.0, 0.0, 0.0]);
+        assert!((v[0]).abs() < 1e-6 && (v[1] + 1.0).abs() < 1e-6 && v[2].abs() < 1e-6, "{v:?}");
+        let w = base.to_world_frame(v);
+        assert!((w[0] - 1.0).abs() < 1e-6 && w[1].abs() < 1e-6, "{w:?}");
     }
 }

@@ -10,16 +10,21 @@
 //! - [`sim_task`] — binding a task to a simulated robot.
 //! - [`pendulum`] — `pendulum_swingup`.
 //! - [`cartpole`] — `cartpole_swingup`.
+//! - [`anymal`] — `anymal_velocity` (quadruped velocity tracking).
 
+pub mod anymal;
 pub mod cartpole;
 pub mod layout;
 pub mod pendulum;
 pub mod sim_task;
 
+pub use anymal::{AnymalConfig, AnymalVelocity};
 pub use cartpole::CartpoleSwingup;
 pub use layout::{Field, Layout, TaskLayouts};
 pub use pendulum::PendulumSwingup;
-pub use sim_task::{ActuatorRole, JointRole, Sensors, SimTask};
+pub use sim_task::{
+    ActuatorRole, BaseState, BodySensors, EpisodePhysics, FloatingBaseRole, JointRole, Sensors, SimTask,
+};
 
 use rand::RngCore;
 

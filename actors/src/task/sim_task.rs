@@ -7,6 +7,7 @@
 use rand::RngCore;
 
 use super::Task;
+pub use crate::sim::BaseState;
 use crate::sim::TrackedPoint;
 
 /// How the task drives one actuated joint: a PD position controller whose target is
@@ -47,7 +48,40 @@ pub struct Sensors<'a> {
     pub points: &'a [[f32; 3]],
 }
 
+/// A floating-base robot's bodies as a task reads them.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FloatingBaseRole {
+    /// URDF link of the base (the root of the tree).
+    pub base_link: String,
+    /// Links whose ground-contact normal force the task reads, in the order of
+    /// [`BodySensors::contact_forces`].
+    pub contact_links: Vec<String>,
+}
+
+/// What the simulator measured of a floating base and its contacts after a control step,
+/// for [`SimTask::observe_body`].
+#[derive(Debug, Clone, Copy)]
+pub struct BodySensors<'a> {
+    /// Base pose and velocity (world frame).
+    pub base: &'a BaseState,
+    /// Normal contact force against the ground (N) of each [`FloatingBaseRole::contact_links`]
+    /// entry, during the last physics substep.
+    pub contact_forces: &'a [f32],
+}
+
+/// Physical parameters of one episode (domain randomization).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EpisodePhysics {
+    /// Friction coefficient of the robot's contacts with the ground.
+    pub friction: f32,
+    /// Mass added to the base (kg; negative removes mass).
+    pub added_base_mass: f32,
+}
+
 /// A [`Task`] that can run in the simulator.
+///
+/// The methods with default bodies are for floating-base robots (legged robots): a fixed
+/// task such as `pendulum_swingup` leaves them alone.
 pub trait SimTask: Task {
     /// Physics substeps per control step (default: 4, i.e. 200 Hz physics at 50 Hz control).
     fn substeps(&self) -> usize {
@@ -69,4 +103,49 @@ pub trait SimTask: Task {
     ///
     /// Shapes: `obs`: `[obs_dim]`; `privileged`: `[priv_dim]`.
     fn observe(&self, sensors: &Sensors<'_>, obs: &mut [f32], privileged: &mut [f32]);
+
+    /// The floating base and contact links the task reads (default: `None`, a fixed root).
+    fn floating_base(&self) -> Option<&FloatingBaseRole> {
+        None
+    }
+
+    /// o_t and c_t from the joint sensors and the base and contact sensors (default:
+    /// [`Self::observe`]; only called when [`Self::floating_base`] is `Some`).
+    fn observe_body(&self, sensors: &Sensors<'_>, body: &BodySensors<'_>, obs: &mut [f32], privileged: &mut [f32]) {
+        let _ = body;
+        self.observe(sensors, obs, privileged);
+    }
+
+    /// Base pose and velocity at the start of an episode, before the simulator lowers the
+    /// robot onto the ground (default: at the origin, at rest).
+    fn reset_base(&self, rng: &mut dyn RngCore) -> BaseState {
+        let _ = rng;
+        BaseState::default()
+    }
+
+    /// Physical parameters of a new episode (default: `None`, the URDF's as loaded).
+    fn episode_physics(&self, rng: &mut dyn RngCore) -> Option<EpisodePhysics> {
+        let _ = rng;
+        None
+    }
+
+    /// A velocity change (m/s, world frame) given to the base before control step `step`
+    /// (a push; default: never).
+    fn push(&self, rng: &mut dyn RngCore, step: u32) -> Option<[f32; 3]> {
+        let _ = (rng, step);
+        None
+    }
+
+    /// Control steps between command resamplings within an episode (default: `None`, one
+    /// command per episode).
+    fn command_period_steps(&self) -> Option<u32> {
+        None
+    }
+
+    /// Whether the episode ends because of what the body sensors show (e.g. the base
+    /// touches the ground), on top of [`Task::reward`]'s termination (default: never).
+    fn body_terminated(&self, body: &BodySensors<'_>) -> bool {
+        let _ = body;
+        false
+    }
 }

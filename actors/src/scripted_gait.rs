@@ -1,0 +1,297 @@
+//! A scripted trot: the data-collection policy for legged robots, suboptimal on purpose
+//! (SPEC section 1: the world model is pretrained on data from suboptimal policies).
+//!
+//! Per environment a phase phi advances at the gait frequency f; legs on one diagonal
+//! (left-front and right-hind) run at phi, the other diagonal at phi + pi. Per leg, with
+//! leg phase psi, swing weight s = max(0, sin psi) (the leg is in the air for half a cycle)
+//! and the joint offsets from the default pose (rad):
+//!   HFE: stride * cos psi - k * lift * s / 2
+//!   KFE: k * lift * s - k * knee_stance
+//!   HAA: lateral * cos psi + turn * cos psi * (+1 front, -1 hind)
+//! where k = -1 for a front leg and +1 for a hind leg (the knee's flexing direction; ANYmal's
+//! knees point inwards). During swing (cos psi from +1 to -1) the foot travels from behind
+//! the hip to in front of it, during stance back again, which pushes the body forward for a
+//! positive stride; the knee flexes to lift the foot, and the hip turns with it so the foot
+//! rises below the hip.
+//!
+//! Open loop, this trot falls over within about 2 s on average: on two diagonal feet the
+//! robot is an inverted pendulum that the joints' PD alone barely holds (see
+//! `task::anymal`), and it tips over sideways. So the script has one reflex, read from the
+//! policy observation: every hip abduction follows the roll rate,
+//!   HAA += k_roll_rate * w_x      (w_x: base roll rate, rad/s, base frame).
+//! The gain was picked by a sweep (16 environments x 20 s, domain randomization on, lift
+//! 0.15-0.3 rad, noise 0.05): 119 falls at 0 (open loop), 33 at 0.3, 68 at 0.6; with the
+//! opposite sign, or feedback on tilt or sideways velocity, it fell more often. The action is
+//! (offset + reflex) / action_scale plus Ornstein-Uhlenbeck noise, clipped to [-1, 1].
+//!
+//! Each environment draws its frequency, stride (negative walks backwards), lift, lateral
+//! and turning amplitudes uniformly from the configured ranges, and redraws them every
+//! `redraw_s` seconds (staggered), so the data covers a spread of speeds and contact
+//! timings rather than one gait.
+
+use std::f32::consts::PI;
+
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+use rand_distr::{Distribution, StandardNormal};
+
+/// The joints of one leg, as indices into the action vector, and its place in the trot.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GaitLeg {
+    /// Hip abduction/adduction joint.
+    pub haa: usize,
+    /// Hip flexion/extension joint.
+    pub hfe: usize,
+    /// Knee flexion/extension joint.
+    pub kfe: usize,
+    /// True for a front leg (its knee flexes towards negative angles).
+    pub front: bool,
+    /// Phase offset in the cycle (rad): 0 for one diagonal, pi for the other.
+    pub phase: f32,
+}
+
+/// The legs of `anymal_velocity`'s joint order (LF, RF, LH, RH; HAA, HFE, KFE each).
+pub const ANYMAL_LEGS: [GaitLeg; 4] = [
+    GaitLeg { haa: 0, hfe: 1, kfe: 2, front: true, phase: 0.0 },
+    GaitLeg { haa: 3, hfe: 4, kfe: 5, front: true, phase: PI },
+    GaitLeg { haa: 6, hfe: 7, kfe: 8, front: false, phase: PI },
+    GaitLeg { haa: 9, hfe: 10, kfe: 11, front: false, phase: 0.0 },
+];
+
+/// Settings of [`ScriptedGait`]. Ranges are `[low, high]`, drawn uniformly.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GaitConfig {
+    /// Gait frequency (default: [1.6, 2.4] Hz).
+    pub frequency_hz: [f32; 2],
+    /// Hip flexion amplitude (default: [-0.1, 0.25] rad; negative walks backwards).
+    pub stride: [f32; 2],
+    /// Knee flexion at mid-swing (default: [0.15, 0.3] rad).
+    pub lift: [f32; 2],
+    /// Hip abduction amplitude, sideways stepping (default: [-0.05, 0.05] rad).
+    pub lateral: [f32; 2],
+    /// Opposite hip abduction of front and hind legs, turning (default: [-0.05, 0.05] rad).
+    pub turn: [f32; 2],
+    /// Knee extension held during the whole cycle against the sag under load (default:
+    /// 0.1 rad).
+    pub knee_stance: f32,
+    /// Joint target change per unit action (default: 0.5 rad, as `anymal_velocity`).
+    pub action_scale: f32,
+    /// Stationary standard deviation of the action noise (default: 0.05).
+    pub noise_std: f32,
+    /// Mean-reversion rate of the action noise (default: 4 1/s).
+    pub noise_rate: f32,
+    /// Seconds between redraws of an environment's gait parameters (default: 4 s).
+    pub redraw_s: f32,
+    /// Hip abduction per unit roll rate (default: 0.3 rad per rad/s).
+    pub k_roll_rate: f32,
+}
+
+/// Where the reflex finds its input in a policy observation.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GaitInputs {
+    /// Index of the base roll rate w_x (rad/s, base frame).
+    pub ang_vel: usize,
+    /// Policy observation dimension.
+    pub dim: usize,
+}
+
+/// `anymal_velocity`'s policy observation: base angular velocity at 3..6, of 48.
+pub const ANYMAL_INPUTS: GaitInputs = GaitInputs { ang_vel: 3, dim: 48 };
+
+impl Default for GaitConfig {
+    fn default() -> Self {
+        Self {
+            frequency_hz: [1.6, 2.4],
+            stride: [-0.1, 0.25],
+            lift: [0.15, 0.3],
+            lateral: [-0.05, 0.05],
+            turn: [-0.05, 0.05],
+            knee_stance: 0.1,
+            action_scale: 0.5,
+            noise_std: 0.05,
+            noise_rate: 4.0,
+            redraw_s: 4.0,
+            k_roll_rate: 0.3,
+        }
+    }
+}
+
+/// One environment's gait parameters.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct GaitParams {
+    hz: f32,
+    stride: f32,
+    lift: f32,
+    lateral: f32,
+    turn: f32,
+}
+
+/// One environment's gait state.
+#[derive(Debug, Clone)]
+struct EnvGait {
+    /// Cycle phase (rad).
+    phase: f32,
+    params: GaitParams,
+    /// OU noise. Shape: `[act_dim]`.
+    noise: Vec<f32>,
+    /// Time to the next redraw (s).
+    until_redraw: f32,
+}
+
+/// Scripted trot actions for N environments.
+#[derive(Debug, Clone)]
+pub struct ScriptedGait {
+    config: GaitConfig,
+    legs: Vec<GaitLeg>,
+    inputs: GaitInputs,
+    act_dim: usize,
+    dt: f32,
+    envs: Vec<EnvGait>,
+    rng: StdRng,
+    /// Joint offsets of the environment being computed (rad). Shape: `[act_dim]`.
+    offsets: Vec<f32>,
+}
+
+fn draw(range: [f32; 2], rng: &mut StdRng) -> f32 {
+    if range[1] > range[0] {
+        rng.random_range(range[0]..range[1])
+    } else {
+        range[0]
+    }
+}
+
+fn draw_params(c: &GaitConfig, rng: &mut StdRng) -> GaitParams {
+    GaitParams {
+        hz: draw(c.frequency_hz, rng),
+        stride: draw(c.stride, rng),
+        lift: draw(c.lift, rng),
+        lateral: draw(c.lateral, rng),
+        turn: draw(c.turn, rng),
+    }
+}
+
+impl ScriptedGait {
+    /// A gait over `legs` for `num_envs` environments with `act_dim` actions, stepped every
+    /// `dt` seconds, reading its reflex inputs at `inputs`, seeded by `seed`.
+    pub fn new(
+        config: GaitConfig,
+        legs: &[GaitLeg],
+        inputs: GaitInputs,
+        num_envs: usize,
+        act_dim: usize,
+        dt: f32,
+        seed: u64,
+    ) -> Self {
+        let mut rng = StdRng::seed_from_u64(seed);
+        let envs = (0..num_envs)
+            .map(|_| EnvGait {
+                phase: rng.random_range(0.0..2.0 * PI),
+                params: draw_params(&config, &mut rng),
+                noise: vec![0.0; act_dim],
+                until_redraw: rng.random_range(0.0..config.redraw_s.max(dt)),
+            })
+            .collect();
+        Self { config, legs: legs.to_vec(), inputs, act_dim, dt, envs, rng, offsets: vec![0.0; act_dim] }
+    }
+
+    /// The trot for `anymal_velocity` (12 actions, 50 Hz control).
+    pub fn anymal(config: GaitConfig, num_envs: usize, seed: u64) -> Self {
+        Self::new(config, &ANYMAL_LEGS, ANYMAL_INPUTS, num_envs, 12, 0.02, seed)
+    }
+
+    /// The next actions, each in [-1, 1], from the current policy observations; advances
+    /// every gait by dt.
+    ///
+    /// Shapes: `policy_obs`: `[num_envs, pobs_dim]`; `out`: `[num_envs, act_dim]`.
+    pub fn act(&mut self, policy_obs: &[f32], out: &mut [f32]) {
+        let c = &self.config;
+        // OU, exact discretization: x' = x e^{-theta dt} + sigma sqrt(1 - e^{-2 theta dt}) n.
+        let decay = (-c.noise_rate * self.dt).exp();
+        let diffusion = c.noise_std * (1.0 - decay * decay).max(0.0).sqrt();
+        let inputs = self.inputs;
+        let rows = out.chunks_exact_mut(self.act_dim.max(1)).zip(policy_obs.chunks_exact(inputs.dim.max(1)));
+        for (env, (row, obs)) in self.envs.iter_mut().zip(rows) {
+            let reflex_haa = c.k_roll_rate * obs[inputs.ang_vel];
+            env.until_redraw -= self.dt;
+            if env.until_redraw <= 0.0 {
+                env.params = draw_params(c, &mut self.rng);
+                env.until_redraw += c.redraw_s;
+            }
+            let p = env.params;
+            let offsets = &mut self.offsets;
+            for leg in &self.legs {
+                let psi = env.phase + leg.phase;
+                let swing = psi.sin().max(0.0);
+                let k = if leg.front { -1.0 } else { 1.0 };
+                offsets[leg.hfe] = p.stride * psi.cos() - k * 0.5 * p.lift * swing;
+                offsets[leg.kfe] = k * p.lift * swing - k * c.knee_stance;
+                offsets[leg.haa] = (p.lateral + p.turn * -k) * psi.cos() + reflex_haa;
+            }
+            for ((a, offset), noise) in row.iter_mut().zip(offsets.iter()).zip(env.noise.iter_mut()) {
+                let n: f32 = StandardNormal.sample(&mut self.rng);
+                *noise = *noise * decay + diffusion * n;
+                *a = (offset / c.action_scale + *noise).clamp(-1.0, 1.0);
+            }
+            env.phase = (env.phase + 2.0 * PI * p.hz * self.dt).rem_euclid(2.0 * PI);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::robot::Robot;
+    use crate::step_batch::StepBatch;
+
+    #[test]
+    fn every_foot_has_contact_and_air_phases() {
+        let n = 4;
+        let mut env = crate::robot_by_name("anymal", None, n, 2).unwrap();
+        let mut gait = ScriptedGait::anymal(GaitConfig::default(), n, 2);
+        let mut actions = vec![0.0; n * 12];
+        let mut batch = StepBatch::new(&env.info().layouts);
+        // Steps with each foot down / up, per environment and foot (LF RF LH RH).
+        let (mut down, mut up) = ([[0u32; 4]; 4], [[0u32; 4]; 4]);
+        for _ in 0..150 {
+            gait.act(env.policy_observations(), &mut actions);
+            assert!(actions.iter().all(|a| (-1.0..=1.0).contains(a)));
+            batch.clear();
+            env.step(&actions, &mut batch).unwrap();
+            for e in 0..n {
+                let feet = &batch.get(e).unwrap().next_privileged[4..8];
+                for (f, &c) in feet.iter().enumerate() {
+                    if c > 0.5 {
+                        down[e][f] += 1
+                    } else {
+                        up[e][f] += 1
+                    }
+                }
+            }
+        }
+        for e in 0..n {
+            for f in 0..4 {
+                assert!(down[e][f] >= 15 && up[e][f] >= 3, "env {e} foot {f}: {} down, {} up", down[e][f], up[e][f]);
+            }
+        }
+    }
+
+    #[test]
+    fn diagonal_legs_move_together_and_seeds_repeat() {
+        let config = GaitConfig { noise_std: 0.0, lateral: [0.0, 0.0], turn: [0.0, 0.0], ..GaitConfig::default() };
+        let mut gait = ScriptedGait::anymal(config.clone(), 1, 7);
+        let obs = [0.0; 48];
+        let mut a = [0.0; 12];
+        for _ in 0..20 {
+            gait.act(&obs, &mut a);
+            // LF with RH, RF with LH: equal knee lift magnitudes, mirrored knee signs.
+            assert!((a[2] + a[11]).abs() < 1e-6 && (a[5] + a[8]).abs() < 1e-6, "{a:?}");
+        }
+        let (mut x, mut y) = ([0.0; 12], [0.0; 12]);
+        let (mut g1, mut g2) = (ScriptedGait::anymal(config.clone(), 1, 3), ScriptedGait::anymal(config, 1, 3));
+        for _ in 0..10 {
+            g1.act(&obs, &mut x);
+            g2.act(&obs, &mut y);
+            assert_eq!(x, y);
+        }
+    }
+}
