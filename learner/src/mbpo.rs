@@ -55,6 +55,7 @@ pub struct MbpoConfig {
     /// Publish the world model every this many training steps (default: 50).
     pub publish_model_every: u64,
     /// Fresh rollouts per PPO update (default: 2, one per imaginer of the default pool).
+    /// While fewer imaginers are alive ([`Mbpo::set_live_imaginers`]), one per live imaginer.
     pub rollouts_per_update: usize,
     /// Accept rollouts made with a policy up to this many versions older than the
     /// current one (default: 0, strictly on-policy). PPO's ratio uses the log-probabilities
@@ -140,6 +141,7 @@ pub struct Mbpo {
     pending: Vec<Rollout>,
     counters: Counters,
     rng: StdRng,
+    live_imaginers: Option<usize>,
 }
 
 impl Mbpo {
@@ -164,6 +166,7 @@ impl Mbpo {
             ppo,
             pending: Vec::new(),
             counters: Counters::default(),
+            live_imaginers: None,
         })
     }
 
@@ -311,9 +314,22 @@ impl Mbpo {
         RolloutVerdict::Accepted
     }
 
+    /// Tells how many imaginers are alive: an update then needs one fresh rollout per live
+    /// imaginer, at most [`MbpoConfig::rollouts_per_update`], so that a pool that lost a
+    /// worker (each worker makes one rollout per policy version) goes on without waiting.
+    pub fn set_live_imaginers(&mut self, count: usize) {
+        self.live_imaginers = Some(count);
+    }
+
+    /// Fresh rollouts the next PPO update waits for.
+    pub fn rollouts_needed(&self) -> usize {
+        let wanted = self.cfg.rollouts_per_update.max(1);
+        self.live_imaginers.map_or(wanted, |live| wanted.min(live.max(1)))
+    }
+
     /// Whether enough fresh rollouts are in for a PPO update.
     pub fn update_due(&self) -> bool {
-        self.pending.len() >= self.cfg.rollouts_per_update
+        self.pending.len() >= self.rollouts_needed()
     }
 
     /// Step 5: PPO on the pending rollouts; the caller publishes [`Self::publish_policy`].

@@ -44,6 +44,15 @@ pub struct ImaginerArgs {
     /// Stop after this many rollouts (default: run until stopped).
     #[arg(long)]
     pub max_rollouts: Option<u64>,
+    /// Rollouts made with one policy version before waiting for the next (0: no limit).
+    /// PPO here is on-policy, so a rollout made after the learner's update is dropped as
+    /// stale; waiting leaves the cores to the learner instead.
+    #[arg(long, default_value_t = 1)]
+    pub rollouts_per_policy: u64,
+    /// Longest wait (s) for a newer policy before imagining with the current one again
+    /// (a learner that needs more rollouts than the pool has workers gets them this way).
+    #[arg(long, default_value_t = 2.0)]
+    pub policy_wait_s: f64,
 }
 
 struct Nets {
@@ -96,6 +105,8 @@ pub fn run(args: ImaginerArgs) -> anyhow::Result<()> {
     let mut rng = <rand::rngs::StdRng as rand::SeedableRng>::seed_from_u64(args.seed);
     let cfg = ImaginationConfig { steps: args.steps, ..Default::default() };
     let (mut rollouts, mut steps_total) = (0u64, 0u64);
+    // (policy version, rollouts made with it, when the last one was sent).
+    let mut made_for = (0u64, 0u64, Instant::now());
     let (mut last_report, mut window_start, mut window_steps) = (Instant::now(), Instant::now(), 0u64);
     while !stop.is_set() && args.max_rollouts.is_none_or(|m| rollouts < m) {
         let fresh = |slot: &Mutex<Option<Weights>>, have: u64| -> Option<Weights> {
@@ -113,6 +124,14 @@ pub fn run(args: ImaginerArgs) -> anyhow::Result<()> {
             stop.sleep(Duration::from_millis(100));
             continue;
         };
+        if n.policy_version != made_for.0 {
+            made_for = (n.policy_version, 0, Instant::now());
+        }
+        let waiting = args.rollouts_per_policy > 0 && made_for.1 >= args.rollouts_per_policy;
+        if waiting && made_for.2.elapsed().as_secs_f64() < args.policy_wait_s {
+            stop.sleep(Duration::from_millis(5));
+            continue;
+        }
         let count = args.envs + args.envs / 4;
         let Some(contexts) = request_contexts(&session, &keys, &id, count, args.history) else {
             stop.sleep(Duration::from_millis(200));
@@ -123,6 +142,7 @@ pub fn run(args: ImaginerArgs) -> anyhow::Result<()> {
         rollout.policy_version = n.policy_version;
         rollout.model_version = n.model_version;
         publisher.put(rollout.to_bytes()).wait().map_err(|e| anyhow::anyhow!("publishing a rollout: {e}"))?;
+        made_for = (made_for.0, made_for.1 + 1, Instant::now());
         rollouts += 1;
         steps_total += stats.steps as u64;
         window_steps += stats.steps as u64;

@@ -145,7 +145,8 @@ pub struct RobotConfig {
 pub struct ActorsConfig {
     /// How many (default: 1).
     pub count: usize,
-    /// Environments per actor (default: 16).
+    /// Environments per actor (default: 8: 400 real transitions/s in real time, ample for
+    /// the swing-up's world model; MBPO is bound by imagination, not by real data).
     pub envs: usize,
     /// Control steps per published batch (default: 8).
     pub steps_per_batch: usize,
@@ -186,7 +187,7 @@ impl Default for RobotConfig {
 }
 impl Default for ActorsConfig {
     fn default() -> Self {
-        ActorsConfig { count: 1, envs: 16, steps_per_batch: 8, realtime: true }
+        ActorsConfig { count: 1, envs: 8, steps_per_batch: 8, realtime: true }
     }
 }
 impl Default for RecorderConfig {
@@ -326,6 +327,9 @@ pub fn run(args: LaunchArgs) -> anyhow::Result<()> {
         lrn.extend(["--checkpoint-dir".into(), run_dir.join("checkpoints").display().to_string()]);
         lrn.extend(["--eval-every-s".into(), config.learner.eval_every_s.to_string()]);
         lrn.extend(["--checkpoint-every-s".into(), config.learner.checkpoint_every_s.to_string()]);
+        if let Some(level) = config.stop_at_upright_fraction {
+            lrn.extend(["--eval-confirm-at".into(), level.to_string()]);
+        }
         if let Some(j) = &config.learner.mbpo_json {
             lrn.extend(["--mbpo-json".into(), j.clone()]);
         }

@@ -8,9 +8,10 @@
 //! The loop alternates one world-model training step with draining its inputs; a PPO
 //! update runs as soon as enough fresh rollouts are in. Every `--eval-every-s` the
 //! policy is evaluated in the *true* simulator and `eval/upright_fraction` published.
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::PathBuf;
 use std::sync::mpsc::{sync_channel, Receiver, TryRecvError};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
@@ -20,6 +21,7 @@ use rwm_protocol::metrics::names;
 use rwm_protocol::spec::{mismatch, spec_digest};
 use rwm_protocol::{session, ContextRequest, RobotSpec, Role, Rollout, TransitionBatch, Wire};
 use zenoh::qos::CongestionControl;
+use zenoh::sample::SampleKind;
 use zenoh::Wait;
 
 use crate::shell::{declare_alive, default_id, query_spec, BadMessages, Metrics, NetArgs, RobotArgs, StopFlag};
@@ -50,6 +52,11 @@ pub struct LearnerArgs {
     /// Only ingest and count transitions (no training).
     #[arg(long)]
     pub ingest_only: bool,
+    /// An evaluation that reaches this upright fraction is repeated on 16 other starting
+    /// states, and the mean of both (32 episodes) is what gets reported: a success claim
+    /// rests on more than one draw of starts (`rwm launch` passes its stop level).
+    #[arg(long)]
+    pub eval_confirm_at: Option<f64>,
 }
 
 /// Runs until SIGINT/SIGTERM.
@@ -125,6 +132,24 @@ pub fn run(args: LearnerArgs) -> anyhow::Result<()> {
     };
     let model_pub = publish(keys.world_model_weights())?;
     let policy_pub = publish(keys.policy_weights())?;
+    // Live imaginers: an update waits for one fresh rollout from each (Mbpo::set_live_imaginers).
+    let imaginers: Arc<Mutex<BTreeSet<String>>> = Arc::default();
+    let (live, keys_l) = (imaginers.clone(), keys.clone());
+    let _imaginers_alive = session
+        .liveliness()
+        .declare_subscriber(keys.alive_of(Role::Imaginer))
+        .history(true)
+        .callback(move |s| {
+            if let Some((_, imaginer)) = keys_l.role_and_id(s.key_expr().as_str()) {
+                let mut g = live.lock().unwrap_or_else(|p| p.into_inner());
+                match s.kind() {
+                    SampleKind::Put => g.insert(imaginer.to_owned()),
+                    SampleKind::Delete => g.remove(imaginer),
+                };
+            }
+        })
+        .wait()
+        .map_err(|e| anyhow::anyhow!("subscribing to imaginer liveliness: {e}"))?;
     let _alive = declare_alive(&session, &keys, Role::Learner, &id)?;
     let metrics = Metrics::new(&session, &keys, Role::Learner, &id)?;
     tracing::info!(id, robot = cluster_spec.robot, task = cluster_spec.task, "learner started");
@@ -148,6 +173,7 @@ pub fn run(args: LearnerArgs) -> anyhow::Result<()> {
             }
         } else {
             drain_rollouts(&rx_r, &mut mbpo, &mut s);
+            mbpo.set_live_imaginers(imaginers.lock().unwrap_or_else(|p| p.into_inner()).len());
             if mbpo.update_due() {
                 if let Some((stats, summary)) = mbpo.update_policy()? {
                     s.last_update = Some((stats, summary.mean_reward));
@@ -175,12 +201,7 @@ pub fn run(args: LearnerArgs) -> anyhow::Result<()> {
             && mbpo.counters().policy_version > 0
             && last_eval.elapsed().as_secs_f64() >= args.eval_every_s
         {
-            match evaluate_upright(
-                &args.robot.robot,
-                args.robot.task.as_deref(),
-                mbpo.ppo().policy(),
-                &EvalConfig::default(),
-            ) {
+            match evaluate_confirmed(&args, mbpo.ppo().policy()) {
                 Ok(r) => {
                     let version = mbpo.counters().policy_version;
                     s.last_eval = Some((r.success_fraction, r.mean_return, version));
@@ -381,4 +402,30 @@ fn merge(base: &mut serde_json::Value, patch: serde_json::Value) {
         }
         (b, p) => *b = p,
     }
+}
+
+/// Evaluates the policy on the default starts; when that reaches `--eval-confirm-at`, again
+/// on other starts, and merges both into one report over all episodes.
+fn evaluate_confirmed(
+    args: &LearnerArgs,
+    policy: &rwm_nets::policy::ActorCritic,
+) -> Result<rwm_learner::model_free::EvalReport, rwm_learner::model_free::ModelFreeError> {
+    let (robot, task) = (&args.robot.robot, args.robot.task.as_deref());
+    let first = evaluate_upright(robot, task, policy, &EvalConfig::default())?;
+    let Some(level) = args.eval_confirm_at.filter(|&l| first.success_fraction >= l) else {
+        return Ok(first);
+    };
+    let second = evaluate_upright(robot, task, policy, &EvalConfig { seed: 2_000_003, ..EvalConfig::default() })?;
+    let mut merged = first.clone();
+    merged.episode_fractions.extend(&second.episode_fractions);
+    merged.success_fraction = merged.episode_fractions.iter().sum::<f64>() / merged.episode_fractions.len() as f64;
+    merged.mean_return = 0.5 * (first.mean_return + second.mean_return);
+    merged.terminated_episodes += second.terminated_episodes;
+    tracing::info!(
+        first = first.success_fraction,
+        second = second.success_fraction,
+        level,
+        "evaluation reached the confirmation level; repeated on other starts"
+    );
+    Ok(merged)
 }

@@ -4,7 +4,7 @@
 //! Robot: 1 m, 1 kg pole hinged on a post (joint `hinge`, continuous, axis +y), 50 Hz
 //! control, physics 200 Hz (4 substeps), 10 s episodes (500 steps). The joint angle q is 0
 //! hanging straight down. The task angle is theta = q + pi (mod 2 pi): **theta = 0 is
-//! upright**, theta = +-pi hanging. The actuator is a PD position controller, Kp 5 N m/rad,
+//! upright**, theta = +-pi hanging. The actuator is a PD position controller, Kp 10 N m/rad,
 //! Kd 0.5 N m s/rad, effort limit 2.0 N m from the URDF, which is 41% of
 //! m g l_com = 4.905 N m: held at full effort it tilts the pole by at most ~50 degrees, so
 //! the policy must pump energy.
@@ -50,7 +50,9 @@ pub struct PendulumConfig {
     pub pole_link: String,
     /// Pole tip in the pole link frame (default: `[0, 0, -1]` m).
     pub tip: [f32; 3],
-    /// Kp (default: 5 N m/rad).
+    /// Kp (default: 10 N m/rad: twice m g l_com, so that the target "upright" (a = +-1, the
+    /// edge of the action range) holds the pole there; with Kp 5, about m g l_com, that hold
+    /// was neutral and MBPO policies let the pole drift to offsets of up to 0.25 rad).
     pub kp: f32,
     /// Kd (default: 0.5 N m s/rad).
     pub kd: f32,
@@ -72,7 +74,7 @@ impl Default for PendulumConfig {
             joint: "hinge".into(),
             pole_link: "pole".into(),
             tip: [0.0, 0.0, -1.0],
-            kp: 5.0,
+            kp: 10.0,
             kd: 0.5,
             action_scale: PI,
             max_velocity: 25.0,
