@@ -30,6 +30,8 @@ enum Command {
     Record(roles::recorder::RecordArgs),
     /// Live view of every process's metrics (or JSON lines with --json).
     Metrics(roles::metrics_view::MetricsArgs),
+    /// Collect a dataset with the task's data-collection policy: recorder + actor over zenoh.
+    Collect(roles::collect::CollectArgs),
     /// Benchmarks that print rates.
     #[command(subcommand)]
     Bench(roles::bench::BenchCommand),
@@ -49,6 +51,7 @@ fn main() -> ExitCode {
         Command::Record(a) => roles::recorder::run(a),
         Command::Metrics(a) => roles::metrics_view::run(a),
         Command::Bench(c) => roles::bench::run(c),
+        Command::Collect(a) => roles::collect::run(a),
         Command::Eval(c) => roles::eval::run(c),
     };
     match result {

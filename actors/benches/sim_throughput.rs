@@ -1,14 +1,15 @@
 //! Simulation throughput: control steps per second on one core for each task.
 //!
 //! Configuration: 64 environments x 2000 control steps (after 50 warm-up steps), actions
-//! from the exploration policy, 50 Hz control with 4 physics substeps (200 Hz), then the
+//! from the scripted gait where the task has one (the quadruped, with its default domain
+//! randomization on), else from the exploration policy, 50 Hz control with 4 physics substeps (200 Hz), then the
 //! same with 2 threads. Override with RWM_BENCH_ENVS and RWM_BENCH_STEPS.
 //!
 //! Run: `cargo bench -p rwm-actors --bench sim_throughput`
 
 use std::time::Instant;
 
-use rwm_actors::{robot_by_name, Exploration, ExplorationConfig, Robot, StepBatch, TASKS};
+use rwm_actors::{robot_by_name, Exploration, ExplorationConfig, GaitConfig, Robot, ScriptedGait, StepBatch, TASKS};
 
 fn env_usize(name: &str, default: usize) -> usize {
     std::env::var(name).ok().and_then(|v| v.parse().ok()).unwrap_or(default)
@@ -32,11 +33,15 @@ fn main() {
             let info = env.info().clone();
             let act_dim = info.layouts.action.dim;
             let mut explore = Exploration::new(ExplorationConfig::default(), num_envs, act_dim, info.dt as f32, 0);
+            let mut gait = ScriptedGait::for_task(task, GaitConfig::default(), num_envs, 0);
             let mut actions = vec![0.0; num_envs * act_dim];
             let mut batch = StepBatch::new(&info.layouts);
             let mut run = |n: usize| -> Result<(), rwm_actors::RobotError> {
                 for _ in 0..n {
-                    explore.act(&mut actions);
+                    match gait.as_mut() {
+                        Some(g) => g.act(env.policy_observations(), &mut actions),
+                        None => explore.act(&mut actions),
+                    }
                     batch.clear();
                     env.step(&actions, &mut batch)?;
                 }

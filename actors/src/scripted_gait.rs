@@ -199,6 +199,14 @@ impl ScriptedGait {
         Self::new(config, &ANYMAL_LEGS, ANYMAL_INPUTS, num_envs, 12, 0.02, seed)
     }
 
+    /// The scripted gait for task `task`, if it has one (`anymal_velocity`).
+    pub fn for_task(task: &str, config: GaitConfig, num_envs: usize, seed: u64) -> Option<Self> {
+        match task {
+            "anymal_velocity" => Some(Self::anymal(config, num_envs, seed)),
+            _ => None,
+        }
+    }
+
     /// The next actions, each in [-1, 1], from the current policy observations; advances
     /// every gait by dt.
     ///

@@ -49,6 +49,10 @@ pub struct ActorArgs {
     /// sent while no recorder listens are not logged).
     #[arg(long, default_value_t = 30.0)]
     pub wait_recorder_s: f64,
+    /// Act with the task's scripted data-collection gait (legged robots) instead of the
+    /// learned policy or exploration; refused for a task without one.
+    #[arg(long)]
+    pub scripted_gait: bool,
     /// Fill batches with synthetic values instead of stepping physics (for
     /// benchmarking the data plane alone; never for training).
     #[arg(long, hide = true)]
@@ -156,6 +160,14 @@ pub fn run_until(args: ActorArgs, stop: StopFlag) -> anyhow::Result<()> {
     let _alive = declare_alive(&session, &keys, Role::Actor, &id)?;
     let metrics = Metrics::new(&session, &keys, Role::Actor, &id)?;
     let mut policy = ActorPolicy::new(&session, &keys, &spec, args.envs, args.seed)?;
+    let mut gait = None;
+    if args.scripted_gait {
+        let config = rwm_actors::GaitConfig::default();
+        let found = rwm_actors::ScriptedGait::for_task(&spec.task, config, args.envs, args.seed);
+        gait = Some(found.with_context(|| {
+            format!("--scripted-gait: task {:?} has no scripted gait; anymal_velocity has one", spec.task)
+        })?);
+    }
 
     if args.wait_recorder_s > 0.0 {
         let deadline = Instant::now() + Duration::from_secs_f64(args.wait_recorder_s);
@@ -192,7 +204,10 @@ pub fn run_until(args: ActorArgs, stop: StopFlag) -> anyhow::Result<()> {
 
     while !stop.is_set() && args.max_steps.is_none_or(|m| steps < m) {
         policy.poll();
-        policy.act(robot.policy_observations(), &mut actions);
+        match gait.as_mut() {
+            Some(g) => g.act(robot.policy_observations(), &mut actions),
+            None => policy.act(robot.policy_observations(), &mut actions),
+        }
         if args.synthetic {
             synthetic_step(&spec, args.envs, steps, &actions, &mut step);
         } else {

@@ -1,0 +1,191 @@
+//! `rwm collect`: writes a pretraining dataset through the normal recorder path.
+//!
+//! This process listens on a free loopback port (zenoh router), starts `rwm record` and one
+//! `rwm actor` as child processes connected to it, lets the actor run the task's
+//! data-collection policy (the scripted gait for a legged robot, exploration otherwise)
+//! for ceil(N / envs) control steps, stops the recorder once the actor has confirmed that
+//! every batch is on disk, reads the MCAP files back and prints a summary as one JSON line:
+//! transitions, episodes, falls (terminations) per episode and per minute of robot time,
+//! the mean forward speed (base-frame v_x, when the observation has `base_lin_vel`) and,
+//! per foot contact flag, the fraction of steps in contact and the number of touch-downs.
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context};
+use rwm_protocol::session::{free_local_port, open, NetConfig};
+use rwm_protocol::{Keys, Role};
+
+use crate::shell::RobotArgs;
+
+/// `rwm collect` flags.
+#[derive(clap::Args, Debug, Clone)]
+pub struct CollectArgs {
+    #[command(flatten)]
+    pub robot: RobotArgs,
+    /// Transitions to collect (rounded up to whole control steps of all environments).
+    #[arg(long)]
+    pub transitions: u64,
+    /// Output folder; the MCAP files go to <out>/mcap (default: runs/collect-<unix time>).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Parallel environments of the actor.
+    #[arg(long, default_value_t = 16)]
+    pub envs: usize,
+    /// Random seed of the actor.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+}
+
+/// Runs the collection and prints the dataset folder and its summary.
+pub fn run(args: CollectArgs) -> anyhow::Result<()> {
+    if args.transitions == 0 || args.envs == 0 {
+        bail!("--transitions ({}) and --envs ({}) must be at least 1", args.transitions, args.envs);
+    }
+    // The task's own data-collection policy: the scripted gait where there is one.
+    let probe = rwm_actors::robot_by_name(&args.robot.robot, args.robot.task.as_deref(), 1, 0)
+        .with_context(|| format!("building robot {:?}", args.robot.robot))?;
+    let task = rwm_actors::Robot::info(&probe).task.clone();
+    let scripted = rwm_actors::ScriptedGait::for_task(&task, rwm_actors::GaitConfig::default(), 1, 0).is_some();
+    drop(probe);
+
+    let out = args.out.clone().unwrap_or_else(|| {
+        let unix = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
+        PathBuf::from(format!("runs/collect-{unix}"))
+    });
+    let mcap_dir = out.join("mcap");
+    std::fs::create_dir_all(&mcap_dir).with_context(|| format!("creating {}", mcap_dir.display()))?;
+    let port = free_local_port()?;
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let cluster = format!("collect-{port}");
+    let keys = Keys::new(&cluster)?;
+    let session = open(&NetConfig::listen(&endpoint))?;
+    let exe = std::env::current_exe()?;
+    let net = ["--connect", endpoint.as_str(), "--cluster", cluster.as_str()];
+    let steps = args.transitions.div_ceil(args.envs as u64);
+    eprintln!(
+        "rwm collect: {} / {task}, {} envs x {steps} control steps, policy: {}, -> {}",
+        args.robot.robot,
+        args.envs,
+        if scripted { "scripted gait" } else { "exploration" },
+        mcap_dir.display()
+    );
+
+    let spawn = |role_args: &[String], log: &Path| -> anyhow::Result<std::process::Child> {
+        let log = std::fs::File::create(log).with_context(|| format!("creating {}", log.display()))?;
+        Command::new(&exe)
+            .args(role_args)
+            .args(net)
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(log)
+            .spawn()
+            .context("starting a child process")
+    };
+    let recorder_args: Vec<String> = ["record", "--id", "collect-recorder", "--dir"]
+        .iter()
+        .map(|s| s.to_string())
+        .chain([mcap_dir.display().to_string()])
+        .collect();
+    let recorder = spawn(&recorder_args, &out.join("recorder.log"))?;
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while crate::shell::alive_ids(&session, &keys, Role::Recorder, Duration::from_millis(300)).is_empty() {
+        if Instant::now() > deadline {
+            crate::roles::launch::interrupt(recorder.id());
+            bail!("the recorder did not come alive within 30 s; see {}", out.join("recorder.log").display());
+        }
+    }
+    let mut actor_args: Vec<String> = vec![
+        "actor".into(),
+        "--id".into(),
+        "collect-actor".into(),
+        "--robot".into(),
+        args.robot.robot.clone(),
+        "--envs".into(),
+        args.envs.to_string(),
+        "--seed".into(),
+        args.seed.to_string(),
+        "--max-steps".into(),
+        steps.to_string(),
+        "--steps-per-batch".into(),
+        "10".into(),
+    ];
+    if let Some(t) = &args.robot.task {
+        actor_args.extend(["--task".into(), t.clone()]);
+    }
+    if scripted {
+        actor_args.push("--scripted-gait".into());
+    }
+    let started = Instant::now();
+    let actor = spawn(&actor_args, &out.join("actor.log"))?.wait_with_output()?;
+    crate::roles::launch::interrupt(recorder.id());
+    let recorder = recorder.wait_with_output()?;
+    if !actor.status.success() {
+        bail!("the actor failed ({}); see {}", actor.status, out.join("actor.log").display());
+    }
+    let seconds = started.elapsed().as_secs_f64();
+    let data = rwm_protocol::log::read_dataset(std::slice::from_ref(&mcap_dir))?;
+    let summary = summarize(&data, seconds);
+    println!("{}", out.display());
+    println!("{summary}");
+    if !recorder.status.success() {
+        bail!("the recorder failed ({}); see {}", recorder.status, out.join("recorder.log").display());
+    }
+    if (data.transitions() as u64) < args.transitions {
+        bail!("only {} of {} transitions reached the files", data.transitions(), args.transitions);
+    }
+    Ok(())
+}
+
+/// Falls, speed and contact statistics of a dataset, as JSON.
+fn summarize(data: &rwm_protocol::log::Dataset, seconds: f64) -> serde_json::Value {
+    let Some(spec) = data.specs.values().next() else {
+        return serde_json::json!({"transitions": data.transitions()});
+    };
+    let (o, c) = (spec.obs_dim(), spec.priv_dim());
+    let field = |layout: &Option<rwm_protocol::VectorLayout>, name: &str| {
+        layout.as_ref().and_then(|l| l.fields.iter().find(|f| f.name == name)).map(|f| f.offset as usize)
+    };
+    let vx = field(&spec.observation, "base_lin_vel");
+    let feet = spec.privileged.as_ref().and_then(|l| l.fields.iter().find(|f| f.name == "foot_contact"));
+    let n_feet = feet.map_or(0, |f| f.size as usize);
+    let foot0 = feet.map_or(0, |f| f.offset as usize);
+    let (mut rows, mut terminated, mut ended, mut vx_sum) = (0u64, 0u64, 0u64, 0f64);
+    let mut in_contact = vec![0u64; n_feet];
+    let mut touch_downs = vec![0u64; n_feet];
+    // Last contact flags per (env, foot), to count touch-downs within an episode.
+    let mut last: std::collections::HashMap<(u32, u64), Vec<f32>> = std::collections::HashMap::new();
+    for b in &data.batches {
+        for i in 0..b.count as usize {
+            rows += 1;
+            terminated += b.terminated[i] as u64;
+            ended += (b.terminated[i] || b.truncated[i]) as u64;
+            if let Some(v) = vx {
+                vx_sum += b.next_obs[i * o + v] as f64;
+            }
+            let flags = &b.next_privileged[i * c + foot0..i * c + foot0 + n_feet];
+            let key = (b.env[i], b.episode[i]);
+            let previous = last.entry(key).or_insert_with(|| vec![1.0; n_feet]);
+            for f in 0..n_feet {
+                in_contact[f] += (flags[f] > 0.5) as u64;
+                touch_downs[f] += (flags[f] > 0.5 && previous[f] <= 0.5) as u64;
+            }
+            previous.copy_from_slice(flags);
+        }
+    }
+    let robot_minutes = rows as f64 * spec.dt / 60.0;
+    serde_json::json!({
+        "robot": spec.robot,
+        "task": spec.task,
+        "transitions": rows,
+        "files": data.files.len(),
+        "seconds": seconds,
+        "episodes_ended": ended,
+        "falls": terminated,
+        "falls_per_ended_episode": terminated as f64 / ended.max(1) as f64,
+        "falls_per_robot_minute": terminated as f64 / robot_minutes.max(1e-9),
+        "mean_forward_speed_m_s": vx.map(|_| vx_sum / rows.max(1) as f64),
+        "foot_contact_fraction": in_contact.iter().map(|&k| k as f64 / rows.max(1) as f64).collect::<Vec<_>>(),
+        "foot_touch_downs": touch_downs,
+    })
+}
