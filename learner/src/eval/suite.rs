@@ -71,6 +71,8 @@ pub fn run_suite(
         })
         .collect();
 
+    let contacts: Vec<usize> =
+        spec.contact_indices.iter().map(|&i| i as usize).filter(|&i| i < spec.priv_dim()).collect();
     let split = split_by_episode(dataset, cfg.held_out_fraction, SPLIT_SEED)?;
     let stats = split.train.observation_statistics().context("the training split holds no transitions")?;
     let norm = Normalizer::new(&stats, Device::Cpu);
@@ -154,7 +156,7 @@ pub fn run_suite(
                 suite_seconds: started.elapsed().as_secs_f64(),
             })
         };
-        let model = train(job, cfg, &split.train, &norm, &mut report)?;
+        let model = train(job, cfg, &split.train, &norm, &contacts, &mut report)?;
         let forecaster = model.forecaster();
         if index < main_jobs {
             let (mean, log_std) = forecast(forecaster, &problem.history, &problem.actions, cfg.horizon);

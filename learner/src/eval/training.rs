@@ -61,12 +61,14 @@ impl TrainedModel {
     }
 }
 
-/// Trains `job` on `train`; `on_iteration(iteration, loss)` after each iteration.
+/// Trains `job` on `train`; `contact_indices` are the binary elements of c (RWM's
+/// privileged head predicts them as logits); `on_iteration(iteration, loss)` after each iteration.
 pub fn train(
     job: &Job,
     cfg: &EvalConfig,
     train: &ReplayBuffer,
     norm: &Normalizer,
+    contact_indices: &[usize],
     on_iteration: &mut dyn FnMut(usize, f64),
 ) -> anyhow::Result<TrainedModel> {
     tch::manual_seed(job.seed as i64);
@@ -83,7 +85,7 @@ pub fn train(
                 gru_layers: s.rwm_gru_layers,
                 head_hidden: s.rwm_head_hidden,
                 // The comparison is on o only; the privileged heads train on c as in the learner.
-                ..WorldModelConfig::new(o, a, dims.privileged, Vec::new())
+                ..WorldModelConfig::new(o, a, dims.privileged, contact_indices.to_vec())
             };
             let train_cfg = TrainConfig {
                 history: job.history,
