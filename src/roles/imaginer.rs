@@ -107,6 +107,7 @@ pub fn run(args: ImaginerArgs) -> anyhow::Result<()> {
     let (mut rollouts, mut steps_total) = (0u64, 0u64);
     // (policy version, rollouts made with it, when the last one was sent).
     let mut made_for = (0u64, 0u64, Instant::now());
+    let mut prefetched: Option<Contexts> = None;
     let (mut last_report, mut window_start, mut window_steps) = (Instant::now(), Instant::now(), 0u64);
     while !stop.is_set() && args.max_rollouts.is_none_or(|m| rollouts < m) {
         let fresh = |slot: &Mutex<Option<Weights>>, have: u64| -> Option<Weights> {
@@ -127,13 +128,17 @@ pub fn run(args: ImaginerArgs) -> anyhow::Result<()> {
         if n.policy_version != made_for.0 {
             made_for = (n.policy_version, 0, Instant::now());
         }
+        // Start histories do not depend on the policy: fetch the next ones while waiting.
+        let count = args.envs + args.envs / 4;
+        if prefetched.is_none() {
+            prefetched = request_contexts(&session, &keys, &id, count, args.history);
+        }
         let waiting = args.rollouts_per_policy > 0 && made_for.1 >= args.rollouts_per_policy;
         if waiting && made_for.2.elapsed().as_secs_f64() < args.policy_wait_s {
-            stop.sleep(Duration::from_millis(5));
+            stop.sleep(Duration::from_millis(2));
             continue;
         }
-        let count = args.envs + args.envs / 4;
-        let Some(contexts) = request_contexts(&session, &keys, &id, count, args.history) else {
+        let Some(contexts) = prefetched.take() else {
             stop.sleep(Duration::from_millis(200));
             continue;
         };

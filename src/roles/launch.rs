@@ -101,6 +101,9 @@ pub struct LearnerConfig {
     pub checkpoint_every_s: f64,
     /// Only ingest transitions, no training (default: false).
     pub ingest_only: bool,
+    /// libtorch threads of the learner (default: 2). PPO updates on imagined batches are
+    /// the loop's bottleneck, and the imaginers mostly wait for the next policy.
+    pub threads: usize,
 }
 
 /// Imagination pool settings.
@@ -120,7 +123,7 @@ pub struct ImaginersConfig {
 
 impl Default for LearnerConfig {
     fn default() -> Self {
-        LearnerConfig { mbpo_json: None, eval_every_s: 3.0, checkpoint_every_s: 60.0, ingest_only: false }
+        LearnerConfig { mbpo_json: None, eval_every_s: 3.0, checkpoint_every_s: 60.0, ingest_only: false, threads: 2 }
     }
 }
 impl Default for ImaginersConfig {
@@ -327,6 +330,7 @@ pub fn run(args: LaunchArgs) -> anyhow::Result<()> {
         lrn.extend(["--checkpoint-dir".into(), run_dir.join("checkpoints").display().to_string()]);
         lrn.extend(["--eval-every-s".into(), config.learner.eval_every_s.to_string()]);
         lrn.extend(["--checkpoint-every-s".into(), config.learner.checkpoint_every_s.to_string()]);
+        lrn.extend(["--threads".into(), config.learner.threads.to_string()]);
         if let Some(level) = config.stop_at_upright_fraction {
             lrn.extend(["--eval-confirm-at".into(), level.to_string()]);
         }

@@ -57,12 +57,15 @@ pub struct LearnerArgs {
     /// rests on more than one draw of starts (`rwm launch` passes its stop level).
     #[arg(long)]
     pub eval_confirm_at: Option<f64>,
+    /// libtorch threads for world-model training and PPO updates.
+    #[arg(long, default_value_t = 2)]
+    pub threads: usize,
 }
 
 /// Runs until SIGINT/SIGTERM.
 pub fn run(args: LearnerArgs) -> anyhow::Result<()> {
     let stop = StopFlag::install()?;
-    tch::set_num_threads(1);
+    tch::set_num_threads(args.threads.clamp(1, 64) as i32);
     let (keys, net) = args.net.resolve()?;
     let id = args.id.clone().unwrap_or_else(|| default_id("learner"));
     let robot = rwm_actors::robot_by_name(&args.robot.robot, args.robot.task.as_deref(), 1, 0)?;
@@ -175,12 +178,19 @@ pub fn run(args: LearnerArgs) -> anyhow::Result<()> {
             drain_rollouts(&rx_r, &mut mbpo, &mut s);
             mbpo.set_live_imaginers(imaginers.lock().unwrap_or_else(|p| p.into_inner()).len());
             if mbpo.update_due() {
+                let t = Instant::now();
                 if let Some((stats, summary)) = mbpo.update_policy()? {
                     s.last_update = Some((stats, summary.mean_reward));
                     policy_pub.put(mbpo.publish_policy()?.to_bytes()).wait().map_err(|e| anyhow::anyhow!("{e}"))?;
                 }
+                s.busy.ppo += t.elapsed().as_secs_f64();
+                // The imaginers ask for start histories right away: answer before training.
+                answer_contexts(&rx_q, &mut mbpo, &mut s);
             }
-            match mbpo.train_world_model()? {
+            let t = Instant::now();
+            let trained = mbpo.train_world_model()?;
+            s.busy.world_model += t.elapsed().as_secs_f64();
+            match trained {
                 Some(stats) => {
                     s.last_wm = Some(stats);
                     if mbpo.model_due() {
@@ -195,13 +205,16 @@ pub fn run(args: LearnerArgs) -> anyhow::Result<()> {
                 None => {}
             }
         }
-        answer_contexts(&rx_q, &mut mbpo);
+        answer_contexts(&rx_q, &mut mbpo, &mut s);
 
         if args.eval_every_s > 0.0
             && mbpo.counters().policy_version > 0
             && last_eval.elapsed().as_secs_f64() >= args.eval_every_s
         {
-            match evaluate_confirmed(&args, mbpo.ppo().policy()) {
+            let t = Instant::now();
+            let evaluated = evaluate_confirmed(&args, mbpo.ppo().policy());
+            s.busy.eval += t.elapsed().as_secs_f64();
+            match evaluated {
                 Ok(r) => {
                     let version = mbpo.counters().policy_version;
                     s.last_eval = Some((r.success_fraction, r.mean_return, version));
@@ -267,6 +280,16 @@ struct LoopState {
     last_update: Option<(rwm_learner::ppo::UpdateStats, f64)>,
     last_eval: Option<(f64, f64, u64)>,
     best_eval: Option<f64>,
+    busy: Busy,
+}
+
+/// Seconds the learner loop spent on each kind of work since the last metrics report.
+#[derive(Default)]
+struct Busy {
+    ppo: f64,
+    world_model: f64,
+    contexts: f64,
+    eval: f64,
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -329,7 +352,8 @@ fn drain_rollouts(rx: &Receiver<(String, Vec<u8>)>, mbpo: &mut Mbpo, s: &mut Loo
     }
 }
 
-fn answer_contexts(rx: &Receiver<zenoh::query::Query>, mbpo: &mut Mbpo) {
+fn answer_contexts(rx: &Receiver<zenoh::query::Query>, mbpo: &mut Mbpo, s: &mut LoopState) {
+    let t = Instant::now();
     while let Ok(q) = rx.try_recv() {
         let req = q.payload().map(|p| ContextRequest::from_bytes(&p.to_bytes()));
         let reply = match req {
@@ -342,6 +366,7 @@ fn answer_contexts(rx: &Receiver<zenoh::query::Query>, mbpo: &mut Mbpo) {
             Err(e) => q.reply_err(e).wait(),
         };
     }
+    s.busy.contexts += t.elapsed().as_secs_f64();
 }
 
 fn publish_metrics(metrics: &Metrics, mbpo: &Mbpo, s: &mut LoopState, started: Instant) {
@@ -364,6 +389,15 @@ fn publish_metrics(metrics: &Metrics, mbpo: &Mbpo, s: &mut LoopState, started: I
         ("learner/imagined_transitions", c.imagined_transitions as f64),
         ("charts/wall_s", started.elapsed().as_secs_f64()),
     ];
+    // Where the loop's time went (fractions of the wall time since the last report).
+    let span = since.elapsed().as_secs_f64().max(1e-3);
+    let b = std::mem::take(&mut s.busy);
+    v.extend([
+        ("learner/time_share_ppo", b.ppo / span),
+        ("learner/time_share_world_model", b.world_model / span),
+        ("learner/time_share_contexts", b.contexts / span),
+        ("learner/time_share_eval", b.eval / span),
+    ]);
     if let Some(w) = &s.last_wm {
         v.extend([
             ("losses/world_model", w.loss),
