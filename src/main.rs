@@ -32,6 +32,9 @@ enum Command {
     Metrics(roles::metrics_view::MetricsArgs),
     /// Collect a dataset with the task's data-collection policy: recorder + actor over zenoh.
     Collect(roles::collect::CollectArgs),
+    /// Model-free PPO on the simulator (any built-in robot or URDF + task); prints progress
+    /// and a JSON summary.
+    TrainModelFree(roles::model_free::ModelFreeArgs),
     /// Benchmarks that print rates.
     #[command(subcommand)]
     Bench(roles::bench::BenchCommand),
@@ -53,6 +56,7 @@ fn main() -> ExitCode {
         Command::Bench(c) => roles::bench::run(c),
         Command::Collect(a) => roles::collect::run(a),
         Command::Eval(c) => roles::eval::run(c),
+        Command::TrainModelFree(a) => roles::model_free::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,5 +1,6 @@
 //! The model-free baseline: PPO directly on the simulator (SPEC section 8, "PPO
-//! (high-fidelity sim)"), and the swing-up success test every policy is judged by.
+//! (high-fidelity sim)", paper Table 1 right column), for any built-in robot and task, and
+//! the swing-up success test every pendulum policy is judged by.
 //!
 //! Data flow per iteration: E simulated environments ([`rwm_actors::robot_by_name`]) ->
 //! T steps of sampled actions ([`collect_rollout`], which also bootstraps time-outs with
@@ -8,13 +9,22 @@
 //! [`evaluate_upright`] run of the deterministic policy in a separate, freshly seeded
 //! simulator).
 //!
+//! Besides the episode returns, every iteration reports the mean of each reward term per
+//! transition (e.g. `track_lin_vel_xy` for a velocity-tracking task). Rows carry only the
+//! summed reward, so [`RewardMirror`] recomputes the terms with the task's own
+//! [`rwm_actors::Task::reward`] and a per-environment reward state that it resets exactly
+//! when the simulator does (at every episode end); the terms then equal the simulator's.
+//!
+//! The environments step on `sim_threads` OS threads ([`VecEnv::set_threads`]); results do
+//! not depend on the number of threads.
+//!
 //! The same PPO settings serve MBPO-PPO inside the world model; only the source of the
 //! rollouts differs.
 
 use std::collections::VecDeque;
 use std::time::Instant;
 
-use rwm_actors::{robot_by_name, ActorError, Robot, RobotError, StepBatch, VecEnv};
+use rwm_actors::{robot_by_name, ActorError, RewardState, Robot, RobotError, SimTask, StepBatch, Transition, VecEnv};
 use rwm_nets::policy::{ActorCritic, PolicyConfig};
 use serde::{Deserialize, Serialize};
 use tch::Tensor;
@@ -149,15 +159,42 @@ pub struct IterationReport {
     pub wall_s: f64,
     /// Wall time spent in evaluations so far, in seconds.
     pub eval_s: f64,
+    /// Wall time spent collecting rollouts (simulator and policy sampling) so far, in seconds.
+    pub rollout_s: f64,
+    /// Wall time spent in PPO updates so far, in seconds.
+    pub update_s: f64,
     /// Mean undiscounted return of the last E finished episodes (`charts/episodic_return`);
     /// `None` before any episode finished.
     pub mean_episode_return: Option<f64>,
     /// Episodes finished so far.
     pub episodes: u64,
+    /// Mean length in control steps of the last E finished episodes; `None` before any
+    /// episode finished.
+    pub mean_episode_length: Option<f64>,
+    /// Mean reward per transition of this iteration's rollout.
+    pub mean_step_reward: f64,
+    /// Mean of each reward term per transition of this iteration's rollout (weighted and
+    /// times dt, as in [`rwm_actors::task::RewardOutput::terms`]), in the task's term order.
+    pub reward_terms: Vec<TermMean>,
     /// PPO statistics of this iteration's update.
     pub update: UpdateStats,
     /// This iteration's evaluation, if one ran.
     pub eval: Option<EvalReport>,
+}
+
+/// The mean of one reward term over a rollout.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TermMean {
+    /// Term name (`reward/<name>` in logs).
+    pub name: String,
+    /// Weight of the term ([`rwm_actors::task::RewardTerm::weight`]).
+    pub weight: f64,
+    /// Mean of dt * weight * value per transition.
+    pub mean: f64,
+    /// `mean / (dt * weight)`: the mean unweighted value per transition (for an
+    /// exp(-err^2 / sigma) tracking term, the fraction of its maximum of 1); 0 for a
+    /// weight of 0.
+    pub mean_value: f64,
 }
 
 /// A policy trained by [`train`].
@@ -171,34 +208,110 @@ pub struct TrainedPolicy {
     pub best_eval: Option<EvalReport>,
 }
 
-/// Undiscounted returns of finished episodes, per environment.
+/// Undiscounted returns and lengths of finished episodes, per environment.
 #[derive(Debug)]
 struct EpisodeTracker {
     running: Vec<f64>,
-    recent: VecDeque<f64>,
+    lengths: Vec<u64>,
+    /// (return, length) of the last `window` finished episodes.
+    recent: VecDeque<(f64, u64)>,
     window: usize,
     finished: u64,
 }
 
 impl EpisodeTracker {
     fn new(envs: usize) -> Self {
-        Self { running: vec![0.0; envs], recent: VecDeque::new(), window: envs.max(1), finished: 0 }
+        Self {
+            running: vec![0.0; envs],
+            lengths: vec![0; envs],
+            recent: VecDeque::new(),
+            window: envs.max(1),
+            finished: 0,
+        }
     }
 
     fn record(&mut self, env: usize, reward: f32, done: bool) {
         self.running[env] += f64::from(reward);
+        self.lengths[env] += 1;
         if done {
             if self.recent.len() == self.window {
                 self.recent.pop_front();
             }
-            self.recent.push_back(self.running[env]);
+            self.recent.push_back((self.running[env], self.lengths[env]));
             self.running[env] = 0.0;
+            self.lengths[env] = 0;
             self.finished += 1;
         }
     }
 
     fn mean(&self) -> Option<f64> {
-        (!self.recent.is_empty()).then(|| self.recent.iter().sum::<f64>() / self.recent.len() as f64)
+        (!self.recent.is_empty()).then(|| self.recent.iter().map(|r| r.0).sum::<f64>() / self.recent.len() as f64)
+    }
+
+    fn mean_length(&self) -> Option<f64> {
+        (!self.recent.is_empty())
+            .then(|| self.recent.iter().map(|r| r.1 as f64).sum::<f64>() / self.recent.len() as f64)
+    }
+}
+
+/// Recomputes each row's reward terms with the task's reward function and a copy of every
+/// environment's reward state (the rows hold only the sum).
+#[derive(Debug)]
+struct RewardMirror {
+    states: Vec<RewardState>,
+    /// Sums of `terms[i]` over the rollout. Shape: `[num_terms]`.
+    sums: Vec<f64>,
+    reward_sum: f64,
+    rows: u64,
+}
+
+impl RewardMirror {
+    fn new(env: &VecEnv) -> Self {
+        let task = env.task();
+        Self {
+            states: (0..env.info().num_envs).map(|_| task.new_reward_state()).collect(),
+            sums: vec![0.0; task.reward_terms().len()],
+            reward_sum: 0.0,
+            rows: 0,
+        }
+    }
+
+    fn clear(&mut self) {
+        self.sums.fill(0.0);
+        (self.reward_sum, self.rows) = (0.0, 0);
+    }
+
+    /// Adds one row of environment `env`; a finished episode restarts its reward state, as
+    /// the simulator does.
+    fn record(&mut self, task: &dyn SimTask, env: usize, row: &Transition<'_>) {
+        let out =
+            task.reward(&mut self.states[env], row.obs, row.action, row.next_obs, row.next_privileged, row.command);
+        for (sum, term) in self.sums.iter_mut().zip(out.terms) {
+            *sum += f64::from(term);
+        }
+        self.reward_sum += f64::from(row.reward);
+        self.rows += 1;
+        if row.terminated || row.truncated {
+            self.states[env] = task.new_reward_state();
+        }
+    }
+
+    fn means(&self, task: &dyn SimTask) -> Vec<TermMean> {
+        let n = self.rows.max(1) as f64;
+        task.reward_terms()
+            .iter()
+            .zip(&self.sums)
+            .map(|(term, sum)| {
+                let mean = sum / n;
+                let scale = task.dt() * f64::from(term.weight);
+                TermMean {
+                    name: term.name.to_string(),
+                    weight: f64::from(term.weight),
+                    mean,
+                    mean_value: if scale == 0.0 { 0.0 } else { mean / scale },
+                }
+            })
+            .collect()
     }
 }
 
@@ -210,6 +323,7 @@ fn collect_rollout(
     ppo: &Ppo,
     steps: usize,
     tracker: &mut EpisodeTracker,
+    mirror: &mut RewardMirror,
     scratch: &mut StepBatch,
 ) -> Result<RolloutBatch, ModelFreeError> {
     let info = env.info().clone();
@@ -250,6 +364,7 @@ fn collect_rollout(
             batch.terminated.push(row.terminated);
             batch.truncated.push(row.truncated);
             tracker.record(i, row.reward, row.terminated || row.truncated);
+            mirror.record(env.task(), i, &row);
             if row.truncated {
                 env.task().policy_observation(row.next_obs, row.command, row.action, &mut final_obs);
                 timed_out.push((i, final_obs.clone()));
@@ -292,15 +407,22 @@ pub fn train(
     };
     let mut ppo = Ppo::new(&policy_config, &cfg.ppo)?;
     let mut tracker = EpisodeTracker::new(cfg.envs);
+    let mut mirror = RewardMirror::new(&env);
     let mut scratch = StepBatch::new(&layouts);
     let start = Instant::now();
     let mut eval_s = 0.0;
+    let (mut rollout_s, mut update_s) = (0.0, 0.0);
     let mut last = None;
     let mut best_eval: Option<EvalReport> = None;
 
     for iteration in 0..cfg.iterations {
-        let batch = collect_rollout(&mut env, &ppo, cfg.steps_per_iteration, &mut tracker, &mut scratch)?;
+        mirror.clear();
+        let t0 = Instant::now();
+        let batch = collect_rollout(&mut env, &ppo, cfg.steps_per_iteration, &mut tracker, &mut mirror, &mut scratch)?;
+        let t1 = Instant::now();
         let update = ppo.update(&batch)?;
+        rollout_s += (t1 - t0).as_secs_f64();
+        update_s += t1.elapsed().as_secs_f64();
 
         let is_last = iteration + 1 == cfg.iterations
             || cfg.budget_seconds.is_some_and(|b| start.elapsed().as_secs_f64() - eval_s >= b);
@@ -323,8 +445,13 @@ pub fn train(
             transitions: ((iteration + 1) * cfg.steps_per_iteration * cfg.envs) as u64,
             wall_s: start.elapsed().as_secs_f64() - eval_s,
             eval_s,
+            rollout_s,
+            update_s,
             mean_episode_return: tracker.mean(),
             episodes: tracker.finished,
+            mean_episode_length: tracker.mean_length(),
+            mean_step_reward: mirror.reward_sum / mirror.rows.max(1) as f64,
+            reward_terms: mirror.means(env.task()),
             update,
             eval,
         };
@@ -427,6 +554,35 @@ mod tests {
         assert!(report.success_fraction < 0.1, "{report:?}");
         let err = evaluate_upright("pendulum", None, &policy, &EvalConfig { seconds: 20.0, ..cfg }).unwrap_err();
         assert!(err.to_string().contains("1000 steps"), "{err}");
+    }
+
+    /// A short PPO run on the quadruped: the rollout's reward and its terms are finite, and
+    /// the terms recomputed by the mirror add up to the simulator's own rewards (they
+    /// would not if the mirror's reward states drifted from the simulator's).
+    #[test]
+    fn anymal_run_reports_reward_terms_that_sum_to_the_reward() {
+        tch::set_num_threads(1);
+        let cfg = ModelFreeConfig {
+            robot: "anymal".into(),
+            envs: 4,
+            steps_per_iteration: 16,
+            iterations: 3,
+            sim_threads: 2,
+            ..ModelFreeConfig::default()
+        };
+        let mut reports = Vec::new();
+        train(&cfg, |r| reports.push(r.clone())).unwrap();
+        assert_eq!(reports.len(), 3);
+        for r in &reports {
+            assert!(r.mean_step_reward.is_finite() && r.update.value_loss.is_finite(), "{r:?}");
+            let names: Vec<&str> = r.reward_terms.iter().map(|t| t.name.as_str()).collect();
+            assert_eq!(names.first(), Some(&"track_lin_vel_xy"), "{names:?}");
+            let sum: f64 = r.reward_terms.iter().map(|t| t.mean).sum();
+            assert!((sum - r.mean_step_reward).abs() < 1e-5, "terms {sum} vs reward {}", r.mean_step_reward);
+            let track = r.reward_terms[0].mean_value;
+            assert!(track > 0.0 && track <= 1.0, "tracking value {track}");
+        }
+        assert_eq!(reports[2].transitions, 3 * 16 * 4);
     }
 
     /// CleanRL-style smoke run: a small budget of PPO on the pendulum lifts the mean episode

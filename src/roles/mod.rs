@@ -9,4 +9,5 @@ pub mod imaginer;
 pub mod launch;
 pub mod learner;
 pub mod metrics_view;
+pub mod model_free;
 pub mod recorder;

@@ -1,0 +1,193 @@
+//! `rwm train-model-free`: PPO directly on the simulator for any built-in robot or URDF
+//! with a task (the paper's Table 1 right column), in one process with no zenoh.
+//!
+//! The environments of one [`rwm_actors::VecEnv`] are stepped on `--threads` OS threads;
+//! libtorch runs on `--torch-threads` (default 1). One progress line per iteration at most every `--print-every-s`
+//! seconds (CleanRL names: `charts/…`, `losses/…`, `reward/…`), then one JSON summary line:
+//! transitions, wall time, mean episode return at the start and the end, the mean
+//! per-step value of the tracking term (`track_lin_vel_xy` where the task has it: the
+//! fraction of its maximum of 1) at the start and the end, and whether the return rose.
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::Context;
+use rwm_learner::model_free::{train, IterationReport, ModelFreeConfig};
+use serde::Serialize;
+
+use crate::shell::RobotArgs;
+
+/// The reward term whose per-step value is reported as the tracking reward.
+const TRACKING_TERM: &str = "track_lin_vel_xy";
+
+/// Reports averaged at the start and at the end of the run to judge whether it improved.
+const WINDOW: usize = 10;
+
+/// `rwm train-model-free` flags.
+#[derive(clap::Args, Debug, Clone)]
+pub struct ModelFreeArgs {
+    #[command(flatten)]
+    pub robot: RobotArgs,
+    /// Parallel environments.
+    #[arg(long, default_value_t = 128)]
+    pub envs: usize,
+    /// Control steps per environment per PPO iteration (rsl_rl's legged default: 24).
+    #[arg(long, default_value_t = 24)]
+    pub steps_per_iteration: usize,
+    /// Wall-time budget in seconds (training stops after the iteration that passes it).
+    #[arg(long, default_value_t = 900.0)]
+    pub budget_s: f64,
+    /// At most this many PPO iterations.
+    #[arg(long, default_value_t = usize::MAX)]
+    pub iterations: usize,
+    /// Seed of the simulator and of libtorch.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Simulator threads (default: both cores of this machine).
+    #[arg(long, default_value_t = 2)]
+    pub threads: usize,
+    /// libtorch threads for action sampling and the PPO update (default 1: the networks
+    /// are small, and on a loaded 2-core machine a second OpenMP thread spin-waits).
+    #[arg(long, default_value_t = 1)]
+    pub torch_threads: usize,
+    /// Initial standard deviation of the Gaussian policy (rsl_rl: 1.0).
+    #[arg(long, default_value_t = 1.0)]
+    pub init_std: f64,
+    /// Seconds between progress lines (0: every iteration).
+    #[arg(long, default_value_t = 10.0)]
+    pub print_every_s: f64,
+    /// Save the final policy (PPO checkpoint folder) here.
+    #[arg(long)]
+    pub save: Option<PathBuf>,
+}
+
+/// The final JSON line.
+#[derive(Debug, Serialize)]
+struct Summary {
+    robot: String,
+    task: String,
+    envs: usize,
+    threads: usize,
+    iterations: usize,
+    transitions: u64,
+    wall_s: f64,
+    /// Of the wall time: rollouts (simulator + action sampling) and PPO updates.
+    rollout_s: f64,
+    update_s: f64,
+    transitions_per_s: f64,
+    episodes: u64,
+    /// Mean episode return (last E episodes) of the first reports with finished episodes.
+    first_episode_return: Option<f64>,
+    /// The same over the last reports.
+    final_episode_return: Option<f64>,
+    final_episode_length: Option<f64>,
+    /// Mean reward per transition, first and last reports.
+    first_step_reward: f64,
+    final_step_reward: f64,
+    /// Mean per-step value of the tracking term (fraction of its maximum), first and last
+    /// reports; `None` for a task without it.
+    first_tracking: Option<f64>,
+    final_tracking: Option<f64>,
+    best_tracking: Option<f64>,
+    /// final_episode_return > first_episode_return.
+    return_rose: Option<bool>,
+}
+
+fn tracking(r: &IterationReport) -> Option<f64> {
+    r.reward_terms.iter().find(|t| t.name == TRACKING_TERM).map(|t| t.mean_value)
+}
+
+fn mean(values: impl Iterator<Item = f64>) -> Option<f64> {
+    let (sum, n) = values.fold((0.0, 0usize), |(s, n), v| (s + v, n + 1));
+    (n > 0).then(|| sum / n as f64)
+}
+
+fn progress_line(r: &IterationReport) -> String {
+    let opt = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.3}"));
+    format!(
+        "iter {:5} charts/global_step {:9} charts/wall_s {:7.1} (rollout {:.0} update {:.0}) charts/episodic_return {} charts/episodic_length {} reward/step {:.4} reward/{TRACKING_TERM} {} losses/value_loss {:.4} losses/approx_kl {:.4} charts/action_std {:.3}",
+        r.iteration,
+        r.transitions,
+        r.wall_s,
+        r.rollout_s,
+        r.update_s,
+        opt(r.mean_episode_return),
+        opt(r.mean_episode_length),
+        r.mean_step_reward,
+        opt(tracking(r)),
+        r.update.value_loss,
+        r.update.approx_kl,
+        r.update.action_std,
+    )
+}
+
+/// Trains, printing progress and the summary.
+pub fn run(args: ModelFreeArgs) -> anyhow::Result<()> {
+    let threads = args.threads.max(1);
+    tch::set_num_threads(args.torch_threads.max(1) as i32);
+    let cfg = ModelFreeConfig {
+        robot: args.robot.robot.clone(),
+        task: args.robot.task.clone(),
+        envs: args.envs,
+        steps_per_iteration: args.steps_per_iteration,
+        iterations: args.iterations,
+        budget_seconds: Some(args.budget_s),
+        init_std: args.init_std,
+        seed: args.seed,
+        sim_threads: threads,
+        ..ModelFreeConfig::default()
+    };
+    let probe = rwm_actors::robot_by_name(&cfg.robot, cfg.task.as_deref(), 1, 0)
+        .with_context(|| format!("building robot {:?}", cfg.robot))?;
+    let task = rwm_actors::Robot::info(&probe).task.clone();
+    drop(probe);
+    println!("config: {}", serde_json::to_string(&cfg)?);
+
+    let mut reports: Vec<IterationReport> = Vec::new();
+    let mut last_print: Option<Instant> = None;
+    let trained = train(&cfg, |r| {
+        if last_print.is_none_or(|t| t.elapsed().as_secs_f64() >= args.print_every_s) {
+            println!("{}", progress_line(r));
+            last_print = Some(Instant::now());
+        }
+        reports.push(r.clone());
+    })
+    .with_context(|| format!("model-free PPO on {} / {task}", cfg.robot))?;
+    let last = reports.last().context("no PPO iteration ran (--iterations 0?)")?;
+    if last_print.is_some() {
+        println!("{}", progress_line(last));
+    }
+    if let Some(dir) = &args.save {
+        trained.ppo.save(dir).with_context(|| format!("saving the policy to {}", dir.display()))?;
+    }
+
+    let with_return: Vec<f64> = reports.iter().filter_map(|r| r.mean_episode_return).collect();
+    let head = |v: &[f64]| mean(v.iter().take(WINDOW).copied());
+    let tail = |v: &[f64]| mean(v.iter().rev().take(WINDOW).copied());
+    let track: Vec<f64> = reports.iter().filter_map(tracking).collect();
+    let step: Vec<f64> = reports.iter().map(|r| r.mean_step_reward).collect();
+    let (first_return, final_return) = (head(&with_return), tail(&with_return));
+    let summary = Summary {
+        robot: cfg.robot.clone(),
+        task,
+        envs: cfg.envs,
+        threads,
+        iterations: reports.len(),
+        transitions: last.transitions,
+        wall_s: last.wall_s,
+        rollout_s: last.rollout_s,
+        update_s: last.update_s,
+        transitions_per_s: last.transitions as f64 / last.wall_s.max(1e-9),
+        episodes: last.episodes,
+        first_episode_return: first_return,
+        final_episode_return: final_return,
+        final_episode_length: last.mean_episode_length,
+        first_step_reward: head(&step).unwrap_or(f64::NAN),
+        final_step_reward: tail(&step).unwrap_or(f64::NAN),
+        first_tracking: head(&track),
+        final_tracking: tail(&track),
+        best_tracking: track.iter().copied().reduce(f64::max),
+        return_rose: first_return.zip(final_return).map(|(a, b)| b > a),
+    };
+    println!("{}", serde_json::to_string(&summary)?);
+    Ok(())
+}
