@@ -101,8 +101,9 @@ pub struct LearnerConfig {
     pub checkpoint_every_s: f64,
     /// Only ingest transitions, no training (default: false).
     pub ingest_only: bool,
-    /// libtorch threads of the learner (default: 2). PPO updates on imagined batches are
-    /// the loop's bottleneck, and the imaginers mostly wait for the next policy.
+    /// libtorch threads of the learner (default: 1). More help only on an idle machine:
+    /// with the cores shared, libtorch's worker threads spin and training slows down
+    /// (measured: 0.4 s per world-model step with 2 threads on 2 busy cores).
     pub threads: usize,
 }
 
@@ -123,7 +124,7 @@ pub struct ImaginersConfig {
 
 impl Default for LearnerConfig {
     fn default() -> Self {
-        LearnerConfig { mbpo_json: None, eval_every_s: 3.0, checkpoint_every_s: 60.0, ingest_only: false, threads: 2 }
+        LearnerConfig { mbpo_json: None, eval_every_s: 3.0, checkpoint_every_s: 60.0, ingest_only: false, threads: 1 }
     }
 }
 impl Default for ImaginersConfig {

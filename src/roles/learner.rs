@@ -57,8 +57,9 @@ pub struct LearnerArgs {
     /// rests on more than one draw of starts (`rwm launch` passes its stop level).
     #[arg(long)]
     pub eval_confirm_at: Option<f64>,
-    /// libtorch threads for world-model training and PPO updates.
-    #[arg(long, default_value_t = 2)]
+    /// libtorch threads for world-model training and PPO updates (more than 1 only pays
+    /// on cores nothing else uses).
+    #[arg(long, default_value_t = 1)]
     pub threads: usize,
 }
 
