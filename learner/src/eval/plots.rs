@@ -182,17 +182,28 @@ fn line_plot(
         let hi = positive.iter().copied().fold(0.0, f64::max);
         let (lo, hi) = if lo.is_finite() && hi > lo { (lo * 0.8, hi * 1.25) } else { (1e-3, 10.0) };
         let mut ctx = chart.build_cartesian_2d(1f64..steps, (lo..hi).log_scale()).map_err(plot_error)?;
-        ctx.configure_mesh().x_desc("forecast step k").y_desc(y_desc).draw().map_err(plot_error)?;
+        ctx.configure_mesh()
+            .x_desc("forecast step k")
+            .y_desc(y_desc)
+            .y_label_formatter(&|v: &f64| format!("{v:.3}"))
+            .draw()
+            .map_err(plot_error)?;
         for c in curves {
             let pts = c.values.iter().enumerate().map(|(k, v)| ((k + 1) as f64, v.clamp(lo, hi))).collect();
             let (pts, style, dashed) = draw(pts, c);
             series(&mut ctx, pts, style, dashed, &c.name)?;
         }
-        legend(&mut ctx)?;
+        // Errors grow with k: the lower right is free.
+        legend(&mut ctx, SeriesLabelPosition::LowerRight)?;
     } else {
         let hi = finite.iter().copied().fold(1.0, f64::max);
         let mut ctx = chart.build_cartesian_2d(1f64..steps, 0f64..hi * 1.05).map_err(plot_error)?;
-        ctx.configure_mesh().x_desc("forecast step k").y_desc(y_desc).draw().map_err(plot_error)?;
+        ctx.configure_mesh()
+            .x_desc("forecast step k")
+            .y_desc(y_desc)
+            .y_label_formatter(&|v: &f64| format!("{v:.2}"))
+            .draw()
+            .map_err(plot_error)?;
         for &y in references {
             ctx.draw_series(DashedLineSeries::new(
                 vec![(1.0, y), (steps, y)],
@@ -207,7 +218,8 @@ fn line_plot(
             let (pts, style, dashed) = draw(pts, c);
             series(&mut ctx, pts, style, dashed, &c.name)?;
         }
-        legend(&mut ctx)?;
+        // Coverage falls with k: the upper right is free.
+        legend(&mut ctx, SeriesLabelPosition::UpperRight)?;
     }
     root.present().map_err(plot_error)?;
     Ok(())
@@ -232,14 +244,14 @@ where
     Ok(())
 }
 
-fn legend<'a, CT>(ctx: &mut ChartContext<'a, SVGBackend<'a>, CT>) -> anyhow::Result<()>
+fn legend<'a, CT>(ctx: &mut ChartContext<'a, SVGBackend<'a>, CT>, position: SeriesLabelPosition) -> anyhow::Result<()>
 where
     CT: CoordTranslate,
 {
     ctx.configure_series_labels()
         .background_style(WHITE.mix(0.85))
         .border_style(BLACK)
-        .position(SeriesLabelPosition::UpperLeft)
+        .position(position)
         .draw()
         .map_err(plot_error)
 }

@@ -108,8 +108,8 @@ pub fn markdown(r: &EvalResults, command: &str) -> String {
     );
     let _ = writeln!(
         md,
-        "Training: {} iterations x batch {}, AdamW lr {} (weight decay {}, grad-norm clip {:?}), AR models N = {}, TF models N = 1; {} seed(s) from {}, mean ± std over seeds. Wall time of the suite: {:.0} s.\n",
-        cfg.iterations, cfg.batch, cfg.lr, cfg.weight_decay, cfg.max_grad_norm, cfg.forecast, cfg.seeds, cfg.first_seed, r.wall_seconds
+        "Training: {} iterations x batch {}, AdamW lr {} (weight decay {}, grad-norm clip {}), AR models N = {}, TF models N = 1; {} seed(s) from {}, mean ± std over seeds. Wall time of the suite: {:.0} s.\n",
+        cfg.iterations, cfg.batch, cfg.lr, cfg.weight_decay, cfg.max_grad_norm.map_or("none".into(), |c| c.to_string()), cfg.forecast, cfg.seeds, cfg.first_seed, r.wall_seconds
     );
 
     let steps = table_steps(r);
