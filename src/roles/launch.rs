@@ -86,6 +86,10 @@ pub struct ClusterConfig {
     /// Stop when the learner's true-simulator evaluation reaches this fraction of the
     /// last 2 s upright (default: 0.9; swing-up tasks only; none: never).
     pub stop_at_upright_fraction: Option<f64>,
+    /// Evaluations in a row (of successive policies) that must reach
+    /// `stop_at_upright_fraction` before the job stops (default: 2: one lucky draw of
+    /// starting states is not a success).
+    pub success_streak: usize,
 }
 
 /// Learner settings.
@@ -181,6 +185,7 @@ impl Default for ClusterConfig {
             learner: LearnerConfig::default(),
             imaginers: ImaginersConfig::default(),
             stop_at_upright_fraction: Some(0.9),
+            success_streak: 2,
         }
     }
 }
@@ -549,6 +554,7 @@ fn supervise(
     let tty = std::io::stderr().is_terminal();
     let mut last_line = Instant::now();
     let mut outcome = Outcome::default();
+    let (mut streak, mut last_evaluated) = (0usize, None::<f64>);
     loop {
         if stop.sleep(Duration::from_millis(200)) {
             outcome.reason = "interrupted".into();
@@ -562,9 +568,15 @@ fn supervise(
             let g = state.lock().unwrap_or_else(|p| p.into_inner());
             let learner = g.metrics.iter().find(|((r, _), _)| *r == Role::Learner).map(|(_, m)| m);
             if let Some(m) = learner {
-                if m.scalars.get("eval/upright_fraction").is_some_and(|&f| f >= target) {
+                let evaluated = m.scalars.get("eval/policy_version").copied();
+                if evaluated.is_some() && evaluated != last_evaluated {
+                    last_evaluated = evaluated;
+                    let passed = m.scalars.get("eval/upright_fraction").is_some_and(|&f| f >= target);
+                    streak = if passed { streak + 1 } else { 0 };
+                }
+                if streak >= config.success_streak.max(1) {
                     outcome.reason = format!(
-                        "success: the policy keeps the pole upright >= {target} of the last 2 s in the true simulator"
+                        "success: {streak} evaluations in a row keep the pole upright >= {target} of the last 2 s in the true simulator"
                     );
                     outcome.success_after_s = Some(started.elapsed().as_secs_f64());
                     outcome.real_transitions_at_success = m.scalars.get(names::INGESTED).copied();
