@@ -82,8 +82,9 @@ pub struct WorldModelArgs {
     /// Skip the M x N grid.
     #[arg(long)]
     pub no_grid: bool,
-    /// libtorch CPU threads.
-    #[arg(long, default_value_t = 2)]
+    /// libtorch CPU threads (1 by default: on cores shared with other processes, more
+    /// threads made the same training several times slower here).
+    #[arg(long, default_value_t = 1)]
     pub threads: i32,
     /// RWM GRU hidden units.
     #[arg(long, default_value_t = 256)]
