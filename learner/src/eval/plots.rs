@@ -185,7 +185,7 @@ fn line_plot(
         ctx.configure_mesh()
             .x_desc("forecast step k")
             .y_desc(y_desc)
-            .y_label_formatter(&|v: &f64| format!("{v:.3}"))
+            .y_label_formatter(&|v: &f64| if *v >= 1e3 || *v < 1e-3 { format!("{v:.0e}") } else { format!("{v:.3}") })
             .draw()
             .map_err(plot_error)?;
         for c in curves {
