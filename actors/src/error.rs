@@ -68,6 +68,21 @@ pub enum UrdfError {
         /// The movable joints that exist.
         available: Vec<String>,
     },
+    /// A task's joints and links, checked all at once against a URDF: every missing one is
+    /// named.
+    #[error("URDF {origin} lacks what task {task} needs: missing joints {missing_joints:?}, missing links {missing_links:?}; the URDF's movable joints are {:?} and its links with bodies are {:?}; rename them in the URDF to the task's names or choose another --task", .available.0, .available.1)]
+    TaskMismatch {
+        /// Where the URDF came from.
+        origin: String,
+        /// The task's name.
+        task: String,
+        /// Movable joints the task drives or reads that the URDF lacks.
+        missing_joints: Vec<String>,
+        /// Links the task reads (base, contact links, tracked points) that the URDF lacks.
+        missing_links: Vec<String>,
+        /// The URDF's movable joints and its links with bodies (boxed: keeps the error small).
+        available: Box<(Vec<String>, Vec<String>)>,
+    },
     /// A link the task needs is not in the URDF (or was merged away because it was empty).
     #[error(
         "URDF {origin} has no link {link:?} with a body (the task reads a point on it); the links are {available:?}"

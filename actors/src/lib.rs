@@ -11,17 +11,19 @@
 //! - [`error`] — error types.
 //! - [`urdf`] — loading URDF robots, `urdf_digest`.
 //! - [`sim`] — physics world and PD actuators.
-//! - [`task`] — the `Task` trait, layouts, `pendulum_swingup`, `cartpole_swingup`, `anymal_velocity`.
+//! - [`task`] — the `Task` trait, layouts, `pendulum_swingup`, `cartpole_swingup`, `anymal_velocity`, `g1_velocity`, `arm_reach`.
 //! - [`step_batch`] — columnar transitions.
 //! - [`robot`] — the `Robot` trait (simulated or real).
 //! - [`vec_env`] — `VecEnv`.
 //! - [`exploration`] — smooth random actions.
 //! - [`scripted_gait`] — a scripted trot, the legged robots' data-collection policy.
+//! - [`reach_exploration`] — random joint-space commands, the arm's data-collection policy.
 
 #![cfg_attr(test, allow(clippy::unwrap_used))]
 
 pub mod error;
 pub mod exploration;
+pub mod reach_exploration;
 pub mod robot;
 pub mod scripted_gait;
 pub mod sim;
@@ -34,6 +36,7 @@ use std::path::Path;
 
 pub use error::{ActorError, RobotError, UrdfError};
 pub use exploration::{Exploration, ExplorationConfig};
+pub use reach_exploration::{ReachExploration, ReachExplorationConfig};
 pub use robot::{Robot, RobotInfo};
 pub use scripted_gait::{GaitConfig, ScriptedGait};
 pub use step_batch::{StepBatch, Transition};
@@ -53,14 +56,16 @@ pub struct BuiltinRobot {
 }
 
 /// The robots shipped with the crate.
-pub const BUILTIN_ROBOTS: [BuiltinRobot; 3] = [
+pub const BUILTIN_ROBOTS: [BuiltinRobot; 5] = [
     BuiltinRobot { name: "pendulum", urdf: include_str!("../robots/pendulum.urdf"), default_task: "pendulum_swingup" },
     BuiltinRobot { name: "cartpole", urdf: include_str!("../robots/cartpole.urdf"), default_task: "cartpole_swingup" },
     BuiltinRobot { name: "anymal", urdf: include_str!("../robots/anymal.urdf"), default_task: "anymal_velocity" },
+    BuiltinRobot { name: "g1", urdf: include_str!("../robots/g1.urdf"), default_task: "g1_velocity" },
+    BuiltinRobot { name: "arm7", urdf: include_str!("../robots/arm7.urdf"), default_task: "arm_reach" },
 ];
 
 /// Names of the tasks [`task_by_name`] knows.
-pub const TASKS: [&str; 3] = ["pendulum_swingup", "cartpole_swingup", "anymal_velocity"];
+pub const TASKS: [&str; 5] = ["pendulum_swingup", "cartpole_swingup", "anymal_velocity", "g1_velocity", "arm_reach"];
 
 /// The task called `name` with its default settings, as a simulator task.
 pub fn sim_task_by_name(name: &str) -> Result<Box<dyn SimTask>, ActorError> {
@@ -68,6 +73,8 @@ pub fn sim_task_by_name(name: &str) -> Result<Box<dyn SimTask>, ActorError> {
         "pendulum_swingup" => Ok(Box::new(task::PendulumSwingup::default())),
         "cartpole_swingup" => Ok(Box::new(task::CartpoleSwingup::default())),
         "anymal_velocity" => Ok(Box::new(task::AnymalVelocity::default())),
+        "g1_velocity" => Ok(Box::new(task::G1Velocity::default())),
+        "arm_reach" => Ok(Box::new(task::ArmReach::default())),
         _ => Err(ActorError::UnknownTask { name: name.to_string(), known: TASKS.to_vec() }),
     }
 }
@@ -79,6 +86,8 @@ pub fn task_by_name(name: &str) -> Result<Box<dyn Task>, ActorError> {
         "pendulum_swingup" => Ok(Box::new(task::PendulumSwingup::default())),
         "cartpole_swingup" => Ok(Box::new(task::CartpoleSwingup::default())),
         "anymal_velocity" => Ok(Box::new(task::AnymalVelocity::default())),
+        "g1_velocity" => Ok(Box::new(task::G1Velocity::default())),
+        "arm_reach" => Ok(Box::new(task::ArmReach::default())),
         _ => Err(ActorError::UnknownTask { name: name.to_string(), known: TASKS.to_vec() }),
     }
 }
@@ -107,7 +116,7 @@ pub fn robot_model_by_name(name_or_path: &str) -> Result<(RobotModel, Option<&'s
 
 /// `num_envs` simulated copies of a robot running a task, seeded by `seed`.
 ///
-/// `name_or_path` is a built-in robot (`pendulum`, `cartpole`, `anymal`) or a path to a `.urdf`
+/// `name_or_path` is a built-in robot (`pendulum`, `cartpole`, `anymal`, `g1`, `arm7`) or a path to a `.urdf`
 /// file; `task` names the task (default for a built-in robot: the task it is made for; a
 /// URDF path needs one, and its joint names must match the task's).
 pub fn robot_by_name(name_or_path: &str, task: Option<&str>, num_envs: usize, seed: u64) -> Result<VecEnv, ActorError> {
@@ -157,5 +166,22 @@ mod tests {
         // The pendulum URDF has no `slider` joint: the error names it and lists `hinge`.
         let err = robot_by_name(&path, Some("cartpole_swingup"), 1, 0).err().map(|e| e.to_string()).unwrap_or_default();
         assert!(err.contains("\"slider\"") && err.contains("[\"hinge\"]"), "{err}");
+    }
+
+    #[test]
+    fn a_user_urdf_missing_task_joints_and_links_names_them_all() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("dog.urdf");
+        let anymal = BUILTIN_ROBOTS.iter().find(|r| r.name == "anymal").unwrap().urdf;
+        let urdf = anymal.replace("\"LF_KFE\"", "\"lf_knee\"").replace("\"RH_THIGH\"", "\"rh_upper_leg\"");
+        std::fs::write(&path, urdf).unwrap();
+        let path = path.to_string_lossy().to_string();
+        let err = robot_by_name(&path, Some("anymal_velocity"), 1, 0).err().map(|e| e.to_string()).unwrap_or_default();
+        for name in ["anymal_velocity", "[\"LF_KFE\"]", "[\"RH_THIGH\"]", "lf_knee", "rh_upper_leg"] {
+            assert!(err.contains(name), "{name} not in: {err}");
+        }
+        // The same file with the task's names runs.
+        std::fs::write(&path, anymal).unwrap();
+        assert_eq!(robot_by_name(&path, Some("anymal_velocity"), 1, 0).unwrap().info().task, "anymal_velocity");
     }
 }

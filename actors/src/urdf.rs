@@ -321,6 +321,55 @@ mod tests {
         assert_eq!(model.rapier.links[tip].colliders.len(), 1, "the mesh became a collider");
     }
 
+    /// A binary STL of the axis-aligned box [0, size]^3: 12 triangles.
+    fn box_stl(size: f32) -> Vec<u8> {
+        let corner = |i: usize| [(i & 1) as f32 * size, ((i >> 1) & 1) as f32 * size, ((i >> 2) & 1) as f32 * size];
+        let faces: [[usize; 3]; 12] = [
+            [0, 2, 1],
+            [1, 2, 3],
+            [4, 5, 6],
+            [5, 7, 6],
+            [0, 1, 4],
+            [1, 5, 4],
+            [2, 6, 3],
+            [3, 6, 7],
+            [0, 4, 2],
+            [2, 4, 6],
+            [1, 3, 5],
+            [3, 7, 5],
+        ];
+        let mut bytes = vec![0u8; 80];
+        bytes.extend_from_slice(&(faces.len() as u32).to_le_bytes());
+        for face in faces {
+            bytes.extend_from_slice(&[0u8; 12]); // normal: recomputed by readers
+            for v in face {
+                for x in corner(v) {
+                    bytes.extend_from_slice(&x.to_le_bytes());
+                }
+            }
+            bytes.extend_from_slice(&[0u8; 2]);
+        }
+        bytes
+    }
+
+    #[test]
+    fn loads_an_stl_collision_mesh_at_its_size() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(dir.path().join("tip.stl"), box_stl(0.1)).unwrap();
+        let urdf = TWO_LINKS.replace(r#"<box size="0.1 0.1 0.1"/>"#, r#"<mesh filename="tip.stl"/>"#);
+        assert!(urdf.contains("tip.stl"));
+        let path = dir.path().join("arm.urdf");
+        std::fs::write(&path, urdf).unwrap();
+        let model = RobotModel::from_file(&path, LoadOptions::default()).unwrap();
+        let tip = model.body_index("tip").unwrap();
+        assert_eq!(model.rapier.links[tip].colliders.len(), 1, "the STL became a collider");
+        // The collider has the mesh's size: a 0.1 m box (its AABB is 0.1 m wide).
+        let collider = &model.rapier.links[tip].colliders[0].collider;
+        let aabb = collider.shape().compute_local_aabb();
+        let extent = aabb.maxs - aabb.mins;
+        assert!((extent.x - 0.1).abs() < 1e-4 && (extent.z - 0.1).abs() < 1e-4, "{extent:?}");
+    }
+
     #[test]
     fn unsupported_joint_type_is_refused() {
         let urdf = TWO_LINKS.replace(r#"type="revolute""#, r#"type="floating""#);

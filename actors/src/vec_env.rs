@@ -70,6 +70,7 @@ struct Env {
     qdot: Vec<f32>,
     effort: Vec<f32>,
     points: Vec<[f32; 3]>,
+    point_velocities: Vec<[f32; 3]>,
     /// Shape: `[num_contact_links]`.
     contact_forces: Vec<f32>,
     base: BaseState,
@@ -142,8 +143,13 @@ impl Env {
         if contacts {
             self.world.contact_forces(&mut self.contact_forces);
         }
+        self.world.point_velocities(&mut self.point_velocities);
         self.base = self.world.base_state().unwrap_or_default();
-        let body = BodySensors { base: &self.base, contact_forces: &self.contact_forces };
+        let body = BodySensors {
+            base: &self.base,
+            contact_forces: &self.contact_forces,
+            point_velocities: &self.point_velocities,
+        };
         task.observe_body(&sensors, &body, obs, privileged);
         task.body_terminated(&body)
     }
@@ -216,6 +222,34 @@ impl Env {
     }
 }
 
+/// Checks that `model` has every joint and link `task` needs, naming all that are missing
+/// (a user URDF with a built-in task: the names must match the task's).
+fn check_task_fits(model: &RobotModel, task: &dyn SimTask) -> Result<(), crate::error::UrdfError> {
+    let missing_joints: Vec<String> =
+        task.joints().iter().filter(|r| model.joint(&r.joint).is_err()).map(|r| r.joint.clone()).collect();
+    let mut needed: Vec<&str> = task.tracked_points().iter().map(|p| p.link.as_str()).collect();
+    if let Some(f) = task.floating_base() {
+        needed.push(&f.base_link);
+        needed.extend(f.contact_links.iter().map(String::as_str));
+    }
+    let mut missing_links: Vec<String> = Vec::new();
+    for link in needed {
+        if model.body_index(link).is_err() && !missing_links.iter().any(|l| l == link) {
+            missing_links.push(link.to_string());
+        }
+    }
+    if missing_joints.is_empty() && missing_links.is_empty() {
+        return Ok(());
+    }
+    Err(crate::error::UrdfError::TaskMismatch {
+        origin: model.origin.clone(),
+        task: task.name().to_string(),
+        missing_joints,
+        missing_links,
+        available: Box::new((model.movable_joints(), model.body_links.clone())),
+    })
+}
+
 /// N simulated environments of one robot and task (the simulated [`Robot`]).
 pub struct VecEnv {
     info: RobotInfo,
@@ -237,6 +271,7 @@ impl VecEnv {
         if substeps == 0 {
             return Err(ActorError::Config(format!("task {} has 0 physics substeps", task.name())));
         }
+        check_task_fits(model, task.as_ref())?;
         let layouts = task.layouts().clone();
         let joint_names: Vec<String> = task.joints().iter().map(|r| r.joint.clone()).collect();
         let mut actuation = Vec::new();
@@ -293,6 +328,7 @@ impl VecEnv {
                 qdot: vec![0.0; n_joints],
                 effort: vec![0.0; n_joints],
                 points: vec![[0.0; 3]; n_points],
+                point_velocities: vec![[0.0; 3]; n_points],
                 contact_forces: vec![0.0; floating.map_or(0, |f| f.contact_links.len())],
                 base: BaseState::default(),
                 targets: vec![0.0; actuation.len()],

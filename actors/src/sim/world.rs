@@ -528,6 +528,18 @@ impl SimWorld {
         self.physics.step();
     }
 
+    /// World velocities (m/s) of the tracked points (the velocity of the link's material
+    /// point there).
+    ///
+    /// Shape: `out`: `[num_points]`.
+    pub fn point_velocities(&self, out: &mut [[f32; 3]]) {
+        for (slot, (body, local)) in out.iter_mut().zip(&self.points) {
+            if let Some(rb) = self.physics.bodies.get(*body) {
+                *slot = rb.velocity_at_point(rb.position().transform_point(*local)).to_array();
+            }
+        }
+    }
+
     /// World positions (m) of the tracked points.
     ///
     /// Shape: `out`: `[num_points]`.

@@ -420,7 +420,7 @@ impl SimTask for AnymalVelocity {
         let none = [0.0; 9];
         self.observe_body(
             sensors,
-            &BodySensors { base: &BaseState::default(), contact_forces: &none },
+            &BodySensors { base: &BaseState::default(), contact_forces: &none, point_velocities: &[] },
             obs,
             privileged,
         );

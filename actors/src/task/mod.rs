@@ -11,15 +11,21 @@
 //! - [`pendulum`] — `pendulum_swingup`.
 //! - [`cartpole`] — `cartpole_swingup`.
 //! - [`anymal`] — `anymal_velocity` (quadruped velocity tracking).
+//! - [`g1`] — `g1_velocity` (humanoid velocity tracking).
+//! - [`arm_reach`] — `arm_reach` (7-joint arm, commanded TCP position).
 
 pub mod anymal;
+pub mod arm_reach;
 pub mod cartpole;
+pub mod g1;
 pub mod layout;
 pub mod pendulum;
 pub mod sim_task;
 
 pub use anymal::{AnymalConfig, AnymalVelocity};
+pub use arm_reach::{ArmReach, ArmReachConfig};
 pub use cartpole::CartpoleSwingup;
+pub use g1::{G1Config, G1Velocity};
 pub use layout::{Field, Layout, TaskLayouts};
 pub use pendulum::PendulumSwingup;
 pub use sim_task::{

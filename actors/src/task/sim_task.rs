@@ -67,6 +67,9 @@ pub struct BodySensors<'a> {
     /// Normal contact force against the ground (N) of each [`FloatingBaseRole::contact_links`]
     /// entry, during the last physics substep.
     pub contact_forces: &'a [f32],
+    /// World velocities (m/s) of [`SimTask::tracked_points`] (the positions are
+    /// [`Sensors::points`]).
+    pub point_velocities: &'a [[f32; 3]],
 }
 
 /// Physical parameters of one episode (domain randomization).

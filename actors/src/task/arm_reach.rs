@@ -1,0 +1,364 @@
+//! `arm_reach`: a fixed-base 7-joint arm (robot: `robots/arm7.urdf`, Franka-Panda-like)
+//! brings its tool centre point (TCP) to a commanded position (SPEC section 7,
+//! manipulation; Isaac Lab's Franka reach environment).
+//!
+//! Joints (7): `arm_joint1` .. `arm_joint7`. Default pose q0 ([`ARM_DEFAULT_POSE`]): the TCP
+//! about 0.43 m ahead of and 0.21 m above the base, pointing down. PD on every joint: Kp 400,
+//! Kd 10 (joints 1-4), Kp 30, Kd 0.5 (joints 5-7), effort limits 87 / 12 N m (URDF). Isaac
+//! Lab simulates the Franka without gravity and Kp 80; here gravity is on, and at Kp 80 the
+//! outstretched arm would sag by about 0.3 rad at the shoulder (about 25 N m of gravity
+//! torque), so joints 1-4 are 5 times stiffer (measured sag 0.10 rad at joint 2). Larger Kd
+//! (20 on joints 1-4, 3 on 5-7) makes the explicit PD at 200 Hz oscillate.
+//!
+//! - Action 7 = joint position targets, q* = q0 + 0.5 a rad.
+//! - World-model state 24 = joint positions relative to q0 (7, rad), joint velocities
+//!   (7, rad/s), joint torques during the last physics substep (7, N m), TCP position
+//!   (3, m, base frame = world frame: the base is fixed at the origin).
+//! - Privileged 3 = elbow position (3, m; the origin of `link4`), no contact flags.
+//! - Command 3 = target TCP position (m), uniform in x [0.35, 0.65], y [-0.2, 0.2],
+//!   z [0.15, 0.5] (Isaac Lab's ranges), resampled every 4 s; 12 s episodes (600 steps).
+//! - Policy observation 34 = state 24, command 3, last action 7.
+//! - Termination: only a non-finite state.
+//! - Reward (Isaac Lab reach), each term times its weight, summed, times dt, with
+//!   e = |p_tcp - p_cmd| (m):
+//!   | term | value | weight |
+//!   |---|---|---|
+//!   | `tcp_position_error` | e | -0.2 |
+//!   | `tcp_position_fine` | 1 - tanh(e / 0.1) | 0.1 |
+//!   | `action_rate` | sum (a_t - a_{t-1})^2 | -1e-4 |
+//!   | `joint_vel` | sum qdot^2 | -1e-4 |
+//! - Reward state: `[a_{t-1} (7)]`.
+//! - Randomization: joint positions q0 + U(-0.1, 0.1) rad at a reset (Isaac Lab scales them
+//!   by U(0.5, 1.5)); no pushes, no friction or mass changes.
+//!
+//! Its data-collection policy is [`crate::ReachExploration`]: random joint-space commands
+//! tracked by the PD controllers.
+
+use rand::{Rng, RngCore};
+
+use super::{weighted_reward, ActuatorRole, JointRole, Layout, RewardOutput, RewardState, RewardTerm};
+use super::{Sensors, SimTask, Task, TaskLayouts};
+use crate::sim::TrackedPoint;
+
+/// Number of joints.
+pub const ARM_NUM_JOINTS: usize = 7;
+
+/// Joint names in joint-vector order.
+pub const ARM_JOINTS: [&str; ARM_NUM_JOINTS] =
+    ["arm_joint1", "arm_joint2", "arm_joint3", "arm_joint4", "arm_joint5", "arm_joint6", "arm_joint7"];
+
+/// Default joint positions q0 (rad).
+pub const ARM_DEFAULT_POSE: [f32; ARM_NUM_JOINTS] = [0.0, 0.3, 0.0, -2.0, 0.0, 0.84, 0.785];
+
+/// Reward terms of `arm_reach`, in [`RewardOutput::terms`] order.
+pub const ARM_REWARD_TERMS: [RewardTerm; 4] = [
+    RewardTerm { name: "tcp_position_error", weight: -0.2 },
+    RewardTerm { name: "tcp_position_fine", weight: 0.1 },
+    RewardTerm { name: "action_rate", weight: -1e-4 },
+    RewardTerm { name: "joint_vel", weight: -1e-4 },
+];
+
+/// The TCP: 0.21 m along the flange axis of `link7`.
+const TCP: ([f32; 3], &str) = ([0.0, 0.0, 0.21], "link7");
+
+/// Index ranges of the world-model state.
+pub mod obs {
+    use std::ops::Range;
+    /// Joint positions relative to q0 (rad).
+    pub const JOINT_POS: Range<usize> = 0..7;
+    /// Joint velocities (rad/s).
+    pub const JOINT_VEL: Range<usize> = 7..14;
+    /// Joint torques (N m).
+    pub const JOINT_TORQUE: Range<usize> = 14..21;
+    /// TCP position (m).
+    pub const TCP_POS: Range<usize> = 21..24;
+}
+
+/// Settings of `arm_reach` (defaults as documented in the module).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ArmReachConfig {
+    /// Kp, Kd of joints 1-4 (default: 400, 10).
+    pub shoulder_gains: [f32; 2],
+    /// Kp, Kd of joints 5-7 (default: 30, 0.5).
+    pub wrist_gains: [f32; 2],
+    /// Target change per unit action (default: 0.5 rad).
+    pub action_scale: f32,
+    /// Episode length (default: 600 steps = 12 s).
+    pub episode_steps: usize,
+    /// Steps between command resamplings (default: 200 = 4 s).
+    pub command_period_steps: u32,
+    /// Command box, min and max corner (m).
+    pub command_box: [[f32; 3]; 2],
+    /// Half-width of the joint offsets at a reset (default: 0.1 rad; 0: start at q0).
+    pub reset_joint_offset: f32,
+}
+
+impl Default for ArmReachConfig {
+    fn default() -> Self {
+        Self {
+            shoulder_gains: [400.0, 10.0],
+            wrist_gains: [30.0, 0.5],
+            action_scale: 0.5,
+            episode_steps: 600,
+            command_period_steps: 200,
+            command_box: [[0.35, -0.2, 0.15], [0.65, 0.2, 0.5]],
+            reset_joint_offset: 0.1,
+        }
+    }
+}
+
+/// The layouts of `arm_reach`.
+pub fn arm_reach_layouts() -> TaskLayouts {
+    let n = ARM_NUM_JOINTS;
+    let observation = Layout::new(&[
+        ("joint_pos", n, "rad"),
+        ("joint_vel", n, "rad/s"),
+        ("joint_torque", n, "N m"),
+        ("tcp_pos", 3, "m"),
+    ]);
+    let action = Layout::new(&[("joint_pos_target", n, "1")]);
+    let privileged = Layout::new(&[("elbow_pos", 3, "m")]);
+    let command = Layout::new(&[("command_tcp_pos", 3, "m")]);
+    let mut layouts = TaskLayouts::new(observation, action, privileged, command, Vec::new());
+    layouts.policy_observation = Layout::new(&[
+        ("joint_pos", n, "rad"),
+        ("joint_vel", n, "rad/s"),
+        ("joint_torque", n, "N m"),
+        ("tcp_pos", 3, "m"),
+        ("command_tcp_pos", 3, "m"),
+        ("last_joint_pos_target", n, "1"),
+    ]);
+    layouts
+}
+
+/// The `arm_reach` task.
+#[derive(Debug, Clone)]
+pub struct ArmReach {
+    config: ArmReachConfig,
+    layouts: TaskLayouts,
+    joints: Vec<JointRole>,
+    points: Vec<TrackedPoint>,
+}
+
+impl Default for ArmReach {
+    fn default() -> Self {
+        Self::new(ArmReachConfig::default())
+    }
+}
+
+impl ArmReach {
+    /// The task with the given settings.
+    pub fn new(config: ArmReachConfig) -> Self {
+        let joints = ARM_JOINTS
+            .iter()
+            .zip(ARM_DEFAULT_POSE)
+            .enumerate()
+            .map(|(i, (name, q0))| {
+                let [kp, kd] = if i < 4 { config.shoulder_gains } else { config.wrist_gains };
+                JointRole {
+                    joint: (*name).to_string(),
+                    actuator: Some(ActuatorRole {
+                        kp,
+                        kd,
+                        default_position: q0,
+                        action_scale: config.action_scale,
+                        wrap_error: false,
+                    }),
+                }
+            })
+            .collect();
+        let points = vec![
+            TrackedPoint { link: TCP.1.to_string(), local: TCP.0 },
+            TrackedPoint { link: "link4".to_string(), local: [0.0; 3] },
+        ];
+        Self { layouts: arm_reach_layouts(), config, joints, points }
+    }
+
+    /// The settings.
+    pub fn config(&self) -> &ArmReachConfig {
+        &self.config
+    }
+}
+
+impl Task for ArmReach {
+    fn name(&self) -> &str {
+        "arm_reach"
+    }
+
+    fn layouts(&self) -> &TaskLayouts {
+        &self.layouts
+    }
+
+    fn episode_steps(&self) -> usize {
+        self.config.episode_steps
+    }
+
+    fn dt(&self) -> f64 {
+        0.02
+    }
+
+    fn reward_terms(&self) -> &[RewardTerm] {
+        &ARM_REWARD_TERMS
+    }
+
+    fn new_reward_state(&self) -> RewardState {
+        RewardState { values: vec![0.0; ARM_NUM_JOINTS] }
+    }
+
+    fn reward(
+        &self,
+        state: &mut RewardState,
+        _obs: &[f32],
+        action: &[f32],
+        next_obs: &[f32],
+        _next_privileged: &[f32],
+        command: &[f32],
+    ) -> RewardOutput {
+        if state.values.len() < ARM_NUM_JOINTS {
+            state.values.resize(ARM_NUM_JOINTS, 0.0);
+        }
+        // e = |p_tcp - p_cmd|
+        let error = next_obs[obs::TCP_POS].iter().zip(command).map(|(p, c)| (p - c) * (p - c)).sum::<f32>().sqrt();
+        let action_rate: f32 = action.iter().zip(&state.values).map(|(a, p)| (a - p) * (a - p)).sum();
+        let joint_vel: f32 = next_obs[obs::JOINT_VEL].iter().map(|v| v * v).sum();
+        let values = [error, 1.0 - (error / 0.1).tanh(), action_rate, joint_vel];
+        state.values.copy_from_slice(&action[..ARM_NUM_JOINTS]);
+        let terminated = next_obs.iter().any(|x| !x.is_finite());
+        weighted_reward(self.dt(), &ARM_REWARD_TERMS, &values, terminated)
+    }
+
+    fn sample_command(&self, rng: &mut dyn RngCore) -> Vec<f32> {
+        let [lo, hi] = self.config.command_box;
+        (0..3).map(|i| rng.random_range(lo[i]..=hi[i])).collect()
+    }
+}
+
+impl SimTask for ArmReach {
+    fn joints(&self) -> &[JointRole] {
+        &self.joints
+    }
+
+    fn tracked_points(&self) -> &[TrackedPoint] {
+        &self.points
+    }
+
+    fn reset_state(&self, rng: &mut dyn RngCore, q: &mut [f32], qdot: &mut [f32]) {
+        let w = self.config.reset_joint_offset;
+        for ((q, qd), q0) in q.iter_mut().zip(qdot.iter_mut()).zip(ARM_DEFAULT_POSE) {
+            *q = if w > 0.0 { q0 + rng.random_range(-w..=w) } else { q0 };
+            *qd = 0.0;
+        }
+    }
+
+    fn observe(&self, sensors: &Sensors<'_>, obs: &mut [f32], privileged: &mut [f32]) {
+        for (j, q0) in ARM_DEFAULT_POSE.iter().enumerate() {
+            obs[obs::JOINT_POS.start + j] = sensors.q[j] - q0;
+            obs[obs::JOINT_VEL.start + j] = sensors.qdot[j];
+            obs[obs::JOINT_TORQUE.start + j] = sensors.effort[j];
+        }
+        obs[obs::TCP_POS].copy_from_slice(&sensors.points[0]);
+        privileged[..3].copy_from_slice(&sensors.points[1]);
+    }
+
+    fn command_period_steps(&self) -> Option<u32> {
+        Some(self.config.command_period_steps)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::robot::Robot;
+    use crate::step_batch::StepBatch;
+    use crate::urdf::{LoadOptions, RobotModel};
+    use crate::vec_env::VecEnv;
+    use std::path::Path;
+
+    fn env(config: ArmReachConfig, num_envs: usize, seed: u64) -> VecEnv {
+        let urdf = include_str!("../../robots/arm7.urdf");
+        let model = RobotModel::from_str(urdf, "builtin:arm7", Path::new("."), LoadOptions::default()).unwrap();
+        VecEnv::new(&model, Box::new(ArmReach::new(config)), num_envs, seed).unwrap()
+    }
+
+    #[test]
+    fn layouts_index_by_index() {
+        let l = arm_reach_layouts();
+        let got: Vec<(&str, usize, usize)> =
+            l.observation.fields.iter().map(|f| (f.name.as_str(), f.offset, f.size)).collect();
+        assert_eq!(got, [("joint_pos", 0, 7), ("joint_vel", 7, 7), ("joint_torque", 14, 7), ("tcp_pos", 21, 3)]);
+        assert_eq!((l.observation.dim, l.action.dim, l.privileged.dim, l.command.dim), (24, 7, 3, 3));
+        assert_eq!(l.policy_observation.dim, 34);
+        let t = ArmReach::default();
+        let o: Vec<f32> = (0..24).map(|i| i as f32).collect();
+        let mut pobs = [0.0; 34];
+        t.policy_observation(&o, &[100.0, 101.0, 102.0], &[200.0; 7], &mut pobs);
+        assert_eq!(&pobs[..24], o.as_slice());
+        assert_eq!(&pobs[24..27], &[100.0, 101.0, 102.0]);
+        assert_eq!(&pobs[27..], &[200.0; 7]);
+    }
+
+    #[test]
+    fn each_reward_term_on_hand_built_states() {
+        let t = ArmReach::default();
+        let mut state = t.new_reward_state();
+        let o = vec![0.0; 24];
+        let mut next = vec![0.0; 24];
+        next[obs::TCP_POS].copy_from_slice(&[0.5, 0.1, 0.3]);
+        next[obs::JOINT_VEL.start + 2] = 2.0;
+        let command = [0.5, 0.1, 0.35]; // e = 0.05 m
+        let mut action = [0.0; 7];
+        action[6] = -0.5;
+        let out = t.reward(&mut state, &o, &action, &next, &[0.0; 3], &command);
+        let dt = 0.02f32;
+        let want = [dt * -0.2 * 0.05, dt * 0.1 * (1.0 - 0.5f32.tanh()), dt * -1e-4 * 0.25, dt * -1e-4 * 4.0];
+        for (i, w) in want.iter().enumerate() {
+            assert!((out.terms[i] - w).abs() < 1e-7, "{}: {} != {w}", ARM_REWARD_TERMS[i].name, out.terms[i]);
+        }
+        assert!((out.terms.iter().sum::<f32>() - out.reward).abs() < 1e-7 && !out.terminated);
+        assert_eq!(state.values, action.to_vec());
+    }
+
+    #[test]
+    fn holds_its_default_pose_for_20_s() {
+        let config = ArmReachConfig { reset_joint_offset: 0.0, episode_steps: 1100, ..ArmReachConfig::default() };
+        let mut env = env(config, 1, 0);
+        let mut batch = StepBatch::new(&env.info().layouts);
+        let mut tcp = Vec::new();
+        for _ in 0..1000 {
+            batch.clear();
+            env.step(&[0.0; 7], &mut batch).unwrap();
+            let row = batch.get(0).unwrap();
+            assert!(!row.terminated && !row.truncated);
+            tcp.push(row.next_obs[obs::TCP_POS].to_vec());
+            if row.step >= 100 {
+                // Within 0.12 rad of q0 (gravity sag), at rest.
+                assert!(row.next_obs[obs::JOINT_POS].iter().all(|q| q.abs() < 0.12), "{:?}", row.next_obs);
+                assert!(row.next_obs[obs::JOINT_VEL].iter().all(|v| v.abs() < 0.05), "{:?}", row.next_obs);
+            }
+        }
+        // The TCP does not drift after settling, and sits ahead of the base, above the ground.
+        let drift: f32 = tcp[100].iter().zip(&tcp[999]).map(|(a, b)| (a - b).abs()).sum();
+        assert!(drift < 2e-3, "drift {drift} m");
+        assert!(tcp[999][0] > 0.3 && tcp[999][2] > 0.1, "tcp {:?}", tcp[999]);
+    }
+
+    #[test]
+    fn a_commanded_joint_move_moves_the_tcp_and_same_seed_same_trajectory() {
+        let run = |seed: u64| {
+            let mut env = env(ArmReachConfig::default(), 2, seed);
+            let mut batch = StepBatch::new(&env.info().layouts);
+            let mut actions = [0.0; 14];
+            actions[1] = 0.4; // joint 2 of env 0 tilts the arm forward and down
+            for _ in 0..100 {
+                env.step(&actions, &mut batch).unwrap();
+            }
+            batch
+        };
+        let (a, b, c) = (run(4), run(4), run(5));
+        assert_eq!(a, b);
+        assert_ne!(a.obs, c.obs);
+        let first = a.get(0).unwrap().next_obs[obs::TCP_POS].to_vec();
+        let last = a.get(a.len() - 2).unwrap().next_obs[obs::TCP_POS].to_vec();
+        assert!(first[2] - last[2] > 0.05, "the TCP went down: {first:?} -> {last:?}");
+    }
+}

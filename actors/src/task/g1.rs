@@ -1,0 +1,905 @@
+//! `g1_velocity`: velocity tracking on flat ground for a Unitree-G1-like humanoid (robot:
+//! `robots/g1.urdf`), as in SPEC section 7 (paper Tables S2-S6, G1 column).
+//!
+//! Joints (29), in the order of every joint vector ([`G1_JOINTS`]): left leg (hip pitch,
+//! hip roll, hip yaw, knee, ankle pitch, ankle roll), right leg (same), waist (yaw, roll,
+//! pitch), left arm (shoulder pitch, shoulder roll, shoulder yaw, elbow, wrist roll, wrist
+//! pitch, wrist yaw), right arm (same). Default pose q0 ([`G1_DEFAULT_POSE`], Isaac Lab's G1
+//! start pose): hip pitch -0.2, knee 0.42, ankle pitch -0.23, shoulder pitch 0.35, shoulder
+//! roll +-0.16 (outwards), elbow 0.87 rad, all else 0.
+//!
+//! PD gains per joint group ([`G1Config::gains`]; Kp N m/rad, Kd N m s/rad):
+//! | group | Kp | Kd | Isaac Lab G1 |
+//! |---|---|---|---|
+//! | hip pitch | 200 | 5 | 200 / 5 |
+//! | hip roll, hip yaw | 300 | 5 | 150 / 5 |
+//! | knee | 200 | 5 | 200 / 5 |
+//! | ankle pitch, roll | 300 | 3 | 20 / 2 |
+//! | waist | 200 | 5 | 200 / 5 |
+//! | shoulders, elbow | 40 | 2 | 40 / 10 |
+//! | wrists | 20 | 0.5 | 40 / 10 |
+//!
+//! Why the ankles and hip rolls are stiffer than Isaac Lab's: under PD alone (no balance
+//! controller) the standing robot is an inverted pendulum on its ankle springs; gravity
+//! tips it with a stiffness of about m g h = 34 kg * 9.81 * 0.65 m = 220 N m/rad in pitch,
+//! and in roll the legs sway as a parallelogram against hip roll and ankle roll together.
+//! Measured with a zero action and no randomization: ankles at Kp 100 or 200 (hip roll 150)
+//! and the robot tips over after 1.5-2.5 s; at ankle 300 and hip roll 300 it stands for 20 s
+//! with every joint below 0.1 rad/s. The arm gains keep Isaac Lab's stiffness with less
+//! damping: an explicit Kd of 10 on the light forearm and hand is unstable.
+//!
+//! Physics runs at 400 Hz (8 substeps per 20 ms control step, [`G1Config::substeps`]): at
+//! 200 Hz the explicit PD of these gains on the light distal links vibrates (joint speeds
+//! of 20-50 rad/s within 0.1 s) and the robot falls within 2 s; halving every Kd instead
+//! leaves it under-damped (it falls too). The cost: twice the physics per control step.
+//!
+//! - Action 29 = joint position targets, q* = q0 + 0.5 a rad.
+//! - World-model state 96 = base linear velocity (3, m/s, base frame), base angular velocity
+//!   (3, rad/s, base frame), projected gravity (3), joint positions relative to q0 (29, rad),
+//!   joint velocities (29, rad/s), joint torques during the last physics substep (29, N m).
+//! - Privileged 30 = body contacts (26 flags: force against the ground > 1 N, for the links
+//!   of [`G1_CONTACT_LINKS`]: every link but the two ankle-pitch links and the two feet),
+//!   foot height (2, m: height of the centre of each sole above the ground, 0 when flat on
+//!   it; left, right), foot velocity (2, m/s: horizontal speed of the sole centre).
+//! - Command 3 = (v_x, v_y) m/s and w_z rad/s, uniform in [-1, 1], standing with
+//!   probability 0.02, resampled every 10 s.
+//! - Policy observation 99 = lin vel 3, ang vel 3, gravity 3, command 3, joint pos 29,
+//!   joint vel 29, last action 29.
+//! - Termination: any body contact (a non-foot link touches the ground; measured by the
+//!   simulator, [`SimTask::body_terminated`]) or a non-finite state.
+//! - Reward (Table S6, G1 column), each term times its weight, summed, times dt:
+//!   | term | value | weight |
+//!   |---|---|---|
+//!   | `track_lin_vel_xy` | exp(-\|c_xy - v_xy\|^2 / 0.25) | 1.0 |
+//!   | `track_ang_vel_z` | exp(-(c_z - w_z)^2 / 0.25) | 0.5 |
+//!   | `lin_vel_z` | v_z^2 | -2.0 |
+//!   | `ang_vel_xy` | w_x^2 + w_y^2 | -0.05 |
+//!   | `joint_torque` | sum tau^2 | -2.5e-5 |
+//!   | `joint_acc` | sum ((qdot_{t+1} - qdot_t) / dt)^2 | -2.5e-7 |
+//!   | `action_rate` | sum (a_t - a_{t-1})^2 | -0.05 |
+//!   | `feet_air_time` | sum over feet touching down of (air time - 0.5 s), if \|c_xy\| > 0.1 | 0.0 |
+//!   | `undesired_contacts` | number of body contacts | -1.0 |
+//!   | `flat_orientation` | g_x^2 + g_y^2 | -5.0 |
+//!   | `foot_clearance` | exp(-sum_f (h_f - 0.08)^2 tanh(2 s_f) / 0.05) | 1.0 |
+//!   | `joint_deviation` | sum \|q - q0\| over hip roll, hip yaw, waist and arm joints | -1.0 |
+//!
+//!   The foot clearance is Isaac Lab's `foot_clearance_reward` (h_f: foot height, s_f: foot
+//!   horizontal speed; target 0.08 m, std 0.05, tanh factor 2): a swinging foot is rewarded
+//!   for being near the target height; a standing foot (s = 0) costs nothing. The joint
+//!   deviation leaves out the joints a gait must move (hip pitch, knee, ankles), as Isaac
+//!   Lab's G1 deviation terms do; over all 29 joints a weight of -1 would forbid walking.
+//!   For the (zero-weight) feet air time a foot counts as in contact when its height is
+//!   below 1 cm, since the G1 privileged vector has no foot contact flags.
+//! - Reward state (per environment): `[a_{t-1} (29), air time of each foot (2, s)]`.
+//! - Domain randomization per episode (defaults in [`G1Config`]): friction U(0.5, 1.25),
+//!   mass added to the pelvis U(-1, 1) kg, joint positions q0 * U(0.95, 1.05) + U(-0.02,
+//!   0.02) rad, base yaw uniform, base velocities U(-0.05, 0.05); pushes of U(-0.5, 0.5) m/s
+//!   in x and y, on average once every 12.5 s. The start ranges are narrow for the same
+//!   reason as the quadruped's: under PD alone the robot is only just stable.
+
+use std::f32::consts::PI;
+use std::ops::Range;
+
+use rand::{Rng, RngCore};
+
+use super::{
+    weighted_reward, ActuatorRole, BaseState, BodySensors, EpisodePhysics, FloatingBaseRole, JointRole, Layout,
+    RewardOutput, RewardState, RewardTerm, Sensors, SimTask, Task, TaskLayouts,
+};
+use crate::sim::TrackedPoint;
+
+/// Number of joints.
+pub const G1_NUM_JOINTS: usize = 29;
+
+/// The 29 joint names in joint-vector order.
+pub const G1_JOINTS: [&str; G1_NUM_JOINTS] = [
+    "left_hip_pitch_joint",
+    "left_hip_roll_joint",
+    "left_hip_yaw_joint",
+    "left_knee_joint",
+    "left_ankle_pitch_joint",
+    "left_ankle_roll_joint",
+    "right_hip_pitch_joint",
+    "right_hip_roll_joint",
+    "right_hip_yaw_joint",
+    "right_knee_joint",
+    "right_ankle_pitch_joint",
+    "right_ankle_roll_joint",
+    "waist_yaw_joint",
+    "waist_roll_joint",
+    "waist_pitch_joint",
+    "left_shoulder_pitch_joint",
+    "left_shoulder_roll_joint",
+    "left_shoulder_yaw_joint",
+    "left_elbow_joint",
+    "left_wrist_roll_joint",
+    "left_wrist_pitch_joint",
+    "left_wrist_yaw_joint",
+    "right_shoulder_pitch_joint",
+    "right_shoulder_roll_joint",
+    "right_shoulder_yaw_joint",
+    "right_elbow_joint",
+    "right_wrist_roll_joint",
+    "right_wrist_pitch_joint",
+    "right_wrist_yaw_joint",
+];
+
+/// Default joint positions q0 (rad), in joint-vector order.
+pub const G1_DEFAULT_POSE: [f32; G1_NUM_JOINTS] = [
+    -0.2, 0.0, 0.0, 0.42, -0.23, 0.0, // left leg
+    -0.2, 0.0, 0.0, 0.42, -0.23, 0.0, // right leg
+    0.0, 0.0, 0.0, // waist
+    0.35, 0.16, 0.0, 0.87, 0.0, 0.0, 0.0, // left arm
+    0.35, -0.16, 0.0, 0.87, 0.0, 0.0, 0.0, // right arm
+];
+
+/// Joint groups sharing PD gains.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum JointGroup {
+    /// Hip pitch.
+    HipPitch,
+    /// Hip roll and hip yaw.
+    HipRollYaw,
+    /// Knee.
+    Knee,
+    /// Ankle pitch and roll.
+    Ankle,
+    /// Waist yaw, roll, pitch.
+    Waist,
+    /// Shoulder pitch, roll, yaw and elbow.
+    Arm,
+    /// Wrist roll, pitch, yaw.
+    Wrist,
+}
+
+/// The group of each joint, in joint-vector order.
+pub const G1_JOINT_GROUPS: [JointGroup; G1_NUM_JOINTS] = {
+    use JointGroup::*;
+    [
+        HipPitch, HipRollYaw, HipRollYaw, Knee, Ankle, Ankle, // left leg
+        HipPitch, HipRollYaw, HipRollYaw, Knee, Ankle, Ankle, // right leg
+        Waist, Waist, Waist, // waist
+        Arm, Arm, Arm, Arm, Wrist, Wrist, Wrist, // left arm
+        Arm, Arm, Arm, Arm, Wrist, Wrist, Wrist, // right arm
+    ]
+};
+
+/// Joints whose deviation from q0 is penalized (`joint_deviation`), by joint-vector index.
+pub const G1_DEVIATION_JOINTS: [usize; 19] = [1, 2, 7, 8, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21, 22, 23, 24, 25, 26];
+
+/// The 26 links whose ground contact is a body contact, in privileged-vector order.
+pub const G1_CONTACT_LINKS: [&str; 26] = [
+    "pelvis",
+    "left_hip_pitch_link",
+    "left_hip_roll_link",
+    "left_hip_yaw_link",
+    "left_knee_link",
+    "right_hip_pitch_link",
+    "right_hip_roll_link",
+    "right_hip_yaw_link",
+    "right_knee_link",
+    "waist_yaw_link",
+    "waist_roll_link",
+    "torso_link",
+    "left_shoulder_pitch_link",
+    "left_shoulder_roll_link",
+    "left_shoulder_yaw_link",
+    "left_elbow_link",
+    "left_wrist_roll_link",
+    "left_wrist_pitch_link",
+    "left_wrist_yaw_link",
+    "right_shoulder_pitch_link",
+    "right_shoulder_roll_link",
+    "right_shoulder_yaw_link",
+    "right_elbow_link",
+    "right_wrist_roll_link",
+    "right_wrist_pitch_link",
+    "right_wrist_yaw_link",
+];
+
+/// The foot links (left, right); the tracked points are their sole centres.
+pub const G1_FEET: [&str; 2] = ["left_ankle_roll_link", "right_ankle_roll_link"];
+
+/// Sole centre in the foot link frame (m): the middle of the foot box's bottom face.
+pub const G1_SOLE: [f32; 3] = [0.035, 0.0, -0.04];
+
+/// Reward terms of `g1_velocity`, in [`RewardOutput::terms`] order (Table S6, G1).
+pub const G1_REWARD_TERMS: [RewardTerm; 12] = [
+    RewardTerm { name: "track_lin_vel_xy", weight: 1.0 },
+    RewardTerm { name: "track_ang_vel_z", weight: 0.5 },
+    RewardTerm { name: "lin_vel_z", weight: -2.0 },
+    RewardTerm { name: "ang_vel_xy", weight: -0.05 },
+    RewardTerm { name: "joint_torque", weight: -2.5e-5 },
+    RewardTerm { name: "joint_acc", weight: -2.5e-7 },
+    RewardTerm { name: "action_rate", weight: -0.05 },
+    RewardTerm { name: "feet_air_time", weight: 0.0 },
+    RewardTerm { name: "undesired_contacts", weight: -1.0 },
+    RewardTerm { name: "flat_orientation", weight: -5.0 },
+    RewardTerm { name: "foot_clearance", weight: 1.0 },
+    RewardTerm { name: "joint_deviation", weight: -1.0 },
+];
+
+/// Index ranges of the world-model state.
+pub mod obs {
+    use std::ops::Range;
+    /// Base linear velocity (m/s, base frame).
+    pub const LIN_VEL: Range<usize> = 0..3;
+    /// Base angular velocity (rad/s, base frame).
+    pub const ANG_VEL: Range<usize> = 3..6;
+    /// Projected gravity (unit vector, base frame).
+    pub const GRAVITY: Range<usize> = 6..9;
+    /// Joint positions relative to the default pose (rad).
+    pub const JOINT_POS: Range<usize> = 9..38;
+    /// Joint velocities (rad/s).
+    pub const JOINT_VEL: Range<usize> = 38..67;
+    /// Joint torques (N m).
+    pub const JOINT_TORQUE: Range<usize> = 67..96;
+}
+
+/// Index ranges of the privileged vector.
+pub mod privileged {
+    use std::ops::Range;
+    /// Body contact flags, in [`super::G1_CONTACT_LINKS`] order.
+    pub const BODY_CONTACT: Range<usize> = 0..26;
+    /// Sole height above the ground (m), left, right.
+    pub const FOOT_HEIGHT: Range<usize> = 26..28;
+    /// Horizontal sole speed (m/s), left, right.
+    pub const FOOT_VELOCITY: Range<usize> = 28..30;
+}
+
+/// Kp and Kd of one joint group.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PdGains {
+    /// Kp (N m/rad).
+    pub kp: f32,
+    /// Kd (N m s/rad).
+    pub kd: f32,
+}
+
+/// PD gains of every joint group (defaults in the module table).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct G1Gains {
+    /// Hip pitch (default: 200, 5).
+    pub hip_pitch: PdGains,
+    /// Hip roll and yaw (default: 300, 5).
+    pub hip_roll_yaw: PdGains,
+    /// Knee (default: 200, 5).
+    pub knee: PdGains,
+    /// Ankle pitch and roll (default: 300, 3).
+    pub ankle: PdGains,
+    /// Waist (default: 200, 5).
+    pub waist: PdGains,
+    /// Shoulders and elbow (default: 40, 2).
+    pub arm: PdGains,
+    /// Wrists (default: 20, 0.5).
+    pub wrist: PdGains,
+}
+
+impl Default for G1Gains {
+    fn default() -> Self {
+        let g = |kp, kd| PdGains { kp, kd };
+        Self {
+            hip_pitch: g(200.0, 5.0),
+            hip_roll_yaw: g(300.0, 5.0),
+            knee: g(200.0, 5.0),
+            ankle: g(300.0, 3.0),
+            waist: g(200.0, 5.0),
+            arm: g(40.0, 2.0),
+            wrist: g(20.0, 0.5),
+        }
+    }
+}
+
+impl G1Gains {
+    /// The gains of `group`.
+    pub fn of(&self, group: JointGroup) -> PdGains {
+        match group {
+            JointGroup::HipPitch => self.hip_pitch,
+            JointGroup::HipRollYaw => self.hip_roll_yaw,
+            JointGroup::Knee => self.knee,
+            JointGroup::Ankle => self.ankle,
+            JointGroup::Waist => self.waist,
+            JointGroup::Arm => self.arm,
+            JointGroup::Wrist => self.wrist,
+        }
+    }
+}
+
+/// Settings of `g1_velocity` (defaults as documented in the module).
+#[derive(Debug, Clone, PartialEq)]
+pub struct G1Config {
+    /// Base link (default: `pelvis`).
+    pub base_link: String,
+    /// PD gains per joint group.
+    pub gains: G1Gains,
+    /// Target change per unit action (default: 0.5 rad).
+    pub action_scale: f32,
+    /// Physics substeps per 20 ms control step (default: 8, 400 Hz; see the module docs).
+    pub substeps: usize,
+    /// Episode length (default: 1000 steps = 20 s).
+    pub episode_steps: usize,
+    /// Steps between command resamplings (default: 500 = 10 s).
+    pub command_period_steps: u32,
+    /// Commands are uniform in [-range, range] (default: 1.0).
+    pub command_range: f32,
+    /// Probability of a standing command (default: 0.02).
+    pub standing_probability: f32,
+    /// Contact force above which a link counts as in contact (default: 1 N).
+    pub contact_threshold: f32,
+    /// Foot height below which a foot counts as down for the feet air time (default: 0.01 m).
+    pub foot_down_height: f32,
+    /// Air time subtracted at touch-down (default: 0.5 s).
+    pub air_time_threshold: f32,
+    /// |c_xy| above which feet air time is rewarded (default: 0.1 m/s).
+    pub air_time_min_command: f32,
+    /// Target swing height of the foot clearance (default: 0.08 m).
+    pub clearance_height: f32,
+    /// Std of the foot clearance (default: 0.05).
+    pub clearance_std: f32,
+    /// Factor on the foot speed inside tanh (default: 2.0).
+    pub clearance_tanh: f32,
+    /// Domain randomization on (default: true); off: starts at q0, upright, at rest, facing
+    /// +x, with the URDF's friction and mass, and no pushes.
+    pub randomize: bool,
+    /// Friction range (default: [0.5, 1.25]).
+    pub friction: [f32; 2],
+    /// Added pelvis mass range (default: [-1, 1] kg).
+    pub added_base_mass: [f32; 2],
+    /// Joint position scale range at a reset (default: [0.95, 1.05] times q0).
+    pub reset_joint_scale: [f32; 2],
+    /// Joint position offset half-width at a reset (default: 0.02 rad).
+    pub reset_joint_offset: f32,
+    /// Base velocity half-width at a reset (default: 0.05 m/s, rad/s).
+    pub reset_base_velocity: f32,
+    /// Mean time between pushes (default: 12.5 s).
+    pub push_interval_s: f32,
+    /// Push velocity half-width in x and y (default: 0.5 m/s).
+    pub push_velocity: f32,
+}
+
+impl Default for G1Config {
+    fn default() -> Self {
+        Self {
+            base_link: "pelvis".into(),
+            gains: G1Gains::default(),
+            action_scale: 0.5,
+            substeps: 8,
+            episode_steps: 1000,
+            command_period_steps: 500,
+            command_range: 1.0,
+            standing_probability: 0.02,
+            contact_threshold: 1.0,
+            foot_down_height: 0.01,
+            air_time_threshold: 0.5,
+            air_time_min_command: 0.1,
+            clearance_height: 0.08,
+            clearance_std: 0.05,
+            clearance_tanh: 2.0,
+            randomize: true,
+            friction: [0.5, 1.25],
+            added_base_mass: [-1.0, 1.0],
+            reset_joint_scale: [0.95, 1.05],
+            reset_joint_offset: 0.02,
+            reset_base_velocity: 0.05,
+            push_interval_s: 12.5,
+            push_velocity: 0.5,
+        }
+    }
+}
+
+/// Positions in the reward state.
+const PREV_ACTION: Range<usize> = 0..G1_NUM_JOINTS;
+const AIR_TIME: Range<usize> = G1_NUM_JOINTS..G1_NUM_JOINTS + 2;
+
+/// The layouts of `g1_velocity` (SPEC section 7).
+pub fn g1_layouts() -> TaskLayouts {
+    let n = G1_NUM_JOINTS;
+    let observation = Layout::new(&[
+        ("base_lin_vel", 3, "m/s"),
+        ("base_ang_vel", 3, "rad/s"),
+        ("projected_gravity", 3, "1"),
+        ("joint_pos", n, "rad"),
+        ("joint_vel", n, "rad/s"),
+        ("joint_torque", n, "N m"),
+    ]);
+    let action = Layout::new(&[("joint_pos_target", n, "1")]);
+    let privileged = Layout::new(&[("body_contact", 26, "1"), ("foot_height", 2, "m"), ("foot_velocity", 2, "m/s")]);
+    let command = Layout::new(&[("command_lin_vel_xy", 2, "m/s"), ("command_ang_vel_z", 1, "rad/s")]);
+    let mut layouts = TaskLayouts::new(observation, action, privileged, command, privileged::BODY_CONTACT.collect());
+    layouts.policy_observation = Layout::new(&[
+        ("base_lin_vel", 3, "m/s"),
+        ("base_ang_vel", 3, "rad/s"),
+        ("projected_gravity", 3, "1"),
+        ("command_lin_vel_xy", 2, "m/s"),
+        ("command_ang_vel_z", 1, "rad/s"),
+        ("joint_pos", n, "rad"),
+        ("joint_vel", n, "rad/s"),
+        ("last_joint_pos_target", n, "1"),
+    ]);
+    layouts
+}
+
+/// The `g1_velocity` task.
+#[derive(Debug, Clone)]
+pub struct G1Velocity {
+    config: G1Config,
+    layouts: TaskLayouts,
+    joints: Vec<JointRole>,
+    floating: FloatingBaseRole,
+    soles: Vec<TrackedPoint>,
+}
+
+impl Default for G1Velocity {
+    fn default() -> Self {
+        Self::new(G1Config::default())
+    }
+}
+
+impl G1Velocity {
+    /// The task with the given settings.
+    pub fn new(config: G1Config) -> Self {
+        let joints = G1_JOINTS
+            .iter()
+            .zip(G1_DEFAULT_POSE)
+            .zip(G1_JOINT_GROUPS)
+            .map(|((name, q0), group)| {
+                let gains = config.gains.of(group);
+                JointRole {
+                    joint: (*name).to_string(),
+                    actuator: Some(ActuatorRole {
+                        kp: gains.kp,
+                        kd: gains.kd,
+                        default_position: q0,
+                        action_scale: config.action_scale,
+                        wrap_error: false,
+                    }),
+                }
+            })
+            .collect();
+        let floating = FloatingBaseRole {
+            base_link: config.base_link.clone(),
+            contact_links: G1_CONTACT_LINKS.iter().map(|l| (*l).to_string()).collect(),
+        };
+        let soles = G1_FEET.iter().map(|foot| TrackedPoint { link: (*foot).to_string(), local: G1_SOLE }).collect();
+        Self { layouts: g1_layouts(), config, joints, floating, soles }
+    }
+
+    /// The settings.
+    pub fn config(&self) -> &G1Config {
+        &self.config
+    }
+}
+
+fn sum_sq(v: &[f32]) -> f32 {
+    v.iter().map(|x| x * x).sum()
+}
+
+impl Task for G1Velocity {
+    fn name(&self) -> &str {
+        "g1_velocity"
+    }
+
+    fn layouts(&self) -> &TaskLayouts {
+        &self.layouts
+    }
+
+    fn episode_steps(&self) -> usize {
+        self.config.episode_steps
+    }
+
+    fn dt(&self) -> f64 {
+        0.02
+    }
+
+    fn reward_terms(&self) -> &[RewardTerm] {
+        &G1_REWARD_TERMS
+    }
+
+    fn new_reward_state(&self) -> RewardState {
+        RewardState { values: vec![0.0; AIR_TIME.end] }
+    }
+
+    fn reward(
+        &self,
+        state: &mut RewardState,
+        obs: &[f32],
+        action: &[f32],
+        next_obs: &[f32],
+        next_privileged: &[f32],
+        command: &[f32],
+    ) -> RewardOutput {
+        let c = &self.config;
+        let dt = self.dt() as f32;
+        if state.values.len() < AIR_TIME.end {
+            state.values.resize(AIR_TIME.end, 0.0);
+        }
+        let v = &next_obs[obs::LIN_VEL];
+        let w = &next_obs[obs::ANG_VEL];
+        let g = &next_obs[obs::GRAVITY];
+        let (cx, cy, cz) = (command[0], command[1], command[2]);
+
+        // exp(-|c_xy - v_xy|^2 / 0.25), exp(-(c_z - w_z)^2 / 0.25)
+        let lin_error = (cx - v[0]).powi(2) + (cy - v[1]).powi(2);
+        let ang_error = (cz - w[2]).powi(2);
+        // qddot = (qdot_{t+1} - qdot_t) / dt
+        let joint_acc: f32 =
+            next_obs[obs::JOINT_VEL].iter().zip(&obs[obs::JOINT_VEL]).map(|(a, b)| ((a - b) / dt).powi(2)).sum();
+        let action_rate: f32 = action.iter().zip(&state.values[PREV_ACTION]).map(|(a, p)| (a - p) * (a - p)).sum();
+
+        let heights = &next_privileged[privileged::FOOT_HEIGHT];
+        let speeds = &next_privileged[privileged::FOOT_VELOCITY];
+        let mut air_time_sum = 0.0;
+        for (air, &h) in state.values[AIR_TIME].iter_mut().zip(heights) {
+            if h < c.foot_down_height {
+                if *air > 0.0 {
+                    air_time_sum += *air - c.air_time_threshold;
+                }
+                *air = 0.0;
+            } else {
+                *air += dt;
+            }
+        }
+        let moving = (cx * cx + cy * cy).sqrt() > c.air_time_min_command;
+        let feet_air_time = if moving { air_time_sum } else { 0.0 };
+        let body_contacts: f32 =
+            next_privileged[privileged::BODY_CONTACT].iter().map(|&f| (f > 0.5) as u8 as f32).sum();
+        // exp(-sum_f (h_f - h*)^2 tanh(k s_f) / std)
+        let clearance_error: f32 = heights
+            .iter()
+            .zip(speeds)
+            .map(|(&h, &s)| (h - c.clearance_height).powi(2) * (c.clearance_tanh * s).tanh())
+            .sum();
+        let joint_pos = &next_obs[obs::JOINT_POS];
+        let deviation: f32 = G1_DEVIATION_JOINTS.iter().map(|&j| joint_pos[j].abs()).sum();
+
+        let values = [
+            (-lin_error / 0.25).exp(),
+            (-ang_error / 0.25).exp(),
+            v[2] * v[2],
+            w[0] * w[0] + w[1] * w[1],
+            sum_sq(&next_obs[obs::JOINT_TORQUE]),
+            joint_acc,
+            action_rate,
+            feet_air_time,
+            body_contacts,
+            g[0] * g[0] + g[1] * g[1],
+            (-clearance_error / c.clearance_std).exp(),
+            deviation,
+        ];
+        state.values[PREV_ACTION].copy_from_slice(&action[..G1_NUM_JOINTS]);
+        let terminated = next_obs.iter().any(|x| !x.is_finite());
+        weighted_reward(self.dt(), &G1_REWARD_TERMS, &values, terminated)
+    }
+
+    fn policy_observation(&self, obs: &[f32], command: &[f32], last_action: &[f32], out: &mut [f32]) {
+        // lin vel, ang vel, gravity (9) | command (3) | joint pos, joint vel (58) | last action (29)
+        let n = G1_NUM_JOINTS;
+        out[0..9].copy_from_slice(&obs[0..9]);
+        out[9..12].copy_from_slice(command);
+        out[12..12 + 2 * n].copy_from_slice(&obs[obs::JOINT_POS.start..obs::JOINT_VEL.end]);
+        out[12 + 2 * n..12 + 3 * n].copy_from_slice(last_action);
+    }
+
+    fn sample_command(&self, rng: &mut dyn RngCore) -> Vec<f32> {
+        if rng.random::<f32>() < self.config.standing_probability {
+            return vec![0.0; 3];
+        }
+        let r = self.config.command_range;
+        (0..3).map(|_| rng.random_range(-r..=r)).collect()
+    }
+}
+
+impl SimTask for G1Velocity {
+    fn substeps(&self) -> usize {
+        self.config.substeps
+    }
+
+    fn joints(&self) -> &[JointRole] {
+        &self.joints
+    }
+
+    fn tracked_points(&self) -> &[TrackedPoint] {
+        &self.soles
+    }
+
+    fn reset_state(&self, rng: &mut dyn RngCore, q: &mut [f32], qdot: &mut [f32]) {
+        let c = &self.config;
+        for ((q, qd), q0) in q.iter_mut().zip(qdot.iter_mut()).zip(G1_DEFAULT_POSE) {
+            *q = if c.randomize {
+                q0 * rng.random_range(c.reset_joint_scale[0]..=c.reset_joint_scale[1])
+                    + rng.random_range(-c.reset_joint_offset..=c.reset_joint_offset)
+            } else {
+                q0
+            };
+            *qd = 0.0;
+        }
+    }
+
+    fn observe(&self, sensors: &Sensors<'_>, obs: &mut [f32], privileged: &mut [f32]) {
+        // Without body sensors: upright, at rest, no contacts.
+        let none = [0.0; 26];
+        let still = [[0.0; 3]; 2];
+        let body = BodySensors { base: &BaseState::default(), contact_forces: &none, point_velocities: &still };
+        self.observe_body(sensors, &body, obs, privileged);
+    }
+
+    fn floating_base(&self) -> Option<&FloatingBaseRole> {
+        Some(&self.floating)
+    }
+
+    fn observe_body(&self, sensors: &Sensors<'_>, body: &BodySensors<'_>, obs: &mut [f32], privileged: &mut [f32]) {
+        let base = body.base;
+        obs[obs::LIN_VEL].copy_from_slice(&base.to_base_frame(base.linear_velocity));
+        obs[obs::ANG_VEL].copy_from_slice(&base.to_base_frame(base.angular_velocity));
+        obs[obs::GRAVITY].copy_from_slice(&base.to_base_frame([0.0, 0.0, -1.0]));
+        for (j, q0) in G1_DEFAULT_POSE.iter().enumerate() {
+            obs[obs::JOINT_POS.start + j] = sensors.q[j] - q0;
+            obs[obs::JOINT_VEL.start + j] = sensors.qdot[j];
+            obs[obs::JOINT_TORQUE.start + j] = sensors.effort[j];
+        }
+        for (i, slot) in privileged[privileged::BODY_CONTACT].iter_mut().enumerate() {
+            let force = body.contact_forces.get(i).copied().unwrap_or(0.0);
+            *slot = if force > self.config.contact_threshold { 1.0 } else { 0.0 };
+        }
+        for f in 0..2 {
+            let height = sensors.points.get(f).map_or(0.0, |p| p[2]);
+            let speed = body.point_velocities.get(f).map_or(0.0, |v| v[0].hypot(v[1]));
+            privileged[privileged::FOOT_HEIGHT.start + f] = height;
+            privileged[privileged::FOOT_VELOCITY.start + f] = speed;
+        }
+    }
+
+    fn reset_base(&self, rng: &mut dyn RngCore) -> BaseState {
+        let c = &self.config;
+        if !c.randomize {
+            return BaseState::default();
+        }
+        let yaw: f32 = rng.random_range(-PI..PI);
+        let v = c.reset_base_velocity;
+        let mut uniform = || rng.random_range(-v..=v);
+        BaseState {
+            position: [0.0; 3],
+            rotation: [0.0, 0.0, (0.5 * yaw).sin(), (0.5 * yaw).cos()],
+            linear_velocity: [uniform(), uniform(), uniform()],
+            angular_velocity: [uniform(), uniform(), uniform()],
+        }
+    }
+
+    fn episode_physics(&self, rng: &mut dyn RngCore) -> Option<EpisodePhysics> {
+        let c = &self.config;
+        if !c.randomize {
+            return None;
+        }
+        Some(EpisodePhysics {
+            friction: rng.random_range(c.friction[0]..=c.friction[1]),
+            added_base_mass: rng.random_range(c.added_base_mass[0]..=c.added_base_mass[1]),
+        })
+    }
+
+    fn push(&self, rng: &mut dyn RngCore, _step: u32) -> Option<[f32; 3]> {
+        let c = &self.config;
+        if !c.randomize || c.push_interval_s <= 0.0 || rng.random::<f32>() >= self.dt() as f32 / c.push_interval_s {
+            return None;
+        }
+        let v = c.push_velocity;
+        Some([rng.random_range(-v..=v), rng.random_range(-v..=v), 0.0])
+    }
+
+    fn command_period_steps(&self) -> Option<u32> {
+        Some(self.config.command_period_steps)
+    }
+
+    fn body_terminated(&self, body: &BodySensors<'_>) -> bool {
+        body.contact_forces.iter().any(|&f| f > self.config.contact_threshold)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::robot::Robot;
+    use crate::step_batch::StepBatch;
+    use crate::urdf::{LoadOptions, RobotModel};
+    use crate::vec_env::VecEnv;
+    use std::path::Path;
+
+    fn env(config: G1Config, num_envs: usize, seed: u64) -> VecEnv {
+        let urdf = include_str!("../../robots/g1.urdf");
+        let model = RobotModel::from_str(urdf, "builtin:g1", Path::new("."), LoadOptions::default()).unwrap();
+        VecEnv::new(&model, Box::new(G1Velocity::new(config)), num_envs, seed).unwrap()
+    }
+
+    fn still() -> G1Config {
+        G1Config { randomize: false, ..G1Config::default() }
+    }
+
+    fn fields(layout: &Layout) -> Vec<(String, usize, usize)> {
+        layout.fields.iter().map(|f| (f.name.clone(), f.offset, f.size)).collect()
+    }
+
+    fn own(v: &[(&str, usize, usize)]) -> Vec<(String, usize, usize)> {
+        v.iter().map(|&(n, o, s)| (n.to_string(), o, s)).collect()
+    }
+
+    #[test]
+    fn layouts_match_spec_index_by_index() {
+        let l = g1_layouts();
+        // SPEC section 7: state 96 = lin vel 3, ang vel 3, gravity 3, joint pos, vel, torque 29 each.
+        assert_eq!(
+            fields(&l.observation),
+            own(&[
+                ("base_lin_vel", 0, 3),
+                ("base_ang_vel", 3, 3),
+                ("projected_gravity", 6, 3),
+                ("joint_pos", 9, 29),
+                ("joint_vel", 38, 29),
+                ("joint_torque", 67, 29)
+            ])
+        );
+        assert_eq!(l.observation.dim, 96);
+        // Privileged 30 = body contacts 26, foot height 2, foot velocity 2; only the contacts are flags.
+        assert_eq!(
+            fields(&l.privileged),
+            own(&[("body_contact", 0, 26), ("foot_height", 26, 2), ("foot_velocity", 28, 2)])
+        );
+        assert_eq!(l.contact_indices, (0..26).collect::<Vec<_>>());
+        assert_eq!((l.action.dim, l.command.dim, l.policy_observation.dim), (29, 3, 99));
+        for layout in [&l.observation, &l.action, &l.privileged, &l.policy_observation, &l.command] {
+            assert!(layout.is_consistent());
+        }
+        // Each policy-observation field holds its source.
+        let t = G1Velocity::default();
+        let o: Vec<f32> = (0..96).map(|i| i as f32).collect();
+        let (command, last) = ([100.0, 101.0, 102.0], [200.0; 29]);
+        let mut pobs = [0.0; 99];
+        t.policy_observation(&o, &command, &last, &mut pobs);
+        for field in &l.policy_observation.fields {
+            let want: Vec<f32> = match field.name.as_str() {
+                "command_lin_vel_xy" => command[..2].to_vec(),
+                "command_ang_vel_z" => command[2..].to_vec(),
+                "last_joint_pos_target" => last.to_vec(),
+                name => o[l.observation.get(name).unwrap().range()].to_vec(),
+            };
+            assert_eq!(&pobs[field.range()], want.as_slice(), "{}", field.name);
+        }
+        // 29 distinct joints, 26 contact links, none of them a foot.
+        let mut names = G1_JOINTS.to_vec();
+        names.sort_unstable();
+        names.dedup();
+        assert_eq!(names.len(), 29);
+        assert!(G1_CONTACT_LINKS.iter().all(|l| !G1_FEET.contains(l) && !l.contains("ankle")));
+    }
+
+    fn resting() -> Vec<f32> {
+        let mut o = vec![0.0; 96];
+        o[8] = -1.0;
+        o
+    }
+
+    fn term(out: &RewardOutput, name: &str) -> f32 {
+        out.terms[G1_REWARD_TERMS.iter().position(|t| t.name == name).unwrap()]
+    }
+
+    #[test]
+    fn each_reward_term_on_hand_built_states() {
+        let t = G1Velocity::default();
+        let dt = 0.02f32;
+        let mut state = t.new_reward_state();
+        let o = resting();
+        let mut next = resting();
+        next[obs::LIN_VEL.start] = 0.5;
+        next[obs::LIN_VEL.start + 1] = -0.2;
+        next[obs::LIN_VEL.start + 2] = 0.1;
+        next[obs::ANG_VEL.start] = 0.2;
+        next[obs::ANG_VEL.start + 1] = 0.1;
+        next[obs::ANG_VEL.start + 2] = -0.5;
+        next[obs::GRAVITY.start + 1] = 0.3;
+        next[obs::JOINT_POS.start] = 0.4; // hip pitch: not in the deviation term
+        next[obs::JOINT_POS.start + 1] = -0.1; // hip roll
+        next[obs::JOINT_POS.start + 18] = 0.25; // left elbow
+        next[obs::JOINT_VEL.start + 3] = -0.2; // qddot = -10
+        next[obs::JOINT_TORQUE.start + 9] = 30.0;
+        let mut action = [0.0; 29];
+        action[4] = 0.4;
+        let mut p = [0.0; 30];
+        p[0] = 1.0; // pelvis
+        p[15] = 1.0; // left elbow link
+        p[privileged::FOOT_HEIGHT.start] = 0.05; // left foot in the air, moving at 1 m/s
+        p[privileged::FOOT_VELOCITY.start] = 1.0;
+        p[privileged::FOOT_HEIGHT.start + 1] = 0.0; // right foot down and still
+        let command = [0.0, 0.0, 0.5];
+        let out = t.reward(&mut state, &o, &action, &next, &p, &command);
+        let close = |name: &str, want: f32| {
+            let got = term(&out, name);
+            assert!((got - want).abs() <= 1e-6 * want.abs().max(1.0), "{name}: {got} != {want}");
+        };
+        // |c_xy - v_xy|^2 = 0.25 + 0.04; (c_z - w_z)^2 = 1.0.
+        close("track_lin_vel_xy", dt * (-0.29f32 / 0.25).exp());
+        close("track_ang_vel_z", dt * 0.5 * (-1.0f32 / 0.25).exp());
+        close("lin_vel_z", dt * -2.0 * 0.01);
+        close("ang_vel_xy", dt * -0.05 * 0.05);
+        close("joint_torque", dt * -2.5e-5 * 900.0);
+        close("joint_acc", dt * -2.5e-7 * 100.0);
+        close("action_rate", dt * -0.05 * 0.16);
+        close("feet_air_time", 0.0);
+        close("undesired_contacts", -dt * 2.0); // weight -1.0, two body contacts
+        close("flat_orientation", dt * -5.0 * 0.09);
+        // Left: (0.05 - 0.08)^2 tanh(2); right: still, so nothing.
+        close("foot_clearance", dt * (-(0.03f32 * 0.03) * 2.0f32.tanh() / 0.05).exp());
+        close("joint_deviation", -dt * 0.35); // weight -1.0: hip roll 0.1 + elbow 0.25
+        let sum: f32 = out.terms.iter().sum();
+        assert!((sum - out.reward).abs() < 1e-6 && !out.terminated);
+        assert_eq!(&state.values[PREV_ACTION], &action);
+        assert_eq!(&state.values[AIR_TIME], &[dt, 0.0]);
+    }
+
+    #[test]
+    fn holds_its_default_pose_for_20_s() {
+        let mut env = env(still(), 1, 0);
+        let mut batch = StepBatch::new(&env.info().layouts);
+        let zero = [0.0; 29];
+        let mut heights = Vec::new();
+        for _ in 0..999 {
+            batch.clear();
+            env.step(&zero, &mut batch).unwrap();
+            let row = batch.get(0).unwrap();
+            assert!(!row.terminated, "fell at step {}: {:?}", row.step, row.next_privileged);
+            heights.push(env.base_state(0).unwrap().position[2]);
+            if row.step >= 50 {
+                let p = row.next_privileged;
+                assert!(p[privileged::FOOT_HEIGHT].iter().all(|h| h.abs() < 0.01), "soles {p:?}");
+                assert!(p[privileged::FOOT_VELOCITY].iter().all(|s| *s < 0.02), "sole speeds {p:?}");
+            }
+        }
+        // The pelvis settles near the 0.76 m of the default pose and stays within 2 cm.
+        let settled = heights[50];
+        assert!((settled - 0.76).abs() < 0.04, "stands at {settled} m");
+        let (low, high) = heights[50..].iter().fold((f32::MAX, f32::MIN), |(l, h), &z| (l.min(z), h.max(z)));
+        assert!(high - settled < 0.02 && settled - low < 0.02, "pelvis {low}..{high} from {settled}");
+        let base = env.base_state(0).unwrap();
+        assert!(base.position[0].abs() < 0.05 && base.position[1].abs() < 0.05, "{:?}", base.position);
+        let g = &env.policy_observations()[6..9];
+        // Upright within 9 degrees (the PD sag of the default pose leans the pelvis forward by about 5.5).
+        assert!(g[0].hypot(g[1]) < 0.15, "upright: gravity {g:?}");
+        let mass = env.robot_mass(0).unwrap();
+        assert!((mass - 33.79).abs() < 0.01, "mass {mass}");
+    }
+
+    #[test]
+    fn pushed_over_it_terminates_on_body_contact() {
+        let mut env = env(still(), 1, 0);
+        let mut batch = StepBatch::new(&env.info().layouts);
+        for _ in 0..50 {
+            env.step(&[0.0; 29], &mut batch).unwrap();
+        }
+        let mut base = env.base_state(0).unwrap();
+        base.linear_velocity = [0.0, 3.0, 0.0];
+        env.set_base_state(0, &base);
+        let ended = (0..150).find_map(|_| {
+            batch.clear();
+            env.step(&[0.0; 29], &mut batch).unwrap();
+            let row = batch.get(0).unwrap();
+            row.terminated.then(|| row.next_privileged[privileged::BODY_CONTACT].to_vec())
+        });
+        let contacts = ended.expect("a 3 m/s sideways push did not knock it over");
+        assert!(contacts.contains(&1.0), "terminated with a body contact: {contacts:?}");
+        // The next episode starts standing.
+        assert!((env.policy_observations()[8] + 1.0).abs() < 1e-4);
+    }
+
+    #[test]
+    fn same_seed_same_trajectory_with_randomization() {
+        let run = |seed: u64| {
+            let mut env = env(G1Config::default(), 2, seed);
+            let mut batch = StepBatch::new(&env.info().layouts);
+            let actions: Vec<f32> = (0..58).map(|i| ((i as f32) * 0.53).sin() * 0.2).collect();
+            for _ in 0..40 {
+                env.step(&actions, &mut batch).unwrap();
+            }
+            batch
+        };
+        let (a, b, c) = (run(9), run(9), run(10));
+        assert_eq!(a, b);
+        assert_ne!(a.obs, c.obs);
+    }
+}
