@@ -1,13 +1,40 @@
 //! What an actor runs: the latest policy weights it received on `weights/policy`,
-//! or exploration until the first ones arrive.
+//! or the task's exploration until the first ones arrive (random joint-space commands for
+//! `arm_reach`, smooth random actions otherwise).
 use std::sync::{Arc, Mutex};
 
 use rwm_protocol::{Keys, RobotSpec, Weights, Wire};
 use zenoh::Wait;
 
+/// Actions before there is a policy.
+enum Explorer {
+    /// Smooth random actions (every task but the arm's).
+    Smooth(Box<rwm_actors::Exploration>),
+    /// Random joint-space commands tracked by PD (`arm_reach`).
+    Reach(rwm_actors::ReachExploration),
+}
+
+impl Explorer {
+    fn for_task(task: &str, envs: usize, act_dim: usize, dt: f32, seed: u64) -> Self {
+        if task == "arm_reach" {
+            let config = rwm_actors::ReachExplorationConfig::default();
+            return Explorer::Reach(rwm_actors::ReachExploration::new(config, envs, act_dim, dt, seed));
+        }
+        let config = rwm_actors::ExplorationConfig::default();
+        Explorer::Smooth(Box::new(rwm_actors::Exploration::new(config, envs, act_dim, dt, seed)))
+    }
+
+    fn act(&mut self, actions: &mut [f32]) {
+        match self {
+            Explorer::Smooth(e) => e.act(actions),
+            Explorer::Reach(e) => e.act(actions),
+        }
+    }
+}
+
 /// The actor's controller.
 pub struct ActorPolicy {
-    exploration: rwm_actors::Exploration,
+    exploration: Explorer,
     latest: Arc<Mutex<Option<Weights>>>,
     runner: Option<rwm_nets::policy::PolicyRunner>,
     act_dim: usize,
@@ -37,13 +64,7 @@ impl ActorPolicy {
             .wait()
             .map_err(|e| anyhow::anyhow!("subscribing to policy weights: {e}"))?;
         Ok(ActorPolicy {
-            exploration: rwm_actors::Exploration::new(
-                rwm_actors::ExplorationConfig::default(),
-                envs,
-                spec.act_dim(),
-                spec.dt as f32,
-                seed,
-            ),
+            exploration: Explorer::for_task(&spec.task, envs, spec.act_dim(), spec.dt as f32, seed),
             latest,
             runner: None,
             act_dim: spec.act_dim(),

@@ -195,7 +195,7 @@ pub fn query_spec(session: &zenoh::Session, key: String, timeout: Duration) -> O
 /// Which robot and task a role works with.
 #[derive(clap::Args, Debug, Clone)]
 pub struct RobotArgs {
-    /// Robot: a built-in name (pendulum, cartpole) or a path to a .urdf file.
+    /// Robot: a built-in name (pendulum, cartpole, anymal, g1, arm7) or a path to a .urdf file.
     #[arg(long, default_value = "pendulum")]
     pub robot: String,
     /// Task (default: the robot's own task, e.g. pendulum_swingup).
