@@ -100,8 +100,7 @@ fn sim(envs: usize, steps: usize) -> anyhow::Result<()> {
         let mut robot = rwm_actors::robot_by_name(builtin.name, None, envs, 0)?;
         let info = robot.info().clone();
         let act_dim = info.layouts.action.dim;
-        let mut gait =
-            rwm_actors::ScriptedGait::for_task(&info.task, rwm_actors::GaitConfig::default(), envs, 0);
+        let mut gait = rwm_actors::ScriptedGait::for_task(&info.task, rwm_actors::GaitConfig::default(), envs, 0);
         let mut exploration =
             rwm_actors::Exploration::new(rwm_actors::ExplorationConfig::default(), envs, act_dim, info.dt as f32, 0);
         let mut actions = vec![0f32; envs * act_dim];
