@@ -275,4 +275,41 @@ mod tests {
         t.policy_observation(&obs, &[], &[0.3], &mut pobs);
         assert_eq!(pobs[4], 0.3);
     }
+
+    /// Regression: with Kp 5 (about m g l_com) the target "upright" (a = +-1) held the pole
+    /// almost neutrally, and trained policies left it resting up to 0.25 rad off upright.
+    /// With the default Kp the same target brings a pole started 0.15 rad off back up within 4 s.
+    #[test]
+    fn the_upright_target_holds_the_pole_upright() {
+        use crate::sim::{wrap_angle, PdActuator, SimConfig, SimWorld};
+        let model = crate::urdf::RobotModel::from_str(
+            include_str!("../../robots/pendulum.urdf"),
+            "pendulum",
+            std::path::Path::new("."),
+            crate::urdf::LoadOptions::default(),
+        )
+        .unwrap();
+        // Returns the largest |theta| over the last 0.5 s of 4 s under the target a = 1.
+        let offset_after_4s = |kp: f32| {
+            let t = PendulumSwingup::new(PendulumConfig { kp, ..PendulumConfig::default() });
+            let act = t.joints()[0].actuator.clone().unwrap();
+            let pd = PdActuator { kp: act.kp, kd: act.kd, effort: 2.0, wrap_error: true };
+            let target = act.default_position + act.action_scale;
+            let mut world = SimWorld::new(&model, &["hinge".to_string()], &[], &SimConfig::default()).unwrap();
+            world.set_joint_state(&[PI - 0.15], &[0.0]);
+            let (mut q, mut qd, mut worst) = ([0.0], [0.0], 0.0f32);
+            for step in 0..800 {
+                world.joint_state(&mut q, &mut qd);
+                world.set_joint_efforts(&[pd.effort(target, q[0], qd[0])]);
+                world.step();
+                if step >= 700 {
+                    worst = worst.max(wrap_angle(q[0] - PI).abs());
+                }
+            }
+            worst
+        };
+        let (default, old) = (offset_after_4s(PendulumConfig::default().kp), offset_after_4s(5.0));
+        assert!(default < 0.02, "default Kp: still {default} rad off upright after 4 s (Kp 5: {old})");
+        assert!(old > 2.0 * default && old > 0.04, "Kp 5 was expected to leave the pole off upright: {old} rad");
+    }
 }
