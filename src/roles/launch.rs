@@ -117,7 +117,8 @@ pub struct LearnerConfig {
 pub struct ImaginersConfig {
     /// Workers (default: 2).
     pub count: usize,
-    /// Imagined environments per worker (default: 64; paper: 4096 in all).
+    /// Imagined environments per worker (default: 128, i.e. 8192 imagined transitions per
+    /// PPO update with 2 workers; paper: 4096 in all, 100 steps).
     pub envs: usize,
     /// Imagined steps per rollout, T (default: 32; paper: 100). Short rollouts mean
     /// frequent PPO updates, which is what the swing-up needs on 2 cores.
@@ -133,7 +134,7 @@ impl Default for LearnerConfig {
 }
 impl Default for ImaginersConfig {
     fn default() -> Self {
-        ImaginersConfig { count: 2, envs: 64, steps: 32, history: 16 }
+        ImaginersConfig { count: 2, envs: 128, steps: 32, history: 16 }
     }
 }
 
