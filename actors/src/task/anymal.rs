@@ -69,8 +69,8 @@ use std::f32::consts::PI;
 use rand::{Rng, RngCore};
 
 use super::{
-    weighted_reward, ActuatorRole, BaseState, BodySensors, EpisodePhysics, FloatingBaseRole, JointRole, Layout,
-    RewardOutput, RewardState, RewardTerm, Sensors, SimTask, Task, TaskLayouts,
+    random_episode_physics, random_push, sum_sq, weighted_reward, ActuatorRole, BaseState, BodySensors, EpisodePhysics,
+    FloatingBaseRole, JointRole, Layout, RewardOutput, RewardState, RewardTerm, Sensors, SimTask, Task, TaskLayouts,
 };
 use crate::sim::TrackedPoint;
 
@@ -286,10 +286,6 @@ impl AnymalVelocity {
     }
 }
 
-fn sum_sq(v: &[f32]) -> f32 {
-    v.iter().map(|x| x * x).sum()
-}
-
 impl Task for AnymalVelocity {
     fn name(&self) -> &str {
         "anymal_velocity"
@@ -467,26 +463,15 @@ impl SimTask for AnymalVelocity {
 
     fn episode_physics(&self, rng: &mut dyn RngCore) -> Option<EpisodePhysics> {
         let c = &self.config;
-        if !c.randomize {
-            return None;
-        }
-        Some(EpisodePhysics {
-            friction: rng.random_range(c.friction[0]..=c.friction[1]),
-            added_base_mass: rng.random_range(c.added_base_mass[0]..=c.added_base_mass[1]),
-        })
+        c.randomize.then(|| random_episode_physics(rng, c.friction, c.added_base_mass))
     }
 
     fn push(&self, rng: &mut dyn RngCore, _step: u32) -> Option<[f32; 3]> {
         let c = &self.config;
-        if !c.randomize || c.push_interval_s <= 0.0 {
+        if !c.randomize {
             return None;
         }
-        // A push arrives with probability dt / interval per step: on average one per interval.
-        if rng.random::<f32>() >= self.dt() as f32 / c.push_interval_s {
-            return None;
-        }
-        let v = c.push_velocity;
-        Some([rng.random_range(-v..=v), rng.random_range(-v..=v), 0.0])
+        random_push(rng, self.dt() as f32, c.push_interval_s, c.push_velocity)
     }
 
     fn command_period_steps(&self) -> Option<u32> {

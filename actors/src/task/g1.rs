@@ -83,8 +83,8 @@ use std::ops::Range;
 use rand::{Rng, RngCore};
 
 use super::{
-    weighted_reward, ActuatorRole, BaseState, BodySensors, EpisodePhysics, FloatingBaseRole, JointRole, Layout,
-    RewardOutput, RewardState, RewardTerm, Sensors, SimTask, Task, TaskLayouts,
+    random_episode_physics, random_push, sum_sq, weighted_reward, ActuatorRole, BaseState, BodySensors, EpisodePhysics,
+    FloatingBaseRole, JointRole, Layout, RewardOutput, RewardState, RewardTerm, Sensors, SimTask, Task, TaskLayouts,
 };
 use crate::sim::TrackedPoint;
 
@@ -470,10 +470,6 @@ impl G1Velocity {
     }
 }
 
-fn sum_sq(v: &[f32]) -> f32 {
-    v.iter().map(|x| x * x).sum()
-}
-
 impl Task for G1Velocity {
     fn name(&self) -> &str {
         "g1_velocity"
@@ -667,22 +663,15 @@ impl SimTask for G1Velocity {
 
     fn episode_physics(&self, rng: &mut dyn RngCore) -> Option<EpisodePhysics> {
         let c = &self.config;
-        if !c.randomize {
-            return None;
-        }
-        Some(EpisodePhysics {
-            friction: rng.random_range(c.friction[0]..=c.friction[1]),
-            added_base_mass: rng.random_range(c.added_base_mass[0]..=c.added_base_mass[1]),
-        })
+        c.randomize.then(|| random_episode_physics(rng, c.friction, c.added_base_mass))
     }
 
     fn push(&self, rng: &mut dyn RngCore, _step: u32) -> Option<[f32; 3]> {
         let c = &self.config;
-        if !c.randomize || c.push_interval_s <= 0.0 || rng.random::<f32>() >= self.dt() as f32 / c.push_interval_s {
+        if !c.randomize {
             return None;
         }
-        let v = c.push_velocity;
-        Some([rng.random_range(-v..=v), rng.random_range(-v..=v), 0.0])
+        random_push(rng, self.dt() as f32, c.push_interval_s, c.push_velocity)
     }
 
     fn command_period_steps(&self) -> Option<u32> {

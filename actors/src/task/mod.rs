@@ -131,3 +131,33 @@ pub(crate) fn weighted_reward(dt: f64, terms: &[RewardTerm], values: &[f32], ter
     }
     out
 }
+
+/// Sum of squares, the form of most penalty terms (torque^2, action rate^2, ...).
+pub(crate) fn sum_sq(v: &[f32]) -> f32 {
+    v.iter().map(|x| x * x).sum()
+}
+
+/// The physics of a randomized episode: friction and added base mass, each uniform in its
+/// `[low, high]` range (legged tasks' domain randomization).
+pub(crate) fn random_episode_physics(
+    rng: &mut dyn RngCore,
+    friction: [f32; 2],
+    added_base_mass: [f32; 2],
+) -> EpisodePhysics {
+    use rand::Rng;
+    EpisodePhysics {
+        friction: rng.random_range(friction[0]..=friction[1]),
+        added_base_mass: rng.random_range(added_base_mass[0]..=added_base_mass[1]),
+    }
+}
+
+/// A random horizontal push (base velocity change, m/s, uniform in +-`velocity` per axis)
+/// arriving with probability dt / `interval_s` per control step: on average one per
+/// interval. None when `interval_s` <= 0.
+pub(crate) fn random_push(rng: &mut dyn RngCore, dt: f32, interval_s: f32, velocity: f32) -> Option<[f32; 3]> {
+    use rand::Rng;
+    if interval_s <= 0.0 || rng.random::<f32>() >= dt / interval_s {
+        return None;
+    }
+    Some([rng.random_range(-velocity..=velocity), rng.random_range(-velocity..=velocity), 0.0])
+}
