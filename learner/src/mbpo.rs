@@ -42,7 +42,9 @@ pub struct MbpoConfig {
     pub gru_layers: usize,
     /// Head hidden units (paper: 128; default: 64).
     pub head_hidden: usize,
-    /// Policy and value hidden layers (paper and default: 128, 128, 128).
+    /// Policy and value hidden layers (paper: 128, 128, 128; default: 64, 64, which
+    /// learned the swing-up in 286 s where 128 x 3 needed 329-482 s, PPO being most of
+    /// the learner's time on one core).
     pub policy_hidden: Vec<usize>,
     /// Initial policy std (default: 1.0).
     pub policy_init_std: f64,
@@ -78,7 +80,7 @@ impl Default for MbpoConfig {
             gru_hidden: 64,
             gru_layers: 1,
             head_hidden: 64,
-            policy_hidden: vec![128, 128, 128],
+            policy_hidden: vec![64, 64],
             policy_init_std: 1.0,
             ppo: PpoConfig::default(),
             min_transitions: 10_000,

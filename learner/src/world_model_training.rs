@@ -468,6 +468,12 @@ impl WorldModelTrainer {
         to_safetensors(&self.vs)
     }
 
+    /// Replaces the model's variables (normalizer included) with those of
+    /// [`Self::weights_bytes`] from a model of the same architecture.
+    pub fn load_weights(&mut self, bytes: &[u8]) -> anyhow::Result<()> {
+        load_safetensors(&mut self.vs, bytes)
+    }
+
     /// The model's architecture as JSON (travels with [`Self::weights_bytes`]).
     pub fn config_json(&self) -> String {
         self.model_cfg.to_json()

@@ -203,6 +203,36 @@ fn whole_suite_on_a_tiny_pendulum_dataset() {
         assert_eq!(x.clean, y.clean, "{:?} differs between two runs with seed {}", x.kind, x.seed);
         assert_eq!(x.noisy, y.noisy);
     }
-    let c = run_suite(&dataset, &EvalConfig { first_seed: 5, ..small }, &mut |_| {}).unwrap();
+    let c = run_suite(&dataset, &EvalConfig { first_seed: 5, ..small.clone() }, &mut |_| {}).unwrap();
     assert_ne!(a.runs[0].clean, c.runs[0].clean, "another seed gives other numbers");
+
+    // A models folder: the first run trains and saves every model, the second loads them
+    // all (no training iterations, the same scores), also for a longer horizon; other
+    // settings on the same folder are refused by name.
+    let models = tempfile::tempdir().unwrap();
+    let stored = EvalConfig {
+        models: vec![ModelKind::RwmAr, ModelKind::MlpAr, ModelKind::TransformerAr],
+        grid_history: vec![4],
+        grid_forecast: vec![2],
+        grid_iterations: 10,
+        models_dir: Some(models.path().to_owned()),
+        ..small
+    };
+    let trained = run_suite(&dataset, &stored, &mut |_| {}).unwrap();
+    assert!(trained.runs.iter().all(|r| !r.loaded) && !trained.grid[0].loaded);
+    assert!(models.path().join("rwm-ar-M8-N4-it20-seed0/weights.safetensors").exists());
+    assert!(models.path().join("rwm-ar-M4-N2-it10-seed0/manifest.json").exists(), "the grid cell is stored too");
+    let mut iterations = 0;
+    let reloaded =
+        run_suite(&dataset, &stored, &mut |p| iterations += usize::from(p.iteration < p.iterations)).unwrap();
+    assert_eq!(iterations, 0, "a loaded model reports one finished step, no training");
+    assert!(reloaded.runs.iter().all(|r| r.loaded) && reloaded.grid[0].loaded);
+    for (x, y) in trained.runs.iter().zip(&reloaded.runs) {
+        assert_eq!(x.clean, y.clean, "{:?} scores differently after loading", x.kind);
+        assert_eq!(x.final_loss, y.final_loss);
+    }
+    let longer = run_suite(&dataset, &EvalConfig { horizon: 30, ..stored.clone() }, &mut |_| {}).unwrap();
+    assert!(longer.runs.iter().all(|r| r.loaded && r.clean.relative_error.len() == 30));
+    let err = run_suite(&dataset, &EvalConfig { lr: 1e-2, ..stored }, &mut |_| {}).unwrap_err().to_string();
+    assert!(err.contains("lr: 0.003 there, 0.01 now") && err.contains("--models-dir"), "{err}");
 }

@@ -328,7 +328,9 @@ fn compare(budget_s: f64, seed: u64, skip_mbpo: bool) -> anyhow::Result<()> {
         ));
         let _ = std::fs::remove_dir_all(&dir);
     }
+    // The same actor-critic as MBPO's, so that the two differ only in where the data comes from.
     let cfg = rwm_learner::model_free::ModelFreeConfig {
+        hidden: rwm_learner::mbpo::MbpoConfig::default().policy_hidden,
         budget_seconds: Some(budget_s),
         iterations: usize::MAX,
         eval_every: 10,

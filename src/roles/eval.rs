@@ -82,6 +82,12 @@ pub struct WorldModelArgs {
     /// Skip the M x N grid.
     #[arg(long)]
     pub no_grid: bool,
+    /// Folder of trained models: a model whose folder is there (same model, M, N,
+    /// iterations, seed, settings and training split) is loaded instead of trained, and
+    /// every model trained is saved there, so a re-run with other --noise, --steps or
+    /// --eval-windows costs no training. Other settings on the same folder are an error.
+    #[arg(long)]
+    pub models_dir: Option<PathBuf>,
     /// libtorch CPU threads (1 by default: on cores shared with other processes, more
     /// threads made the same training several times slower here).
     #[arg(long, default_value_t = 1)]
@@ -164,6 +170,7 @@ impl WorldModelArgs {
                 transformer_layers: self.transformer_layers,
                 transformer_context: self.transformer_context,
             },
+            models_dir: self.models_dir.clone(),
         };
         cfg.validate()?;
         Ok(cfg)

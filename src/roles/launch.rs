@@ -87,8 +87,9 @@ pub struct ClusterConfig {
     /// last 2 s upright (default: 0.9; swing-up tasks only; none: never).
     pub stop_at_upright_fraction: Option<f64>,
     /// Evaluations in a row (of successive policies) that must reach
-    /// `stop_at_upright_fraction` before the job stops (default: 2: one lucky draw of
-    /// starting states is not a success).
+    /// `stop_at_upright_fraction` before the job stops (default: 3: one lucky draw of
+    /// starting states is not a success; with 2, a run that stopped on 0.97 and 0.94
+    /// scored 0.875 on the final evaluation's other starts).
     pub success_streak: usize,
 }
 
@@ -186,7 +187,7 @@ impl Default for ClusterConfig {
             learner: LearnerConfig::default(),
             imaginers: ImaginersConfig::default(),
             stop_at_upright_fraction: Some(0.9),
-            success_streak: 2,
+            success_streak: 3,
         }
     }
 }

@@ -40,7 +40,7 @@ pub struct BaselineTrainConfig {
 pub struct BaselineTrainer {
     cfg: BaselineTrainConfig,
     device: Device,
-    _vs: VarStore,
+    vs: VarStore,
     model: Box<dyn ForecastModel>,
     opt: AdamW,
 }
@@ -62,12 +62,22 @@ impl BaselineTrainer {
         let vs = VarStore::new(device);
         let model = build(&vs.root())?;
         let opt = AdamW::new(&vs, cfg.lr, cfg.weight_decay);
-        Ok(Self { cfg, device, _vs: vs, model, opt })
+        Ok(Self { cfg, device, vs, model, opt })
     }
 
     /// The model.
     pub fn model(&self) -> &dyn ForecastModel {
         self.model.as_ref()
+    }
+
+    /// The model's variables as safetensors bytes.
+    pub fn weights_bytes(&self) -> anyhow::Result<Vec<u8>> {
+        rwm_nets::weights::to_safetensors(&self.vs)
+    }
+
+    /// Replaces the model's variables with those of [`Self::weights_bytes`] (same architecture).
+    pub fn load_weights(&mut self, bytes: &[u8]) -> anyhow::Result<()> {
+        rwm_nets::weights::load_safetensors(&mut self.vs, bytes)
     }
 
     /// Transitions per training window: M + N - 1.

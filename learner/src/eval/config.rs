@@ -183,6 +183,9 @@ pub struct EvalConfig {
     pub grid_iterations: usize,
     /// Network sizes.
     pub sizes: ModelSizes,
+    /// Folder of trained models ([`super::model_store`]): a model found there is loaded
+    /// instead of trained, a trained one is saved there (default: none, train everything).
+    pub models_dir: Option<std::path::PathBuf>,
 }
 
 impl Default for EvalConfig {
@@ -212,6 +215,7 @@ impl Default for EvalConfig {
             grid_forecast: vec![1, 2, 4, 8],
             grid_iterations: 500,
             sizes: ModelSizes::default(),
+            models_dir: None,
         }
     }
 }

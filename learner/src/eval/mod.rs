@@ -22,6 +22,7 @@
 pub mod baseline_training;
 pub mod config;
 pub mod metrics;
+pub mod model_store;
 pub mod normalizer;
 pub mod plots;
 pub mod report;

@@ -111,6 +111,15 @@ pub fn markdown(r: &EvalResults, command: &str) -> String {
         "Training: {} iterations x batch {}, AdamW lr {} (weight decay {}, grad-norm clip {}), AR models N = {}, TF models N = 1; {} seed(s) from {}, mean ± std over seeds. Wall time of the suite: {:.0} s.\n",
         cfg.iterations, cfg.batch, cfg.lr, cfg.weight_decay, cfg.max_grad_norm.map_or("none".into(), |c| c.to_string()), cfg.forecast, cfg.seeds, cfg.first_seed, r.wall_seconds
     );
+    if let Some(dir) = &cfg.models_dir {
+        let loaded = r.runs.iter().filter(|m| m.loaded).count() + r.grid.iter().filter(|c| c.loaded).count();
+        let _ = writeln!(
+            md,
+            "Models folder {}: {loaded} of {} models loaded from it (train s is then the time of the run that trained them), the rest trained and saved there.\n",
+            dir.display(),
+            r.runs.len() + r.grid.len()
+        );
+    }
 
     let steps = table_steps(r);
     let _ = writeln!(md, "## Relative autoregressive error on held-out trajectories\n");

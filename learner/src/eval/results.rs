@@ -57,6 +57,8 @@ pub struct ModelRun {
     pub train_seconds: f64,
     /// Loss of the last training iteration.
     pub final_loss: f64,
+    /// Loaded from the models folder rather than trained in this run.
+    pub loaded: bool,
     /// Scores without noise (mean fed back).
     pub clean: ForecastScores,
     /// Error curves with noise on the inputs, one per level.
@@ -74,6 +76,8 @@ pub struct GridCell {
     pub mean_error: f64,
     /// Training wall-clock seconds.
     pub train_seconds: f64,
+    /// Loaded from the models folder rather than trained in this run.
+    pub loaded: bool,
 }
 
 /// One held-out window in raw units, for the trajectory plot (paper Fig. 3 left).

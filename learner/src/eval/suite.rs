@@ -13,6 +13,7 @@ use tch::{Device, Kind, Tensor};
 
 use super::config::{EvalConfig, ModelKind};
 use super::metrics::ForecastScores;
+use super::model_store::ModelStore;
 use super::normalizer::{ForecastProblem, Normalizer, WindowTensors};
 use super::results::{DataSummary, EvalResults, GridCell, ModelRun, NoiseCurve, ObsField, TrajectorySample};
 use super::split::split_by_episode;
@@ -140,6 +141,8 @@ pub fn run_suite(
     }
     let trajectory_model = if cfg.models.contains(&ModelKind::RwmAr) { ModelKind::RwmAr } else { cfg.models[0] };
 
+    let store = cfg.models_dir.as_ref().map(ModelStore::new);
+    let dims = split.train.dims().context("the training split holds no transitions")?;
     let (mut runs, mut grid, mut trajectory) = (Vec::new(), Vec::new(), None);
     let total = jobs.len();
     for (index, (label, job)) in jobs.iter().enumerate() {
@@ -156,7 +159,24 @@ pub fn run_suite(
                 suite_seconds: started.elapsed().as_secs_f64(),
             })
         };
-        let model = train(job, cfg, &split.train, &norm, &contacts, &mut report)?;
+        let stored = match &store {
+            Some(store) => store.load(job, cfg, &data, &dims, &contacts)?,
+            None => None,
+        };
+        let loaded = stored.is_some();
+        let model = match stored {
+            Some(model) => {
+                report(job.iterations, model.final_loss);
+                model
+            }
+            None => {
+                let model = train(job, cfg, &split.train, &norm, &contacts, &mut report)?;
+                if let Some(store) = &store {
+                    store.save(&model, cfg, &data)?;
+                }
+                model
+            }
+        };
         let forecaster = model.forecaster();
         if index < main_jobs {
             let (mean, log_std) = forecast(forecaster, &problem.history, &problem.actions, cfg.horizon);
@@ -179,6 +199,7 @@ pub fn run_suite(
                 seed: job.seed,
                 train_seconds: model.seconds,
                 final_loss: model.final_loss,
+                loaded,
                 clean,
                 noisy,
             });
@@ -191,6 +212,7 @@ pub fn run_suite(
                 forecast: job.forecast,
                 mean_error: scores.mean_error(),
                 train_seconds: model.seconds,
+                loaded,
             });
         }
     }

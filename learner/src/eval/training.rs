@@ -17,7 +17,7 @@ use tch::Device;
 use super::baseline_training::{BaselineTrainConfig, BaselineTrainer};
 use super::config::{EvalConfig, Family, ModelKind};
 use super::normalizer::Normalizer;
-use crate::replay::ReplayBuffer;
+use crate::replay::{Dims, ReplayBuffer};
 use crate::world_model_training::{TrainConfig, WorldModelTrainer};
 
 /// One training job: which model, with which horizons, for how long.
@@ -74,11 +74,73 @@ pub fn train(
     tch::manual_seed(job.seed as i64);
     let mut rng = StdRng::seed_from_u64(job.seed);
     let dims = train.dims().ok_or_else(|| anyhow::anyhow!("the training split is empty"))?;
-    let (o, a) = (dims.obs, dims.act);
-    let s = &cfg.sizes;
     let start = Instant::now();
     let mut final_loss = f64::NAN;
-    let trained = match job.kind.family() {
+    let trained = match build(job, cfg, &dims, contact_indices)? {
+        Trained::Rwm(mut trainer) => {
+            trainer.set_normalization_from(train)?;
+            let len = trainer.config().window_len();
+            for i in 0..job.iterations {
+                let w = train.sample_windows(cfg.batch, len, &mut rng)?;
+                final_loss = trainer.train_step(&w)?.loss;
+                anyhow::ensure!(final_loss.is_finite(), "{} training diverged at iteration {i}", job.kind.name());
+                on_iteration(i + 1, final_loss);
+            }
+            Trained::Rwm(trainer)
+        }
+        Trained::Baseline(mut trainer) => {
+            let len = trainer.window_len();
+            for i in 0..job.iterations {
+                let w = train.sample_windows(cfg.batch, len, &mut rng)?;
+                final_loss = trainer.train_step(&w, norm)?;
+                on_iteration(i + 1, final_loss);
+            }
+            Trained::Baseline(trainer)
+        }
+    };
+    Ok(TrainedModel { job: job.clone(), seconds: start.elapsed().as_secs_f64(), final_loss, trained })
+}
+
+impl TrainedModel {
+    /// The trained variables as safetensors bytes (RWM's include its normalizer).
+    pub fn weights_bytes(&self) -> anyhow::Result<Vec<u8>> {
+        match &self.trained {
+            Trained::Rwm(t) => t.weights_bytes(),
+            Trained::Baseline(t) => t.weights_bytes(),
+        }
+    }
+
+    /// The model of `job`, built as [`train`] builds it, with the variables from `weights`
+    /// (bytes of [`Self::weights_bytes`]) instead of training; `seconds` and `final_loss`
+    /// are those of the training that made the weights.
+    pub fn from_weights(
+        job: &Job,
+        cfg: &EvalConfig,
+        dims: &Dims,
+        contact_indices: &[usize],
+        weights: &[u8],
+        seconds: f64,
+        final_loss: f64,
+    ) -> anyhow::Result<Self> {
+        let trained = match build(job, cfg, dims, contact_indices)? {
+            Trained::Rwm(mut t) => {
+                t.load_weights(weights)?;
+                Trained::Rwm(t)
+            }
+            Trained::Baseline(mut t) => {
+                t.load_weights(weights)?;
+                Trained::Baseline(t)
+            }
+        };
+        Ok(TrainedModel { job: job.clone(), seconds, final_loss, trained })
+    }
+}
+
+/// The untrained model of `job` with its optimizer.
+fn build(job: &Job, cfg: &EvalConfig, dims: &Dims, contact_indices: &[usize]) -> anyhow::Result<Trained> {
+    let (o, a) = (dims.obs, dims.act);
+    let s = &cfg.sizes;
+    Ok(match job.kind.family() {
         Family::Rwm => {
             let model = WorldModelConfig {
                 gru_hidden: s.rwm_gru_hidden,
@@ -96,16 +158,7 @@ pub fn train(
                 max_grad_norm: cfg.max_grad_norm,
                 ..TrainConfig::default()
             };
-            let mut trainer = WorldModelTrainer::new(train_cfg, model, Device::Cpu)?;
-            trainer.set_normalization_from(train)?;
-            let len = trainer.config().window_len();
-            for i in 0..job.iterations {
-                let w = train.sample_windows(cfg.batch, len, &mut rng)?;
-                final_loss = trainer.train_step(&w)?.loss;
-                anyhow::ensure!(final_loss.is_finite(), "{} training diverged at iteration {i}", job.kind.name());
-                on_iteration(i + 1, final_loss);
-            }
-            Trained::Rwm(Box::new(trainer))
+            Trained::Rwm(Box::new(WorldModelTrainer::new(train_cfg, model, Device::Cpu)?))
         }
         family => {
             let train_cfg = BaselineTrainConfig {
@@ -115,8 +168,10 @@ pub fn train(
                 weight_decay: cfg.weight_decay,
                 max_grad_norm: cfg.max_grad_norm,
             };
-            let mut trainer =
-                BaselineTrainer::new(train_cfg, Device::Cpu, |p| -> anyhow::Result<Box<dyn ForecastModel>> {
+            Trained::Baseline(BaselineTrainer::new(
+                train_cfg,
+                Device::Cpu,
+                |p| -> anyhow::Result<Box<dyn ForecastModel>> {
                     Ok(match family {
                         Family::Mlp => Box::new(MlpDynamics::new(
                             p,
@@ -147,15 +202,8 @@ pub fn train(
                             .map_err(anyhow::Error::msg)?,
                         ),
                     })
-                })?;
-            let len = trainer.window_len();
-            for i in 0..job.iterations {
-                let w = train.sample_windows(cfg.batch, len, &mut rng)?;
-                final_loss = trainer.train_step(&w, norm)?;
-                on_iteration(i + 1, final_loss);
-            }
-            Trained::Baseline(trainer)
+                },
+            )?)
         }
-    };
-    Ok(TrainedModel { job: job.clone(), seconds: start.elapsed().as_secs_f64(), final_loss, trained })
+    })
 }
