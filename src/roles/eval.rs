@@ -88,6 +88,11 @@ pub struct WorldModelArgs {
     /// --eval-windows costs no training. Other settings on the same folder are an error.
     #[arg(long)]
     pub models_dir: Option<PathBuf>,
+    /// Also score the world model a cluster's learner trained online: a `ckpt-*` folder
+    /// or the checkpoints folder of an `rwm launch` run (its newest checkpoint), shown as
+    /// `rwm-cluster`. It must be for the dataset's robot.
+    #[arg(long)]
+    pub learner_checkpoint: Option<PathBuf>,
     /// libtorch CPU threads (1 by default: on cores shared with other processes, more
     /// threads made the same training several times slower here).
     #[arg(long, default_value_t = 1)]
@@ -171,6 +176,7 @@ impl WorldModelArgs {
                 transformer_context: self.transformer_context,
             },
             models_dir: self.models_dir.clone(),
+            learner_checkpoint: self.learner_checkpoint.clone(),
         };
         cfg.validate()?;
         Ok(cfg)

@@ -121,40 +121,14 @@ impl BaselineTrainer {
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
-    use crate::replay::ReplayBuffer;
     use rand::rngs::StdRng;
     use rand::SeedableRng;
     use rwm_nets::baselines::mlp_dynamics::{MlpDynamics, MlpDynamicsConfig};
-    use rwm_protocol::TransitionBatch;
-
-    /// o_{t+1} = 0.9 o_t + a_t, one long episode.
-    fn linear_system() -> ReplayBuffer {
-        let mut rows = TransitionBatch { actor_id: "a".into(), ..Default::default() };
-        let mut o = 1.0f32;
-        for t in 0..400u32 {
-            let a = ((t as f32) * 0.37).sin();
-            let next = 0.9 * o + a;
-            rows.count += 1;
-            rows.env.push(0);
-            rows.episode.push(0);
-            rows.step.push(t);
-            rows.obs.push(o);
-            rows.action.push(a);
-            rows.reward.push(0.0);
-            rows.next_obs.push(next);
-            rows.terminated.push(false);
-            rows.truncated.push(false);
-            o = next;
-        }
-        let mut replay = ReplayBuffer::new(1000);
-        replay.add_batch(&rows, 1, 1, 0).unwrap();
-        replay
-    }
 
     #[test]
     fn autoregressive_mlp_learns_a_linear_system() {
         tch::manual_seed(0);
-        let replay = linear_system();
+        let replay = super::super::test_data::linear_system(1.0);
         let norm = Normalizer::new(&replay.observation_statistics().unwrap(), Device::Cpu);
         let cfg = BaselineTrainConfig { history: 2, forecast: 4, lr: 3e-3, weight_decay: 0.0, max_grad_norm: None };
         let mut trainer = BaselineTrainer::new(cfg, Device::Cpu, |p| {

@@ -22,6 +22,9 @@ pub enum ModelKind {
     TransformerAr,
     /// Transformer, teacher forcing.
     TransformerTf,
+    /// RWM as a cluster's learner trained it online (`rwm launch`), loaded from its
+    /// checkpoint (`--learner-checkpoint`), not trained by the suite; not in [`Self::ALL`].
+    Cluster,
 }
 
 /// The architecture behind a [`ModelKind`].
@@ -61,6 +64,7 @@ impl ModelKind {
             ModelKind::RssmTf => "rssm-tf",
             ModelKind::TransformerAr => "transformer-ar",
             ModelKind::TransformerTf => "transformer-tf",
+            ModelKind::Cluster => "rwm-cluster",
         }
     }
 
@@ -78,13 +82,16 @@ impl ModelKind {
 
     /// Trained autoregressively (forecast horizon N) rather than teacher-forced (N = 1).
     pub fn autoregressive(self) -> bool {
-        matches!(self, ModelKind::RwmAr | ModelKind::MlpAr | ModelKind::RssmAr | ModelKind::TransformerAr)
+        matches!(
+            self,
+            ModelKind::RwmAr | ModelKind::MlpAr | ModelKind::RssmAr | ModelKind::TransformerAr | ModelKind::Cluster
+        )
     }
 
     /// The architecture.
     pub fn family(self) -> Family {
         match self {
-            ModelKind::RwmAr | ModelKind::RwmTf => Family::Rwm,
+            ModelKind::RwmAr | ModelKind::RwmTf | ModelKind::Cluster => Family::Rwm,
             ModelKind::MlpAr | ModelKind::MlpTf => Family::Mlp,
             ModelKind::RssmAr | ModelKind::RssmTf => Family::Rssm,
             ModelKind::TransformerAr | ModelKind::TransformerTf => Family::Transformer,
@@ -186,6 +193,9 @@ pub struct EvalConfig {
     /// Folder of trained models ([`super::model_store`]): a model found there is loaded
     /// instead of trained, a trained one is saved there (default: none, train everything).
     pub models_dir: Option<std::path::PathBuf>,
+    /// A cluster learner's checkpoint (a `ckpt-*` folder or the checkpoints folder of an
+    /// `rwm launch` run): its world model is scored too, as `rwm-cluster` (default: none).
+    pub learner_checkpoint: Option<std::path::PathBuf>,
 }
 
 impl Default for EvalConfig {
@@ -216,6 +226,7 @@ impl Default for EvalConfig {
             grid_iterations: 500,
             sizes: ModelSizes::default(),
             models_dir: None,
+            learner_checkpoint: None,
         }
     }
 }
@@ -224,6 +235,10 @@ impl EvalConfig {
     /// Checks the settings, with what to change in each message.
     pub fn validate(&self) -> anyhow::Result<()> {
         anyhow::ensure!(!self.models.is_empty(), "no models to evaluate: pass at least one with --models");
+        anyhow::ensure!(
+            !self.models.contains(&ModelKind::Cluster),
+            "rwm-cluster is not trained by the suite: pass its checkpoint with --learner-checkpoint"
+        );
         anyhow::ensure!(self.seeds >= 1, "seeds must be at least 1, got {}", self.seeds);
         anyhow::ensure!(self.history >= 1 && self.forecast >= 1, "history M and forecast N must be at least 1");
         anyhow::ensure!(self.horizon >= 1, "the evaluated horizon must be at least 1 step");

@@ -20,6 +20,7 @@
 //! `StdRng`, and the held-out windows and the noise come from fixed seeds of their own.
 
 pub mod baseline_training;
+pub mod cluster_model;
 pub mod config;
 pub mod metrics;
 pub mod model_store;
@@ -34,3 +35,35 @@ pub mod training;
 pub use config::{EvalConfig, ModelKind, ModelSizes};
 pub use results::EvalResults;
 pub use suite::{run_suite, Progress};
+
+/// Small replay buffers for the suite's unit tests.
+#[cfg(test)]
+pub(crate) mod test_data {
+    use crate::replay::ReplayBuffer;
+    use rwm_protocol::TransitionBatch;
+
+    /// o_{t+1} = 0.9 o_t + a_t with a_t = scale * sin(0.37 t), o_0 = scale: one episode of 400 steps.
+    #[allow(clippy::unwrap_used)]
+    pub(crate) fn linear_system(scale: f32) -> ReplayBuffer {
+        let mut rows = TransitionBatch { actor_id: "a".into(), ..Default::default() };
+        let mut o = scale;
+        for t in 0..400u32 {
+            let a = scale * ((t as f32) * 0.37).sin();
+            let next = 0.9 * o + a;
+            rows.count += 1;
+            rows.env.push(0);
+            rows.episode.push(0);
+            rows.step.push(t);
+            rows.obs.push(o);
+            rows.action.push(a);
+            rows.reward.push(0.0);
+            rows.next_obs.push(next);
+            rows.terminated.push(false);
+            rows.truncated.push(false);
+            o = next;
+        }
+        let mut replay = ReplayBuffer::new(1000);
+        replay.add_batch(&rows, 1, 1, 0).unwrap();
+        replay
+    }
+}

@@ -46,6 +46,16 @@ impl Normalizer {
         normalized * &self.obs_std
     }
 
+    /// (mean, std) of the observations. Shapes: `[obs]`.
+    pub fn obs_statistics(&self) -> (Tensor, Tensor) {
+        (self.obs_mean.shallow_clone(), self.obs_std.shallow_clone())
+    }
+
+    /// (mean, std) of the actions. Shapes: `[act]`.
+    pub fn act_statistics(&self) -> (Tensor, Tensor) {
+        (self.act_mean.shallow_clone(), self.act_std.shallow_clone())
+    }
+
     /// Normalized actions. Shape: `[..., act]`.
     pub fn act(&self, raw: &Tensor) -> Tensor {
         (raw - &self.act_mean) / &self.act_std

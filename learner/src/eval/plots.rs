@@ -74,7 +74,7 @@ fn error_vs_step(r: &EvalResults, path: &Path) -> anyhow::Result<bool> {
         .map(|k| Curve {
             name: k.name().into(),
             values: r.error_curve(k).iter().map(|s| s.mean).collect(),
-            color: model_color(ModelKind::ALL.iter().position(|m| *m == k).unwrap_or(0)),
+            color: model_color(ModelKind::ALL.iter().position(|m| *m == k).unwrap_or(8)),
             dashed: !k.autoregressive(),
         })
         .collect();

@@ -245,7 +245,7 @@ pub fn claims(r: &EvalResults) -> Vec<String> {
             let Some(ar) = r.error_at(ModelKind::RwmAr, k) else { continue };
             let best_other = models
                 .iter()
-                .filter(|&&m| m != ModelKind::RwmAr)
+                .filter(|&&m| m != ModelKind::RwmAr && m != ModelKind::Cluster)
                 .filter_map(|&m| r.error_at(m, k).map(|s| (m.name(), s.mean)))
                 .chain(r.no_change.error_at(k).map(|e| (NO_CHANGE, e)))
                 .min_by(|a, b| a.1.total_cmp(&b.1));

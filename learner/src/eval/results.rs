@@ -136,7 +136,8 @@ impl Spread {
 impl EvalResults {
     /// The models in the order they were configured, each once.
     pub fn models(&self) -> Vec<ModelKind> {
-        self.config.models.iter().copied().filter(|k| self.runs.iter().any(|r| r.kind == *k)).collect()
+        let listed = self.config.models.iter().copied().chain([ModelKind::Cluster]);
+        listed.filter(|k| self.runs.iter().any(|r| r.kind == *k)).collect()
     }
 
     /// The runs of one model.

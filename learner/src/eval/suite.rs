@@ -11,6 +11,7 @@ use rwm_nets::baselines::{ForecastFeedback, ForecastModel};
 use rwm_protocol::log::Dataset;
 use tch::{Device, Kind, Tensor};
 
+use super::cluster_model::ClusterModel;
 use super::config::{EvalConfig, ModelKind};
 use super::metrics::ForecastScores;
 use super::model_store::ModelStore;
@@ -141,6 +142,22 @@ pub fn run_suite(
     }
     let trajectory_model = if cfg.models.contains(&ModelKind::RwmAr) { ModelKind::RwmAr } else { cfg.models[0] };
 
+    // Clean scores (mean fed back) and the error under each noise level.
+    let score = |model: &dyn ForecastModel| {
+        let (mean, log_std) = forecast(model, &problem.history, &problem.actions, cfg.horizon);
+        let clean = ForecastScores::new(&mean, log_std.as_ref(), &problem.targets);
+        let noisy: Vec<NoiseCurve> = levels
+            .iter()
+            .map(|&level| {
+                let history = &problem.history + &history_noise * level;
+                let actions = &problem.actions + &action_noise * level;
+                let (mean, _) = forecast(model, &history, &actions, cfg.horizon);
+                let scores = ForecastScores::new(&mean, None, &problem.targets);
+                NoiseCurve { level, relative_error: scores.relative_error }
+            })
+            .collect();
+        (clean, noisy, mean, log_std)
+    };
     let store = cfg.models_dir.as_ref().map(ModelStore::new);
     let dims = split.train.dims().context("the training split holds no transitions")?;
     let (mut runs, mut grid, mut trajectory) = (Vec::new(), Vec::new(), None);
@@ -179,18 +196,7 @@ pub fn run_suite(
         };
         let forecaster = model.forecaster();
         if index < main_jobs {
-            let (mean, log_std) = forecast(forecaster, &problem.history, &problem.actions, cfg.horizon);
-            let clean = ForecastScores::new(&mean, log_std.as_ref(), &problem.targets);
-            let noisy = levels
-                .iter()
-                .map(|&level| {
-                    let history = &problem.history + &history_noise * level;
-                    let actions = &problem.actions + &action_noise * level;
-                    let (mean, _) = forecast(forecaster, &history, &actions, cfg.horizon);
-                    let scores = ForecastScores::new(&mean, None, &problem.targets);
-                    NoiseCurve { level, relative_error: scores.relative_error }
-                })
-                .collect();
+            let (clean, noisy, mean, log_std) = score(forecaster);
             if trajectory.is_none() && job.kind == trajectory_model {
                 trajectory = Some(sample_trajectory(job.kind, &problem, &mean, log_std.as_ref(), &norm));
             }
@@ -215,6 +221,19 @@ pub fn run_suite(
                 loaded,
             });
         }
+    }
+    if let Some(path) = &cfg.learner_checkpoint {
+        let cluster = ClusterModel::load(path, &norm, &dims)?;
+        let (clean, noisy, _, _) = score(&cluster);
+        runs.push(ModelRun {
+            kind: ModelKind::Cluster,
+            seed: 0,
+            train_seconds: 0.0,
+            final_loss: f64::NAN,
+            loaded: true,
+            clean,
+            noisy,
+        });
     }
     Ok(EvalResults {
         config: cfg.clone(),
