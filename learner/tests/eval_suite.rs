@@ -233,6 +233,28 @@ fn whole_suite_on_a_tiny_pendulum_dataset() {
     }
     let longer = run_suite(&dataset, &EvalConfig { horizon: 30, ..stored.clone() }, &mut |_| {}).unwrap();
     assert!(longer.runs.iter().all(|r| r.loaded && r.clean.relative_error.len() == 30));
+    // A learner checkpoint's world model is scored next to them, as rwm-cluster.
+    let ckpt = tempfile::tempdir().unwrap();
+    let world_model = rwm_learner::world_model_training::WorldModelTrainer::new(
+        rwm_learner::world_model_training::TrainConfig::default(),
+        rwm_nets::world_model::WorldModelConfig {
+            gru_hidden: 16,
+            gru_layers: 1,
+            head_hidden: 16,
+            ..rwm_nets::world_model::WorldModelConfig::new(4, 1, 0, vec![])
+        },
+        tch::Device::Cpu,
+    )
+    .unwrap();
+    world_model.save(&ckpt.path().join("ckpt-1").join("world_model")).unwrap();
+    let with_cluster = EvalConfig { learner_checkpoint: Some(ckpt.path().join("ckpt-1")), ..stored.clone() };
+    let scored = run_suite(&dataset, &with_cluster, &mut |_| {}).unwrap();
+    let cluster = scored.runs.iter().find(|r| r.kind == ModelKind::Cluster).expect("rwm-cluster scored");
+    assert!(cluster.clean.mean_error().is_finite() && scored.models().contains(&ModelKind::Cluster));
+    let report_dir = tempfile::tempdir().unwrap();
+    write_all(&scored, report_dir.path(), "test").unwrap();
+    let md = std::fs::read_to_string(report_dir.path().join("results.md")).unwrap();
+    assert!(md.contains("| rwm-cluster |") && md.contains("4 of 4 models loaded"), "{md}");
     let err = run_suite(&dataset, &EvalConfig { lr: 1e-2, ..stored }, &mut |_| {}).unwrap_err().to_string();
     assert!(err.contains("lr: 0.003 there, 0.01 now") && err.contains("--models-dir"), "{err}");
 }

@@ -77,7 +77,9 @@ pub fn csv(r: &EvalResults) -> String {
                 row("coverage_2sigma", name, cfg.history, n, Some(0.0), Some(k + 1), seeds, s);
             }
         }
-        row("train_seconds", name, cfg.history, n, None, None, seeds, r.train_seconds(kind));
+        if kind != ModelKind::Cluster {
+            row("train_seconds", name, cfg.history, n, None, None, seeds, r.train_seconds(kind));
+        }
     }
     for (k, e) in r.no_change.relative_error.iter().enumerate() {
         row("error", NO_CHANGE, cfg.history, 0, Some(0.0), Some(k + 1), 1, Spread { mean: *e, std: 0.0 });
@@ -112,12 +114,20 @@ pub fn markdown(r: &EvalResults, command: &str) -> String {
         cfg.iterations, cfg.batch, cfg.lr, cfg.weight_decay, cfg.max_grad_norm.map_or("none".into(), |c| c.to_string()), cfg.forecast, cfg.seeds, cfg.first_seed, r.wall_seconds
     );
     if let Some(dir) = &cfg.models_dir {
-        let loaded = r.runs.iter().filter(|m| m.loaded).count() + r.grid.iter().filter(|c| c.loaded).count();
+        let suite_runs = r.runs.iter().filter(|m| m.kind != ModelKind::Cluster);
+        let loaded = suite_runs.clone().filter(|m| m.loaded).count() + r.grid.iter().filter(|c| c.loaded).count();
         let _ = writeln!(
             md,
             "Models folder {}: {loaded} of {} models loaded from it (train s is then the time of the run that trained them), the rest trained and saved there.\n",
             dir.display(),
-            r.runs.len() + r.grid.len()
+            suite_runs.count() + r.grid.len()
+        );
+    }
+    if let Some(path) = &cfg.learner_checkpoint {
+        let _ = writeln!(
+            md,
+            "`rwm-cluster` is the world model of the learner checkpoint {}, trained online by the cluster, not by this suite (no train s). If the dataset is that cluster's own recording, the learner trained on the held-out episodes too: its scores are then not held-out scores.\n",
+            path.display()
         );
     }
 
@@ -130,11 +140,11 @@ pub fn markdown(r: &EvalResults, command: &str) -> String {
         let cells: Vec<String> = steps.iter().map(|&k| r.error_at(kind, k).map_or("-".into(), pm)).collect();
         let _ = writeln!(
             md,
-            "| {} | {} | {} | {:.1} |",
+            "| {} | {} | {} | {} |",
             kind.name(),
             cells.join(" | "),
             pm(r.mean_error(kind)),
-            r.train_seconds(kind).mean
+            if kind == ModelKind::Cluster { "-".to_owned() } else { format!("{:.1}", r.train_seconds(kind).mean) }
         );
     }
     let cells: Vec<String> =
