@@ -15,7 +15,7 @@ use rwm_learner::eval::{run_suite, EvalConfig, ModelKind, Progress};
 pub enum EvalCommand {
     /// Train RWM-AR, RWM-TF and the MLP, RSSM and transformer baselines on a recorded
     /// dataset and compare their autoregressive error on held-out episodes (paper Fig. 3, 4, S8).
-    WorldModel(WorldModelArgs),
+    WorldModel(Box<WorldModelArgs>),
 }
 
 /// Settings of `rwm eval world-model` (defaults: the paper's architectures, a CPU-sized budget).
@@ -186,7 +186,7 @@ impl WorldModelArgs {
 /// Runs one `rwm eval` command.
 pub fn run(cmd: EvalCommand) -> anyhow::Result<()> {
     match cmd {
-        EvalCommand::WorldModel(args) => world_model(args),
+        EvalCommand::WorldModel(args) => world_model(*args),
     }
 }
 
