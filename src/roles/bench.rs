@@ -66,9 +66,13 @@ pub enum BenchCommand {
     },
     /// MBPO-PPO vs model-free PPO on the default task: real transitions and wall time to success.
     Compare {
-        /// Wall-time budget for each method, seconds.
+        /// Wall-time budget of the MBPO run (the main job's), seconds.
         #[arg(long, default_value_t = 600.0)]
         budget_s: f64,
+        /// Wall-time budget of the model-free run, seconds (longer by default: in our run it
+        /// needed 1.9 M transitions and 725 s next to other jobs).
+        #[arg(long, default_value_t = 1800.0)]
+        model_free_budget_s: f64,
         /// Seed.
         #[arg(long, default_value_t = 0)]
         seed: u64,
@@ -88,7 +92,9 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
         BenchCommand::Imagination { envs, steps, gru_hidden, gru_layers, rollouts } => {
             imagination(envs, steps, gru_hidden, gru_layers, rollouts)
         }
-        BenchCommand::Compare { budget_s, seed, skip_mbpo } => compare(budget_s, seed, skip_mbpo),
+        BenchCommand::Compare { budget_s, model_free_budget_s, seed, skip_mbpo } => {
+            compare(budget_s, model_free_budget_s, seed, skip_mbpo)
+        }
     }
 }
 
@@ -298,8 +304,8 @@ fn imagination(envs: usize, steps: usize, gru_hidden: usize, gru_layers: usize, 
     Ok(())
 }
 
-fn compare(budget_s: f64, seed: u64, skip_mbpo: bool) -> anyhow::Result<()> {
-    println!("rwm bench compare: pendulum_swingup, success = upright (|theta| < 0.2 rad) >= 90 % of the last 2 s of 10 s episodes, 16 episodes, true simulator; budget {budget_s} s each");
+fn compare(budget_s: f64, model_free_budget_s: f64, seed: u64, skip_mbpo: bool) -> anyhow::Result<()> {
+    println!("rwm bench compare: pendulum_swingup, success = upright (|theta| < 0.2 rad) >= 90 % of the last 2 s of 10 s episodes, 16 episodes, true simulator; budget {budget_s} s for MBPO-PPO, {model_free_budget_s} s for model-free PPO");
     let mut rows: Vec<(String, Option<f64>, Option<f64>, String)> = Vec::new();
     if !skip_mbpo {
         let port = free_local_port()?;
@@ -331,7 +337,7 @@ fn compare(budget_s: f64, seed: u64, skip_mbpo: bool) -> anyhow::Result<()> {
     // The same actor-critic as MBPO's, so that the two differ only in where the data comes from.
     let cfg = rwm_learner::model_free::ModelFreeConfig {
         hidden: rwm_learner::mbpo::MbpoConfig::default().policy_hidden,
-        budget_seconds: Some(budget_s),
+        budget_seconds: Some(model_free_budget_s),
         iterations: usize::MAX,
         eval_every: 10,
         stop_at_success: Some(0.9),
@@ -350,20 +356,30 @@ fn compare(budget_s: f64, seed: u64, skip_mbpo: bool) -> anyhow::Result<()> {
     })?;
     let last = trained.last.as_ref();
     let solved = trained.best_eval.as_ref().is_some_and(|e| e.success_fraction >= 0.9);
+    let model_free_transitions = last.map_or(0.0, |l| l.transitions as f64);
     rows.push((
         "model-free PPO (simulator)".into(),
-        solved.then(|| last.map(|l| l.transitions as f64)).flatten(),
+        solved.then_some(model_free_transitions),
         solved.then(|| last.map(|l| l.wall_s + l.eval_s)).flatten(),
-        format!("best upright {:.2}", trained.best_eval.as_ref().map_or(f64::NAN, |e| e.success_fraction)),
+        format!(
+            "best upright {:.2}, {model_free_transitions:.0} transitions in all",
+            trained.best_eval.as_ref().map_or(f64::NAN, |e| e.success_fraction)
+        ),
     ));
     println!("  {:<28} {:>18} {:>14}  notes", "method", "real transitions", "wall time s");
     for (name, tr, wall, note) in &rows {
         let f = |v: &Option<f64>| v.map_or("not reached".to_owned(), |v| format!("{v:.0}"));
         println!("  {name:<28} {:>18} {:>14}  {note}", f(tr), f(wall));
     }
-    if let (Some(m), Some(f)) = (rows.first().and_then(|r| r.1), rows.last().and_then(|r| r.1)) {
-        if rows.len() == 2 {
-            println!("  model-free / MBPO real transitions: {:.1}x", f / m);
+    if rows.len() == 2 {
+        match (rows[0].1, rows[1].1) {
+            (Some(m), Some(f)) => println!("  model-free / MBPO real transitions: {:.1}x", f / m),
+            // Model-free did not get there: its transitions so far are a lower bound.
+            (Some(m), None) => println!(
+                "  model-free / MBPO real transitions: more than {:.1}x (model-free not at the level after {model_free_transitions:.0}; pass a longer --model-free-budget-s)",
+                model_free_transitions / m
+            ),
+            _ => println!("  no ratio: MBPO-PPO did not reach the level within {budget_s} s"),
         }
     }
     Ok(())
