@@ -144,6 +144,8 @@ pub struct Mbpo {
     counters: Counters,
     rng: StdRng,
     live_imaginers: Option<usize>,
+    /// Model training steps when p was last published.
+    published_at_step: u64,
 }
 
 impl Mbpo {
@@ -169,6 +171,7 @@ impl Mbpo {
             pending: Vec::new(),
             counters: Counters::default(),
             live_imaginers: None,
+            published_at_step: 0,
         })
     }
 
@@ -208,8 +211,18 @@ impl Mbpo {
 
     /// Step 2: one dual-autoregressive training step of p, if D holds enough data.
     pub fn train_world_model(&mut self) -> anyhow::Result<Option<TrainStats>> {
-        if !self.has_enough_data() {
+        if !self.prepare_model_training()? {
             return Ok(None);
+        }
+        let windows =
+            self.replay.sample_windows(self.cfg.world_model.batch, self.cfg.world_model.window_len(), &mut self.rng)?;
+        Ok(Some(self.trainer.train_step(&windows)?))
+    }
+
+    /// Whether p can train now; renormalizes it first when D has grown enough.
+    fn prepare_model_training(&mut self) -> anyhow::Result<bool> {
+        if !self.has_enough_data() {
+            return Ok(false);
         }
         let size = self.replay.transitions() as u64;
         if self.counters.normalized_at == 0
@@ -218,9 +231,7 @@ impl Mbpo {
             self.trainer.set_normalization_from(&self.replay)?;
             self.counters.normalized_at = size;
         }
-        let windows =
-            self.replay.sample_windows(self.cfg.world_model.batch, self.cfg.world_model.window_len(), &mut self.rng)?;
-        Ok(Some(self.trainer.train_step(&windows)?))
+        Ok(true)
     }
 
     /// Held-out-style check of p on fresh windows from D (no gradient): the relative
@@ -242,12 +253,13 @@ impl Mbpo {
     pub fn model_due(&self) -> bool {
         let s = self.trainer.steps();
         s >= self.cfg.warmup_model_steps.min(self.cfg.publish_model_every)
-            && (self.counters.model_version == 0 || s.is_multiple_of(self.cfg.publish_model_every))
+            && (self.counters.model_version == 0 || s >= self.published_at_step + self.cfg.publish_model_every)
     }
 
     /// The world-model weights under a new version.
     pub fn publish_model(&mut self) -> anyhow::Result<Weights> {
         self.counters.model_version += 1;
+        self.published_at_step = self.trainer.steps();
         self.model_weights()
     }
 
@@ -351,6 +363,43 @@ impl Mbpo {
         Ok(Some((stats, summary)))
     }
 
+    /// Step 5 with step 2 beside it: the PPO update runs on a second thread while this
+    /// one trains p, step after step, until the update is done (at most `max_model_steps`
+    /// steps). Between updates the imaginers have the second core; during one they wait
+    /// for the new policy, and the world model gets that core instead. The update is the
+    /// one [`Self::update_policy`] makes, the model steps those [`Self::train_world_model`]
+    /// makes (libtorch's random draws of the two interleave, so a run is not bit-for-bit
+    /// repeatable; the tests use the sequential pair).
+    pub fn update_policy_beside_model_training(
+        &mut self,
+        max_model_steps: usize,
+    ) -> anyhow::Result<(Option<(UpdateStats, RolloutSummary)>, Vec<TrainStats>)> {
+        if !self.update_due() {
+            return Ok((None, Vec::new()));
+        }
+        let rollouts = std::mem::take(&mut self.pending);
+        let batch = self.to_batch(&rollouts)?;
+        let summary = RolloutSummary {
+            mean_reward: batch.rewards.iter().map(|&r| r as f64).sum::<f64>() / batch.rewards.len().max(1) as f64,
+            transitions: batch.len(),
+        };
+        let trains = self.prepare_model_training()?;
+        let Mbpo { ppo, trainer, replay, rng, cfg, .. } = self;
+        let (stats, model_steps) = std::thread::scope(|scope| -> anyhow::Result<_> {
+            let update = scope.spawn(|| ppo.update(&batch));
+            let mut steps = Vec::new();
+            while trains && steps.len() < max_model_steps && !update.is_finished() {
+                let windows = replay.sample_windows(cfg.world_model.batch, cfg.world_model.window_len(), rng)?;
+                steps.push(trainer.train_step(&windows)?);
+            }
+            let stats = update.join().map_err(|_| anyhow::anyhow!("the PPO update thread panicked"))??;
+            Ok((stats, steps))
+        })?;
+        self.counters.imagined_transitions += batch.len() as u64;
+        self.counters.policy_updates += 1;
+        Ok((Some((stats, summary)), model_steps))
+    }
+
     /// Rollouts side by side: `[T, E1 + E2 + ..., ...]` (all have the same T).
     fn to_batch(&self, rollouts: &[Rollout]) -> anyhow::Result<RolloutBatch> {
         let (p, a) = (self.spec.policy_obs_dim(), self.spec.act_dim());
@@ -425,5 +474,101 @@ impl Mbpo {
         m.ppo = Ppo::load(&path.join("policy"))?;
         m.counters = counters;
         Ok(m)
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use rwm_protocol::VectorLayout;
+
+    /// o 2, a 1, no privileged state; the policy sees o.
+    fn spec() -> RobotSpec {
+        let layout = |dim| Some(VectorLayout { fields: vec![], dim });
+        RobotSpec {
+            observation: layout(2),
+            action: layout(1),
+            privileged: layout(0),
+            policy_observation: layout(2),
+            command: layout(0),
+            ..Default::default()
+        }
+    }
+
+    /// 4 environments x 100 steps of a damped oscillator driven by a sine.
+    fn transitions() -> TransitionBatch {
+        let mut b = TransitionBatch { actor_id: "a".into(), ..Default::default() };
+        for env in 0..4u32 {
+            let (mut x, mut v) = (env as f32 * 0.1, 0.0f32);
+            for t in 0..100u32 {
+                let a = (t as f32 * 0.2 + env as f32).sin();
+                b.count += 1;
+                b.env.push(env);
+                b.episode.push(0);
+                b.step.push(t);
+                b.obs.extend([x, v]);
+                b.action.push(a);
+                b.reward.push(0.0);
+                v += 0.05 * (a - x - 0.1 * v);
+                x += 0.05 * v;
+                b.next_obs.extend([x, v]);
+                b.terminated.push(false);
+                b.truncated.push(false);
+            }
+        }
+        b
+    }
+
+    fn rollout(version: u64, envs: usize, steps: usize) -> Rollout {
+        let n = envs * steps;
+        Rollout {
+            policy_version: version,
+            envs: envs as u32,
+            steps: steps as u32,
+            policy_obs: (0..n * 2).map(|i| (i as f32 * 0.37).sin()).collect(),
+            action: (0..n).map(|i| (i as f32 * 0.11).cos()).collect(),
+            log_prob: vec![-1.0; n],
+            value: vec![0.0; n],
+            reward: (0..n).map(|i| (i % 7) as f32 * 0.1).collect(),
+            terminated: vec![false; n],
+            truncated: vec![false; n],
+            timeout_value: vec![0.0; n],
+            last_policy_obs: vec![0.1; envs * 2],
+            ..Default::default()
+        }
+    }
+
+    /// The PPO update beside model training counts and publishes like the sequential
+    /// one, trains the world model meanwhile, and waits for the update to finish.
+    #[test]
+    fn the_update_beside_model_training_does_both() {
+        tch::manual_seed(0);
+        let cfg = MbpoConfig {
+            min_transitions: 100,
+            gru_hidden: 16,
+            head_hidden: 16,
+            rollouts_per_update: 1,
+            ..MbpoConfig::default()
+        };
+        let mut m = Mbpo::new(cfg, &spec()).unwrap();
+        m.add_transitions(&transitions()).unwrap();
+        assert!(m.has_enough_data());
+        let first = m.publish_policy().unwrap();
+        assert_eq!(first.version, 1);
+        let before = m.ppo().weights_bytes().unwrap();
+        assert_eq!(m.add_rollout(rollout(1, 64, 16)), RolloutVerdict::Accepted);
+        let (update, model_steps) = m.update_policy_beside_model_training(1000).unwrap();
+        let (_, summary) = update.expect("an update was due");
+        assert_eq!(summary.transitions, 64 * 16);
+        assert!(!model_steps.is_empty() && model_steps.len() < 1000, "{} model steps", model_steps.len());
+        assert!(model_steps.iter().all(|s| s.loss.is_finite()));
+        assert_eq!(m.model_steps(), model_steps.len() as u64);
+        assert_ne!(m.ppo().weights_bytes().unwrap(), before, "PPO changed the policy");
+        let c = m.counters();
+        assert_eq!((c.policy_updates, c.imagined_transitions), (1, 64 * 16));
+        // Nothing pending: no update, no model steps.
+        let (none, steps) = m.update_policy_beside_model_training(1000).unwrap();
+        assert!(none.is_none() && steps.is_empty());
     }
 }

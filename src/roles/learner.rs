@@ -6,7 +6,8 @@
 //! Outputs: `weights/world_model` and `weights/policy` (versioned), `cluster/spec`
 //! (queryable, so mismatching actors are refused at start), metrics, checkpoints.
 //! The loop alternates one world-model training step with draining its inputs; a PPO
-//! update runs as soon as enough fresh rollouts are in. Every `--eval-every-s` the
+//! update runs as soon as enough fresh rollouts are in, on a second thread, while this one
+//! goes on training the world model (the imaginers wait for the new policy meanwhile). Every `--eval-every-s` the
 //! policy is evaluated in the *true* simulator and `eval/upright_fraction` published.
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::PathBuf;
@@ -180,9 +181,18 @@ pub fn run(args: LearnerArgs) -> anyhow::Result<()> {
             mbpo.set_live_imaginers(imaginers.lock().unwrap_or_else(|p| p.into_inner()).len());
             if mbpo.update_due() {
                 let t = Instant::now();
-                if let Some((stats, summary)) = mbpo.update_policy()? {
+                // The world model trains on this thread while PPO runs on another.
+                let (update, model_steps) = mbpo.update_policy_beside_model_training(MAX_MODEL_STEPS_BESIDE_PPO)?;
+                if let Some((stats, summary)) = update {
                     s.last_update = Some((stats, summary.mean_reward));
                     policy_pub.put(mbpo.publish_policy()?.to_bytes()).wait().map_err(|e| anyhow::anyhow!("{e}"))?;
+                }
+                s.model_steps_beside_ppo += model_steps.len() as u64;
+                if let Some(last) = model_steps.into_iter().last() {
+                    s.last_wm = Some(last);
+                    if mbpo.model_due() {
+                        model_pub.put(mbpo.publish_model()?.to_bytes()).wait().map_err(|e| anyhow::anyhow!("{e}"))?;
+                    }
                 }
                 s.busy.ppo += t.elapsed().as_secs_f64();
                 // The imaginers ask for start histories right away: answer before training.
@@ -282,7 +292,12 @@ struct LoopState {
     last_eval: Option<(f64, f64, u64)>,
     best_eval: Option<f64>,
     busy: Busy,
+    /// World-model steps made beside PPO updates (on the learner's second core).
+    model_steps_beside_ppo: u64,
 }
+
+/// At most this many world-model steps beside one PPO update (an update takes about 10).
+const MAX_MODEL_STEPS_BESIDE_PPO: usize = 64;
 
 /// Seconds the learner loop spent on each kind of work since the last metrics report.
 #[derive(Default)]
@@ -386,11 +401,13 @@ fn publish_metrics(metrics: &Metrics, mbpo: &Mbpo, s: &mut LoopState, started: I
         ("learner/policy_version", c.policy_version as f64),
         ("learner/model_version", c.model_version as f64),
         ("learner/model_steps", mbpo.model_steps() as f64),
+        ("learner/model_steps_beside_ppo", s.model_steps_beside_ppo as f64),
         ("learner/stale_rollouts", c.stale_rollouts as f64),
         ("learner/imagined_transitions", c.imagined_transitions as f64),
         ("charts/wall_s", started.elapsed().as_secs_f64()),
     ];
-    // Where the loop's time went (fractions of the wall time since the last report).
+    // Where the loop's time went (fractions of the wall time since the last report;
+    // world-model steps beside a PPO update count as PPO time).
     let span = since.elapsed().as_secs_f64().max(1e-3);
     let b = std::mem::take(&mut s.busy);
     v.extend([
