@@ -115,6 +115,13 @@ pub struct PpoConfig {
     pub normalize_advantages: bool,
     /// Update the policy's observation normalizer from each batch (default: true).
     pub normalize_observations: bool,
+    /// Weight of the penalty on policy means beyond the action clip (default: 1.0, not in
+    /// the paper; 0 turns it off): L_b = mean over the batch of sum_d max(0, |mu_d| - 1)^2
+    /// (rl_games' bounds loss). Every actor clips a to [-1, 1], so a mean beyond the edge
+    /// acts like one at it while all its Gaussian draws clip to the same action: the
+    /// gradient there is noise and the policy cannot leave. Seen in a failed swing-up run:
+    /// means of +3.8 at the hanging states, the pole held at 2.7 rad by a constant push.
+    pub bound_loss_coef: f64,
 }
 
 impl Default for PpoConfig {
@@ -136,6 +143,7 @@ impl Default for PpoConfig {
             max_grad_norm: 1.0,
             normalize_advantages: true,
             normalize_observations: true,
+            bound_loss_coef: 1.0,
         }
     }
 }
@@ -144,6 +152,9 @@ impl PpoConfig {
     /// Checks the values that would make an update meaningless.
     pub fn validate(&self) -> Result<(), PpoError> {
         let bad = |m: String| Err(PpoError::Config(m));
+        if !(self.bound_loss_coef >= 0.0 && self.bound_loss_coef.is_finite()) {
+            return bad(format!("bound_loss_coef must be >= 0, got {}", self.bound_loss_coef));
+        }
         if self.epochs == 0 || self.minibatches == 0 {
             return bad(format!("epochs {} and minibatches {} must be at least 1", self.epochs, self.minibatches));
         }
@@ -276,6 +287,12 @@ pub fn compute_returns(batch: &RolloutBatch, gamma: f64, lambda: f64) -> Returns
     // R_t = A_t + V(s_t)
     let returns = advantages.iter().zip(&batch.values).map(|(a, v)| a + v).collect();
     Returns { advantages, returns }
+}
+
+/// L_b = mean over the batch of sum_d max(0, |mu_d| - 1)^2: zero inside the action clip.
+/// Shape: `[B, act]` -> scalar.
+fn bound_loss(mean: &Tensor) -> Tensor {
+    (mean.abs() - 1.0).clamp_min(0.0).square().sum_dim_intlist(-1, false, Kind::Float).mean(Kind::Float)
 }
 
 /// The clipped surrogate loss L^CLIP, to minimize:
@@ -491,8 +508,11 @@ impl Ppo {
                     cfg.clipped_value_loss.then_some(cfg.clip),
                 );
                 let entropy = eval.entropy.mean(Kind::Float);
-                // L = L^CLIP + c_v L^V - c_e H
-                let loss = &policy_loss + &value_loss * cfg.value_loss_coef - &entropy * cfg.entropy_coef;
+                // L = L^CLIP + c_v L^V - c_e H + c_b L_b
+                let mut loss = &policy_loss + &value_loss * cfg.value_loss_coef - &entropy * cfg.entropy_coef;
+                if cfg.bound_loss_coef > 0.0 {
+                    loss = loss + bound_loss(&eval.mean) * cfg.bound_loss_coef;
+                }
                 let loss_value = loss.double_value(&[]);
                 if !loss_value.is_finite() {
                     return Err(PpoError::NonFinite { what: "loss", value: loss_value, epoch, minibatch });
@@ -657,6 +677,14 @@ mod tests {
         let mut b = three_steps();
         b.last_values.clear();
         assert!(b.validate().unwrap_err().to_string().contains("last_values"));
+    }
+
+    #[test]
+    fn the_bound_loss_is_zero_inside_the_clip_and_quadratic_beyond() {
+        let mean = Tensor::from_slice(&[0.5f32, -2.0, 1.5, 0.0, 1.0, -1.0]).view([3, 2]);
+        // rows: 0 + 1^2, 0.5^2 + 0, 0 + 0 -> mean (1 + 0.25 + 0) / 3
+        let l = bound_loss(&mean).double_value(&[]);
+        assert!((l - 1.25 / 3.0).abs() < 1e-6, "{l}");
     }
 
     #[test]
