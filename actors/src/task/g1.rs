@@ -13,7 +13,7 @@
 //! |---|---|---|---|
 //! | hip pitch | 200 | 5 | 200 / 5 |
 //! | hip roll, hip yaw | 300 | 5 | 150 / 5 |
-//! | knee | 200 | 5 | 200 / 5 |
+//! | knee | 300 | 5 | 200 / 5 |
 //! | ankle pitch, roll | 300 | 3 | 20 / 2 |
 //! | waist | 200 | 5 | 200 / 5 |
 //! | shoulders, elbow | 40 | 2 | 40 / 10 |
@@ -27,6 +27,23 @@
 //! and the robot tips over after 1.5-2.5 s; at ankle 300 and hip roll 300 it stands for 20 s
 //! with every joint below 0.1 rad/s. The arm gains keep Isaac Lab's stiffness with less
 //! damping: an explicit Kd of 10 on the light forearm and hand is unstable.
+//!
+//! Why the knees are stiffer than Isaac Lab's: at Kp 200 the knees sag by 0.093 rad under
+//! the standing load (18.6 N m each), which leans the whole body backwards: the pelvis
+//! tilts back by up to 9 degrees and the ankle torques (11 N m each) put the centre of
+//! mass about 6.5 cm behind the ankles, at the heel edge of the foot (the sole reaches
+//! 6.5 cm behind the ankle and 13.5 cm in front of it). Without randomization it rocks back
+//! to that edge and returns; with it (up to 1 kg more, or a start up to 5 % off q0) the
+//! foot rolls over its heel and the robot falls backwards 2.5-4.5 s into the episode: 10 of
+//! 16 randomized robots at zero action fell within 5 s, each with the joints frozen while
+//! the soles rose, and turning each randomization off in turn did not help (6, 5, 6, 6 and
+//! 6 of 8 fell without the friction, mass, push, joint-state and base-velocity
+//! randomization; 6 of 8 with the mass alone, 5 of 8 with the joint state alone). At knee
+//! Kp 300 the sag is 0.044 rad, the pelvis leans back 3.4 degrees at most and the centre of
+//! mass stays 2.2 cm behind the ankles: no robot of 16 fell within 5 s, none of 8 within
+//! 20 s (`cargo run --release -p rwm-actors --example g1_falls -- 16 250`, which prints per
+//! environment what ended the episode, when, and the tilt; `G1_GAINS=knee=200/5` gives the
+//! old gains).
 //!
 //! Physics runs at 400 Hz (8 substeps per 20 ms control step, [`G1Config::substeps`]): at
 //! 200 Hz the explicit PD of these gains on the light distal links vibrates (joint speeds
@@ -73,9 +90,16 @@
 //! - Reward state (per environment): `[a_{t-1} (29), air time of each foot (2, s)]`.
 //! - Domain randomization per episode (defaults in [`G1Config`]): friction U(0.5, 1.25),
 //!   mass added to the pelvis U(-1, 1) kg, joint positions q0 * U(0.95, 1.05) + U(-0.02,
-//!   0.02) rad, base yaw uniform, base velocities U(-0.05, 0.05); pushes of U(-0.5, 0.5) m/s
-//!   in x and y, on average once every 12.5 s. The start ranges are narrow for the same
-//!   reason as the quadruped's: under PD alone the robot is only just stable.
+//!   0.02) rad, base yaw uniform, base velocities U(-0.05, 0.05). The start ranges are
+//!   narrow for the same reason as the quadruped's: under PD alone the robot is only just
+//!   stable. No pushes by default, as in Isaac Lab's G1 velocity task (its
+//!   `G1RoughEnvCfg` sets `push_robot = None`, and starts the joints exactly at q0 with the
+//!   base at rest; this task keeps those two randomized): a 0.5 m/s push moves the capture
+//!   point of a 0.65 m pendulum by 0.5 * sqrt(0.65 / 9.81) = 13 cm, twice the 6.5 cm the
+//!   heel reaches behind the ankle, and only a stepping controller recovers from that.
+//!   Measured at zero action with Isaac Lab's generic pushes (U(-0.5, 0.5) m/s in x and y,
+//!   once every 12.5 s on average: `push_interval_s = 12.5`, `push_velocity = 0.5`), 5 of
+//!   8 robots fell within 20 s, every one after a push.
 
 use std::f32::consts::PI;
 use std::ops::Range;
@@ -263,7 +287,7 @@ pub struct G1Gains {
     pub hip_pitch: PdGains,
     /// Hip roll and yaw (default: 300, 5).
     pub hip_roll_yaw: PdGains,
-    /// Knee (default: 200, 5).
+    /// Knee (default: 300, 5).
     pub knee: PdGains,
     /// Ankle pitch and roll (default: 300, 3).
     pub ankle: PdGains,
@@ -281,7 +305,7 @@ impl Default for G1Gains {
         Self {
             hip_pitch: g(200.0, 5.0),
             hip_roll_yaw: g(300.0, 5.0),
-            knee: g(200.0, 5.0),
+            knee: g(300.0, 5.0),
             ankle: g(300.0, 3.0),
             waist: g(200.0, 5.0),
             arm: g(40.0, 2.0),
@@ -351,7 +375,7 @@ pub struct G1Config {
     pub reset_joint_offset: f32,
     /// Base velocity half-width at a reset (default: 0.05 m/s, rad/s).
     pub reset_base_velocity: f32,
-    /// Mean time between pushes (default: 12.5 s).
+    /// Mean time between pushes (default: 0, no pushes; see the module docs).
     pub push_interval_s: f32,
     /// Push velocity half-width in x and y (default: 0.5 m/s).
     pub push_velocity: f32,
@@ -381,7 +405,7 @@ impl Default for G1Config {
             reset_joint_scale: [0.95, 1.05],
             reset_joint_offset: 0.02,
             reset_base_velocity: 0.05,
-            push_interval_s: 12.5,
+            push_interval_s: 0.0,
             push_velocity: 0.5,
         }
     }
@@ -848,10 +872,30 @@ mod tests {
         let base = env.base_state(0).unwrap();
         assert!(base.position[0].abs() < 0.05 && base.position[1].abs() < 0.05, "{:?}", base.position);
         let g = &env.policy_observations()[6..9];
-        // Upright within 9 degrees (the PD sag of the default pose leans the pelvis forward by about 5.5).
+        // Upright within 9 degrees (the PD sag of the default pose leans the pelvis back by up to 3.4).
         assert!(g[0].hypot(g[1]) < 0.15, "upright: gravity {g:?}");
         let mass = env.robot_mass(0).unwrap();
         assert!((mass - 33.79).abs() < 0.01, "mass {mass}");
+    }
+
+    /// Regression: at knee Kp 200 the randomized robots rolled over their heels at zero
+    /// action (4 of these 4 fell within 3 s); see the module docs.
+    #[test]
+    fn randomized_robots_stand_5_s_at_zero_action() {
+        let n = 4;
+        let mut env = env(G1Config::default(), n, 0);
+        let mut batch = StepBatch::new(&env.info().layouts);
+        let zero = vec![0.0; n * 29];
+        let mut fell = vec![false; n];
+        for _ in 0..250 {
+            batch.clear();
+            env.step(&zero, &mut batch).unwrap();
+            for (f, &t) in fell.iter_mut().zip(&batch.terminated) {
+                *f |= t;
+            }
+        }
+        let falls = fell.iter().filter(|&&f| f).count();
+        assert!(falls <= 1, "{falls} of {n} randomized robots fell within 5 s: {fell:?}");
     }
 
     #[test]
