@@ -18,9 +18,12 @@
 //! - [`exploration`] — smooth random actions.
 //! - [`scripted_gait`] — a scripted trot, the legged robots' data-collection policy.
 //! - [`reach_exploration`] — random joint-space commands, the arm's data-collection policy.
+//! - [`balance_exploration`] — swaying around the default pose with balance reflexes, the
+//!   humanoid's data-collection policy.
 
 #![cfg_attr(test, allow(clippy::unwrap_used))]
 
+pub mod balance_exploration;
 pub mod error;
 pub mod exploration;
 pub mod reach_exploration;
@@ -34,6 +37,7 @@ pub mod vec_env;
 
 use std::path::Path;
 
+pub use balance_exploration::{BalanceConfig, BalanceExploration};
 pub use error::{ActorError, RobotError, UrdfError};
 pub use exploration::{Exploration, ExplorationConfig};
 pub use reach_exploration::{ReachExploration, ReachExplorationConfig};
