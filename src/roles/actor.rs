@@ -53,6 +53,10 @@ pub struct ActorArgs {
     /// learned policy or exploration; refused for a task without one.
     #[arg(long)]
     pub scripted_gait: bool,
+    /// Act with the task's balance-keeping exploration (the humanoid's data-collection
+    /// policy) instead of the learned policy or exploration; refused for a task without one.
+    #[arg(long, conflicts_with = "scripted_gait")]
+    pub balance_exploration: bool,
     /// Fill batches with synthetic values instead of stepping physics (for
     /// benchmarking the data plane alone; never for training).
     #[arg(long, hide = true)]
@@ -168,6 +172,14 @@ pub fn run_until(args: ActorArgs, stop: StopFlag) -> anyhow::Result<()> {
             format!("--scripted-gait: task {:?} has no scripted gait; anymal_velocity has one", spec.task)
         })?);
     }
+    let mut balance = None;
+    if args.balance_exploration {
+        let config = rwm_actors::BalanceConfig::default();
+        let found = rwm_actors::BalanceExploration::for_task(&spec.task, config, args.envs, args.seed);
+        balance = Some(found.with_context(|| {
+            format!("--balance-exploration: task {:?} has no balance exploration; g1_velocity has one", spec.task)
+        })?);
+    }
 
     if args.wait_recorder_s > 0.0 {
         let deadline = Instant::now() + Duration::from_secs_f64(args.wait_recorder_s);
@@ -204,9 +216,10 @@ pub fn run_until(args: ActorArgs, stop: StopFlag) -> anyhow::Result<()> {
 
     while !stop.is_set() && args.max_steps.is_none_or(|m| steps < m) {
         policy.poll();
-        match gait.as_mut() {
-            Some(g) => g.act(robot.policy_observations(), &mut actions),
-            None => policy.act(robot.policy_observations(), &mut actions),
+        match (gait.as_mut(), balance.as_mut()) {
+            (Some(g), _) => g.act(robot.policy_observations(), &mut actions),
+            (None, Some(b)) => b.act(robot.policy_observations(), &mut actions),
+            (None, None) => policy.act(robot.policy_observations(), &mut actions),
         }
         if args.synthetic {
             synthetic_step(&spec, args.envs, steps, &actions, &mut step);

@@ -2,10 +2,12 @@
 //!
 //! This process listens on a free loopback port (zenoh router), starts `rwm record` and one
 //! `rwm actor` as child processes connected to it, lets the actor run the task's
-//! data-collection policy (the scripted gait for a legged robot, exploration otherwise)
+//! data-collection policy (the scripted gait for the quadruped, the balance exploration for
+//! the humanoid, exploration otherwise)
 //! for ceil(N / envs) control steps, stops the recorder once the actor has confirmed that
 //! every batch is on disk, reads the MCAP files back and prints a summary as one JSON line:
-//! transitions, episodes, falls (terminations) per episode and per minute of robot time,
+//! transitions, episodes, falls (terminations) per episode and per minute of robot time, the
+//! mean length (control steps) of the episodes that ended,
 //! the mean forward speed (base-frame v_x, when the observation has `base_lin_vel`) and,
 //! per foot contact flag, the fraction of steps in contact and the number of touch-downs.
 use std::path::{Path, PathBuf};
@@ -47,6 +49,7 @@ pub fn run(args: CollectArgs) -> anyhow::Result<()> {
         .with_context(|| format!("building robot {:?}", args.robot.robot))?;
     let task = rwm_actors::Robot::info(&probe).task.clone();
     let scripted = rwm_actors::ScriptedGait::for_task(&task, rwm_actors::GaitConfig::default(), 1, 0).is_some();
+    let balance = rwm_actors::BalanceExploration::for_task(&task, rwm_actors::BalanceConfig::default(), 1, 0).is_some();
     drop(probe);
 
     let out = args.out.clone().unwrap_or_else(|| {
@@ -67,7 +70,13 @@ pub fn run(args: CollectArgs) -> anyhow::Result<()> {
         "rwm collect: {} / {task}, {} envs x {steps} control steps, policy: {}, -> {}",
         args.robot.robot,
         args.envs,
-        if scripted { "scripted gait" } else { "exploration" },
+        if scripted {
+            "scripted gait"
+        } else if balance {
+            "balance exploration"
+        } else {
+            "exploration"
+        },
         mcap_dir.display()
     );
 
@@ -115,6 +124,8 @@ pub fn run(args: CollectArgs) -> anyhow::Result<()> {
     }
     if scripted {
         actor_args.push("--scripted-gait".into());
+    } else if balance {
+        actor_args.push("--balance-exploration".into());
     }
     let started = Instant::now();
     let actor = spawn(&actor_args, &out.join("actor.log"))?.wait_with_output()?;
@@ -151,6 +162,7 @@ fn summarize(data: &rwm_protocol::log::Dataset, seconds: f64) -> serde_json::Val
     let n_feet = feet.map_or(0, |f| f.size as usize);
     let foot0 = feet.map_or(0, |f| f.offset as usize);
     let (mut rows, mut terminated, mut ended, mut vx_sum) = (0u64, 0u64, 0u64, 0f64);
+    let mut ended_steps = 0u64;
     let mut in_contact = vec![0u64; n_feet];
     let mut touch_downs = vec![0u64; n_feet];
     // Last contact flags per (env, foot), to count touch-downs within an episode.
@@ -159,7 +171,10 @@ fn summarize(data: &rwm_protocol::log::Dataset, seconds: f64) -> serde_json::Val
         for i in 0..b.count as usize {
             rows += 1;
             terminated += b.terminated[i] as u64;
-            ended += (b.terminated[i] || b.truncated[i]) as u64;
+            if b.terminated[i] || b.truncated[i] {
+                ended += 1;
+                ended_steps += b.step[i] as u64 + 1;
+            }
             if let Some(v) = vx {
                 vx_sum += b.next_obs[i * o + v] as f64;
             }
@@ -183,6 +198,7 @@ fn summarize(data: &rwm_protocol::log::Dataset, seconds: f64) -> serde_json::Val
         "episodes_ended": ended,
         "falls": terminated,
         "falls_per_ended_episode": terminated as f64 / ended.max(1) as f64,
+        "mean_ended_episode_steps": ended_steps as f64 / ended.max(1) as f64,
         "falls_per_robot_minute": terminated as f64 / robot_minutes.max(1e-9),
         "mean_forward_speed_m_s": vx.map(|_| vx_sum / rows.max(1) as f64),
         "foot_contact_fraction": in_contact.iter().map(|&k| k as f64 / rows.max(1) as f64).collect::<Vec<_>>(),
