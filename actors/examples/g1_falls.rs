@@ -115,6 +115,19 @@ fn policy(envs: usize) -> Option<BalanceExploration> {
     Some(BalanceExploration::g1(c, envs, 0))
 }
 
+/// How an environment's first episode ended.
+#[derive(Debug, Clone)]
+struct FirstEnd {
+    /// Control steps it lasted.
+    steps: u32,
+    /// Links touching the ground at the end (empty: a time-out).
+    contacts: Vec<&'static str>,
+    /// Pelvis tilt at the end (degrees).
+    tilt: f32,
+    /// Projected gravity x, y at the end (x < 0: fell backwards).
+    gravity_xy: [f32; 2],
+}
+
 fn tilt_deg(gravity: &[f32]) -> f32 {
     (-gravity[2]).clamp(-1.0, 1.0).acos().to_degrees()
 }
@@ -172,8 +185,8 @@ fn main() {
         let mut actions = vec![0.0; envs * 29];
         env.step(&actions, &mut batch).expect("step");
         let masses: Vec<f32> = (0..envs).map(|e| env.robot_mass(e).unwrap_or(0.0)).collect();
-        // Per env: (ended at step, contact links, tilt at end), tilt at 0.2 s intervals.
-        let mut ended: Vec<Option<(u32, Vec<&str>, f32, [f32; 2])>> = vec![None; envs];
+        // Per env: how its first episode ended, and its tilt at 0.2 s intervals until then.
+        let mut ended: Vec<Option<FirstEnd>> = vec![None; envs];
         let mut tilts: Vec<Vec<f32>> = vec![Vec::new(); envs];
         let mut falls_total = 0;
         for t in 1..steps {
@@ -193,26 +206,30 @@ fn main() {
                     tilts[i].push(tilt);
                 }
                 if row.terminated || row.truncated {
-                    let links = G1_CONTACT_LINKS
+                    let contacts = G1_CONTACT_LINKS
                         .iter()
                         .zip(row.next_privileged)
                         .filter(|(_, &f)| f > 0.5)
                         .map(|(l, _)| *l)
                         .collect();
-                    ended[i] = Some((row.step + 1, links, tilt, [row.next_obs[6], row.next_obs[7]]));
+                    let gravity_xy = [row.next_obs[6], row.next_obs[7]];
+                    ended[i] = Some(FirstEnd { steps: row.step + 1, contacts, tilt, gravity_xy });
                 }
             }
         }
-        let falls = ended.iter().filter(|e| e.as_ref().is_some_and(|(_, l, _, _)| !l.is_empty())).count();
+        let falls = ended.iter().filter(|e| e.as_ref().is_some_and(|e| !e.contacts.is_empty())).count();
         println!("== {name}: {falls}/{envs} fell within {steps} steps; {falls_total} falls in all");
         for i in 0..envs {
             let tl: Vec<String> = tilts[i].iter().map(|t| format!("{t:.0}")).collect();
             match &ended[i] {
-                Some((s, links, tilt, g)) => println!(
-                    "env {i:2} mass {:.2}: ended at step {s} tilt {tilt:.0} deg (g_x {:+.2}, g_y {:+.2}), contacts {links:?}; tilt/0.2s [{}]",
+                Some(e) => println!(
+                    "env {i:2} mass {:.2}: ended at step {} tilt {:.0} deg (g_x {:+.2}, g_y {:+.2}), contacts {:?}; tilt/0.2s [{}]",
                     masses[i],
-                    g[0],
-                    g[1],
+                    e.steps,
+                    e.tilt,
+                    e.gravity_xy[0],
+                    e.gravity_xy[1],
+                    e.contacts,
                     tl.join(" ")
                 ),
                 None => println!("env {i:2} mass {:.2}: standing; tilt/0.2s [{}]", masses[i], tl.join(" ")),
