@@ -1,14 +1,23 @@
-//! Why does the randomized humanoid fall? Steps N `g1_velocity` environments at zero action
-//! for S control steps with the default domain randomization, then again with each
-//! randomization turned off in turn, and prints per environment when its first episode
-//! ended, which links touched the ground, and the tilt of the pelvis (angle between its z
-//! axis and the vertical) along the way.
+//! Why does the randomized humanoid fall? Steps N `g1_velocity` environments for S control
+//! steps with the default domain randomization, then again with each randomization turned
+//! off in turn, and prints per environment when its first episode ended, which links
+//! touched the ground, the projected gravity then (g_x < 0: backwards) and the tilt of the
+//! pelvis (angle between its z axis and the vertical) along the way; per variant, the
+//! number of falls in all and how much the robots moved (root mean square of the base
+//! angular velocity and of the joint offsets from q0, highest sole).
 //!
 //! Run: `cargo run --release -p rwm-actors --example g1_falls -- [envs] [steps] [variant...]`
 //! (default: 8 envs, 250 steps = 5 s, every variant). Variants: `all` (defaults), `no_friction`
 //! (friction fixed at rapier's 0.5, as without randomization), `no_mass`, `no_push`, `push`
 //! (the defaults plus pushes every 12.5 s on average, Isaac Lab's generic setting),
-//! `no_joints` (start exactly at q0), `no_base_vel`, `none` (randomization off).
+//! `no_joints` (start exactly at q0), `no_base_vel`, `none` (randomization off), and
+//! `only_yaw`, `only_friction`, `only_mass`, `only_push`, `only_joints`, `only_base_vel`
+//! (every range collapsed to its nominal value but the base yaw, then that one reopened).
+//!
+//! Actions are zero unless `G1_POLICY` is set (`G1_POLICY=` runs the balance exploration
+//! with its defaults; `G1_POLICY=k_pitch=0.5,ankle_pitch_bias=0` overrides settings).
+//! `G1_GAINS=knee=200/5` overrides PD gains, `G1_DAMP=knee=5` adds URDF joint damping, and
+//! `G1_TRACE=variant:env` prints that one environment's joints, torques and soles instead.
 
 use rwm_actors::task::g1::{G1Config, G1Velocity, PdGains, G1_CONTACT_LINKS};
 use rwm_actors::{BalanceConfig, BalanceExploration, LoadOptions, Robot, RobotModel, StepBatch, VecEnv};
@@ -189,6 +198,10 @@ fn main() {
         let mut ended: Vec<Option<FirstEnd>> = vec![None; envs];
         let mut tilts: Vec<Vec<f32>> = vec![Vec::new(); envs];
         let mut falls_total = 0;
+        // Motion: sums of squares of the base angular velocity and of the joint offsets from
+        // q0 by group (legs, waist, arms and wrists), and the largest sole height.
+        let (mut ang_sq, mut legs_sq, mut waist_sq, mut arms_sq, mut highest_sole, mut rows) =
+            (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0.0f32, 0usize);
         for t in 1..steps {
             if let Some(p) = explore.as_mut() {
                 p.act(env.policy_observations(), &mut actions);
@@ -196,6 +209,17 @@ fn main() {
             batch.clear();
             env.step(&actions, &mut batch).expect("step");
             falls_total += batch.terminated.iter().filter(|&&t| t).count();
+            for i in 0..envs {
+                let row = batch.get(i).expect("row");
+                let o = row.next_obs;
+                let sq = |r: std::ops::Range<usize>| o[r].iter().map(|x| (*x as f64).powi(2)).sum::<f64>();
+                ang_sq += sq(3..6);
+                legs_sq += sq(9..21) / 12.0;
+                waist_sq += sq(21..24) / 3.0;
+                arms_sq += sq(24..38) / 14.0;
+                highest_sole = highest_sole.max(row.next_privileged[26].max(row.next_privileged[27]));
+                rows += 1;
+            }
             for i in 0..envs {
                 let row = batch.get(i).expect("row");
                 if ended[i].is_some() {
@@ -219,6 +243,15 @@ fn main() {
         }
         let falls = ended.iter().filter(|e| e.as_ref().is_some_and(|e| !e.contacts.is_empty())).count();
         println!("== {name}: {falls}/{envs} fell within {steps} steps; {falls_total} falls in all");
+        let rms = |sq: f64| (sq / rows.max(1) as f64).sqrt();
+        println!(
+            "   motion: base ang vel rms {:.3} rad/s; joint offset rms legs {:.3}, waist {:.3}, arms {:.3} rad; highest sole {:.3} m",
+            rms(ang_sq),
+            rms(legs_sq),
+            rms(waist_sq),
+            rms(arms_sq),
+            highest_sole
+        );
         for i in 0..envs {
             let tl: Vec<String> = tilts[i].iter().map(|t| format!("{t:.0}")).collect();
             match &ended[i] {

@@ -49,7 +49,12 @@
 //! Measured with these defaults: `rwm collect --robot g1 --transitions 30000 --envs 16`
 //! (domain randomization on, no pushes) ended 23 episodes, 9 by a fall
 //! (falls_per_ended_episode 0.39, 0.9 falls per robot minute), the ended episodes lasting
-//! 801 control steps on average (the time-out is 1000); 944 s on a shared 2-core machine.
+//! 801 control steps on average (the time-out is 1000); 944 s and, run again with the same
+//! result (seeded), 436 s on a shared 2-core machine. What moves (8 robots x 10 s,
+//! `g1_falls -- 8 500 all`, root mean square over all steps; zero action in brackets): base
+//! angular velocity 0.33 (0.05) rad/s, joint offsets from q0 of the legs 0.030 (0.017),
+//! waist 0.080 (0.006), arms and wrists 0.196 (0.012) rad. The feet stay down (soles at
+//! most 9 mm up): it sways and shifts its weight but does not step.
 
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
