@@ -33,6 +33,8 @@ use crate::urdf::RobotModel;
 #[derive(Debug, Clone, Copy)]
 struct Actuation {
     joint: usize,
+    /// Reflected rotor inertia (kg m^2 or kg).
+    armature: f32,
     pd: PdActuator,
     default_position: f32,
     action_scale: f32,
@@ -288,6 +290,7 @@ impl VecEnv {
                 }
                 actuation.push(Actuation {
                     joint: j,
+                    armature: act.armature,
                     pd: PdActuator { kp: act.kp, kd: act.kd, effort: spec.effort as f32, wrap_error: act.wrap_error },
                     default_position: act.default_position,
                     action_scale: act.action_scale,
@@ -307,6 +310,10 @@ impl VecEnv {
         let n_points = task.tracked_points().len();
         let (obs_dim, act_dim, priv_dim) = (layouts.observation.dim, layouts.action.dim, layouts.privileged.dim);
         let floating = task.floating_base();
+        let mut armature = vec![0.0; n_joints];
+        for act in &actuation {
+            armature[act.joint] = act.armature;
+        }
         let mut envs = Vec::with_capacity(num_envs);
         for i in 0..num_envs {
             let binding = WorldBinding {
@@ -315,8 +322,10 @@ impl VecEnv {
                 floating_base: floating.map(|f| f.base_link.as_str()),
                 contact_links: floating.map_or(&[], |f| f.contact_links.as_slice()),
             };
+            let mut world = SimWorld::bind(model, &binding, &config)?;
+            world.set_joint_armature(&armature);
             envs.push(Env {
-                world: SimWorld::bind(model, &binding, &config)?,
+                world,
                 rng: StdRng::seed_from_u64(mix_seed(seed, i as u64)),
                 episode: 0,
                 step: 0,

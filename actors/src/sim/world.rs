@@ -367,6 +367,24 @@ impl SimWorld {
         }
     }
 
+    /// Sets the armature (reflected rotor inertia, kg m^2 or kg) of each bound joint: inertia
+    /// added to the joint's own diagonal of the multibody mass matrix, as a geared motor's
+    /// rotor adds it to the joint it drives (rapier's multibody armature; MuJoCo's
+    /// `armature`). Default: 0 (the URDF has no such element).
+    ///
+    /// Shape: `armature`: `[num_joints]`.
+    pub fn set_joint_armature(&mut self, armature: &[f32]) {
+        for (joint, &a) in self.joints.iter().zip(armature) {
+            let Some((multibody, link_id)) = self.physics.multibody_joints.get_mut(joint.handle) else {
+                continue;
+            };
+            let Some(assembly_id) = multibody.link(link_id).map(|l| l.assembly_id()) else {
+                continue;
+            };
+            multibody.armature_mut()[assembly_id] = a;
+        }
+    }
+
     /// Sets the efforts (N m or N) that act on the bound joints during the next
     /// [`Self::step`]s, replacing the previous ones.
     ///

@@ -15,7 +15,25 @@
 //! against the four hip joints' 4 Kp. At Kp 40 (160 N m/rad) the default pose is statically
 //! unstable and the robot falls over after about 7 s under a zero action; at Kp 60 it
 //! stands, at 80 it stands with half the sag (base 0.587 m instead of 0.551 m). The real
-//! ANYmal's actuators are much stiffer than 40. [`AnymalConfig::kp`] sets it.
+//! ANYmal's actuators are much stiffer than 40. [`AnymalConfig::kp`] sets it. (These Kp
+//! figures were measured before the armature below and not measured again.)
+//!
+//! Why every joint has an armature (reflected rotor inertia) of 0.02 kg m^2: the PD torque
+//! is computed from q and qdot at each 5 ms physics step and held over the step, so its
+//! damping is explicit, and explicit damping is stable only while Kd dt / I < 2 for the
+//! inertia I the joint moves. A shank with its foot in the air is I = 0.005 + 0.5 kg *
+//! (0.12 m)^2 = 0.0122 kg m^2 about the knee: Kd dt / I = 5 * 0.005 / 0.0122 = 2.05, and
+//! such a knee chattered, its velocity changing sign at every physics step, its torque at
+//! the +-80 N m limit (test `a_leg_in_the_air_settles_under_the_pd`). Every episode starts
+//! with the feet in the air, so with the randomized start pose 14 of 48 robots fell over
+//! within 5 s at a zero action (9 of 48 with the joint start as the only randomization, 0
+//! with everything but the joint start off but pushes: each randomization turned on alone,
+//! `cargo run --release -p rwm-actors --example anymal_zero_action -- 48 5` with
+//! `ARMATURE=0`). A geared motor's rotor adds its inertia times the gear ratio squared to
+//! the joint (e.g. 1e-5 kg m^2 behind a 45:1 gear: 0.02 kg m^2); with 0.02 kg m^2,
+//! Kd dt / I = 0.78 at the knee, the chatter is gone and 3 of 48 fall within 5 s (0 of 48
+//! without pushes; the 3 are pushed over: a push of up to 0.5 m/s per axis is a large
+//! disturbance for a body standing on PD alone). [`AnymalConfig::armature`] sets it.
 //!
 //! - Action 12 = joint position targets, q* = q0 + 0.5 a rad.
 //! - World-model state 45 = base linear velocity (3, m/s, base frame), base angular velocity
@@ -61,8 +79,9 @@
 //!   velocity each uniform in [-0.1, 0.1]; during the episode, pushes: the base velocity
 //!   changes by U(-0.5, 0.5) m/s in x and y, on average once every 12.5 s (Isaac Lab pushes
 //!   every 10-15 s). The start ranges are narrower than Isaac Lab's (q0 * U(0.5, 1.5), base
-//!   velocities U(-0.5, 0.5)): from those, a third of the robots fall over within 3 s under a
-//!   zero action, since under PD alone this robot is only just stable in roll.
+//!   velocities U(-0.5, 0.5)): from those, a third of the robots fell over within 3 s under a
+//!   zero action (measured before the armature, whose absence made the start pose matter so
+//!   much; not measured again).
 
 use std::f32::consts::PI;
 
@@ -136,6 +155,8 @@ pub struct AnymalConfig {
     pub kp: f32,
     /// Kd (default: 5 N m s/rad).
     pub kd: f32,
+    /// Reflected rotor inertia of every actuator (default: 0.02 kg m^2; see the module docs).
+    pub armature: f32,
     /// Target change per unit action (default: 0.5 rad).
     pub action_scale: f32,
     /// Episode length (default: 1000 steps = 20 s).
@@ -177,6 +198,7 @@ impl Default for AnymalConfig {
             base_link: "base".into(),
             kp: 80.0,
             kd: 5.0,
+            armature: 0.02,
             action_scale: 0.5,
             episode_steps: 1000,
             command_period_steps: 500,
@@ -262,6 +284,7 @@ impl AnymalVelocity {
                     default_position: q0,
                     action_scale: config.action_scale,
                     wrap_error: false,
+                    armature: config.armature,
                 }),
             })
             .collect();
@@ -686,6 +709,65 @@ mod tests {
         // The whole weight rests on the feet: 50 kg.
         let mass = env.robot_mass(0).unwrap();
         assert!((mass - 50.0).abs() < 1e-3, "mass {mass}");
+    }
+
+    /// Regression (issue 4): with every randomization on, a third of the robots fell over
+    /// within 1.5 s at a zero action, because a knee whose foot is in the air chattered
+    /// (explicit Kd 5 at 200 Hz on the shank's 0.012 kg m^2: Kd dt / I > 2) until the armature.
+    #[test]
+    fn randomized_robots_stand_at_zero_action_for_5_s() {
+        let n = 16;
+        let mut env = env(AnymalConfig::default(), n, 11);
+        let mut batch = StepBatch::new(&env.info().layouts);
+        let zero = vec![0.0; n * 12];
+        let mut fell = vec![false; n];
+        for _ in 0..250 {
+            batch.clear();
+            env.step(&zero, &mut batch).unwrap();
+            for (e, f) in fell.iter_mut().enumerate() {
+                *f |= batch.terminated[e];
+            }
+        }
+        let falls = fell.iter().filter(|&&f| f).count();
+        assert!(falls <= 1, "{falls} of {n} robots fell within 5 s at a zero action: {fell:?}");
+    }
+
+    /// Regression (issue 4): a leg in the air under the task's PD settles instead of chattering
+    /// at the effort limit (base held fixed in the air, knee started 0.05 rad off).
+    #[test]
+    fn a_leg_in_the_air_settles_under_the_pd() {
+        use crate::sim::{PdActuator, SimConfig, SimWorld};
+        let run = |armature: f32| {
+            let urdf = include_str!("../../robots/anymal.urdf");
+            let model = RobotModel::from_str(urdf, "builtin:anymal", Path::new("."), LoadOptions::default()).unwrap();
+            let names: Vec<String> = ANYMAL_JOINTS.iter().map(|s| s.to_string()).collect();
+            // A tiny ground under the fixed base, clear of the legs.
+            let config = SimConfig { ground_half_extents: [0.01; 3], ..SimConfig::default() };
+            let mut world = SimWorld::new(&model, &names, &[], &config).unwrap();
+            world.set_joint_armature(&[armature; 12]);
+            let c = AnymalConfig::default();
+            let pd = PdActuator { kp: c.kp, kd: c.kd, effort: 80.0, wrap_error: false };
+            let mut q = ANYMAL_DEFAULT_POSE.to_vec();
+            q[2] += 0.05;
+            world.set_joint_state(&q, &[0.0; 12]);
+            let (mut qd, mut tau, mut peak) = ([0.0; 12], [0.0; 12], 0.0f32);
+            for _ in 0..100 {
+                world.joint_state(&mut q, &mut qd);
+                for j in 0..12 {
+                    tau[j] = pd.effort(ANYMAL_DEFAULT_POSE[j], q[j], qd[j]);
+                    peak = peak.max(tau[j].abs());
+                }
+                world.set_joint_efforts(&tau);
+                world.step();
+            }
+            (q[2] - ANYMAL_DEFAULT_POSE[2], peak)
+        };
+        let (error, peak) = run(AnymalConfig::default().armature);
+        // 0.05 rad * Kp 80 = 4 N m at the start; it decays from there.
+        assert!(error.abs() < 0.01 && peak < 8.0, "knee error {error} rad, peak torque {peak} N m");
+        // Without the armature the knee chatters at the effort limit.
+        let (_, peak) = run(0.0);
+        assert!(peak > 40.0, "no chatter without armature: peak {peak} N m");
     }
 
     #[test]

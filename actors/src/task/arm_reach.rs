@@ -163,6 +163,7 @@ impl ArmReach {
                         default_position: q0,
                         action_scale: config.action_scale,
                         wrap_error: false,
+                        armature: 0.0,
                     }),
                 }
             })

@@ -134,6 +134,7 @@ impl CartpoleSwingup {
                     default_position: 0.0,
                     action_scale: config.action_scale,
                     wrap_error: false,
+                    armature: 0.0,
                 }),
             },
             JointRole { joint: config.pole_joint.clone(), actuator: None },

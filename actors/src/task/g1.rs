@@ -452,6 +452,7 @@ impl G1Velocity {
                         default_position: q0,
                         action_scale: config.action_scale,
                         wrap_error: false,
+                        armature: 0.0,
                     }),
                 }
             })

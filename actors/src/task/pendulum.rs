@@ -129,6 +129,7 @@ impl PendulumSwingup {
                 default_position: 0.0,
                 action_scale: config.action_scale,
                 wrap_error: true,
+                armature: 0.0,
             }),
         }];
         let points = vec![

@@ -24,6 +24,9 @@ pub struct ActuatorRole {
     pub action_scale: f32,
     /// Wrap the PD error into [-pi, pi) (continuous joints).
     pub wrap_error: bool,
+    /// Reflected rotor inertia of the actuator (kg m^2 or kg), added to the joint's own
+    /// inertia in the physics (0: none, the URDF's links alone).
+    pub armature: f32,
 }
 
 /// One joint the task reads; actuated joints take the action elements in order.
