@@ -3,26 +3,45 @@
 //!
 //! Per environment a phase phi advances at the gait frequency f; legs on one diagonal
 //! (left-front and right-hind) run at phi, the other diagonal at phi + pi. Per leg, with
-//! leg phase psi, swing weight s = max(0, sin psi) (the leg is in the air for half a cycle)
+//! leg phase psi, swing weight s = max(0, sin psi) (the leg is lifted for half a cycle)
 //! and the joint offsets from the default pose (rad):
-//!   HFE: stride * cos psi - k * lift * s / 2
+//!   HFE: -stride * cos psi - k * lift * s / 2
 //!   KFE: k * lift * s - k * knee_stance
 //!   HAA: lateral * cos psi + turn * cos psi * (+1 front, -1 hind)
 //! where k = -1 for a front leg and +1 for a hind leg (the knee's flexing direction; ANYmal's
-//! knees point inwards). During swing (cos psi from +1 to -1) the foot travels from behind
-//! the hip to in front of it, during stance back again, which pushes the body forward for a
-//! positive stride; the knee flexes to lift the foot, and the hip turns with it so the foot
-//! rises below the hip.
+//! knees point inwards); the knee flexes to lift the foot, and the hip turns with it so the
+//! foot rises below the hip. The sign of the stride term is the measured one: with
+//! `+stride * cos psi` (the foot swinging forward while the knee lifts it, on paper) the
+//! robot went backwards for a positive stride (mean v_x -0.11 m/s for strides in [0, 0.3]
+//! rad, +0.11 m/s in [-0.3, 0]; the PD's lag under load shifts the contact timing), so the
+//! term is negated and a positive stride walks forwards.
 //!
-//! Open loop, this trot falls over within about 2 s on average: on two diagonal feet the
-//! robot is an inverted pendulum that the joints' PD alone barely holds (see
-//! `task::anymal`), and it tips over sideways. So the script has one reflex, read from the
-//! policy observation: every hip abduction follows the roll rate,
-//!   HAA += k_roll_rate * w_x      (w_x: base roll rate, rad/s, base frame).
-//! The gain was picked by a sweep (16 environments x 20 s, domain randomization on, lift
-//! 0.15-0.3 rad, noise 0.05): 119 falls at 0 (open loop), 33 at 0.3, 68 at 0.6; with the
-//! opposite sign, or feedback on tilt or sideways velocity, it fell more often. The action is
-//! (offset + reflex) / action_scale plus Ornstein-Uhlenbeck noise, clipped to [-1, 1].
+//! Open loop, this trot tips over sideways within seconds: on two diagonal feet the robot is
+//! an inverted pendulum that the joints' PD alone does not hold (see `task::anymal`). So
+//! the script has reflexes, read from the policy observation, on every hip abduction:
+//!   HAA += k_lateral_velocity * v_y + k_roll * g_y + k_roll_rate * w_x
+//! (v_y: sideways base velocity, m/s, base frame: the feet step towards where the body
+//! goes; g_y: sideways component of the projected gravity, negative when the body rolls to
+//! its right: the feet move under the side it falls to; w_x: roll rate, rad/s). The action
+//! is (offset + reflex) / action_scale plus Ornstein-Uhlenbeck noise, clipped to [-1, 1].
+//!
+//! Gains and lift were picked by sweeps with domain randomization on and noise 0.05
+//! (`cargo run --release -p rwm-actors --example anymal_gait -- 16 <seconds>`, gains from
+//! environment variables; falls / episodes ended by a fall or a time-out): over 10 s,
+//! lift 0.15-0.3 rad: 34 falls with no reflex, 64 with k_roll_rate 0.3 (the earlier
+//! setting, tuned before the armature of `task::anymal` removed a knee chatter), 20 with
+//! k_roll 0.5, 10 with k_roll 1, 84 with k_roll 2, 0 with k_roll 1 and k_lateral_velocity
+//! 0.3 (but feet in contact 90% of the time; these 10 s runs still had the old stride
+//! sign); over 60 s, k_roll 1: lift 0.3-0.5 and
+//! k_lateral_velocity 0.3: 29 falls / 56 ended; lift 0.25-0.4, k_lateral_velocity 0.5: 20 /
+//! 50; 0.8: 16 / 50; k_roll 1.5 instead: 170 / 178. With lift 0.25-0.4 a hind foot of
+//! one robot stayed down for 3 s (test `every_foot_has_contact_and_air_phases`), so the
+//! default lift is 0.3-0.45 rad: 18 falls / 54 ended, mean v_x 0.029 m/s, feet in contact
+//! 72% (front) and 81% (hind) of the time. Through the recorder,
+//! `rwm collect --robot anymal --transitions 48000 --envs 16` gave the same: 18 falls / 54
+//! ended episodes (0.33; 1.1 falls per robot minute), mean v_x 0.029 m/s, feet in contact
+//! 72 / 71 / 81 / 80% (LF RF LH RH), 1311-1625 touch-downs per foot (before the armature
+//! and these reflexes: 72 falls / 101 ended, 0.021 m/s).
 //!
 //! Each environment draws its frequency, stride (negative walks backwards), lift, lateral
 //! and turning amplitudes uniformly from the configured ranges, and redraws them every
@@ -65,7 +84,7 @@ pub struct GaitConfig {
     pub frequency_hz: [f32; 2],
     /// Hip flexion amplitude (default: [-0.1, 0.25] rad; negative walks backwards).
     pub stride: [f32; 2],
-    /// Knee flexion at mid-swing (default: [0.15, 0.3] rad).
+    /// Knee flexion at mid-swing (default: [0.3, 0.45] rad).
     pub lift: [f32; 2],
     /// Hip abduction amplitude, sideways stepping (default: [-0.05, 0.05] rad).
     pub lateral: [f32; 2],
@@ -82,28 +101,38 @@ pub struct GaitConfig {
     pub noise_rate: f32,
     /// Seconds between redraws of an environment's gait parameters (default: 4 s).
     pub redraw_s: f32,
-    /// Hip abduction per unit roll rate (default: 0.3 rad per rad/s).
+    /// Hip abduction per unit roll rate (default: 0 rad per rad/s).
     pub k_roll_rate: f32,
+    /// Hip abduction per unit sideways base velocity (foot placement; default: 0.8 rad per
+    /// m/s).
+    pub k_lateral_velocity: f32,
+    /// Hip abduction per unit sideways projected gravity g_y (default: 1.0 rad).
+    pub k_roll: f32,
 }
 
 /// Where the reflex finds its input in a policy observation.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct GaitInputs {
+    /// Index of the base linear velocity (m/s, base frame).
+    pub lin_vel: usize,
     /// Index of the base roll rate w_x (rad/s, base frame).
     pub ang_vel: usize,
+    /// Index of the projected gravity (unit vector, base frame).
+    pub gravity: usize,
     /// Policy observation dimension.
     pub dim: usize,
 }
 
-/// `anymal_velocity`'s policy observation: base angular velocity at 3..6, of 48.
-pub const ANYMAL_INPUTS: GaitInputs = GaitInputs { ang_vel: 3, dim: 48 };
+/// `anymal_velocity`'s policy observation: base linear velocity at 0..3, angular velocity
+/// at 3..6, projected gravity at 6..9, of 48.
+pub const ANYMAL_INPUTS: GaitInputs = GaitInputs { lin_vel: 0, ang_vel: 3, gravity: 6, dim: 48 };
 
 impl Default for GaitConfig {
     fn default() -> Self {
         Self {
             frequency_hz: [1.6, 2.4],
             stride: [-0.1, 0.25],
-            lift: [0.15, 0.3],
+            lift: [0.3, 0.45],
             lateral: [-0.05, 0.05],
             turn: [-0.05, 0.05],
             knee_stance: 0.1,
@@ -111,7 +140,9 @@ impl Default for GaitConfig {
             noise_std: 0.05,
             noise_rate: 4.0,
             redraw_s: 4.0,
-            k_roll_rate: 0.3,
+            k_roll_rate: 0.0,
+            k_lateral_velocity: 0.8,
+            k_roll: 1.0,
         }
     }
 }
@@ -219,7 +250,9 @@ impl ScriptedGait {
         let inputs = self.inputs;
         let rows = out.chunks_exact_mut(self.act_dim.max(1)).zip(policy_obs.chunks_exact(inputs.dim.max(1)));
         for (env, (row, obs)) in self.envs.iter_mut().zip(rows) {
-            let reflex_haa = c.k_roll_rate * obs[inputs.ang_vel];
+            let reflex_haa = c.k_roll_rate * obs[inputs.ang_vel]
+                + c.k_lateral_velocity * obs[inputs.lin_vel + 1]
+                + c.k_roll * obs[inputs.gravity + 1];
             env.until_redraw -= self.dt;
             if env.until_redraw <= 0.0 {
                 env.params = draw_params(c, &mut self.rng);
@@ -231,7 +264,7 @@ impl ScriptedGait {
                 let psi = env.phase + leg.phase;
                 let swing = psi.sin().max(0.0);
                 let k = if leg.front { -1.0 } else { 1.0 };
-                offsets[leg.hfe] = p.stride * psi.cos() - k * 0.5 * p.lift * swing;
+                offsets[leg.hfe] = -p.stride * psi.cos() - k * 0.5 * p.lift * swing;
                 offsets[leg.kfe] = k * p.lift * swing - k * c.knee_stance;
                 offsets[leg.haa] = (p.lateral + p.turn * -k) * psi.cos() + reflex_haa;
             }
@@ -281,6 +314,30 @@ mod tests {
                 assert!(down[e][f] >= 15 && up[e][f] >= 3, "env {e} foot {f}: {} down, {} up", down[e][f], up[e][f]);
             }
         }
+    }
+
+    /// Regression (issue 4): the trot fell in 72 of 101 ended episodes. 16 randomized robots
+    /// trot for 15 s (pushes included); the default gait measured 2 falls (mean v_x 0.04
+    /// m/s); the earlier settings (k_roll_rate 0.3, lift 0.15-0.3) fell 64 times in 10 s.
+    #[test]
+    fn the_trot_rarely_falls() {
+        let n = 16;
+        let mut env = crate::robot_by_name("anymal", None, n, 5).unwrap();
+        let mut gait = ScriptedGait::anymal(GaitConfig::default(), n, 5);
+        let mut actions = vec![0.0; n * 12];
+        let mut batch = StepBatch::new(&env.info().layouts);
+        let (mut falls, mut vx) = (0, 0.0);
+        for _ in 0..750 {
+            gait.act(env.policy_observations(), &mut actions);
+            batch.clear();
+            env.step(&actions, &mut batch).unwrap();
+            falls += batch.terminated.iter().filter(|&&t| t).count();
+            vx += (0..n).map(|e| batch.get(e).unwrap().next_obs[0]).sum::<f32>();
+        }
+        let mean_vx = vx / (750 * n) as f32;
+        eprintln!("the_trot_rarely_falls: {falls} falls, mean v_x {mean_vx} m/s");
+        assert!(falls <= 8, "{falls} falls of {n} robots in 15 s");
+        assert!(mean_vx > 0.0, "mean forward speed {mean_vx} m/s");
     }
 
     #[test]

@@ -1,0 +1,70 @@
+//! Diagnostic: runs the scripted trot on N randomized `anymal_velocity` environments and
+//! prints falls, ended episodes, mean forward speed and per-foot contact statistics.
+//! Gait settings from the environment: K_ROLL, K_PITCH, HZ, LIFT, STRIDE, NOISE, KNEE.
+//!
+//! `cargo run --release -p rwm-actors --example anymal_gait -- [envs] [seconds] [seed]`
+
+use rwm_actors::{GaitConfig, Robot, ScriptedGait, StepBatch};
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let envs: usize = args.get(1).and_then(|s| s.parse().ok()).unwrap_or(16);
+    let seconds: f32 = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(20.0);
+    let seed: u64 = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(0);
+    let f = |k: &str| std::env::var(k).ok().and_then(|s| s.parse::<f32>().ok());
+    let pair = |k: &str| {
+        std::env::var(k).ok().map(|s| {
+            let v: Vec<f32> = s.split(',').map(|x| x.parse().unwrap()).collect();
+            [v[0], v[1]]
+        })
+    };
+    let d = GaitConfig::default();
+    let config = GaitConfig {
+        k_roll_rate: f("K_ROLL").unwrap_or(d.k_roll_rate),
+        k_lateral_velocity: f("K_VY").unwrap_or(d.k_lateral_velocity),
+        k_roll: f("K_GY").unwrap_or(d.k_roll),
+        frequency_hz: pair("HZ").unwrap_or(d.frequency_hz),
+        lift: pair("LIFT").unwrap_or(d.lift),
+        stride: pair("STRIDE").unwrap_or(d.stride),
+        noise_std: f("NOISE").unwrap_or(d.noise_std),
+        knee_stance: f("KNEE").unwrap_or(d.knee_stance),
+        ..d
+    };
+    println!("{config:?}");
+    let mut env = rwm_actors::robot_by_name("anymal", None, envs, seed).unwrap();
+    let mut gait = ScriptedGait::anymal(config, envs, seed);
+    let mut actions = vec![0.0; envs * 12];
+    let mut batch = StepBatch::new(&env.info().layouts);
+    let (mut falls, mut ended, mut rows, mut vx) = (0u32, 0u32, 0u64, 0f64);
+    let mut contact = [0u64; 4];
+    let mut touch = [0u64; 4];
+    let mut last = vec![[1.0f32; 4]; envs];
+    for _ in 0..(seconds / 0.02) as usize {
+        gait.act(env.policy_observations(), &mut actions);
+        batch.clear();
+        env.step(&actions, &mut batch).unwrap();
+        for e in 0..envs {
+            let row = batch.get(e).unwrap();
+            rows += 1;
+            falls += row.terminated as u32;
+            if row.terminated && std::env::var("SHOW").is_ok() {
+                let o = row.obs;
+                println!("env {e} fell at step {} g ({:+.2} {:+.2} {:+.2}) v ({:+.2} {:+.2}) cmd-stride? feet {:?}", row.step, o[6], o[7], o[8], o[0], o[1], &row.next_privileged[4..8]);
+            }
+            ended += (row.terminated || row.truncated) as u32;
+            vx += row.next_obs[0] as f64;
+            for k in 0..4 {
+                let c = row.next_privileged[4 + k];
+                contact[k] += (c > 0.5) as u64;
+                touch[k] += (c > 0.5 && last[e][k] <= 0.5) as u64;
+                last[e][k] = if row.terminated || row.truncated { 1.0 } else { c };
+            }
+        }
+    }
+    println!(
+        "falls {falls} ended {ended} falls/ended {:.2} mean vx {:.3} m/s contact {:?} touch-downs {touch:?}",
+        falls as f32 / ended.max(1) as f32,
+        vx / rows as f64,
+        contact.map(|c| (c as f64 / rows as f64 * 100.0).round() / 100.0)
+    );
+}
