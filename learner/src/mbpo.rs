@@ -94,6 +94,9 @@ impl Default for MbpoConfig {
     }
 }
 
+/// A PPO update (if one was due) and the world-model steps made beside it.
+pub type UpdateBesideModel = (Option<(UpdateStats, RolloutSummary)>, Vec<TrainStats>);
+
 /// What became of a rollout.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum RolloutVerdict {
@@ -370,10 +373,7 @@ impl Mbpo {
     /// one [`Self::update_policy`] makes, the model steps those [`Self::train_world_model`]
     /// makes (libtorch's random draws of the two interleave, so a run is not bit-for-bit
     /// repeatable; the tests use the sequential pair).
-    pub fn update_policy_beside_model_training(
-        &mut self,
-        max_model_steps: usize,
-    ) -> anyhow::Result<(Option<(UpdateStats, RolloutSummary)>, Vec<TrainStats>)> {
+    pub fn update_policy_beside_model_training(&mut self, max_model_steps: usize) -> anyhow::Result<UpdateBesideModel> {
         if !self.update_due() {
             return Ok((None, Vec::new()));
         }

@@ -509,10 +509,11 @@ impl Ppo {
                 );
                 let entropy = eval.entropy.mean(Kind::Float);
                 // L = L^CLIP + c_v L^V - c_e H + c_b L_b
-                let mut loss = &policy_loss + &value_loss * cfg.value_loss_coef - &entropy * cfg.entropy_coef;
-                if cfg.bound_loss_coef > 0.0 {
-                    loss = loss + bound_loss(&eval.mean) * cfg.bound_loss_coef;
-                }
+                let base = &policy_loss + &value_loss * cfg.value_loss_coef - &entropy * cfg.entropy_coef;
+                let loss = match cfg.bound_loss_coef > 0.0 {
+                    true => base + bound_loss(&eval.mean) * cfg.bound_loss_coef,
+                    false => base,
+                };
                 let loss_value = loss.double_value(&[]);
                 if !loss_value.is_finite() {
                     return Err(PpoError::NonFinite { what: "loss", value: loss_value, epoch, minibatch });
