@@ -6,7 +6,7 @@
 
 use rwm_actors::{GaitConfig, Robot, ScriptedGait, StepBatch};
 
-fn main() {
+fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().collect();
     let envs: usize = args.get(1).and_then(|s| s.parse().ok()).unwrap_or(16);
     let seconds: f32 = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(20.0);
@@ -14,8 +14,8 @@ fn main() {
     let f = |k: &str| std::env::var(k).ok().and_then(|s| s.parse::<f32>().ok());
     let pair = |k: &str| {
         std::env::var(k).ok().map(|s| {
-            let v: Vec<f32> = s.split(',').map(|x| x.parse().unwrap()).collect();
-            [v[0], v[1]]
+            let v: Vec<f32> = s.split(',').filter_map(|x| x.parse().ok()).collect();
+            [v.first().copied().unwrap_or(0.0), v.get(1).copied().unwrap_or(0.0)]
         })
     };
     let d = GaitConfig::default();
@@ -31,7 +31,7 @@ fn main() {
         ..d
     };
     println!("{config:?}");
-    let mut env = rwm_actors::robot_by_name("anymal", None, envs, seed).unwrap();
+    let mut env = rwm_actors::robot_by_name("anymal", None, envs, seed)?;
     let mut gait = ScriptedGait::anymal(config, envs, seed);
     let mut actions = vec![0.0; envs * 12];
     let mut batch = StepBatch::new(&env.info().layouts);
@@ -42,22 +42,31 @@ fn main() {
     for _ in 0..(seconds / 0.02) as usize {
         gait.act(env.policy_observations(), &mut actions);
         batch.clear();
-        env.step(&actions, &mut batch).unwrap();
-        for e in 0..envs {
-            let row = batch.get(e).unwrap();
+        env.step(&actions, &mut batch)?;
+        for (e, last) in last.iter_mut().enumerate() {
+            let row = batch.get(e).ok_or("missing row")?;
             rows += 1;
             falls += row.terminated as u32;
             if row.terminated && std::env::var("SHOW").is_ok() {
                 let o = row.obs;
-                println!("env {e} fell at step {} g ({:+.2} {:+.2} {:+.2}) v ({:+.2} {:+.2}) cmd-stride? feet {:?}", row.step, o[6], o[7], o[8], o[0], o[1], &row.next_privileged[4..8]);
+                println!(
+                    "env {e} fell at step {} g ({:+.2} {:+.2} {:+.2}) v ({:+.2} {:+.2}) feet {:?}",
+                    row.step,
+                    o[6],
+                    o[7],
+                    o[8],
+                    o[0],
+                    o[1],
+                    &row.next_privileged[4..8]
+                );
             }
             ended += (row.terminated || row.truncated) as u32;
             vx += row.next_obs[0] as f64;
             for k in 0..4 {
                 let c = row.next_privileged[4 + k];
                 contact[k] += (c > 0.5) as u64;
-                touch[k] += (c > 0.5 && last[e][k] <= 0.5) as u64;
-                last[e][k] = if row.terminated || row.truncated { 1.0 } else { c };
+                touch[k] += (c > 0.5 && last[k] <= 0.5) as u64;
+                last[k] = if row.terminated || row.truncated { 1.0 } else { c };
             }
         }
     }
@@ -67,4 +76,5 @@ fn main() {
         vx / rows as f64,
         contact.map(|c| (c as f64 / rows as f64 * 100.0).round() / 100.0)
     );
+    Ok(())
 }

@@ -6,16 +6,16 @@ use rwm_actors::sim::{PdActuator, SimConfig, SimWorld};
 use rwm_actors::task::anymal::{ANYMAL_DEFAULT_POSE, ANYMAL_JOINTS};
 use rwm_actors::{LoadOptions, RobotModel};
 
-fn main() {
+fn main() -> Result<(), Box<dyn std::error::Error>> {
     let kd: f32 = std::env::args().nth(1).and_then(|s| s.parse().ok()).unwrap_or(5.0);
     let dt: f32 = std::env::args().nth(2).and_then(|s| s.parse().ok()).unwrap_or(0.005);
     let urdf = include_str!("../robots/anymal.urdf");
-    let model = RobotModel::from_str(urdf, "builtin:anymal", Path::new("."), LoadOptions::default()).unwrap();
+    let model = RobotModel::from_str(urdf, "builtin:anymal", Path::new("."), LoadOptions::default())?;
     let names: Vec<String> = ANYMAL_JOINTS.iter().map(|s| s.to_string()).collect();
     // A tiny ground under the (fixed) base, away from the legs.
     let config = SimConfig { physics_dt: dt, ground_half_extents: [0.01, 0.01, 0.01], ..SimConfig::default() };
     let armature: f32 = std::env::args().nth(3).and_then(|s| s.parse().ok()).unwrap_or(0.0);
-    let mut world = SimWorld::new(&model, &names, &[], &config).unwrap();
+    let mut world = SimWorld::new(&model, &names, &[], &config)?;
     world.set_joint_armature(&[armature; 12]);
     let mut q: Vec<f32> = ANYMAL_DEFAULT_POSE.to_vec();
     q[2] += 0.05;
@@ -29,9 +29,16 @@ fn main() {
             tau[j] = pd.effort(ANYMAL_DEFAULT_POSE[j], q[j], qd[j]);
         }
         if step < 12 || step % 10 == 0 {
-            println!("substep {step:>3}: LF_KFE q-q0 {:+.5} qdot {:+9.4} tau {:+7.2}   LF_HFE qdot {:+8.4}", q[2] - ANYMAL_DEFAULT_POSE[2], qd[2], tau[2], qd[1]);
+            println!(
+                "substep {step:>3}: LF_KFE q-q0 {:+.5} qdot {:+9.4} tau {:+7.2}   LF_HFE qdot {:+8.4}",
+                q[2] - ANYMAL_DEFAULT_POSE[2],
+                qd[2],
+                tau[2],
+                qd[1]
+            );
         }
         world.set_joint_efforts(&tau);
         world.step();
     }
+    Ok(())
 }

@@ -3,18 +3,26 @@
 //! base height, tilt and contact flags just before, once with every randomization on and
 //! once with each randomization turned off in turn.
 //!
-//! `cargo run --release -p rwm-actors --example anymal_zero_action -- [envs] [seconds]`
+//! `cargo run --release -p rwm-actors --example anymal_zero_action -- [envs] [seconds]`;
+//! environment variables KP, KD, ARMATURE override the task's PD and armature, TRACE=<env>
+//! prints that environment's state every other step of the first run.
 
 use std::path::Path;
 
 use rwm_actors::task::{AnymalConfig, AnymalVelocity};
 use rwm_actors::{LoadOptions, Robot, RobotModel, StepBatch, VecEnv};
 
-fn run(name: &str, config: AnymalConfig, envs: usize, steps: usize, verbose: bool) {
+fn run(
+    name: &str,
+    config: AnymalConfig,
+    envs: usize,
+    steps: usize,
+    verbose: bool,
+) -> Result<(), Box<dyn std::error::Error>> {
     let trace: Option<usize> = std::env::var("TRACE").ok().and_then(|s| s.parse().ok());
     let urdf = include_str!("../robots/anymal.urdf");
-    let model = RobotModel::from_str(urdf, "builtin:anymal", Path::new("."), LoadOptions::default()).unwrap();
-    let mut env = VecEnv::new(&model, Box::new(AnymalVelocity::new(config)), envs, 1).unwrap();
+    let model = RobotModel::from_str(urdf, "builtin:anymal", Path::new("."), LoadOptions::default())?;
+    let mut env = VecEnv::new(&model, Box::new(AnymalVelocity::new(config)), envs, 1)?;
     let mut batch = StepBatch::new(&env.info().layouts);
     let zero = vec![0.0; envs * 12];
     let mut fell: Vec<Option<String>> = vec![None; envs];
@@ -22,9 +30,9 @@ fn run(name: &str, config: AnymalConfig, envs: usize, steps: usize, verbose: boo
     let mut min_z = vec![f32::MAX; envs];
     for _ in 0..steps {
         batch.clear();
-        env.step(&zero, &mut batch).unwrap();
+        env.step(&zero, &mut batch)?;
         for e in 0..envs {
-            let row = batch.get(e).unwrap();
+            let row = batch.get(e).ok_or("missing row")?;
             if fell[e].is_some() {
                 continue;
             }
@@ -32,7 +40,7 @@ fn run(name: &str, config: AnymalConfig, envs: usize, steps: usize, verbose: boo
                 fell[e] = Some(format!("step {:>4} ({:.2} s), before: {}", row.step, row.step as f32 * 0.02, last[e]));
                 continue;
             }
-            let base = env.base_state(e).unwrap();
+            let base = env.base_state(e).ok_or("no base")?;
             let g = &row.next_obs[6..9];
             if verbose && trace == Some(e) && (row.step % 2 == 0 || row.step < 20) {
                 let o = row.next_obs;
@@ -68,16 +76,22 @@ fn run(name: &str, config: AnymalConfig, envs: usize, steps: usize, verbose: boo
             }
         }
     }
+    Ok(())
 }
 
-fn main() {
+fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().collect();
     let envs = args.get(1).and_then(|s| s.parse().ok()).unwrap_or(16);
     let seconds: f32 = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(5.0);
     let steps = (seconds / 0.02) as usize;
     let env_f = |k: &str, d: f32| std::env::var(k).ok().and_then(|s| s.parse().ok()).unwrap_or(d);
-    let on = AnymalConfig { kp: env_f("KP", 80.0), kd: env_f("KD", 5.0), armature: env_f("ARMATURE", 0.02), ..AnymalConfig::default() };
-    run("all randomization on", on.clone(), envs, steps, std::env::var("TRACE").is_ok());
+    let on = AnymalConfig {
+        kp: env_f("KP", 80.0),
+        kd: env_f("KD", 5.0),
+        armature: env_f("ARMATURE", 0.02),
+        ..AnymalConfig::default()
+    };
+    run("all randomization on", on.clone(), envs, steps, std::env::var("TRACE").is_ok())?;
     let none = AnymalConfig {
         friction: [0.875, 0.875],
         added_base_mass: [0.0, 0.0],
@@ -88,21 +102,26 @@ fn main() {
         ..on.clone()
     };
     let only = |name: &str, c: AnymalConfig| run(name, c, envs, steps, false);
-    only("only the yaw", none.clone());
-    only("only friction", AnymalConfig { friction: on.friction, ..none.clone() });
-    only("only friction 0.5", AnymalConfig { friction: [0.5, 0.5], ..none.clone() });
-    only("only added mass", AnymalConfig { added_base_mass: on.added_base_mass, ..none.clone() });
-    only("only added mass +5", AnymalConfig { added_base_mass: [5.0, 5.0], ..none.clone() });
+    only("only the yaw", none.clone())?;
+    only("only friction", AnymalConfig { friction: on.friction, ..none.clone() })?;
+    only("only friction 0.5", AnymalConfig { friction: [0.5, 0.5], ..none.clone() })?;
+    only("only added mass", AnymalConfig { added_base_mass: on.added_base_mass, ..none.clone() })?;
+    only("only added mass +5", AnymalConfig { added_base_mass: [5.0, 5.0], ..none.clone() })?;
     only(
         "only joint reset",
-        AnymalConfig { reset_joint_scale: on.reset_joint_scale, reset_joint_offset: on.reset_joint_offset, ..none.clone() },
-    );
-    only("only base velocity", AnymalConfig { reset_base_velocity: on.reset_base_velocity, ..none.clone() });
-    only("only pushes", AnymalConfig { push_interval_s: on.push_interval_s, ..none.clone() });
-    only("only pushes, every 2 s", AnymalConfig { push_interval_s: 2.0, ..none.clone() });
+        AnymalConfig {
+            reset_joint_scale: on.reset_joint_scale,
+            reset_joint_offset: on.reset_joint_offset,
+            ..none.clone()
+        },
+    )?;
+    only("only base velocity", AnymalConfig { reset_base_velocity: on.reset_base_velocity, ..none.clone() })?;
+    only("only pushes", AnymalConfig { push_interval_s: on.push_interval_s, ..none.clone() })?;
+    only("only pushes, every 2 s", AnymalConfig { push_interval_s: 2.0, ..none.clone() })?;
     only(
         "all but the joint reset",
         AnymalConfig { reset_joint_scale: [1.0, 1.0], reset_joint_offset: 0.0, ..on.clone() },
-    );
-    only("all but pushes", AnymalConfig { push_interval_s: 0.0, ..on.clone() });
+    )?;
+    only("all but pushes", AnymalConfig { push_interval_s: 0.0, ..on.clone() })?;
+    Ok(())
 }
