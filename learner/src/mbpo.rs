@@ -351,6 +351,16 @@ impl Mbpo {
 
     /// Step 5: PPO on the pending rollouts; the caller publishes [`Self::publish_policy`].
     pub fn update_policy(&mut self) -> anyhow::Result<Option<(UpdateStats, RolloutSummary)>> {
+        let Some((batch, summary)) = self.take_due_batch()? else {
+            return Ok(None);
+        };
+        let stats = self.ppo.update(&batch)?;
+        self.count_update(batch.len());
+        Ok(Some((stats, summary)))
+    }
+
+    /// The pending rollouts as one PPO batch with their averages, if an update is due.
+    fn take_due_batch(&mut self) -> anyhow::Result<Option<(RolloutBatch, RolloutSummary)>> {
         if !self.update_due() {
             return Ok(None);
         }
@@ -360,10 +370,13 @@ impl Mbpo {
             mean_reward: batch.rewards.iter().map(|&r| r as f64).sum::<f64>() / batch.rewards.len().max(1) as f64,
             transitions: batch.len(),
         };
-        let stats = self.ppo.update(&batch)?;
-        self.counters.imagined_transitions += batch.len() as u64;
+        Ok(Some((batch, summary)))
+    }
+
+    /// Counts a finished update on `transitions` imagined transitions.
+    fn count_update(&mut self, transitions: usize) {
+        self.counters.imagined_transitions += transitions as u64;
         self.counters.policy_updates += 1;
-        Ok(Some((stats, summary)))
     }
 
     /// Step 5 with step 2 beside it: the PPO update runs on a second thread while this
@@ -374,14 +387,8 @@ impl Mbpo {
     /// makes (libtorch's random draws of the two interleave, so a run is not bit-for-bit
     /// repeatable; the tests use the sequential pair).
     pub fn update_policy_beside_model_training(&mut self, max_model_steps: usize) -> anyhow::Result<UpdateBesideModel> {
-        if !self.update_due() {
+        let Some((batch, summary)) = self.take_due_batch()? else {
             return Ok((None, Vec::new()));
-        }
-        let rollouts = std::mem::take(&mut self.pending);
-        let batch = self.to_batch(&rollouts)?;
-        let summary = RolloutSummary {
-            mean_reward: batch.rewards.iter().map(|&r| r as f64).sum::<f64>() / batch.rewards.len().max(1) as f64,
-            transitions: batch.len(),
         };
         let trains = self.prepare_model_training()?;
         let Mbpo { ppo, trainer, replay, rng, cfg, .. } = self;
@@ -395,8 +402,7 @@ impl Mbpo {
             let stats = update.join().map_err(|_| anyhow::anyhow!("the PPO update thread panicked"))??;
             Ok((stats, steps))
         })?;
-        self.counters.imagined_transitions += batch.len() as u64;
-        self.counters.policy_updates += 1;
+        self.count_update(batch.len());
         Ok((Some((stats, summary)), model_steps))
     }
 
