@@ -1,6 +1,6 @@
 //! `arm_reach`: a fixed-base 7-joint arm (robot: `robots/arm7.urdf`, Franka-Panda-like)
-//! brings its tool centre point (TCP) to a commanded position (SPEC section 7,
-//! manipulation; Isaac Lab's Franka reach environment).
+//! brings its tool centre point (TCP) frame to a commanded pose, position and orientation
+//! (SPEC section 7, manipulation; Isaac Lab's Franka reach environment).
 //!
 //! Joints (7): `arm_joint1` .. `arm_joint7`. Default pose q0 ([`ARM_DEFAULT_POSE`]): the TCP
 //! about 0.43 m ahead of and 0.21 m above the base, pointing down. PD on every joint: Kp 400,
@@ -11,22 +11,37 @@
 //! (20 on joints 1-4, 3 on 5-7) makes the explicit PD at 200 Hz oscillate.
 //!
 //! - Action 7 = joint position targets, q* = q0 + 0.5 a rad.
-//! - World-model state 24 = joint positions relative to q0 (7, rad), joint velocities
+//! - World-model state 30 = joint positions relative to q0 (7, rad), joint velocities
 //!   (7, rad/s), joint torques during the last physics substep (7, N m), TCP position
-//!   (3, m, base frame = world frame: the base is fixed at the origin).
+//!   (3, m, base frame = world frame: the base is fixed at the origin), and the TCP frame's
+//!   x and z axes (3 + 3, unit vectors in the base frame: the first and last columns of its
+//!   rotation matrix, a representation without a quaternion's sign flip; the z axis points
+//!   out of the flange).
 //! - Privileged 3 = elbow position (3, m; the origin of `link4`), no contact flags.
-//! - Command 3 = target TCP position (m), uniform in x [0.35, 0.65], y [-0.2, 0.2],
-//!   z [0.15, 0.5] (Isaac Lab's ranges), resampled every 4 s; 12 s episodes (600 steps).
-//! - Policy observation 34 = state 24, command 3, last action 7.
+//! - Command 7 = target TCP pose: position (3, m), uniform in x [0.35, 0.65],
+//!   y [-0.2, 0.2], z [0.15, 0.5] (Isaac Lab's ranges), and orientation as a unit
+//!   quaternion (w, x, y, z) from roll, pitch, yaw (R = Rz(yaw) Ry(pitch) Rx(roll), as Isaac
+//!   Lab's `UniformPoseCommand`): roll 0, pitch pi (the TCP z axis points down), yaw
+//!   uniform in [-1.0, 1.0] rad (see below); resampled every 4 s; 12 s episodes (600 steps).
+//! - Policy observation 44 = state 30, command 7, last action 7.
 //! - Termination: only a non-finite state.
 //! - Reward (Isaac Lab reach), each term times its weight, summed, times dt, with
-//!   e = |p_tcp - p_cmd| (m):
+//!   e = |p_tcp - p_cmd| (m) and the orientation error theta = the angle of
+//!   R_cmd^T R_tcp (rad, in [0, pi]; Isaac Lab's `quat_error_magnitude`):
 //!   | term | value | weight |
 //!   |---|---|---|
 //!   | `tcp_position_error` | e | -0.2 |
 //!   | `tcp_position_fine` | 1 - tanh(e / 0.1) | 0.1 |
+//!   | `tcp_orientation_error` | theta | -0.1 |
 //!   | `action_rate` | sum (a_t - a_{t-1})^2 | -1e-4 |
 //!   | `joint_vel` | sum qdot^2 | -1e-4 |
+//!
+//!   The axes are re-orthonormalized before theta is taken, so that a world model's
+//!   predicted (not exactly orthonormal) axes are scored the same way.
+//! - Yaw range: Isaac Lab draws yaw in [-pi, pi] for the Franka, whose policy actions are
+//!   not clipped. Here every actor clips a to [-1, 1], so each joint reaches q0 +- 0.5 rad
+//!   and the flange turns about +-0.5 rad on joint 7 (more with joints 1 and 5): commands
+//!   beyond about +-1 rad of yaw would be unreachable. `command_rpy` sets the ranges.
 //! - Reward state: `[a_{t-1} (7)]`.
 //! - Randomization: joint positions q0 + U(-0.1, 0.1) rad at a reset (Isaac Lab scales them
 //!   by U(0.5, 1.5)); no pushes, no friction or mass changes.
@@ -36,6 +51,7 @@
 
 use rand::{Rng, RngCore};
 
+use super::rotation::{frame_from_axes, quat_from_rpy, quat_to_matrix, rotation_angle_between};
 use super::{weighted_reward, ActuatorRole, JointRole, Layout, RewardOutput, RewardState, RewardTerm};
 use super::{Sensors, SimTask, Task, TaskLayouts};
 use crate::sim::TrackedPoint;
@@ -51,15 +67,31 @@ pub const ARM_JOINTS: [&str; ARM_NUM_JOINTS] =
 pub const ARM_DEFAULT_POSE: [f32; ARM_NUM_JOINTS] = [0.0, 0.3, 0.0, -2.0, 0.0, 0.84, 0.785];
 
 /// Reward terms of `arm_reach`, in [`RewardOutput::terms`] order.
-pub const ARM_REWARD_TERMS: [RewardTerm; 4] = [
+pub const ARM_REWARD_TERMS: [RewardTerm; 5] = [
     RewardTerm { name: "tcp_position_error", weight: -0.2 },
     RewardTerm { name: "tcp_position_fine", weight: 0.1 },
+    RewardTerm { name: "tcp_orientation_error", weight: -0.1 },
     RewardTerm { name: "action_rate", weight: -1e-4 },
     RewardTerm { name: "joint_vel", weight: -1e-4 },
 ];
 
 /// The TCP: 0.21 m along the flange axis of `link7`.
 const TCP: ([f32; 3], &str) = ([0.0, 0.0, 0.21], "link7");
+
+/// The TCP frame is `link7`'s turned by this angle about the flange axis (rad; the Panda's
+/// hand frame is turned -pi/4 from its flange the same way), so that at the default pose its
+/// x axis points along -x of the base: yaw 0 with pitch pi.
+const TCP_YAW: f32 = -std::f32::consts::FRAC_PI_4;
+
+/// Tracked points, in [`Sensors::points`] order: the TCP, the TCP plus 1 m along the TCP
+/// frame's x axis and along its z axis (their differences to the TCP are the axes: the
+/// link is rigid), the elbow.
+mod point {
+    pub const TCP: usize = 0;
+    pub const TCP_PLUS_X: usize = 1;
+    pub const TCP_PLUS_Z: usize = 2;
+    pub const ELBOW: usize = 3;
+}
 
 /// Index ranges of the world-model state.
 pub mod obs {
@@ -72,6 +104,19 @@ pub mod obs {
     pub const JOINT_TORQUE: Range<usize> = 14..21;
     /// TCP position (m).
     pub const TCP_POS: Range<usize> = 21..24;
+    /// TCP frame x axis (unit vector).
+    pub const TCP_AXIS_X: Range<usize> = 24..27;
+    /// TCP frame z axis (unit vector, out of the flange).
+    pub const TCP_AXIS_Z: Range<usize> = 27..30;
+}
+
+/// Index ranges of the command.
+pub mod cmd {
+    use std::ops::Range;
+    /// Target TCP position (m).
+    pub const POS: Range<usize> = 0..3;
+    /// Target TCP orientation, unit quaternion (w, x, y, z).
+    pub const QUAT: Range<usize> = 3..7;
 }
 
 /// Settings of `arm_reach` (defaults as documented in the module).
@@ -89,6 +134,8 @@ pub struct ArmReachConfig {
     pub command_period_steps: u32,
     /// Command box, min and max corner (m).
     pub command_box: [[f32; 3]; 2],
+    /// Ranges of the commanded roll, pitch, yaw (rad; default: [0, 0], [pi, pi], [-1, 1]).
+    pub command_rpy: [[f32; 2]; 3],
     /// Half-width of the joint offsets at a reset (default: 0.1 rad; 0: start at q0).
     pub reset_joint_offset: f32,
 }
@@ -102,6 +149,7 @@ impl Default for ArmReachConfig {
             episode_steps: 600,
             command_period_steps: 200,
             command_box: [[0.35, -0.2, 0.15], [0.65, 0.2, 0.5]],
+            command_rpy: [[0.0, 0.0], [std::f32::consts::PI, std::f32::consts::PI], [-1.0, 1.0]],
             reset_joint_offset: 0.1,
         }
     }
@@ -115,17 +163,22 @@ pub fn arm_reach_layouts() -> TaskLayouts {
         ("joint_vel", n, "rad/s"),
         ("joint_torque", n, "N m"),
         ("tcp_pos", 3, "m"),
+        ("tcp_axis_x", 3, "1"),
+        ("tcp_axis_z", 3, "1"),
     ]);
     let action = Layout::new(&[("joint_pos_target", n, "1")]);
     let privileged = Layout::new(&[("elbow_pos", 3, "m")]);
-    let command = Layout::new(&[("command_tcp_pos", 3, "m")]);
+    let command = Layout::new(&[("command_tcp_pos", 3, "m"), ("command_tcp_quat", 4, "1")]);
     let mut layouts = TaskLayouts::new(observation, action, privileged, command, Vec::new());
     layouts.policy_observation = Layout::new(&[
         ("joint_pos", n, "rad"),
         ("joint_vel", n, "rad/s"),
         ("joint_torque", n, "N m"),
         ("tcp_pos", 3, "m"),
+        ("tcp_axis_x", 3, "1"),
+        ("tcp_axis_z", 3, "1"),
         ("command_tcp_pos", 3, "m"),
+        ("command_tcp_quat", 4, "1"),
         ("last_joint_pos_target", n, "1"),
     ]);
     layouts
@@ -168,8 +221,12 @@ impl ArmReach {
                 }
             })
             .collect();
+        let [x, y, z] = TCP.0;
+        let (s, c) = TCP_YAW.sin_cos();
         let points = vec![
             TrackedPoint { link: TCP.1.to_string(), local: TCP.0 },
+            TrackedPoint { link: TCP.1.to_string(), local: [x + c, y + s, z] },
+            TrackedPoint { link: TCP.1.to_string(), local: [x, y, z + 1.0] },
             TrackedPoint { link: "link4".to_string(), local: [0.0; 3] },
         ];
         Self { layouts: arm_reach_layouts(), config, joints, points }
@@ -219,10 +276,15 @@ impl Task for ArmReach {
             state.values.resize(ARM_NUM_JOINTS, 0.0);
         }
         // e = |p_tcp - p_cmd|
-        let error = next_obs[obs::TCP_POS].iter().zip(command).map(|(p, c)| (p - c) * (p - c)).sum::<f32>().sqrt();
+        let error =
+            next_obs[obs::TCP_POS].iter().zip(&command[cmd::POS]).map(|(p, c)| (p - c) * (p - c)).sum::<f32>().sqrt();
+        let theta = rotation_angle_between(
+            &quat_to_matrix(&command[cmd::QUAT]),
+            &frame_from_axes(&next_obs[obs::TCP_AXIS_X], &next_obs[obs::TCP_AXIS_Z]),
+        );
         let action_rate: f32 = action.iter().zip(&state.values).map(|(a, p)| (a - p) * (a - p)).sum();
         let joint_vel: f32 = next_obs[obs::JOINT_VEL].iter().map(|v| v * v).sum();
-        let values = [error, 1.0 - (error / 0.1).tanh(), action_rate, joint_vel];
+        let values = [error, 1.0 - (error / 0.1).tanh(), theta, action_rate, joint_vel];
         state.values.copy_from_slice(&action[..ARM_NUM_JOINTS]);
         let terminated = next_obs.iter().any(|x| !x.is_finite());
         weighted_reward(self.dt(), &ARM_REWARD_TERMS, &values, terminated)
@@ -230,7 +292,10 @@ impl Task for ArmReach {
 
     fn sample_command(&self, rng: &mut dyn RngCore) -> Vec<f32> {
         let [lo, hi] = self.config.command_box;
-        (0..3).map(|i| rng.random_range(lo[i]..=hi[i])).collect()
+        let mut command: Vec<f32> = (0..3).map(|i| rng.random_range(lo[i]..=hi[i])).collect();
+        let [roll, pitch, yaw] = self.config.command_rpy.map(|[lo, hi]| rng.random_range(lo..=hi.max(lo)));
+        command.extend(quat_from_rpy(roll, pitch, yaw));
+        command
     }
 }
 
@@ -257,8 +322,14 @@ impl SimTask for ArmReach {
             obs[obs::JOINT_VEL.start + j] = sensors.qdot[j];
             obs[obs::JOINT_TORQUE.start + j] = sensors.effort[j];
         }
-        obs[obs::TCP_POS].copy_from_slice(&sensors.points[0]);
-        privileged[..3].copy_from_slice(&sensors.points[1]);
+        let tcp = sensors.points[point::TCP];
+        obs[obs::TCP_POS].copy_from_slice(&tcp);
+        for (axis, tip) in [(obs::TCP_AXIS_X, point::TCP_PLUS_X), (obs::TCP_AXIS_Z, point::TCP_PLUS_Z)] {
+            for (o, (t, p)) in obs[axis].iter_mut().zip(sensors.points[tip].iter().zip(tcp)) {
+                *o = t - p;
+            }
+        }
+        privileged[..3].copy_from_slice(&sensors.points[point::ELBOW]);
     }
 
     fn command_period_steps(&self) -> Option<u32> {
@@ -273,6 +344,7 @@ mod tests {
     use crate::step_batch::StepBatch;
     use crate::urdf::{LoadOptions, RobotModel};
     use crate::vec_env::VecEnv;
+    use rand::SeedableRng;
     use std::path::Path;
 
     fn env(config: ArmReachConfig, num_envs: usize, seed: u64) -> VecEnv {
@@ -286,37 +358,89 @@ mod tests {
         let l = arm_reach_layouts();
         let got: Vec<(&str, usize, usize)> =
             l.observation.fields.iter().map(|f| (f.name.as_str(), f.offset, f.size)).collect();
-        assert_eq!(got, [("joint_pos", 0, 7), ("joint_vel", 7, 7), ("joint_torque", 14, 7), ("tcp_pos", 21, 3)]);
-        assert_eq!((l.observation.dim, l.action.dim, l.privileged.dim, l.command.dim), (24, 7, 3, 3));
-        assert_eq!(l.policy_observation.dim, 34);
+        assert_eq!(
+            got,
+            [
+                ("joint_pos", 0, 7),
+                ("joint_vel", 7, 7),
+                ("joint_torque", 14, 7),
+                ("tcp_pos", 21, 3),
+                ("tcp_axis_x", 24, 3),
+                ("tcp_axis_z", 27, 3)
+            ]
+        );
+        let got: Vec<(&str, usize, usize)> =
+            l.command.fields.iter().map(|f| (f.name.as_str(), f.offset, f.size)).collect();
+        assert_eq!(got, [("command_tcp_pos", 0, 3), ("command_tcp_quat", 3, 4)]);
+        assert_eq!((l.observation.dim, l.action.dim, l.privileged.dim, l.command.dim), (30, 7, 3, 7));
+        assert_eq!(l.policy_observation.dim, 44);
         let t = ArmReach::default();
-        let o: Vec<f32> = (0..24).map(|i| i as f32).collect();
-        let mut pobs = [0.0; 34];
-        t.policy_observation(&o, &[100.0, 101.0, 102.0], &[200.0; 7], &mut pobs);
-        assert_eq!(&pobs[..24], o.as_slice());
-        assert_eq!(&pobs[24..27], &[100.0, 101.0, 102.0]);
-        assert_eq!(&pobs[27..], &[200.0; 7]);
+        let o: Vec<f32> = (0..30).map(|i| i as f32).collect();
+        let command: Vec<f32> = (100..107).map(|i| i as f32).collect();
+        let mut pobs = [0.0; 44];
+        t.policy_observation(&o, &command, &[200.0; 7], &mut pobs);
+        assert_eq!(&pobs[..30], o.as_slice());
+        assert_eq!(&pobs[30..37], command.as_slice());
+        assert_eq!(&pobs[37..], &[200.0; 7]);
+    }
+
+    /// A state whose TCP sits at `pos` with the frame of roll 0, pitch pi, yaw `yaw`.
+    fn state_with_tcp(pos: [f32; 3], yaw: f32) -> Vec<f32> {
+        let r = quat_to_matrix(&quat_from_rpy(0.0, std::f32::consts::PI, yaw));
+        let mut o = vec![0.0; 30];
+        o[obs::TCP_POS].copy_from_slice(&pos);
+        o[obs::TCP_AXIS_X].copy_from_slice(&[r[0][0], r[1][0], r[2][0]]);
+        o[obs::TCP_AXIS_Z].copy_from_slice(&[r[0][2], r[1][2], r[2][2]]);
+        o
     }
 
     #[test]
     fn each_reward_term_on_hand_built_states() {
         let t = ArmReach::default();
         let mut state = t.new_reward_state();
-        let o = vec![0.0; 24];
-        let mut next = vec![0.0; 24];
-        next[obs::TCP_POS].copy_from_slice(&[0.5, 0.1, 0.3]);
+        let o = vec![0.0; 30];
+        // TCP 0.05 m below the target, turned 0.25 rad about the vertical from it.
+        let mut next = state_with_tcp([0.5, 0.1, 0.3], 0.45);
         next[obs::JOINT_VEL.start + 2] = 2.0;
-        let command = [0.5, 0.1, 0.35]; // e = 0.05 m
+        let mut command = vec![0.5, 0.1, 0.35];
+        command.extend(quat_from_rpy(0.0, std::f32::consts::PI, 0.2));
         let mut action = [0.0; 7];
         action[6] = -0.5;
         let out = t.reward(&mut state, &o, &action, &next, &[0.0; 3], &command);
         let dt = 0.02f32;
-        let want = [dt * -0.2 * 0.05, dt * 0.1 * (1.0 - 0.5f32.tanh()), dt * -1e-4 * 0.25, dt * -1e-4 * 4.0];
+        let want =
+            [dt * -0.2 * 0.05, dt * 0.1 * (1.0 - 0.5f32.tanh()), dt * -0.1 * 0.25, dt * -1e-4 * 0.25, dt * -1e-4 * 4.0];
         for (i, w) in want.iter().enumerate() {
-            assert!((out.terms[i] - w).abs() < 1e-7, "{}: {} != {w}", ARM_REWARD_TERMS[i].name, out.terms[i]);
+            assert!((out.terms[i] - w).abs() < 1e-6, "{}: {} != {w}", ARM_REWARD_TERMS[i].name, out.terms[i]);
         }
         assert!((out.terms.iter().sum::<f32>() - out.reward).abs() < 1e-7 && !out.terminated);
         assert_eq!(state.values, action.to_vec());
+        // The TCP upside down (z up instead of down) is pi away from the command.
+        let mut flipped = state_with_tcp([0.5, 0.1, 0.35], 0.2);
+        for v in &mut flipped[obs::TCP_AXIS_Z] {
+            *v = -*v;
+        }
+        for v in &mut flipped[obs::TCP_AXIS_X] {
+            *v = -*v;
+        }
+        let out = t.reward(&mut state, &o, &action, &flipped, &[0.0; 3], &command);
+        assert!((out.terms[2] - dt * -0.1 * std::f32::consts::PI).abs() < 1e-4, "{}", out.terms[2]);
+    }
+
+    #[test]
+    fn commands_are_down_pointing_poses_in_the_box() {
+        let t = ArmReach::default();
+        let mut rng = rand::rngs::StdRng::seed_from_u64(3);
+        for _ in 0..200 {
+            let c = t.sample_command(&mut rng);
+            assert_eq!(c.len(), 7);
+            let [lo, hi] = t.config().command_box;
+            assert!((0..3).all(|i| c[i] >= lo[i] && c[i] <= hi[i]), "{c:?}");
+            let r = quat_to_matrix(&c[cmd::QUAT]);
+            assert!((r[2][2] + 1.0).abs() < 1e-5, "the TCP z axis points down: {r:?}");
+            let yaw = (-r[1][0]).atan2(-r[0][0]);
+            assert!(yaw.abs() <= 1.0 + 1e-5, "yaw {yaw}");
+        }
     }
 
     #[test]
@@ -331,6 +455,14 @@ mod tests {
             let row = batch.get(0).unwrap();
             assert!(!row.terminated && !row.truncated);
             tcp.push(row.next_obs[obs::TCP_POS].to_vec());
+            let (x, z) = (&row.next_obs[obs::TCP_AXIS_X], &row.next_obs[obs::TCP_AXIS_Z]);
+            let norm = |v: &[f32]| v.iter().map(|a| a * a).sum::<f32>().sqrt();
+            let along: f32 = x.iter().zip(z).map(|(a, b)| a * b).sum();
+            assert!((norm(x) - 1.0).abs() < 1e-4 && (norm(z) - 1.0).abs() < 1e-4 && along.abs() < 1e-4, "{x:?} {z:?}");
+            if row.step >= 100 {
+                // The default pose points the TCP down (within the gravity sag).
+                assert!(z[2] < -0.95, "TCP z axis {z:?}");
+            }
             if row.step >= 100 {
                 // Within 0.12 rad of q0 (gravity sag), at rest.
                 assert!(row.next_obs[obs::JOINT_POS].iter().all(|q| q.abs() < 0.12), "{:?}", row.next_obs);
@@ -361,5 +493,32 @@ mod tests {
         let first = a.get(0).unwrap().next_obs[obs::TCP_POS].to_vec();
         let last = a.get(a.len() - 2).unwrap().next_obs[obs::TCP_POS].to_vec();
         assert!(first[2] - last[2] > 0.05, "the TCP went down: {first:?} -> {last:?}");
+    }
+
+    #[test]
+    fn turning_the_flange_turns_the_measured_tcp_frame() {
+        // Joint 7 turns the flange (pointing down) by +0.5 rad: the TCP yaw about the world
+        // vertical goes by -0.5 rad from the default pose's 0.
+        let config = ArmReachConfig { reset_joint_offset: 0.0, ..ArmReachConfig::default() };
+        let t = ArmReach::new(config.clone());
+        let mut env = env(config, 1, 0);
+        let mut batch = StepBatch::new(&env.info().layouts);
+        let mut action = [0.0; 7];
+        action[6] = 1.0;
+        for _ in 0..100 {
+            batch.clear();
+            env.step(&action, &mut batch).unwrap();
+        }
+        let next = batch.get(0).unwrap().next_obs.to_vec();
+        let theta = |yaw: f32| {
+            let mut command = next[obs::TCP_POS].to_vec();
+            command.extend(quat_from_rpy(0.0, std::f32::consts::PI, yaw));
+            let mut state = t.new_reward_state();
+            let out = t.reward(&mut state, &next, &action, &next, &[0.0; 3], &command);
+            out.terms[2] / (t.dt() as f32 * -0.1)
+        };
+        // 0.08 rad of the error is the gravity sag's tilt.
+        assert!(theta(-0.5) < 0.15, "error to yaw -0.5: {}", theta(-0.5));
+        assert!(theta(0.0) > 0.4 && theta(0.5) > 0.9, "errors to yaw 0, +0.5: {} {}", theta(0.0), theta(0.5));
     }
 }

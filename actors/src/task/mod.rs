@@ -12,7 +12,8 @@
 //! - [`cartpole`] — `cartpole_swingup`.
 //! - [`anymal`] — `anymal_velocity` (quadruped velocity tracking).
 //! - [`g1`] — `g1_velocity` (humanoid velocity tracking).
-//! - [`arm_reach`] — `arm_reach` (7-joint arm, commanded TCP position).
+//! - [`arm_reach`] — `arm_reach` (7-joint arm, commanded TCP pose).
+//! - [`rotation`] — quaternions, rotation matrices and the angle between two frames.
 
 pub mod anymal;
 pub mod arm_reach;
@@ -20,6 +21,7 @@ pub mod cartpole;
 pub mod g1;
 pub mod layout;
 pub mod pendulum;
+pub mod rotation;
 pub mod sim_task;
 
 pub use anymal::{AnymalConfig, AnymalVelocity};
