@@ -305,7 +305,11 @@ impl VecEnv {
                 layouts.action.dim
             )));
         }
-        let config = SimConfig { physics_dt: (task.dt() / substeps as f64) as f32, ..SimConfig::default() };
+        let config = SimConfig {
+            physics_dt: (task.dt() / substeps as f64) as f32,
+            solver_iterations: task.solver_iterations(),
+            ..SimConfig::default()
+        };
         let n_joints = joint_names.len();
         let n_points = task.tracked_points().len();
         let (obs_dim, act_dim, priv_dim) = (layouts.observation.dim, layouts.action.dim, layouts.privileged.dim);

@@ -40,11 +40,20 @@ pub struct SimConfig {
     /// (default: `[100, 100, 0.05]` m: a legged robot walking at 2 m/s stays on it for a
     /// 20 s episode from any start near the origin).
     pub ground_half_extents: [f32; 3],
+    /// Rapier's solver iterations per physics step (default: 4, rapier's own). Its solver
+    /// (TGS soft) integrates a substep per iteration, and a multibody's mass matrix is
+    /// rebuilt at each: the main cost of a legged robot's step.
+    pub solver_iterations: usize,
 }
 
 impl Default for SimConfig {
     fn default() -> Self {
-        Self { physics_dt: 1.0 / 200.0, gravity: [0.0, 0.0, -9.81], ground_half_extents: [100.0, 100.0, 0.05] }
+        Self {
+            physics_dt: 1.0 / 200.0,
+            gravity: [0.0, 0.0, -9.81],
+            ground_half_extents: [100.0, 100.0, 0.05],
+            solver_iterations: 4,
+        }
     }
 }
 
@@ -179,6 +188,7 @@ impl SimWorld {
         let mut physics = PhysicsWorld::new();
         physics.gravity = Vector::from_array(config.gravity);
         physics.integration_parameters.dt = config.physics_dt;
+        physics.integration_parameters.num_solver_iterations = config.solver_iterations.max(1);
 
         let [hx, hy, hz] = config.ground_half_extents;
         let ground_body = physics.bodies.insert(RigidBodyBuilder::fixed().translation(Vector::new(0.0, 0.0, -hz)));

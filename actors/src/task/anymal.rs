@@ -35,6 +35,18 @@
 //! without pushes; the 3 are pushed over: a push of up to 0.5 m/s per axis is a large
 //! disturbance for a body standing on PD alone). [`AnymalConfig::armature`] sets it.
 //!
+//! Why 2 rapier solver iterations per physics step and not rapier's 4: rapier's solver
+//! integrates one substep per iteration and rebuilds the 18-DOF multibody's mass matrix at
+//! each, which was 60 % of the step's time (perf); 2 iterations make the simulator 1.85x
+//! faster (64 randomized robots on the scripted trot, 1 thread: 1,320 -> 2,439 control
+//! steps/s; `rwm bench sim --envs 64 --steps 300` then gives 2,746) and the physics
+//! stays 200 Hz (the PD torque is still computed every 5 ms). What was measured to change
+//! nothing visible: zero-action falls (3 of 48 in 5 s, all pushed, with 4 or 2 iterations;
+//! `anymal_zero_action -- 48 5`), the scripted trot (`anymal_gait`, 16 robots, 20 s: 7 falls
+//! in 17 ended episodes with 4, 6 in 16 with 2, 0.032 m/s, feet in contact 74-81 % of
+//! the steps with either), and every test of this module and of the gait.
+//! [`AnymalConfig::solver_iterations`] sets it.
+//!
 //! - Action 12 = joint position targets, q* = q0 + 0.5 a rad.
 //! - World-model state 45 = base linear velocity (3, m/s, base frame), base angular velocity
 //!   (3, rad/s, base frame), projected gravity (3, unit vector of gravity in the base frame:
@@ -157,6 +169,8 @@ pub struct AnymalConfig {
     pub kd: f32,
     /// Reflected rotor inertia of every actuator (default: 0.02 kg m^2; see the module docs).
     pub armature: f32,
+    /// Rapier solver iterations per 5 ms physics step (default: 2; see the module docs).
+    pub solver_iterations: usize,
     /// Target change per unit action (default: 0.5 rad).
     pub action_scale: f32,
     /// Episode length (default: 1000 steps = 20 s).
@@ -199,6 +213,7 @@ impl Default for AnymalConfig {
             kp: 80.0,
             kd: 5.0,
             armature: 0.02,
+            solver_iterations: 2,
             action_scale: 0.5,
             episode_steps: 1000,
             command_period_steps: 500,
@@ -415,6 +430,10 @@ impl Task for AnymalVelocity {
 impl SimTask for AnymalVelocity {
     fn joints(&self) -> &[JointRole] {
         &self.joints
+    }
+
+    fn solver_iterations(&self) -> usize {
+        self.config.solver_iterations
     }
 
     fn tracked_points(&self) -> &[TrackedPoint] {

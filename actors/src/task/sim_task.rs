@@ -94,6 +94,12 @@ pub trait SimTask: Task {
         4
     }
 
+    /// Rapier solver iterations per physics step (default: 4; see
+    /// [`crate::sim::SimConfig::solver_iterations`]).
+    fn solver_iterations(&self) -> usize {
+        4
+    }
+
     /// The joints the task reads, in the order of the joint vectors of [`Sensors`].
     fn joints(&self) -> &[JointRole];
 
