@@ -1,40 +1,15 @@
 //! What an actor runs: the latest policy weights it received on `weights/policy`,
-//! or the task's exploration until the first ones arrive (random joint-space commands for
-//! `arm_reach`, smooth random actions otherwise).
+//! or the task's data-collection policy ([`rwm_actors::DataPolicy`]: the scripted trot for
+//! the quadruped, balance exploration for the humanoid, random joint-space commands for the
+//! arm, smooth random actions otherwise) until the first ones arrive.
 use std::sync::{Arc, Mutex};
 
 use rwm_protocol::{Keys, RobotSpec, Weights, Wire};
 use zenoh::Wait;
 
-/// Actions before there is a policy.
-enum Explorer {
-    /// Smooth random actions (every task but the arm's).
-    Smooth(Box<rwm_actors::Exploration>),
-    /// Random joint-space commands tracked by PD (`arm_reach`).
-    Reach(rwm_actors::ReachExploration),
-}
-
-impl Explorer {
-    fn for_task(task: &str, envs: usize, act_dim: usize, dt: f32, seed: u64) -> Self {
-        if task == "arm_reach" {
-            let config = rwm_actors::ReachExplorationConfig::default();
-            return Explorer::Reach(rwm_actors::ReachExploration::new(config, envs, act_dim, dt, seed));
-        }
-        let config = rwm_actors::ExplorationConfig::default();
-        Explorer::Smooth(Box::new(rwm_actors::Exploration::new(config, envs, act_dim, dt, seed)))
-    }
-
-    fn act(&mut self, actions: &mut [f32]) {
-        match self {
-            Explorer::Smooth(e) => e.act(actions),
-            Explorer::Reach(e) => e.act(actions),
-        }
-    }
-}
-
 /// The actor's controller.
 pub struct ActorPolicy {
-    exploration: Explorer,
+    data_policy: rwm_actors::DataPolicy,
     latest: Arc<Mutex<Option<Weights>>>,
     runner: Option<rwm_nets::policy::PolicyRunner>,
     act_dim: usize,
@@ -43,7 +18,7 @@ pub struct ActorPolicy {
 }
 
 impl ActorPolicy {
-    /// Exploration for `envs` environments, listening for policy weights.
+    /// The task's data-collection policy for `envs` environments, listening for policy weights.
     pub fn new(
         session: &zenoh::Session,
         keys: &Keys,
@@ -64,7 +39,7 @@ impl ActorPolicy {
             .wait()
             .map_err(|e| anyhow::anyhow!("subscribing to policy weights: {e}"))?;
         Ok(ActorPolicy {
-            exploration: Explorer::for_task(&spec.task, envs, spec.act_dim(), spec.dt as f32, seed),
+            data_policy: rwm_actors::DataPolicy::for_task(&spec.task, envs, spec.act_dim(), spec.dt as f32, seed),
             latest,
             runner: None,
             act_dim: spec.act_dim(),
@@ -88,7 +63,7 @@ impl ActorPolicy {
         }
     }
 
-    /// The policy version in use (0: exploration).
+    /// The policy version in use (0: the data-collection policy).
     pub fn version(&self) -> u64 {
         self.version
     }
@@ -107,6 +82,6 @@ impl ActorPolicy {
             }
             self.runner = None;
         }
-        self.exploration.act(actions);
+        self.data_policy.act(policy_obs, actions);
     }
 }

@@ -4,8 +4,8 @@
 //! Data flow: URDF ([`urdf`]) -> one rapier world per environment with PD actuators
 //! ([`sim`]) -> a [`task::SimTask`] measures o_t and c_t and a [`Task`] rewards each
 //! transition -> [`VecEnv`] steps N environments and writes [`StepBatch`] rows, the
-//! simulated implementation of [`Robot`]. Before a policy exists, [`exploration`] makes
-//! the actions. An imaginer builds the same [`Task`] by name ([`task_by_name`]) to reward
+//! simulated implementation of [`Robot`]. Before a policy exists, the task's
+//! [`DataPolicy`] makes the actions. An imaginer builds the same [`Task`] by name ([`task_by_name`]) to reward
 //! predicted transitions.
 //!
 //! - [`error`] — error types.
@@ -20,10 +20,12 @@
 //! - [`reach_exploration`] — random joint-space commands, the arm's data-collection policy.
 //! - [`balance_exploration`] — swaying around the default pose with balance reflexes, the
 //!   humanoid's data-collection policy.
+//! - [`data_policy`] — `DataPolicy`: each task's data-collection policy by task name.
 
 #![cfg_attr(test, allow(clippy::unwrap_used))]
 
 pub mod balance_exploration;
+pub mod data_policy;
 pub mod error;
 pub mod exploration;
 pub mod reach_exploration;
@@ -38,6 +40,7 @@ pub mod vec_env;
 use std::path::Path;
 
 pub use balance_exploration::{BalanceConfig, BalanceExploration};
+pub use data_policy::DataPolicy;
 pub use error::{ActorError, RobotError, UrdfError};
 pub use exploration::{Exploration, ExplorationConfig};
 pub use reach_exploration::{ReachExploration, ReachExplorationConfig};

@@ -3,7 +3,7 @@
 //! Start-up: build the robot (a named robot or a URDF file), ask the cluster for
 //! its spec and refuse to join on a mismatch, publish this actor's spec, declare
 //! liveliness, wait until a recorder hears (so nothing is lost), then loop: act
-//! (the latest policy received, or exploration before there is one), step, and
+//! (the latest policy received, or the task's data-collection policy before there is one), step, and
 //! publish a batch every `--steps-per-batch` control steps with the next sequence
 //! number. On a clean stop the actor waits until a recorder confirms that it has
 //! every batch, then prints `{"actor":..., "batches_sent":..., "transitions_sent":...}`.
@@ -49,14 +49,12 @@ pub struct ActorArgs {
     /// sent while no recorder listens are not logged).
     #[arg(long, default_value_t = 30.0)]
     pub wait_recorder_s: f64,
-    /// Act with the task's scripted data-collection gait (legged robots) instead of the
-    /// learned policy or exploration; refused for a task without one.
+    /// Act only with the task's data-collection policy, never with learned weights: the
+    /// scripted trot (anymal_velocity), balance exploration (g1_velocity), random
+    /// joint-space commands (arm_reach), smooth random actions (any other task). Without it,
+    /// the actor acts with that policy until the first weights arrive.
     #[arg(long)]
-    pub scripted_gait: bool,
-    /// Act with the task's balance-keeping exploration (the humanoid's data-collection
-    /// policy) instead of the learned policy or exploration; refused for a task without one.
-    #[arg(long, conflicts_with = "scripted_gait")]
-    pub balance_exploration: bool,
+    pub data_policy: bool,
     /// Fill batches with synthetic values instead of stepping physics (for
     /// benchmarking the data plane alone; never for training).
     #[arg(long, hide = true)]
@@ -164,21 +162,11 @@ pub fn run_until(args: ActorArgs, stop: StopFlag) -> anyhow::Result<()> {
     let _alive = declare_alive(&session, &keys, Role::Actor, &id)?;
     let metrics = Metrics::new(&session, &keys, Role::Actor, &id)?;
     let mut policy = ActorPolicy::new(&session, &keys, &spec, args.envs, args.seed)?;
-    let mut gait = None;
-    if args.scripted_gait {
-        let config = rwm_actors::GaitConfig::default();
-        let found = rwm_actors::ScriptedGait::for_task(&spec.task, config, args.envs, args.seed);
-        gait = Some(found.with_context(|| {
-            format!("--scripted-gait: task {:?} has no scripted gait; anymal_velocity has one", spec.task)
-        })?);
-    }
-    let mut balance = None;
-    if args.balance_exploration {
-        let config = rwm_actors::BalanceConfig::default();
-        let found = rwm_actors::BalanceExploration::for_task(&spec.task, config, args.envs, args.seed);
-        balance = Some(found.with_context(|| {
-            format!("--balance-exploration: task {:?} has no balance exploration; g1_velocity has one", spec.task)
-        })?);
+    let mut data_policy = args
+        .data_policy
+        .then(|| rwm_actors::DataPolicy::for_task(&spec.task, args.envs, spec.act_dim(), spec.dt as f32, args.seed));
+    if let Some(p) = &data_policy {
+        tracing::info!(policy = p.name(), "acting with the task's data-collection policy only");
     }
 
     if args.wait_recorder_s > 0.0 {
@@ -216,10 +204,9 @@ pub fn run_until(args: ActorArgs, stop: StopFlag) -> anyhow::Result<()> {
 
     while !stop.is_set() && args.max_steps.is_none_or(|m| steps < m) {
         policy.poll();
-        match (gait.as_mut(), balance.as_mut()) {
-            (Some(g), _) => g.act(robot.policy_observations(), &mut actions),
-            (None, Some(b)) => b.act(robot.policy_observations(), &mut actions),
-            (None, None) => policy.act(robot.policy_observations(), &mut actions),
+        match data_policy.as_mut() {
+            Some(p) => p.act(robot.policy_observations(), &mut actions),
+            None => policy.act(robot.policy_observations(), &mut actions),
         }
         if args.synthetic {
             synthetic_step(&spec, args.envs, steps, &actions, &mut step);

@@ -100,23 +100,18 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
 
 fn sim(envs: usize, steps: usize) -> anyhow::Result<()> {
     println!(
-        "rwm bench sim: {envs} envs, {steps} control steps, 1 thread, domain randomization as each task's default (on for anymal_velocity); actions: the scripted gait where the task has one, else exploration"
+        "rwm bench sim: {envs} envs, {steps} control steps, 1 thread, domain randomization as each task's default (on for anymal_velocity); actions: each task's data-collection policy"
     );
     for builtin in rwm_actors::BUILTIN_ROBOTS {
         let mut robot = rwm_actors::robot_by_name(builtin.name, None, envs, 0)?;
         let info = robot.info().clone();
         let act_dim = info.layouts.action.dim;
-        let mut gait = rwm_actors::ScriptedGait::for_task(&info.task, rwm_actors::GaitConfig::default(), envs, 0);
-        let mut exploration =
-            rwm_actors::Exploration::new(rwm_actors::ExplorationConfig::default(), envs, act_dim, info.dt as f32, 0);
+        let mut policy = rwm_actors::DataPolicy::for_task(&info.task, envs, act_dim, info.dt as f32, 0);
         let mut actions = vec![0f32; envs * act_dim];
         let mut out = StepBatch::default();
         let mut run = |robot: &mut rwm_actors::VecEnv, n: usize| -> anyhow::Result<()> {
             for _ in 0..n {
-                match gait.as_mut() {
-                    Some(g) => g.act(robot.policy_observations(), &mut actions),
-                    None => exploration.act(&mut actions),
-                }
+                policy.act(robot.policy_observations(), &mut actions);
                 out.clear();
                 robot.step(&actions, &mut out)?;
             }

@@ -2,9 +2,8 @@
 //!
 //! This process listens on a free loopback port (zenoh router), starts `rwm record` and one
 //! `rwm actor` as child processes connected to it, lets the actor run the task's
-//! data-collection policy (the scripted gait for the quadruped, the balance exploration for
-//! the humanoid, exploration otherwise)
-//! for ceil(N / envs) control steps, stops the recorder once the actor has confirmed that
+//! data-collection policy (`rwm actor --data-policy`, [`rwm_actors::DataPolicy`]) for
+//! ceil(N / envs) control steps, stops the recorder once the actor has confirmed that
 //! every batch is on disk, reads the MCAP files back and prints a summary as one JSON line:
 //! transitions, episodes, falls (terminations) per episode and per minute of robot time, the
 //! mean length (control steps) of the episodes that ended,
@@ -44,12 +43,12 @@ pub fn run(args: CollectArgs) -> anyhow::Result<()> {
     if args.transitions == 0 || args.envs == 0 {
         bail!("--transitions ({}) and --envs ({}) must be at least 1", args.transitions, args.envs);
     }
-    // The task's own data-collection policy: the scripted gait where there is one.
+    // The task's own data-collection policy (the actor runs it with --data-policy).
     let probe = rwm_actors::robot_by_name(&args.robot.robot, args.robot.task.as_deref(), 1, 0)
         .with_context(|| format!("building robot {:?}", args.robot.robot))?;
-    let task = rwm_actors::Robot::info(&probe).task.clone();
-    let scripted = rwm_actors::ScriptedGait::for_task(&task, rwm_actors::GaitConfig::default(), 1, 0).is_some();
-    let balance = rwm_actors::BalanceExploration::for_task(&task, rwm_actors::BalanceConfig::default(), 1, 0).is_some();
+    let info = rwm_actors::Robot::info(&probe).clone();
+    let task = info.task.clone();
+    let policy_name = rwm_actors::DataPolicy::for_task(&task, 1, info.layouts.action.dim, info.dt as f32, 0).name();
     drop(probe);
 
     let out = args.out.clone().unwrap_or_else(|| {
@@ -70,13 +69,7 @@ pub fn run(args: CollectArgs) -> anyhow::Result<()> {
         "rwm collect: {} / {task}, {} envs x {steps} control steps, policy: {}, -> {}",
         args.robot.robot,
         args.envs,
-        if scripted {
-            "scripted gait"
-        } else if balance {
-            "balance exploration"
-        } else {
-            "exploration"
-        },
+        policy_name,
         mcap_dir.display()
     );
 
@@ -122,11 +115,7 @@ pub fn run(args: CollectArgs) -> anyhow::Result<()> {
     if let Some(t) = &args.robot.task {
         actor_args.extend(["--task".into(), t.clone()]);
     }
-    if scripted {
-        actor_args.push("--scripted-gait".into());
-    } else if balance {
-        actor_args.push("--balance-exploration".into());
-    }
+    actor_args.push("--data-policy".into());
     let started = Instant::now();
     let actor = spawn(&actor_args, &out.join("actor.log"))?.wait_with_output()?;
     crate::roles::launch::interrupt(recorder.id());

@@ -340,6 +340,8 @@ pub struct G1Config {
     pub action_scale: f32,
     /// Physics substeps per 20 ms control step (default: 8, 400 Hz; see the module docs).
     pub substeps: usize,
+    /// Rapier solver iterations per physics step (default: 4, rapier's own).
+    pub solver_iterations: usize,
     /// Episode length (default: 1000 steps = 20 s).
     pub episode_steps: usize,
     /// Steps between command resamplings (default: 500 = 10 s).
@@ -388,6 +390,7 @@ impl Default for G1Config {
             gains: G1Gains::default(),
             action_scale: 0.5,
             substeps: 8,
+            solver_iterations: 4,
             episode_steps: 1000,
             command_period_steps: 500,
             command_range: 1.0,
@@ -613,6 +616,10 @@ impl Task for G1Velocity {
 impl SimTask for G1Velocity {
     fn substeps(&self) -> usize {
         self.config.substeps
+    }
+
+    fn solver_iterations(&self) -> usize {
+        self.config.solver_iterations
     }
 
     fn joints(&self) -> &[JointRole] {
