@@ -1,6 +1,7 @@
 //! Diagnostic: runs the scripted trot on N randomized `anymal_velocity` environments and
 //! prints falls, ended episodes, mean forward speed and per-foot contact statistics.
-//! Gait settings from the environment: K_ROLL, K_PITCH, HZ, LIFT, STRIDE, NOISE, KNEE.
+//! Gait settings from the environment: K_ROLL, K_PITCH, HZ, LIFT, STRIDE, NOISE, KNEE;
+//! SOLVER_ITERATIONS sets rapier's solver iterations per physics step.
 //!
 //! `cargo run --release -p rwm-actors --example anymal_gait -- [envs] [seconds] [seed]`
 
@@ -31,7 +32,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         ..d
     };
     println!("{config:?}");
-    let mut env = rwm_actors::robot_by_name("anymal", None, envs, seed)?;
+    // SOLVER_ITERATIONS overrides rapier's solver iterations per physics step.
+    let mut task = rwm_actors::task::AnymalConfig::default();
+    if let Some(n) = std::env::var("SOLVER_ITERATIONS").ok().and_then(|s| s.parse().ok()) {
+        task.solver_iterations = n;
+    }
+    let urdf = include_str!("../robots/anymal.urdf");
+    let model =
+        rwm_actors::RobotModel::from_str(urdf, "builtin:anymal", std::path::Path::new("."), Default::default())?;
+    let mut env = rwm_actors::VecEnv::new(&model, Box::new(rwm_actors::task::AnymalVelocity::new(task)), envs, seed)?;
     let mut gait = ScriptedGait::anymal(config, envs, seed);
     let mut actions = vec![0.0; envs * 12];
     let mut batch = StepBatch::new(&env.info().layouts);

@@ -6,7 +6,9 @@
 //! seconds (CleanRL names: `charts/…`, `losses/…`, `reward/…`), then one JSON summary line:
 //! transitions, wall time, mean episode return at the start and the end, the mean
 //! per-step value of the tracking term (`track_lin_vel_xy` where the task has it: the
-//! fraction of its maximum of 1) at the start and the end, and whether the return rose.
+//! fraction of its maximum of 1) at the start and the end, every reward term's mean per-step
+//! value at the start and the end, and whether the return rose.
+use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -88,6 +90,10 @@ struct Summary {
     first_tracking: Option<f64>,
     final_tracking: Option<f64>,
     best_tracking: Option<f64>,
+    /// Mean per-step value (before weight and dt) of every reward term, first and last
+    /// reports, by term name.
+    first_reward_terms: BTreeMap<String, f64>,
+    final_reward_terms: BTreeMap<String, f64>,
     /// final_episode_return > first_episode_return.
     return_rose: Option<bool>,
 }
@@ -166,6 +172,20 @@ pub fn run(args: ModelFreeArgs) -> anyhow::Result<()> {
     let track: Vec<f64> = reports.iter().filter_map(tracking).collect();
     let step: Vec<f64> = reports.iter().map(|r| r.mean_step_reward).collect();
     let (first_return, final_return) = (head(&with_return), tail(&with_return));
+    let term_means = |window: &[IterationReport]| -> BTreeMap<String, f64> {
+        let names = window.first().map(|r| r.reward_terms.iter().map(|t| t.name.clone()).collect::<Vec<_>>());
+        names
+            .unwrap_or_default()
+            .into_iter()
+            .enumerate()
+            .filter_map(|(i, name)| {
+                mean(window.iter().filter_map(|r| r.reward_terms.get(i)).map(|t| t.mean_value)).map(|m| (name, m))
+            })
+            .collect()
+    };
+    let n = reports.len();
+    let (first_terms, final_terms) =
+        (term_means(&reports[..WINDOW.min(n)]), term_means(&reports[n.saturating_sub(WINDOW)..]));
     let summary = Summary {
         robot: cfg.robot.clone(),
         task,
@@ -186,6 +206,8 @@ pub fn run(args: ModelFreeArgs) -> anyhow::Result<()> {
         first_tracking: head(&track),
         final_tracking: tail(&track),
         best_tracking: track.iter().copied().reduce(f64::max),
+        first_reward_terms: first_terms,
+        final_reward_terms: final_terms,
         return_rose: first_return.zip(final_return).map(|(a, b)| b > a),
     };
     println!("{}", serde_json::to_string(&summary)?);

@@ -42,9 +42,10 @@
 //! steps/s; `rwm bench sim --envs 64 --steps 300` then gives 2,746) and the physics
 //! stays 200 Hz (the PD torque is still computed every 5 ms). What was measured to change
 //! nothing visible: zero-action falls (3 of 48 in 5 s, all pushed, with 4 or 2 iterations;
-//! `anymal_zero_action -- 48 5`), the scripted trot (`anymal_gait`, 16 robots, 20 s: 7 falls
-//! in 17 ended episodes with 4, 6 in 16 with 2, 0.032 m/s, feet in contact 74-81 % of
-//! the steps with either), and every test of this module and of the gait.
+//! `anymal_zero_action -- 48 5`), the scripted trot (`anymal_gait -- 32 60 SEED`, seeds 0
+//! and 1, `SOLVER_ITERATIONS=4` or `2`: 92 falls in 211 ended episodes with 4, 90 in 213 with
+//! 2, 0.037-0.039 m/s with either, feet in contact 72-80 % of the steps with either), and
+//! every test of this module and of the gait.
 //! [`AnymalConfig::solver_iterations`] sets it.
 //!
 //! - Action 12 = joint position targets, q* = q0 + 0.5 a rad.

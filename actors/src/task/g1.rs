@@ -340,7 +340,9 @@ pub struct G1Config {
     pub action_scale: f32,
     /// Physics substeps per 20 ms control step (default: 8, 400 Hz; see the module docs).
     pub substeps: usize,
-    /// Rapier solver iterations per physics step (default: 4, rapier's own).
+    /// Rapier solver iterations per physics step (default: 4, rapier's own; with 2, as the
+    /// quadruped uses, the balance exploration's robots fall far more often: 7 of 16 within
+    /// 10 s against 2 of 16, `G1_SOLVER_ITERATIONS=2 G1_POLICY= g1_falls -- 16 500 all`).
     pub solver_iterations: usize,
     /// Episode length (default: 1000 steps = 20 s).
     pub episode_steps: usize,
