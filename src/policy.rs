@@ -63,6 +63,11 @@ impl ActorPolicy {
         }
     }
 
+    /// What acts until the first weights are taken up (`scripted gait`, ...).
+    pub fn data_policy_name(&self) -> &'static str {
+        self.data_policy.name()
+    }
+
     /// The policy version in use (0: the data-collection policy).
     pub fn version(&self) -> u64 {
         self.version

@@ -162,11 +162,8 @@ pub fn run_until(args: ActorArgs, stop: StopFlag) -> anyhow::Result<()> {
     let _alive = declare_alive(&session, &keys, Role::Actor, &id)?;
     let metrics = Metrics::new(&session, &keys, Role::Actor, &id)?;
     let mut policy = ActorPolicy::new(&session, &keys, &spec, args.envs, args.seed)?;
-    let mut data_policy = args
-        .data_policy
-        .then(|| rwm_actors::DataPolicy::for_task(&spec.task, args.envs, spec.act_dim(), spec.dt as f32, args.seed));
-    if let Some(p) = &data_policy {
-        tracing::info!(policy = p.name(), "acting with the task's data-collection policy only");
+    if args.data_policy {
+        tracing::info!(policy = policy.data_policy_name(), "acting with the task's data-collection policy only");
     }
 
     if args.wait_recorder_s > 0.0 {
@@ -203,11 +200,11 @@ pub fn run_until(args: ActorArgs, stop: StopFlag) -> anyhow::Result<()> {
     let mut batch = TransitionBatch::default();
 
     while !stop.is_set() && args.max_steps.is_none_or(|m| steps < m) {
-        policy.poll();
-        match data_policy.as_mut() {
-            Some(p) => p.act(robot.policy_observations(), &mut actions),
-            None => policy.act(robot.policy_observations(), &mut actions),
+        // Weights never taken up: the data-collection policy acts throughout.
+        if !args.data_policy {
+            policy.poll();
         }
+        policy.act(robot.policy_observations(), &mut actions);
         if args.synthetic {
             synthetic_step(&spec, args.envs, steps, &actions, &mut step);
         } else {
