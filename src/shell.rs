@@ -9,6 +9,8 @@ use anyhow::Context;
 use rwm_protocol::metrics::MetricsMessage;
 use rwm_protocol::session::{NetConfig, DEFAULT_ENDPOINT};
 use rwm_protocol::{Keys, Role};
+
+use crate::config::RobotConfig;
 use zenoh::qos::CongestionControl;
 use zenoh::Wait;
 
@@ -196,9 +198,21 @@ pub fn query_spec(session: &zenoh::Session, key: String, timeout: Duration) -> O
 #[derive(clap::Args, Debug, Clone)]
 pub struct RobotArgs {
     /// Robot: a built-in name (pendulum, cartpole, anymal, g1, arm7) or a path to a .urdf file.
-    #[arg(long, default_value = "pendulum")]
+    #[arg(long, default_value_t = RobotConfig::default().name)]
     pub robot: String,
     /// Task (default: the robot's own task, e.g. pendulum_swingup).
     #[arg(long)]
+    pub task: Option<String>,
+}
+
+/// The robot and task of a role that can also take them from `--config` (`[robot]`).
+#[derive(clap::Args, Debug, Clone)]
+pub struct ClusterRobotArgs {
+    /// Robot: a built-in name (pendulum, cartpole, anymal, g1, arm7) or a path to a .urdf
+    /// file (`robot.name`).
+    #[arg(long, default_value_t = RobotConfig::default().name, conflicts_with = "config")]
+    pub robot: String,
+    /// Task (default: the robot's own task, e.g. pendulum_swingup) (`robot.task`).
+    #[arg(long, conflicts_with = "config")]
     pub task: Option<String>,
 }

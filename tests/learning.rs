@@ -7,10 +7,25 @@ mod common;
 use std::time::Duration;
 
 use common::*;
+use rwm_protocol::metrics::names;
 use rwm_protocol::Role;
 
-/// Small and quick: the world model trains after 2,000 real transitions.
-const MBPO: &str = r#"{"min_transitions":2000,"warmup_model_steps":60,"publish_model_every":20}"#;
+/// Small and quick: the world model trains after 2,000 real transitions; evaluations every
+/// 5 s; 64 imagined environments x 32 steps per rollout.
+const CONFIG: &str = r#"
+[learner.mbpo]
+min_transitions = 2000
+warmup_model_steps = 60
+publish_model_every = 20
+
+[evaluation]
+every_s = 5.0
+stop_on_success = false
+
+[imaginers]
+envs = 64
+steps = 32
+"#;
 
 #[test]
 fn a_killed_imaginer_is_missed_and_a_restarted_learner_resumes_its_policy_version() {
@@ -18,28 +33,45 @@ fn a_killed_imaginer_is_missed_and_a_restarted_learner_resumes_its_policy_versio
     let dir = tempfile::tempdir().unwrap();
     let (rec_dir, ckpt) = (dir.path().join("mcap"), dir.path().join("ckpt"));
     let ckpt_s = ckpt.display().to_string();
+    let config = dir.path().join("cluster.toml");
+    std::fs::write(&config, CONFIG).unwrap();
+    let config_s = config.display().to_string();
     let recorder = hub.spawn(&["record", "--id", "rec", "--dir", rec_dir.to_str().unwrap()]);
     hub.wait_alive(Role::Recorder, "rec", Duration::from_secs(30));
-    let learner_args =
-        ["learner", "--id", "lrn", "--mbpo-json", MBPO, "--checkpoint-dir", &ckpt_s, "--eval-every-s", "0"];
+    let learner_args = ["learner", "--id", "lrn", "--config", &config_s, "--checkpoint-dir", &ckpt_s];
     let learner = hub.spawn(&learner_args);
     hub.wait_alive(Role::Learner, "lrn", Duration::from_secs(30));
     let actor = hub.spawn(&["actor", "--id", "a0", "--envs", "8", "--realtime"]);
-    let imaginer = |id: &str| hub.spawn(&["imaginer", "--id", id, "--envs", "64", "--steps", "32", "--history", "16"]);
+    let imaginer = |id: &str| hub.spawn(&["imaginer", "--id", id, "--config", &config_s]);
     let (i0, mut i1) = (imaginer("i0"), imaginer("i1"));
 
     let wait_version = |at_least: f64, secs: u64| {
-        hub.wait_metric(Role::Learner, "lrn", "learner/policy_version", |v| v >= at_least, Duration::from_secs(secs))
+        hub.wait_metric(
+            Role::Learner,
+            "lrn",
+            names::LEARNER_POLICY_VERSION,
+            |v| v >= at_least,
+            Duration::from_secs(secs),
+        )
     };
     let v = wait_version(3.0, 120);
     // Imaginers report which versions they roll out with.
-    hub.wait_metric(Role::Imaginer, "i1", "imaginer/policy_version", |p| p >= 1.0, Duration::from_secs(30));
+    hub.wait_metric(Role::Imaginer, "i1", names::IMAGINER_POLICY_VERSION, |p| p >= 1.0, Duration::from_secs(30));
 
     // One imaginer dies hard: training goes on with the other.
     i1.kill().unwrap();
     i1.wait().unwrap();
     let after_kill = wait_version(v + 3.0, 120);
     assert!(after_kill >= v + 3.0);
+
+    // Every series the dashboard plots first was really published by its role (a series
+    // nobody publishes fails here), the task's own evaluation measure among them.
+    hub.wait_metric(Role::Learner, "lrn", names::EVAL_SCORE, |s| s.is_finite(), Duration::from_secs(60));
+    hub.wait_metric(Role::Actor, "a0", names::EPISODE_RETURN, |r| r.is_finite(), Duration::from_secs(60));
+    for (role, name) in names::DASHBOARD {
+        assert!(hub.heard(role, name), "the dashboard shows {name} of the {role}, but no {role} published it");
+    }
+    assert!(hub.heard(Role::Learner, "eval/upright_fraction"));
 
     // A clean stop writes a checkpoint; a new learner resumes from it with the same version.
     interrupt(&learner);
@@ -55,7 +87,7 @@ fn a_killed_imaginer_is_missed_and_a_restarted_learner_resumes_its_policy_versio
     let resumed_version = hub.wait_metric(
         Role::Learner,
         "lrn",
-        "learner/policy_version",
+        names::LEARNER_POLICY_VERSION,
         |p| p >= version as f64,
         Duration::from_secs(60),
     );
@@ -84,8 +116,8 @@ fn a_short_mbpo_run_beats_the_untrained_policy_in_the_true_simulator() {
     let vs = tch::nn::VarStore::new(tch::Device::Cpu);
     let cfg = rwm_nets::policy::PolicyConfig::new(info.layouts.policy_observation.dim, info.layouts.action.dim);
     let untrained = rwm_nets::policy::ActorCritic::new(&vs.root(), &cfg);
-    let eval = rwm_learner::model_free::EvalConfig::default();
-    let before = rwm_learner::model_free::evaluate_upright("pendulum", None, &untrained, &eval).unwrap();
+    let eval = rwm_learner::policy_eval::PolicyEvalConfig { seed: 7_000_001, ..Default::default() };
+    let before = rwm_learner::policy_eval::evaluate_policy("pendulum", None, &untrained, &eval).unwrap();
 
     let port = rwm_protocol::session::free_local_port().unwrap();
     let dir = tempfile::tempdir().unwrap();

@@ -96,19 +96,28 @@ pub fn imagine(
             contexts.command[i * k..(i + 1) * k].to_vec()
         }
     };
-    // Reward state primed on the real history, so stateful terms start right.
+    // c_{t+1} after history step t: the recorded one when the learner sent it (older
+    // learners did not), else zeros.
+    let has_privileged = contexts.next_privileged.len() == count * m * c;
+    let no_privileged = vec![0.0; c];
+    // Reward state primed on the real history with the true contacts, so stateful terms
+    // (feet air time) start right.
     let primed = |i: usize| -> EnvState {
         let mut reward = task.new_reward_state();
         let command = command_of(i);
         let base = i * m;
         for t in 0..m - 1 {
             let (s, s1) = ((base + t) * o, (base + t + 1) * o);
+            let next_privileged = match has_privileged {
+                true => &contexts.next_privileged[(base + t) * c..(base + t + 1) * c],
+                false => &no_privileged[..],
+            };
             let _ = task.reward(
                 &mut reward,
                 &contexts.obs[s..s + o],
                 &contexts.action[(base + t) * a..(base + t + 1) * a],
                 &contexts.obs[s1..s1 + o],
-                &vec![0.0; c],
+                next_privileged,
                 &command,
             );
         }

@@ -32,10 +32,7 @@ fn main() -> ExitCode {
     println!("config: {}", serde_json::to_string(&cfg).unwrap_or_default());
     let result = train(&cfg, |r| {
         let eval = r.eval.as_ref().map_or(String::new(), |e| {
-            format!(
-                " eval/success {:.3} eval/return {:.2} eval/terminated {}",
-                e.success_fraction, e.mean_return, e.terminated_episodes
-            )
+            format!(" eval/success {:.3} eval/return {:.2} eval/terminated {}", e.score, e.mean_return, e.falls)
         });
         println!(
             "iter {:4} charts/global_step {:8} charts/wall_s {:7.1} charts/episodic_return {:7.3} losses/value_loss {:.4} losses/approx_kl {:.4} losses/clipfrac {:.3} charts/learning_rate {:.2e} charts/action_std {:.3}{eval}",
@@ -58,8 +55,8 @@ fn main() -> ExitCode {
                     last.transitions,
                     last.wall_s,
                     last.eval_s,
-                    last.eval.as_ref().map_or(f64::NAN, |e| e.success_fraction),
-                    best.success_fraction
+                    last.eval.as_ref().map_or(f64::NAN, |e| e.score),
+                    best.score
                 );
             }
             ExitCode::SUCCESS

@@ -21,7 +21,6 @@ use rwm_nets::policy::PolicyConfig;
 use rwm_nets::world_model::WorldModelConfig;
 use rwm_protocol::{Contexts, RobotSpec, Rollout, TransitionBatch, Weights};
 use serde::{Deserialize, Serialize};
-use tch::Tensor;
 
 use crate::ppo::{Ppo, PpoConfig, RolloutBatch, UpdateStats};
 use crate::replay::ReplayBuffer;
@@ -29,8 +28,8 @@ use crate::world_model_training::{TrainConfig, TrainStats, WorldModelTrainer};
 
 /// MBPO-PPO settings. Defaults are the demo's: small networks that learn the swing-up
 /// tasks in minutes on 2 CPU cores; the paper's values are in the field docs.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-#[serde(default)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct MbpoConfig {
     /// Replay capacity in transitions (default: 1,000,000).
     pub replay_capacity: usize,
@@ -73,10 +72,9 @@ pub struct MbpoConfig {
 
 impl Default for MbpoConfig {
     fn default() -> Self {
-        let world_model = TrainConfig { history: 16, forecast: 8, batch: 64, lr: 1e-3, ..TrainConfig::default() };
         MbpoConfig {
             replay_capacity: 1_000_000,
-            world_model,
+            world_model: TrainConfig::default(),
             gru_hidden: 64,
             gru_layers: 1,
             head_hidden: 64,
@@ -323,12 +321,35 @@ impl Mbpo {
             self.counters.stale_rollouts += 1;
             return RolloutVerdict::Stale;
         }
-        let envs = rollout.envs as usize;
-        if envs == 0 || rollout.last_policy_obs.len() != envs * self.spec.policy_obs_dim() {
+        if !self.fits(&rollout) {
             return RolloutVerdict::Invalid;
         }
         self.pending.push(rollout);
         RolloutVerdict::Accepted
+    }
+
+    /// Whether every column of `r` has its `[T, E, ...]` length, its values are finite, and
+    /// its T is that of the rollouts already pending (they are trained on side by side).
+    fn fits(&self, r: &Rollout) -> bool {
+        let (t, e) = (r.steps as usize, r.envs as usize);
+        let (p, a) = (self.spec.policy_obs_dim(), self.spec.act_dim());
+        let n = t.saturating_mul(e);
+        let lengths = [
+            (r.policy_obs.len(), n.saturating_mul(p)),
+            (r.action.len(), n.saturating_mul(a)),
+            (r.log_prob.len(), n),
+            (r.value.len(), n),
+            (r.reward.len(), n),
+            (r.terminated.len(), n),
+            (r.truncated.len(), n),
+            (r.timeout_value.len(), n),
+            (r.last_policy_obs.len(), e.saturating_mul(p)),
+        ];
+        let finite = |v: &[f32]| v.iter().all(|x| x.is_finite());
+        n > 0
+            && lengths.iter().all(|(got, want)| got == want)
+            && self.pending.first().is_none_or(|first| first.steps == r.steps)
+            && [&r.policy_obs, &r.action, &r.log_prob, &r.value, &r.reward, &r.timeout_value].iter().all(|v| finite(v))
     }
 
     /// Tells how many imaginers are alive: an update then needs one fresh rollout per live
@@ -427,10 +448,11 @@ impl Mbpo {
                 b.timeout_values.extend_from_slice(&r.timeout_value[row(1)]);
             }
         }
-        // V(o_T) with the current policy (the one that made the rollouts).
-        let last: Vec<f32> = rollouts.iter().flat_map(|r| r.last_policy_obs.iter().copied()).collect();
-        let v = self.ppo.value(&Tensor::from_slice(&last).view([envs as i64, p as i64]));
-        b.last_values = Vec::<f32>::try_from(&v.contiguous().view([-1]))?;
+        // An imagined rollout ends every environment at its last step (time-out or
+        // termination), and the imaginer has bootstrapped time-outs with V(o_T) in
+        // `timeout_value`: V(o_T) is computed once, there, and carried over here.
+        let last_row = (steps - 1) * envs;
+        b.last_values = b.timeout_values[last_row..last_row + envs].to_vec();
         Ok(b)
     }
 

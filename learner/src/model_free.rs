@@ -1,12 +1,12 @@
 //! The model-free baseline: PPO directly on the simulator (SPEC section 8, "PPO
 //! (high-fidelity sim)", paper Table 1 right column), for any built-in robot and task, and
-//! the swing-up success test every pendulum policy is judged by.
+//! its periodic evaluation in the true simulator ([`crate::policy_eval`]).
 //!
 //! Data flow per iteration: E simulated environments ([`rwm_actors::robot_by_name`]) ->
 //! T steps of sampled actions ([`collect_rollout`], which also bootstraps time-outs with
 //! V of the final observation) -> [`RolloutBatch`] -> [`Ppo::update`] ->
 //! [`IterationReport`] to the caller's hook (and every `eval_every` iterations an
-//! [`evaluate_upright`] run of the deterministic policy in a separate, freshly seeded
+//! [`evaluate_policy`] run of the deterministic policy in a separate, freshly seeded
 //! simulator).
 //!
 //! Besides the episode returns, every iteration reports the mean of each reward term per
@@ -25,10 +25,11 @@ use std::collections::VecDeque;
 use std::time::Instant;
 
 use rwm_actors::{robot_by_name, ActorError, RewardState, Robot, RobotError, SimTask, StepBatch, Transition, VecEnv};
-use rwm_nets::policy::{ActorCritic, PolicyConfig};
+use rwm_nets::policy::PolicyConfig;
 use serde::{Deserialize, Serialize};
 use tch::Tensor;
 
+use crate::policy_eval::{evaluate_policy, EvalError, PolicyEvalConfig, PolicyEvaluation};
 use crate::ppo::{Ppo, PpoConfig, PpoError, RolloutBatch, UpdateStats};
 
 /// Errors of the baseline.
@@ -49,6 +50,9 @@ pub enum ModelFreeError {
     /// A setting that cannot work.
     #[error("model-free config: {0}")]
     Config(String),
+    /// The evaluation failed.
+    #[error(transparent)]
+    Eval(#[from] EvalError),
 }
 
 /// Settings of the model-free baseline.
@@ -80,12 +84,12 @@ pub struct ModelFreeConfig {
     pub seed: u64,
     /// Simulator threads (default: 1).
     pub sim_threads: usize,
-    /// Run [`evaluate_upright`] every this many iterations, and after the last; 0: never
+    /// Run [`evaluate_policy`] every this many iterations, and after the last; 0: never
     /// (default: 0).
     pub eval_every: usize,
     /// The evaluation's settings.
-    pub eval: EvalConfig,
-    /// Stop early once an evaluation's success fraction reaches this (default: none).
+    pub eval: PolicyEvalConfig,
+    /// Stop early once an evaluation's score reaches this (default: none).
     pub stop_at_success: Option<f64>,
 }
 
@@ -105,47 +109,10 @@ impl Default for ModelFreeConfig {
             seed: 0,
             sim_threads: 1,
             eval_every: 0,
-            eval: EvalConfig::default(),
+            eval: PolicyEvalConfig::default(),
             stop_at_success: None,
         }
     }
-}
-
-/// Settings of [`evaluate_upright`].
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
-pub struct EvalConfig {
-    /// Episodes, run in parallel from random hanging starts (default: 16).
-    pub episodes: usize,
-    /// Episode length in seconds (default: 10; at most the task's episode length).
-    pub seconds: f64,
-    /// The final window judged, in seconds (default: 2).
-    pub final_seconds: f64,
-    /// |theta| below which the pole counts as upright, in rad (default: 0.2).
-    pub tolerance_rad: f64,
-    /// Seed of the evaluation simulator (default: 1_000_003, apart from training seeds).
-    pub seed: u64,
-}
-
-impl Default for EvalConfig {
-    fn default() -> Self {
-        Self { episodes: 16, seconds: 10.0, final_seconds: 2.0, tolerance_rad: 0.2, seed: 1_000_003 }
-    }
-}
-
-/// The success test of a swing-up policy.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct EvalReport {
-    /// Fraction of the final window with |theta| < tolerance, averaged over episodes
-    /// (success: >= 0.9).
-    pub success_fraction: f64,
-    /// Per-episode fractions. Shape: `[episodes]`.
-    pub episode_fractions: Vec<f64>,
-    /// Mean undiscounted return of the episodes.
-    pub mean_return: f64,
-    /// Episodes that terminated early (spun out, left the rail); they count as not upright
-    /// from then on.
-    pub terminated_episodes: usize,
 }
 
 /// What one training iteration did (CleanRL's `charts/…` and `losses/…`).
@@ -179,7 +146,7 @@ pub struct IterationReport {
     /// PPO statistics of this iteration's update.
     pub update: UpdateStats,
     /// This iteration's evaluation, if one ran.
-    pub eval: Option<EvalReport>,
+    pub eval: Option<PolicyEvaluation>,
 }
 
 /// The mean of one reward term over a rollout.
@@ -205,7 +172,7 @@ pub struct TrainedPolicy {
     /// The last iteration's report.
     pub last: Option<IterationReport>,
     /// The best evaluation seen, if any ran.
-    pub best_eval: Option<EvalReport>,
+    pub best_eval: Option<PolicyEvaluation>,
 }
 
 /// Undiscounted returns and lengths of finished episodes, per environment.
@@ -413,7 +380,7 @@ pub fn train(
     let mut eval_s = 0.0;
     let (mut rollout_s, mut update_s) = (0.0, 0.0);
     let mut last = None;
-    let mut best_eval: Option<EvalReport> = None;
+    let mut best_eval: Option<PolicyEvaluation> = None;
 
     for iteration in 0..cfg.iterations {
         mirror.clear();
@@ -429,14 +396,14 @@ pub fn train(
         let eval_now = cfg.eval_every > 0 && ((iteration + 1) % cfg.eval_every == 0 || is_last);
         let eval = if eval_now {
             let t0 = Instant::now();
-            let report = evaluate_upright(&cfg.robot, cfg.task.as_deref(), ppo.policy(), &cfg.eval)?;
+            let report = evaluate_policy(&cfg.robot, cfg.task.as_deref(), ppo.policy(), &cfg.eval)?;
             eval_s += t0.elapsed().as_secs_f64();
             Some(report)
         } else {
             None
         };
         if let Some(e) = &eval {
-            if best_eval.as_ref().is_none_or(|b| e.success_fraction > b.success_fraction) {
+            if best_eval.as_ref().is_none_or(|b| e.score > b.score) {
                 best_eval = Some(e.clone());
             }
         }
@@ -456,7 +423,7 @@ pub fn train(
             eval,
         };
         on_iteration(&report);
-        let solved = matches!((&report.eval, cfg.stop_at_success), (Some(e), Some(s)) if e.success_fraction >= s);
+        let solved = matches!((&report.eval, cfg.stop_at_success), (Some(e), Some(s)) if e.score >= s);
         last = Some(report);
         if is_last || solved {
             break;
@@ -465,96 +432,9 @@ pub fn train(
     Ok(TrainedPolicy { ppo, last, best_eval })
 }
 
-/// Runs the deterministic policy mu(o) in the true simulator for `cfg.episodes` episodes
-/// from the task's random hanging starts, and reports the fraction of the final
-/// `final_seconds` with the pole within `tolerance_rad` of upright.
-///
-/// The pole angle is theta = atan2(sin_theta, cos_theta), read from the observation
-/// fields `cos_theta` and `sin_theta` (both swing-up tasks document theta = 0 upright).
-pub fn evaluate_upright(
-    robot: &str,
-    task: Option<&str>,
-    policy: &ActorCritic,
-    cfg: &EvalConfig,
-) -> Result<EvalReport, ModelFreeError> {
-    let mut env = robot_by_name(robot, task, cfg.episodes.max(1), cfg.seed)?;
-    let info = env.info().clone();
-    let field = |name: &str| {
-        info.layouts.observation.get(name).map(|f| f.offset).ok_or_else(|| {
-            ModelFreeError::Config(format!(
-                "task {} has no observation field {name:?} (fields: {:?}); evaluate_upright needs cos_theta and sin_theta",
-                info.task,
-                info.layouts.observation.fields.iter().map(|f| f.name.as_str()).collect::<Vec<_>>()
-            ))
-        })
-    };
-    let (cos_at, sin_at) = (field("cos_theta")?, field("sin_theta")?);
-    let steps = (cfg.seconds / info.dt).round() as usize;
-    if steps == 0 || steps > info.episode_steps {
-        return Err(ModelFreeError::Config(format!(
-            "evaluation of {} s is {steps} steps; it must be between 1 and the task's episode of {} steps",
-            cfg.seconds, info.episode_steps
-        )));
-    }
-    let final_steps = ((cfg.final_seconds / info.dt).round() as usize).clamp(1, steps);
-    let (e, o) = (info.num_envs, info.layouts.policy_observation.dim);
-    let obs_dim = info.layouts.observation.dim;
-
-    let mut upright = vec![0usize; e];
-    let mut returns = vec![0.0f64; e];
-    let mut alive = vec![true; e];
-    let mut terminated = 0;
-    let mut rows = StepBatch::new(&info.layouts);
-    for t in 0..steps {
-        let obs = Tensor::from_slice(env.policy_observations()).view([e as i64, o as i64]);
-        let actions: Vec<f32> = Vec::try_from(tch::no_grad(|| policy.act_deterministic(&obs)).reshape([-1]))?;
-        rows.clear();
-        env.step(&actions, &mut rows)?;
-        for i in 0..e {
-            if !alive[i] {
-                continue;
-            }
-            returns[i] += f64::from(rows.reward[i]);
-            // Row t holds o_{t+1}, at time (t + 1) dt: the final window is t >= steps - final_steps.
-            let next = &rows.next_obs[i * obs_dim..(i + 1) * obs_dim];
-            let theta = f64::from(next[sin_at]).atan2(f64::from(next[cos_at]));
-            if t >= steps - final_steps && theta.abs() < cfg.tolerance_rad {
-                upright[i] += 1;
-            }
-            if rows.terminated[i] {
-                terminated += 1;
-                alive[i] = false;
-            } else if rows.truncated[i] {
-                alive[i] = false;
-            }
-        }
-    }
-    let episode_fractions: Vec<f64> = upright.iter().map(|&u| u as f64 / final_steps as f64).collect();
-    Ok(EvalReport {
-        success_fraction: episode_fractions.iter().sum::<f64>() / e as f64,
-        episode_fractions,
-        mean_return: returns.iter().sum::<f64>() / e as f64,
-        terminated_episodes: terminated,
-    })
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn untrained_policy_does_not_swing_up() {
-        tch::set_num_threads(1);
-        tch::manual_seed(0);
-        let vs = tch::nn::VarStore::new(tch::Device::Cpu);
-        let policy = ActorCritic::new(&vs.root(), &PolicyConfig::new(5, 1));
-        let cfg = EvalConfig { episodes: 4, ..EvalConfig::default() };
-        let report = evaluate_upright("pendulum", None, &policy, &cfg).unwrap();
-        assert_eq!(report.episode_fractions.len(), 4);
-        assert!(report.success_fraction < 0.1, "{report:?}");
-        let err = evaluate_upright("pendulum", None, &policy, &EvalConfig { seconds: 20.0, ..cfg }).unwrap_err();
-        assert!(err.to_string().contains("1000 steps"), "{err}");
-    }
 
     /// A short PPO run on the quadruped: the rollout's reward and its terms are finite, and
     /// the terms recomputed by the mirror add up to the simulator's own rewards (they

@@ -81,7 +81,7 @@ pub enum PpoError {
 
 /// PPO settings. Defaults are the paper's (Table S11) unless marked otherwise.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct PpoConfig {
     /// Initial learning rate of Adam (default: 1e-3).
     pub learning_rate: f64,
@@ -365,6 +365,9 @@ pub struct UpdateStats {
     pub learning_rate: f64,
     /// Mean action standard deviation after the update (`charts/action_std`).
     pub action_std: f64,
+    /// How much of the returns' variance the rollout's values explain,
+    /// 1 - Var(R - V_old) / Var(R) (`losses/explained_variance`; 1 is perfect, <= 0 useless).
+    pub explained_variance: f64,
 }
 
 /// PPO: the actor-critic, its VarStore and Adam, the settings and the current learning rate.
@@ -535,6 +538,16 @@ impl Ppo {
             self.policy.update_normalizer(&obs);
         }
         let c = count.max(1.0);
+        // 1 - Var(R - V_old) / Var(R)
+        let explained_variance = tch::no_grad(|| {
+            let var_returns = returns.var(false).double_value(&[]);
+            let var_residual = (&returns - &old_values).var(false).double_value(&[]);
+            if var_returns > 0.0 {
+                1.0 - var_residual / var_returns
+            } else {
+                f64::NAN
+            }
+        });
         Ok(UpdateStats {
             policy_loss: sums.policy_loss / c,
             value_loss: sums.value_loss / c,
@@ -543,6 +556,7 @@ impl Ppo {
             clip_fraction: sums.clip_fraction / c,
             learning_rate: self.learning_rate,
             action_std: tch::no_grad(|| self.policy.std().mean(Kind::Float).double_value(&[])),
+            explained_variance,
         })
     }
 

@@ -380,10 +380,12 @@ impl ReplayBuffer {
             action: Vec::with_capacity(count * history * d.act),
             command: Vec::with_capacity(count * d.cmd),
             model_version: 0,
+            next_privileged: Vec::with_capacity(count * history * d.privileged),
         };
         for (e, s) in starts {
             c.obs.extend_from_slice(&e.obs[s * d.obs..(s + history) * d.obs]);
             c.action.extend_from_slice(&e.action[s * d.act..(s + history) * d.act]);
+            c.next_privileged.extend_from_slice(&e.next_privileged[s * d.privileged..(s + history) * d.privileged]);
             let last = s + history - 1;
             c.command.extend_from_slice(&e.command[last * d.cmd..(last + 1) * d.cmd]);
         }

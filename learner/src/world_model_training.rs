@@ -60,43 +60,62 @@ pub enum Feedback {
     Mean,
 }
 
-/// Settings of world-model training (defaults: the paper's, Table S10).
+/// Settings of world-model training. Defaults are the demo cluster's, sized for the swing-up
+/// on 2 CPU cores; the paper's values (Table S10) are in each field's doc.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct TrainConfig {
-    /// History horizon M (default: 32).
+    /// History horizon M (default: 16; paper: 32).
     pub history: usize,
     /// Forecast horizon N (default: 8; 1 is teacher forcing).
     pub forecast: usize,
     /// Discount alpha of the forecast steps (default: 1.0).
     pub alpha: f64,
-    /// Learning rate (default: 1e-4).
+    /// Learning rate (default: 1e-3; paper: 1e-4).
     pub lr: f64,
     /// Decoupled weight decay of AdamW (default: 1e-5).
     pub weight_decay: f64,
-    /// Windows per training step (default: 1024).
+    /// Windows per training step (default: 64; paper: 1024).
     pub batch: usize,
     /// Observation loss (default: Gaussian NLL).
     pub loss: ObsLoss,
     /// Weight of the PETS bound regularizer 0.01 * sum(max - min) that keeps the
     /// learnable log-sigma bounds tight (default: 0.01).
     pub log_std_bound_weight: f64,
-    /// Clip the global gradient norm to this value (default: none, as in the paper).
+    /// Clip the global gradient norm to this value (default: none, as in the paper;
+    /// written 0 in configuration files).
+    #[serde(with = "zero_is_none")]
     pub max_grad_norm: Option<f64>,
 }
 
 impl Default for TrainConfig {
     fn default() -> Self {
         Self {
-            history: 32,
+            history: 16,
             forecast: 8,
             alpha: 1.0,
-            lr: 1e-4,
+            lr: 1e-3,
             weight_decay: 1e-5,
-            batch: 1024,
+            batch: 64,
             loss: ObsLoss::GaussianNll,
             log_std_bound_weight: 0.01,
             max_grad_norm: None,
         }
+    }
+}
+
+/// `Option<f64>` as a number that is 0 for `None`, so that configuration files show the
+/// setting (TOML has no null).
+mod zero_is_none {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub(super) fn serialize<S: Serializer>(v: &Option<f64>, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_f64(v.unwrap_or(0.0))
+    }
+
+    pub(super) fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Option<f64>, D::Error> {
+        let v = Option::<f64>::deserialize(d)?;
+        Ok(v.filter(|&x| x > 0.0))
     }
 }
 

@@ -74,7 +74,7 @@ impl NetConfig {
 /// Opens a session; names the endpoints on failure.
 pub fn open(net: &NetConfig) -> anyhow::Result<zenoh::Session> {
     let config = net.to_zenoh()?;
-    let session = zenoh::open(config).wait().map_err(|e| anyhow::anyhow!("{e}")).with_context(|| {
+    let session = zenoh::open(config).wait().map_err(anyhow::Error::from_boxed).with_context(|| {
         if net.listen.is_empty() {
             format!("could not reach the cluster at {:?}: is `rwm launch` (or a router) running there?", net.connect)
         } else {

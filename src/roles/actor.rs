@@ -7,38 +7,48 @@
 //! publish a batch every `--steps-per-batch` control steps with the next sequence
 //! number. On a clean stop the actor waits until a recorder confirms that it has
 //! every batch, then prints `{"actor":..., "batches_sent":..., "transitions_sent":...}`.
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
 use rwm_actors::{Robot, StepBatch};
 use rwm_protocol::metrics::{names, unix_ns};
 use rwm_protocol::spec::{mismatch, spec_digest};
-use rwm_protocol::{session, RobotSpec, Role, TransitionBatch, VectorField, VectorLayout, Wire};
+use rwm_protocol::{session, RobotSpec, Role, TransitionBatch, Wire};
 use zenoh::qos::CongestionControl;
 use zenoh::Wait;
 
+use crate::config::{ActorsConfig, ClusterConfig};
 use crate::policy::ActorPolicy;
-use crate::shell::{alive_ids, declare_alive, default_id, query_spec, Metrics, NetArgs, RobotArgs, StopFlag};
+use crate::shell::{alive_ids, declare_alive, default_id, query_spec, ClusterRobotArgs, Metrics, NetArgs, StopFlag};
 
-/// `rwm actor` flags.
+/// `rwm actor` flags. With `--config` (what `rwm launch` does) the robot and the
+/// `[actors]` settings come from that file; without it, from the flags below, whose
+/// defaults are the typed configuration's (`rwm launch --print-config`).
 #[derive(clap::Args, Debug, Clone)]
 pub struct ActorArgs {
     #[command(flatten)]
     pub net: NetArgs,
+    /// The cluster configuration (TOML) to take the robot and `[actors]` settings from.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
     #[command(flatten)]
-    pub robot: RobotArgs,
-    /// Parallel environments this actor steps.
-    #[arg(long, default_value_t = 16)]
+    pub robot: ClusterRobotArgs,
+    /// Parallel environments this actor steps (`actors.envs`).
+    #[arg(long, default_value_t = ActorsConfig::default().envs, conflicts_with = "config")]
     pub envs: usize,
-    /// Control steps per published batch (a batch holds envs x steps transitions).
-    #[arg(long, default_value_t = 8)]
+    /// Control steps per published batch; a batch holds envs x steps transitions
+    /// (`actors.steps_per_batch`).
+    #[arg(long, default_value_t = ActorsConfig::default().steps_per_batch, conflicts_with = "config")]
     pub steps_per_batch: usize,
+    /// Pace control at 1/dt steps per second like a real robot (true), or step as fast as
+    /// possible (false); `--realtime` alone means true (`actors.realtime`).
+    #[arg(long, default_value_t = ActorsConfig::default().realtime, num_args = 0..=1, default_missing_value = "true",
+          action = clap::ArgAction::Set, conflicts_with = "config")]
+    pub realtime: bool,
     /// Stop after this many control steps (default: run until stopped).
     #[arg(long)]
     pub max_steps: Option<u64>,
-    /// Pace control at 1/dt steps per second, like a real robot (default: as fast as possible).
-    #[arg(long)]
-    pub realtime: bool,
     /// Random seed (same seed, same trajectories under the same policy).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -61,58 +71,6 @@ pub struct ActorArgs {
     pub synthetic: bool,
 }
 
-/// The spec an actor publishes for its robot.
-pub fn spec_of(robot: &dyn Robot, actor_id: &str) -> RobotSpec {
-    let info = robot.info();
-    let layout = |l: &rwm_actors::task::Layout| VectorLayout {
-        fields: l
-            .fields
-            .iter()
-            .map(|f| VectorField {
-                name: f.name.clone(),
-                offset: f.offset as u32,
-                size: f.size as u32,
-                unit: f.unit.clone(),
-            })
-            .collect(),
-        dim: l.dim as u32,
-    };
-    let ls = &info.layouts;
-    RobotSpec {
-        protocol_version: rwm_protocol::PROTOCOL_VERSION,
-        actor_id: actor_id.to_owned(),
-        robot: info.robot.clone(),
-        task: info.task.clone(),
-        urdf_digest: info.urdf_digest.clone(),
-        dt: info.dt,
-        substeps: info.substeps as u32,
-        observation: Some(layout(&ls.observation)),
-        action: Some(layout(&ls.action)),
-        privileged: Some(layout(&ls.privileged)),
-        policy_observation: Some(layout(&ls.policy_observation)),
-        num_envs: info.num_envs as u32,
-        episode_steps: info.episode_steps as u32,
-        contact_indices: ls.contact_indices.iter().map(|&i| i as u32).collect(),
-        command: Some(layout(&ls.command)),
-    }
-}
-
-/// Appends one control step's columns to a batch under construction.
-pub fn append_step(batch: &mut TransitionBatch, step: &StepBatch) {
-    batch.count += step.len() as u32;
-    batch.env.extend_from_slice(&step.env);
-    batch.episode.extend_from_slice(&step.episode);
-    batch.step.extend_from_slice(&step.step);
-    batch.obs.extend_from_slice(&step.obs);
-    batch.action.extend_from_slice(&step.action);
-    batch.reward.extend_from_slice(&step.reward);
-    batch.next_obs.extend_from_slice(&step.next_obs);
-    batch.next_privileged.extend_from_slice(&step.next_privileged);
-    batch.terminated.extend_from_slice(&step.terminated);
-    batch.truncated.extend_from_slice(&step.truncated);
-    batch.command.extend_from_slice(&step.command);
-}
-
 /// Runs the actor until SIGINT/SIGTERM or `--max-steps`.
 pub fn run(args: ActorArgs) -> anyhow::Result<()> {
     let stop = StopFlag::install()?;
@@ -120,16 +78,21 @@ pub fn run(args: ActorArgs) -> anyhow::Result<()> {
 }
 
 /// Runs the actor until `stop` is set or `--max-steps`.
-pub fn run_until(args: ActorArgs, stop: StopFlag) -> anyhow::Result<()> {
+pub fn run_until(mut args: ActorArgs, stop: StopFlag) -> anyhow::Result<()> {
     let (keys, net) = args.net.resolve()?;
     let id = args.id.clone().unwrap_or_else(|| default_id("actor"));
     rwm_protocol::keys::check_chunk("actor id", &id)?;
+    if let Some(path) = &args.config {
+        let c = ClusterConfig::load(path)?;
+        (args.envs, args.steps_per_batch, args.realtime) = (c.actors.envs, c.actors.steps_per_batch, c.actors.realtime);
+        args.robot = ClusterRobotArgs { robot: c.robot.name.clone(), task: c.robot.task().map(str::to_owned) };
+    }
     if args.envs == 0 || args.steps_per_batch == 0 {
         bail!("--envs ({}) and --steps-per-batch ({}) must be at least 1", args.envs, args.steps_per_batch);
     }
     let mut robot = rwm_actors::robot_by_name(&args.robot.robot, args.robot.task.as_deref(), args.envs, args.seed)
         .with_context(|| format!("building robot {:?}", args.robot.robot))?;
-    let mut spec = spec_of(&robot, &id);
+    let mut spec = rwm_actors::spec_of(&robot, &id);
     let digest = spec_digest(&spec);
     let session = session::open(&net)?;
 
@@ -220,7 +183,7 @@ pub fn run_until(args: ActorArgs, stop: StopFlag) -> anyhow::Result<()> {
                 *ret = 0.0;
             }
         }
-        append_step(&mut batch, &step);
+        rwm_actors::append_step(&mut batch, &step);
         steps += 1;
         window_steps += 1;
         if steps % args.steps_per_batch as u64 == 0 || args.max_steps == Some(steps) {

@@ -64,8 +64,12 @@ pub enum BenchCommand {
         #[arg(long, default_value_t = 2)]
         rollouts: usize,
     },
-    /// MBPO-PPO vs model-free PPO on the default task: real transitions and wall time to success.
+    /// MBPO-PPO vs model-free PPO on one task: real transitions and wall time until the
+    /// task's own evaluation in the true simulator reaches its success score.
     Compare {
+        /// Task (default: the main job's, pendulum_swingup); its built-in robot is used.
+        #[arg(long, default_value = "pendulum_swingup")]
+        task: String,
         /// Wall-time budget of the MBPO run (the main job's), seconds.
         #[arg(long, default_value_t = 600.0)]
         budget_s: f64,
@@ -92,8 +96,8 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
         BenchCommand::Imagination { envs, steps, gru_hidden, gru_layers, rollouts } => {
             imagination(envs, steps, gru_hidden, gru_layers, rollouts)
         }
-        BenchCommand::Compare { budget_s, model_free_budget_s, seed, skip_mbpo } => {
-            compare(budget_s, model_free_budget_s, seed, skip_mbpo)
+        BenchCommand::Compare { task, budget_s, model_free_budget_s, seed, skip_mbpo } => {
+            compare(&task, budget_s, model_free_budget_s, seed, skip_mbpo)
         }
     }
 }
@@ -299,8 +303,17 @@ fn imagination(envs: usize, steps: usize, gru_hidden: usize, gru_layers: usize, 
     Ok(())
 }
 
-fn compare(budget_s: f64, model_free_budget_s: f64, seed: u64, skip_mbpo: bool) -> anyhow::Result<()> {
-    println!("rwm bench compare: pendulum_swingup, success = upright (|theta| < 0.2 rad) >= 90 % of the last 2 s of 10 s episodes, 16 episodes, true simulator; budget {budget_s} s for MBPO-PPO, {model_free_budget_s} s for model-free PPO");
+fn compare(task: &str, budget_s: f64, model_free_budget_s: f64, seed: u64, skip_mbpo: bool) -> anyhow::Result<()> {
+    let robot = crate::config::RobotConfig::for_task(task)?;
+    let spec = rwm_actors::task_by_name(task)?.evaluation();
+    println!(
+        "rwm bench compare: {task} on {}, success = the task's score ({}) >= {} over {} episodes of {} s in the true simulator; budget {budget_s} s for MBPO-PPO, {model_free_budget_s} s for model-free PPO",
+        robot.name,
+        spec.score().name,
+        spec.success_score,
+        spec.episodes,
+        spec.seconds
+    );
     let mut rows: Vec<(String, Option<f64>, Option<f64>, String)> = Vec::new();
     if !skip_mbpo {
         let port = free_local_port()?;
@@ -309,21 +322,22 @@ fn compare(budget_s: f64, model_free_budget_s: f64, seed: u64, skip_mbpo: bool) 
         let started = Instant::now();
         let out = Command::new(&exe)
             .args(["launch", "--listen", &format!("tcp/127.0.0.1:{port}"), "--cluster", &format!("compare-{port}")])
-            .args(["--duration", &budget_s.to_string(), "--run-dir", &dir.display().to_string()])
+            .args(["--task", task, "--duration", &budget_s.to_string(), "--run-dir", &dir.display().to_string()])
             .stdin(Stdio::null())
             .stderr(Stdio::inherit())
             .output()
             .context("running rwm launch")?;
         let summary = last_json(&String::from_utf8_lossy(&out.stdout)).context("rwm launch printed no summary")?;
         let o = &summary["outcome"];
-        let final_frac = summary["final_evaluation"]["upright_fraction"].as_f64();
+        let final_score = summary["final_evaluation"]["score"].as_f64();
         rows.push((
             "MBPO-PPO (rwm launch)".into(),
             o["real_transitions_at_success"].as_f64(),
             o["success_after_s"].as_f64(),
             format!(
-                "final upright {:.2}, whole run {:.0} s",
-                final_frac.unwrap_or(f64::NAN),
+                "final {} {:.2}, whole run {:.0} s",
+                spec.score().name,
+                final_score.unwrap_or(f64::NAN),
                 started.elapsed().as_secs_f64()
             ),
         ));
@@ -331,11 +345,13 @@ fn compare(budget_s: f64, model_free_budget_s: f64, seed: u64, skip_mbpo: bool) 
     }
     // The same actor-critic as MBPO's, so that the two differ only in where the data comes from.
     let cfg = rwm_learner::model_free::ModelFreeConfig {
+        robot: robot.name.clone(),
+        task: Some(task.to_owned()),
         hidden: rwm_learner::mbpo::MbpoConfig::default().policy_hidden,
         budget_seconds: Some(model_free_budget_s),
         iterations: usize::MAX,
         eval_every: 10,
-        stop_at_success: Some(0.9),
+        stop_at_success: Some(spec.success_score),
         seed,
         ..Default::default()
     };
@@ -350,15 +366,16 @@ fn compare(budget_s: f64, model_free_budget_s: f64, seed: u64, skip_mbpo: bool) 
         }
     })?;
     let last = trained.last.as_ref();
-    let solved = trained.best_eval.as_ref().is_some_and(|e| e.success_fraction >= 0.9);
+    let solved = trained.best_eval.as_ref().is_some_and(|e| e.solved());
     let model_free_transitions = last.map_or(0.0, |l| l.transitions as f64);
     rows.push((
         "model-free PPO (simulator)".into(),
         solved.then_some(model_free_transitions),
         solved.then(|| last.map(|l| l.wall_s + l.eval_s)).flatten(),
         format!(
-            "best upright {:.2}, {model_free_transitions:.0} transitions in all",
-            trained.best_eval.as_ref().map_or(f64::NAN, |e| e.success_fraction)
+            "best {} {:.2}, {model_free_transitions:.0} transitions in all",
+            spec.score().name,
+            trained.best_eval.as_ref().map_or(f64::NAN, |e| e.score)
         ),
     ));
     println!("  {:<28} {:>18} {:>14}  notes", "method", "real transitions", "wall time s");

@@ -1,40 +1,54 @@
 //! `rwm imaginer`: one worker of the imagination pool.
 //!
 //! Loop: take the latest world model and policy weights (zenoh subscribers keep the
-//! newest of each), ask the learner for start histories on `replay/contexts`, roll the
+//! newest of each), ask the learner for start histories on `replay/contexts` (of the
+//! learner's own history M: the request asks for history 0), roll the
 //! policy out inside the model (`rwm_imaginer::imagine`), and publish the rollout on
 //! `imaginer/<id>/rollouts` tagged with the policy and model versions it came from.
 //! Workers share nothing but the learner, so more workers give proportionally more
 //! imagined steps per second (until the cores run out), and a dead worker is simply
 //! missed.
+use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use rwm_imaginer::{imagine, ImaginationConfig};
+use rwm_imaginer::{imagine, ImaginationConfig, ImaginationStats};
 use rwm_nets::policy::{ActorCritic, PolicyConfig};
 use rwm_nets::weights::load_safetensors;
 use rwm_nets::world_model::{WorldModel, WorldModelConfig};
+use rwm_protocol::metrics::names;
 use rwm_protocol::{session, ContextRequest, Contexts, RobotSpec, Role, Weights, Wire};
 use zenoh::qos::CongestionControl;
 use zenoh::Wait;
 
+use crate::config::{load_or_default, ClusterConfig, ImaginersConfig};
 use crate::shell::{declare_alive, default_id, query_spec, Metrics, NetArgs, StopFlag};
 
-/// `rwm imaginer` flags.
+/// `rwm imaginer` flags. With `--config` the imagination settings come from that file
+/// (what `rwm launch` does); without it, from the flags below, whose defaults are the
+/// typed configuration's (`rwm launch --print-config`, section `[imaginers]`).
 #[derive(clap::Args, Debug, Clone)]
 pub struct ImaginerArgs {
     #[command(flatten)]
     pub net: NetArgs,
-    /// Imagined environments per rollout (paper: 4096 over the whole pool).
-    #[arg(long, default_value_t = 256)]
+    /// The cluster configuration (TOML) to take the `[imaginers]` settings from.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Imagined environments per rollout (`imaginers.envs`; paper: 4096 over the whole pool).
+    #[arg(long, default_value_t = ImaginersConfig::default().envs, conflicts_with = "config")]
     pub envs: usize,
-    /// Imagined steps per rollout, T (paper: 100).
-    #[arg(long, default_value_t = 100)]
+    /// Imagined steps per rollout, T (`imaginers.steps`; paper: 100).
+    #[arg(long, default_value_t = ImaginersConfig::default().steps, conflicts_with = "config")]
     pub steps: usize,
-    /// History length M the GRU is warmed up on.
-    #[arg(long, default_value_t = 32)]
-    pub history: usize,
+    /// Rollouts made with one policy version before waiting for the next (0: no limit)
+    /// (`imaginers.rollouts_per_policy`).
+    #[arg(long, default_value_t = ImaginersConfig::default().rollouts_per_policy, conflicts_with = "config")]
+    pub rollouts_per_policy: u64,
+    /// Longest wait (s) for a newer policy before imagining with the current one again
+    /// (`imaginers.policy_wait_s`).
+    #[arg(long, default_value_t = ImaginersConfig::default().policy_wait_s, conflicts_with = "config")]
+    pub policy_wait_s: f64,
     /// This imaginer's id.
     #[arg(long)]
     pub id: Option<String>,
@@ -44,15 +58,25 @@ pub struct ImaginerArgs {
     /// Stop after this many rollouts (default: run until stopped).
     #[arg(long)]
     pub max_rollouts: Option<u64>,
-    /// Rollouts made with one policy version before waiting for the next (0: no limit).
-    /// PPO here is on-policy, so a rollout made after the learner's update is dropped as
-    /// stale; waiting leaves the cores to the learner instead.
-    #[arg(long, default_value_t = 1)]
-    pub rollouts_per_policy: u64,
-    /// Longest wait (s) for a newer policy before imagining with the current one again
-    /// (a learner that needs more rollouts than the pool has workers gets them this way).
-    #[arg(long, default_value_t = 2.0)]
-    pub policy_wait_s: f64,
+}
+
+impl ImaginerArgs {
+    /// The effective `[imaginers]` settings: the file's, or the flags'.
+    fn settings(&self) -> anyhow::Result<ImaginersConfig> {
+        let file = load_or_default(self.config.as_deref())?.imaginers;
+        if self.config.is_some() {
+            return Ok(file);
+        }
+        let c = ImaginersConfig {
+            envs: self.envs,
+            steps: self.steps,
+            rollouts_per_policy: self.rollouts_per_policy,
+            policy_wait_s: self.policy_wait_s,
+            ..file
+        };
+        ClusterConfig { imaginers: c.clone(), ..ClusterConfig::default() }.checked()?;
+        Ok(c)
+    }
 }
 
 struct Nets {
@@ -67,6 +91,7 @@ struct Nets {
 /// Runs until SIGINT/SIGTERM.
 pub fn run(args: ImaginerArgs) -> anyhow::Result<()> {
     let stop = StopFlag::install()?;
+    let settings = args.settings()?;
     tch::set_num_threads(1);
     tch::manual_seed(args.seed as i64);
     let (keys, net) = args.net.resolve()?;
@@ -99,11 +124,11 @@ pub fn run(args: ImaginerArgs) -> anyhow::Result<()> {
     // The learner's spec tells which task's reward code to run.
     let spec = wait_cluster_spec(&session, &keys, &stop)?;
     let task = rwm_actors::task_by_name(&spec.task).with_context(|| format!("the cluster's task {:?}", spec.task))?;
-    tracing::info!(id, task = spec.task, envs = args.envs, steps = args.steps, "imaginer started");
+    tracing::info!(id, task = spec.task, envs = settings.envs, steps = settings.steps, "imaginer started");
 
     let mut nets: Option<Nets> = None;
     let mut rng = <rand::rngs::StdRng as rand::SeedableRng>::seed_from_u64(args.seed);
-    let cfg = ImaginationConfig { steps: args.steps, ..Default::default() };
+    let cfg = ImaginationConfig { steps: settings.steps, deterministic_model: settings.deterministic_model };
     let (mut rollouts, mut steps_total) = (0u64, 0u64);
     // (policy version, rollouts made with it, when the last one was sent).
     let mut made_for = (0u64, 0u64, Instant::now());
@@ -129,12 +154,12 @@ pub fn run(args: ImaginerArgs) -> anyhow::Result<()> {
             made_for = (n.policy_version, 0, Instant::now());
         }
         // Start histories do not depend on the policy: fetch the next ones while waiting.
-        let count = args.envs + args.envs / 4;
+        let count = settings.envs + settings.envs / 4;
         if prefetched.is_none() {
-            prefetched = request_contexts(&session, &keys, &id, count, args.history);
+            prefetched = request_contexts(&session, &keys, &id, count);
         }
-        let waiting = args.rollouts_per_policy > 0 && made_for.1 >= args.rollouts_per_policy;
-        if waiting && made_for.2.elapsed().as_secs_f64() < args.policy_wait_s {
+        let waiting = settings.rollouts_per_policy > 0 && made_for.1 >= settings.rollouts_per_policy;
+        if waiting && made_for.2.elapsed().as_secs_f64() < settings.policy_wait_s {
             stop.sleep(Duration::from_millis(2));
             continue;
         }
@@ -142,7 +167,8 @@ pub fn run(args: ImaginerArgs) -> anyhow::Result<()> {
             stop.sleep(Duration::from_millis(200));
             continue;
         };
-        let (mut rollout, stats) = imagine(&n.model, &n.policy, task.as_ref(), &contexts, args.envs, &cfg, &mut rng)?;
+        let (mut rollout, stats) =
+            imagine(&n.model, &n.policy, task.as_ref(), &contexts, settings.envs, &cfg, &mut rng)?;
         rollout.imaginer_id.clone_from(&id);
         rollout.policy_version = n.policy_version;
         rollout.model_version = n.model_version;
@@ -154,17 +180,7 @@ pub fn run(args: ImaginerArgs) -> anyhow::Result<()> {
         if last_report.elapsed() >= Duration::from_secs(1) {
             let rate = window_steps as f64 / window_start.elapsed().as_secs_f64();
             (window_start, window_steps) = (Instant::now(), 0);
-            metrics.publish(
-                steps_total,
-                &[
-                    ("charts/steps_per_second", rate),
-                    ("imaginer/rollouts", rollouts as f64),
-                    ("charts/imagined_reward_per_step", stats.mean_reward),
-                    ("imaginer/terminations", stats.terminations as f64),
-                    ("imaginer/policy_version", n.policy_version as f64),
-                    ("imaginer/model_version", n.model_version as f64),
-                ],
-            );
+            metrics.publish(steps_total, &rollout_metrics(rate, rollouts, &stats, n.policy_version, n.model_version));
             last_report = Instant::now();
         }
     }
@@ -220,19 +236,28 @@ fn update(mut n: Nets, model: Option<Weights>, policy: Option<Weights>) -> anyho
     Ok(n)
 }
 
-fn request_contexts(
-    session: &zenoh::Session,
-    keys: &rwm_protocol::Keys,
-    id: &str,
-    count: usize,
-    history: usize,
-) -> Option<Contexts> {
-    let mut req = ContextRequest {
-        imaginer_id: id.to_owned(),
-        count: count as u32,
-        history: history as u32,
-        ..Default::default()
-    };
+/// What an imaginer reports after a rollout (the names are the catalogue's,
+/// `names::published_by(Role::Imaginer)`).
+fn rollout_metrics(
+    rate: f64,
+    rollouts: u64,
+    stats: &ImaginationStats,
+    policy_version: u64,
+    model_version: u64,
+) -> [(&'static str, f64); 6] {
+    [
+        (names::STEPS_PER_SECOND, rate),
+        (names::IMAGINER_ROLLOUTS, rollouts as f64),
+        (names::IMAGINED_REWARD_PER_STEP, stats.mean_reward),
+        (names::IMAGINER_TERMINATIONS, stats.terminations as f64),
+        (names::IMAGINER_POLICY_VERSION, policy_version as f64),
+        (names::IMAGINER_MODEL_VERSION, model_version as f64),
+    ]
+}
+
+/// `count` start histories of the learner's own M (history 0 asks for it).
+fn request_contexts(session: &zenoh::Session, keys: &rwm_protocol::Keys, id: &str, count: usize) -> Option<Contexts> {
+    let mut req = ContextRequest { imaginer_id: id.to_owned(), count: count as u32, history: 0, ..Default::default() };
     let replies =
         session.get(keys.replay_contexts()).payload(req.to_bytes()).timeout(Duration::from_secs(5)).wait().ok()?;
     while let Ok(reply) = replies.recv() {

@@ -7,13 +7,16 @@
 //! transitions, wall time, mean episode return at the start and the end, the mean
 //! per-step value of the tracking term (`track_lin_vel_xy` where the task has it: the
 //! fraction of its maximum of 1) at the start and the end, every reward term's mean per-step
-//! value at the start and the end, and whether the return rose.
+//! value at the start and the end, whether the return rose, and the final policy's score in
+//! the task's own evaluation in the true simulator (`rwm_learner::policy_eval`), the same
+//! measure the cluster's learner and `rwm launch` report.
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::Context;
 use rwm_learner::model_free::{train, IterationReport, ModelFreeConfig};
+use rwm_learner::policy_eval::{evaluate_policy, PolicyEvaluation};
 use serde::Serialize;
 
 use crate::shell::RobotArgs;
@@ -60,6 +63,10 @@ pub struct ModelFreeArgs {
     /// Save the final policy (PPO checkpoint folder) here.
     #[arg(long)]
     pub save: Option<PathBuf>,
+    /// Also evaluate the policy in the true simulator every this many iterations (0: only
+    /// the final policy, after training).
+    #[arg(long, default_value_t = 0)]
+    pub eval_every: usize,
 }
 
 /// The final JSON line.
@@ -96,6 +103,10 @@ struct Summary {
     final_reward_terms: BTreeMap<String, f64>,
     /// final_episode_return > first_episode_return.
     return_rose: Option<bool>,
+    /// The final policy in the task's own evaluation (true simulator, deterministic policy).
+    final_evaluation: PolicyEvaluation,
+    /// The best periodic evaluation (`--eval-every`), if any ran.
+    best_evaluation: Option<PolicyEvaluation>,
 }
 
 fn tracking(r: &IterationReport) -> Option<f64> {
@@ -140,6 +151,7 @@ pub fn run(args: ModelFreeArgs) -> anyhow::Result<()> {
         init_std: args.init_std,
         seed: args.seed,
         sim_threads: threads,
+        eval_every: args.eval_every,
         ..ModelFreeConfig::default()
     };
     let probe = rwm_actors::robot_by_name(&cfg.robot, cfg.task.as_deref(), 1, 0)
@@ -165,6 +177,13 @@ pub fn run(args: ModelFreeArgs) -> anyhow::Result<()> {
     if let Some(dir) = &args.save {
         trained.ppo.save(dir).with_context(|| format!("saving the policy to {}", dir.display()))?;
     }
+
+    let final_evaluation = match &last.eval {
+        Some(e) => e.clone(),
+        None => evaluate_policy(&cfg.robot, cfg.task.as_deref(), trained.ppo.policy(), &cfg.eval)
+            .context("evaluating the final policy in the true simulator")?,
+    };
+    eprintln!("final evaluation in the true simulator: {}", final_evaluation.describe());
 
     let with_return: Vec<f64> = reports.iter().filter_map(|r| r.mean_episode_return).collect();
     let head = |v: &[f64]| mean(v.iter().take(WINDOW).copied());
@@ -209,6 +228,8 @@ pub fn run(args: ModelFreeArgs) -> anyhow::Result<()> {
         first_reward_terms: first_terms,
         final_reward_terms: final_terms,
         return_rose: first_return.zip(final_return).map(|(a, b)| b > a),
+        final_evaluation,
+        best_evaluation: trained.best_eval.clone(),
     };
     println!("{}", serde_json::to_string(&summary)?);
     Ok(())

@@ -17,6 +17,7 @@ use rwm_protocol::metrics::{names, unix_ns};
 use rwm_protocol::{session, RobotSpec, Role, TransitionBatch, Wire};
 use zenoh::Wait;
 
+use crate::config::{ClusterConfig, RecorderConfig};
 use crate::shell::{declare_alive, default_id, BadMessages, Metrics, NetArgs, StopFlag};
 
 /// `rwm record` flags.
@@ -27,11 +28,16 @@ pub struct RecordArgs {
     /// Folder for the MCAP files (created if missing).
     #[arg(long, default_value = "runs/recordings")]
     pub dir: PathBuf,
-    /// Start a new file when the current one holds this many MiB of messages.
-    #[arg(long, default_value_t = 256)]
+    /// The cluster configuration (TOML) to take the `[recorder]` settings from.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Start a new file when the current one holds this many MiB of messages
+    /// (`recorder.max_file_mb`).
+    #[arg(long, default_value_t = RecorderConfig::default().max_file_mb, conflicts_with = "config")]
     pub max_file_mb: u64,
-    /// Flush the current chunk to disk at least this often (bounds what a crash loses).
-    #[arg(long, default_value_t = 1000)]
+    /// Flush the current chunk to disk at least this often, in ms; bounds what a crash
+    /// loses (`recorder.flush_ms`).
+    #[arg(long, default_value_t = RecorderConfig::default().flush_ms, conflicts_with = "config")]
     pub flush_ms: u64,
     /// This recorder's id (default: recorder-<pid>).
     #[arg(long)]
@@ -50,7 +56,11 @@ pub fn run(args: RecordArgs) -> anyhow::Result<()> {
 }
 
 /// Runs the recorder until `stop` is set.
-pub fn run_until(args: RecordArgs, stop: StopFlag) -> anyhow::Result<()> {
+pub fn run_until(mut args: RecordArgs, stop: StopFlag) -> anyhow::Result<()> {
+    if let Some(path) = &args.config {
+        let c = ClusterConfig::load(path)?.recorder;
+        (args.max_file_mb, args.flush_ms) = (c.max_file_mb, c.flush_ms);
+    }
     let (keys, net) = args.net.resolve()?;
     let id = args.id.clone().unwrap_or_else(|| default_id("recorder"));
     rwm_protocol::keys::check_chunk("recorder id", &id)?;

@@ -119,6 +119,11 @@ impl Hub {
             .find_map(|(_, m)| m.scalars.get(name).copied())
     }
 
+    /// Whether any process of `role` published metric `name`.
+    pub fn heard(&self, role: Role, name: &str) -> bool {
+        self.metrics.lock().unwrap().iter().any(|(_, m)| m.role == role.as_str() && m.scalars.contains_key(name))
+    }
+
     /// Roles that published at least one metrics message.
     pub fn roles_heard(&self) -> Vec<String> {
         let mut roles: Vec<String> = self.metrics.lock().unwrap().iter().map(|(_, m)| m.role.clone()).collect();

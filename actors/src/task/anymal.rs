@@ -100,6 +100,7 @@ use std::f32::consts::PI;
 
 use rand::{Rng, RngCore};
 
+use super::evaluation::{self, EvaluationSpec};
 use super::{
     random_episode_physics, random_push, sum_sq, weighted_reward, ActuatorRole, BaseState, BodySensors, EpisodePhysics,
     FloatingBaseRole, JointRole, Layout, RewardOutput, RewardState, RewardTerm, Sensors, SimTask, Task, TaskLayouts,
@@ -425,6 +426,15 @@ impl Task for AnymalVelocity {
         }
         let r = self.config.command_range;
         (0..3).map(|_| rng.random_range(-r..=r)).collect()
+    }
+
+    fn evaluation(&self) -> EvaluationSpec {
+        // 16 x 10 s: 8,000 control steps, a few seconds of one core.
+        evaluation::legged(16, 10.0)
+    }
+
+    fn measure(&self, next_obs: &[f32], _next_privileged: &[f32], command: &[f32], out: &mut [f32]) {
+        evaluation::legged_measures(&next_obs[obs::LIN_VEL], &next_obs[obs::ANG_VEL], command, out);
     }
 }
 

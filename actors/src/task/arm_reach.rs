@@ -51,6 +51,7 @@
 
 use rand::{Rng, RngCore};
 
+use super::evaluation::{EvaluationSpec, Measure};
 use super::rotation::{frame_from_axes, quat_from_rpy, quat_to_matrix, rotation_angle_between};
 use super::{weighted_reward, ActuatorRole, JointRole, Layout, RewardOutput, RewardState, RewardTerm};
 use super::{Sensors, SimTask, Task, TaskLayouts};
@@ -238,6 +239,33 @@ impl ArmReach {
     }
 }
 
+/// The arm's evaluation: 16 episodes of 8 s (two commanded poses each), the whole episode
+/// judged; the score is the reward's position kernel 1 - tanh(e / 0.1) (Isaac Lab's reach),
+/// with the position and orientation errors beside it; success from 0.8 (e of about 2 cm).
+pub const ARM_EVALUATION: EvaluationSpec = EvaluationSpec {
+    episodes: 16,
+    seconds: 8.0,
+    judged_seconds: 8.0,
+    measures: &[
+        Measure { name: "position_tracking", unit: "1" },
+        Measure { name: "position_error", unit: "m" },
+        Measure { name: "orientation_error", unit: "rad" },
+    ],
+    success_score: 0.8,
+};
+
+/// The TCP's position error e = |p_tcp - p_cmd| (m) and orientation error, the angle of
+/// R_cmd^T R_tcp (rad), at o_{t+1}.
+fn pose_errors(next_obs: &[f32], command: &[f32]) -> (f32, f32) {
+    let error =
+        next_obs[obs::TCP_POS].iter().zip(&command[cmd::POS]).map(|(p, c)| (p - c) * (p - c)).sum::<f32>().sqrt();
+    let theta = rotation_angle_between(
+        &quat_to_matrix(&command[cmd::QUAT]),
+        &frame_from_axes(&next_obs[obs::TCP_AXIS_X], &next_obs[obs::TCP_AXIS_Z]),
+    );
+    (error, theta)
+}
+
 impl Task for ArmReach {
     fn name(&self) -> &str {
         "arm_reach"
@@ -275,13 +303,7 @@ impl Task for ArmReach {
         if state.values.len() < ARM_NUM_JOINTS {
             state.values.resize(ARM_NUM_JOINTS, 0.0);
         }
-        // e = |p_tcp - p_cmd|
-        let error =
-            next_obs[obs::TCP_POS].iter().zip(&command[cmd::POS]).map(|(p, c)| (p - c) * (p - c)).sum::<f32>().sqrt();
-        let theta = rotation_angle_between(
-            &quat_to_matrix(&command[cmd::QUAT]),
-            &frame_from_axes(&next_obs[obs::TCP_AXIS_X], &next_obs[obs::TCP_AXIS_Z]),
-        );
+        let (error, theta) = pose_errors(next_obs, command);
         let action_rate: f32 = action.iter().zip(&state.values).map(|(a, p)| (a - p) * (a - p)).sum();
         let joint_vel: f32 = next_obs[obs::JOINT_VEL].iter().map(|v| v * v).sum();
         let values = [error, 1.0 - (error / 0.1).tanh(), theta, action_rate, joint_vel];
@@ -296,6 +318,17 @@ impl Task for ArmReach {
         let [roll, pitch, yaw] = self.config.command_rpy.map(|[lo, hi]| rng.random_range(lo..=hi.max(lo)));
         command.extend(quat_from_rpy(roll, pitch, yaw));
         command
+    }
+
+    fn evaluation(&self) -> EvaluationSpec {
+        ARM_EVALUATION
+    }
+
+    fn measure(&self, next_obs: &[f32], _next_privileged: &[f32], command: &[f32], out: &mut [f32]) {
+        let (position, orientation) = pose_errors(next_obs, command);
+        out[0] = 1.0 - (position / 0.1).tanh();
+        out[1] = position;
+        out[2] = orientation;
     }
 }
 

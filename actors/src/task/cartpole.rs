@@ -24,6 +24,7 @@
 
 use rand::{Rng, RngCore};
 
+use super::evaluation::{self, EvaluationSpec};
 use super::{
     weighted_reward, ActuatorRole, JointRole, Layout, RewardOutput, RewardState, RewardTerm, Sensors, SimTask, Task,
     TaskLayouts,
@@ -201,6 +202,14 @@ impl Task for CartpoleSwingup {
 
     fn sample_command(&self, _rng: &mut dyn RngCore) -> Vec<f32> {
         Vec::new()
+    }
+
+    fn evaluation(&self) -> EvaluationSpec {
+        evaluation::SWING_UP
+    }
+
+    fn measure(&self, next_obs: &[f32], _next_privileged: &[f32], _command: &[f32], out: &mut [f32]) {
+        out[0] = evaluation::upright(next_obs[COS], next_obs[SIN]);
     }
 }
 

@@ -106,6 +106,7 @@ use std::ops::Range;
 
 use rand::{Rng, RngCore};
 
+use super::evaluation::{self, EvaluationSpec};
 use super::{
     random_episode_physics, random_push, sum_sq, weighted_reward, ActuatorRole, BaseState, BodySensors, EpisodePhysics,
     FloatingBaseRole, JointRole, Layout, RewardOutput, RewardState, RewardTerm, Sensors, SimTask, Task, TaskLayouts,
@@ -612,6 +613,15 @@ impl Task for G1Velocity {
         }
         let r = self.config.command_range;
         (0..3).map(|_| rng.random_range(-r..=r)).collect()
+    }
+
+    fn evaluation(&self) -> EvaluationSpec {
+        // 8 x 5 s: the humanoid simulates about 20 times slower than the quadruped.
+        evaluation::legged(8, 5.0)
+    }
+
+    fn measure(&self, next_obs: &[f32], _next_privileged: &[f32], command: &[f32], out: &mut [f32]) {
+        evaluation::legged_measures(&next_obs[obs::LIN_VEL], &next_obs[obs::ANG_VEL], command, out);
     }
 }
 

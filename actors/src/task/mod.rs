@@ -8,6 +8,7 @@
 //!
 //! - [`layout`] — named fields of the flat vectors.
 //! - [`sim_task`] — binding a task to a simulated robot.
+//! - [`evaluation`] — how a task's policy is judged in the true simulator.
 //! - [`pendulum`] — `pendulum_swingup`.
 //! - [`cartpole`] — `cartpole_swingup`.
 //! - [`anymal`] — `anymal_velocity` (quadruped velocity tracking).
@@ -18,6 +19,7 @@
 pub mod anymal;
 pub mod arm_reach;
 pub mod cartpole;
+pub mod evaluation;
 pub mod g1;
 pub mod layout;
 pub mod pendulum;
@@ -27,6 +29,7 @@ pub mod sim_task;
 pub use anymal::{AnymalConfig, AnymalVelocity};
 pub use arm_reach::{ArmReach, ArmReachConfig};
 pub use cartpole::CartpoleSwingup;
+pub use evaluation::{EvaluationSpec, Measure};
 pub use g1::{G1Config, G1Velocity};
 pub use layout::{Field, Layout, TaskLayouts};
 pub use pendulum::PendulumSwingup;
@@ -121,6 +124,17 @@ pub trait Task: Send + Sync {
 
     /// A command for a new episode (empty for tasks without one).
     fn sample_command(&self, rng: &mut dyn RngCore) -> Vec<f32>;
+
+    /// How a policy for this task is judged in the true simulator (episode, measures,
+    /// success score; see [`evaluation`]).
+    fn evaluation(&self) -> EvaluationSpec;
+
+    /// The evaluation's measures at one step, from o_{t+1}, c_{t+1} and the command, in the
+    /// order of [`EvaluationSpec::measures`] (the first is the score: at most 1, higher is better).
+    ///
+    /// Shapes: `next_obs`: `[obs_dim]`; `next_privileged`: `[priv_dim]`; `command`:
+    /// `[cmd_dim]`; `out`: `[evaluation().measures.len()]`.
+    fn measure(&self, next_obs: &[f32], next_privileged: &[f32], command: &[f32], out: &mut [f32]);
 }
 
 /// Sums weighted terms into a [`RewardOutput`]: `terms[i] = dt * weights[i] * values[i]`.

@@ -27,6 +27,7 @@ use std::f32::consts::PI;
 
 use rand::{Rng, RngCore};
 
+use super::evaluation::{self, EvaluationSpec};
 use super::{
     weighted_reward, ActuatorRole, JointRole, Layout, RewardOutput, RewardState, RewardTerm, Sensors, SimTask, Task,
     TaskLayouts,
@@ -191,6 +192,14 @@ impl Task for PendulumSwingup {
 
     fn sample_command(&self, _rng: &mut dyn RngCore) -> Vec<f32> {
         Vec::new()
+    }
+
+    fn evaluation(&self) -> EvaluationSpec {
+        evaluation::SWING_UP
+    }
+
+    fn measure(&self, next_obs: &[f32], _next_privileged: &[f32], _command: &[f32], out: &mut [f32]) {
+        out[0] = evaluation::upright(next_obs[COS], next_obs[SIN]);
     }
 }
 

@@ -20,27 +20,6 @@ pub(crate) const STALE_AFTER_S: f64 = 10.0;
 /// Seconds between two points of the cluster series (default 1).
 pub(crate) const SAMPLE_PERIOD_S: f64 = 1.0;
 
-/// World-model training loss (learner).
-pub(crate) const LOSS_WORLD_MODEL: &str = "losses/world_model";
-/// PPO loss (learner).
-pub(crate) const LOSS_POLICY: &str = "losses/policy";
-/// Mean return of the policy on the real (or simulated) robot.
-pub(crate) const REAL_RETURN: &str = "charts/real_return";
-/// Mean return of the policy inside the world model.
-pub(crate) const IMAGINED_RETURN: &str = "charts/imagined_return";
-
-/// The series plotted first, in this order, when present: `(role or None for any, name)`.
-const MAIN_SERIES: [(Option<&str>, &str); 9] = [
-    (Some("actor"), names::STEPS_PER_SECOND),
-    (Some("recorder"), names::RECORDED),
-    (Some("recorder"), names::GAPS),
-    (Some("learner"), names::INGESTED),
-    (None, LOSS_WORLD_MODEL),
-    (None, LOSS_POLICY),
-    (None, REAL_RETURN),
-    (None, IMAGINED_RETURN),
-    (Some("actor"), names::EPISODE_RETURN),
-];
 /// Any other series whose name starts with one of these is plotted after the main ones,
 /// so that new metrics show up without code changes.
 const PLOTTED_PREFIXES: [&str; 3] = ["losses/", "charts/", "errors/"];
@@ -441,15 +420,16 @@ impl Board {
     }
 
     /// The cluster series worth plotting, most important first: the main ones
-    /// ([`MAIN_SERIES`]) when present, then any whose name has a plotted prefix.
+    /// ([`names::DASHBOARD`]) when present, then any whose name has a plotted prefix.
     pub(crate) fn plotted_series(&self) -> Vec<SeriesView<'_>> {
         let mut ranked: Vec<(usize, SeriesView<'_>)> = self
             .cluster
             .iter()
             .filter_map(|((role, name), ring)| {
-                let main = MAIN_SERIES.iter().position(|(r, n)| n == name && r.is_none_or(|r| r == role));
-                let rank =
-                    main.or_else(|| PLOTTED_PREFIXES.iter().any(|p| name.starts_with(p)).then_some(MAIN_SERIES.len()))?;
+                let main = names::DASHBOARD.iter().position(|(r, n)| n == name && r.as_str() == role);
+                let rank = main.or_else(|| {
+                    PLOTTED_PREFIXES.iter().any(|p| name.starts_with(p)).then_some(names::DASHBOARD.len())
+                })?;
                 // errors/* only once there is an error to see.
                 if name.starts_with("errors/") && ring.values().all(|v| v == 0.0) {
                     return None;
@@ -468,9 +448,9 @@ impl Board {
 pub(crate) fn main_scalars(role: &str, scalars: &BTreeMap<String, f64>) -> Vec<(String, f64)> {
     let wanted: &[&str] = match role {
         "actor" => &[names::STEPS_PER_SECOND, names::EPISODES, names::EPISODE_RETURN, names::POLICY_VERSION],
-        "learner" => &[names::INGESTED, LOSS_WORLD_MODEL, LOSS_POLICY, names::ACTORS],
+        "learner" => &[names::INGESTED, names::LOSS_WORLD_MODEL, names::LOSS_POLICY, names::EVAL_SCORE],
         "recorder" => &[names::RECORDED, names::GAPS, names::DUPLICATES, names::FILES],
-        "imaginer" => &[names::STEPS_PER_SECOND, IMAGINED_RETURN],
+        "imaginer" => &[names::STEPS_PER_SECOND, names::IMAGINED_REWARD_PER_STEP],
         _ => &[],
     };
     let mut out: Vec<(String, f64)> =
@@ -503,12 +483,13 @@ pub(crate) mod tests {
         let (keys, mut b) = board();
         b.apply(&Event::Liveliness { key: keys.alive(Role::Actor, "a1"), alive: true }, 0.0).unwrap();
         b.apply(&report(&keys, Role::Actor, "a0", 7, &[(names::STEPS_PER_SECOND, 100.0)]), 1.0).unwrap();
-        b.apply(&report(&keys, Role::Learner, "l", 3, &[(LOSS_POLICY, 0.5), (names::INGESTED, 64.0)]), 2.0).unwrap();
+        b.apply(&report(&keys, Role::Learner, "l", 3, &[(names::LOSS_POLICY, 0.5), (names::INGESTED, 64.0)]), 2.0)
+            .unwrap();
         b.apply(&Event::Liveliness { key: keys.alive(Role::Actor, "a1"), alive: false }, 3.0).unwrap();
         let rows = b.rows(4.0);
         let ids: Vec<_> = rows.iter().map(|r| (r.pid.role.as_str(), r.pid.id.as_str())).collect();
         assert_eq!(ids, [("learner", "l"), ("actor", "a0"), ("actor", "a1")]);
-        assert_eq!(rows[0].main, [(names::INGESTED.to_owned(), 64.0), (LOSS_POLICY.to_owned(), 0.5)]);
+        assert_eq!(rows[0].main, [(names::INGESTED.to_owned(), 64.0), (names::LOSS_POLICY.to_owned(), 0.5)]);
         assert_eq!((rows[0].step, rows[0].age_s), (Some(3), Some(2.0)));
         assert_eq!(rows[1].liveness, Liveness::Unknown);
         assert_eq!((rows[2].liveness, rows[2].step, rows[2].age_s), (Liveness::Gone, None, None));
@@ -555,7 +536,7 @@ pub(crate) mod tests {
         let actor_sps = series.iter().find(|s| s.role == "actor" && s.name == sps).unwrap();
         assert_eq!(actor_sps.ring.values().collect::<Vec<_>>(), [150.0, 100.0, 0.0]);
         assert_eq!(actor_sps.label(), "charts/steps_per_second (Σ actor)");
-        // The main series come first, in MAIN_SERIES order.
+        // The main series come first, in names::DASHBOARD order.
         assert_eq!((series[0].role, series[0].name), ("actor", sps));
         let episodes = &b.cluster[&("actor".to_owned(), names::EPISODES.to_owned())];
         assert_eq!(episodes.values().collect::<Vec<_>>(), [5.0, 5.0, 5.0]);
@@ -565,16 +546,38 @@ pub(crate) mod tests {
     fn new_metrics_with_plotted_prefixes_show_up_after_the_main_ones() {
         let (keys, mut b) = board();
         b.apply(
-            &report(&keys, Role::Learner, "l", 1, &[("losses/value", 2.0), (LOSS_WORLD_MODEL, 1.0), ("misc/x", 1.0)]),
+            &report(
+                &keys,
+                Role::Learner,
+                "l",
+                1,
+                &[("losses/value", 2.0), (names::LOSS_WORLD_MODEL, 1.0), ("misc/x", 1.0)],
+            ),
             0.0,
         )
         .unwrap();
-        b.apply(&report(&keys, Role::Imaginer, "i0", 1, &[(IMAGINED_RETURN, 4.0), (names::BAD_MESSAGES, 0.0)]), 0.0)
-            .unwrap();
-        b.apply(&report(&keys, Role::Imaginer, "i1", 1, &[(IMAGINED_RETURN, 6.0)]), 0.0).unwrap();
+        b.apply(
+            &report(
+                &keys,
+                Role::Imaginer,
+                "i0",
+                1,
+                &[(names::IMAGINED_REWARD_PER_STEP, 4.0), (names::BAD_MESSAGES, 0.0)],
+            ),
+            0.0,
+        )
+        .unwrap();
+        b.apply(&report(&keys, Role::Imaginer, "i1", 1, &[(names::IMAGINED_REWARD_PER_STEP, 6.0)]), 0.0).unwrap();
         b.tick(0.0);
         let got: Vec<_> = b.plotted_series().iter().map(|s| (s.name, s.ring.last())).collect();
-        assert_eq!(got, [(LOSS_WORLD_MODEL, Some(1.0)), (IMAGINED_RETURN, Some(5.0)), ("losses/value", Some(2.0))]);
+        assert_eq!(
+            got,
+            [
+                (names::LOSS_WORLD_MODEL, Some(1.0)),
+                (names::IMAGINED_REWARD_PER_STEP, Some(5.0)),
+                ("losses/value", Some(2.0))
+            ]
+        );
     }
 
     #[test]

@@ -361,7 +361,7 @@ mod tests {
     use rwm_protocol::{Keys, Role};
 
     use super::super::board::tests::report;
-    use super::super::board::{Event, LOSS_WORLD_MODEL};
+    use super::super::board::Event;
     use super::*;
 
     fn filled_board() -> Board {
@@ -381,7 +381,7 @@ mod tests {
             )
             .unwrap();
             b.apply(
-                &report(&keys, Role::Learner, "learner-0", u64::from(i), &[(LOSS_WORLD_MODEL, 1.0 / (1.0 + t))]),
+                &report(&keys, Role::Learner, "learner-0", u64::from(i), &[(names::LOSS_WORLD_MODEL, 1.0 / (1.0 + t))]),
                 t,
             )
             .unwrap();

@@ -118,7 +118,7 @@ fn connect(endpoint: &str, timeout: Duration) -> anyhow::Result<zenoh::Session> 
     config
         .insert_json5("connect/timeout_ms", &format!("{{ client: {ms}, peer: -1, router: -1 }}"))
         .map_err(|e| anyhow::anyhow!("zenoh config connect/timeout_ms: {e}"))?;
-    zenoh::open(config).wait().map_err(|e| anyhow::anyhow!("{e}")).with_context(|| {
+    zenoh::open(config).wait().map_err(anyhow::Error::from_boxed).with_context(|| {
         format!(
             "could not reach the cluster at {endpoint} within {} s: is `rwm launch` (or a zenoh router) running \
              there? Start it, or pass --connect with the endpoint it listens on",
@@ -148,7 +148,7 @@ fn subscribe(session: &zenoh::Session, keys: &Keys, tx: mpsc::Sender<Event>) -> 
             let _ = metrics_tx.send(event);
         })
         .wait()
-        .map_err(|e| anyhow::anyhow!("{e}"))
+        .map_err(anyhow::Error::from_boxed)
         .with_context(|| format!("subscribing to {}", keys.all_metrics()))?;
     let alive = session
         .liveliness()
@@ -159,7 +159,7 @@ fn subscribe(session: &zenoh::Session, keys: &Keys, tx: mpsc::Sender<Event>) -> 
             let _ = tx.send(Event::Liveliness { key: sample.key_expr().as_str().to_owned(), alive });
         })
         .wait()
-        .map_err(|e| anyhow::anyhow!("{e}"))
+        .map_err(anyhow::Error::from_boxed)
         .with_context(|| format!("subscribing to liveliness {}", keys.all_alive()))?;
     Ok(Subscriptions { _metrics: metrics, _alive: alive })
 }

@@ -1,0 +1,351 @@
+//! The runner's schedule in one process: real pendulum transitions from the simulator,
+//! the imagination core called directly on the published weights, a fake clock.
+use rwm_actors::{robot_by_name, Robot, StepBatch, VecEnv};
+use rwm_imaginer::{imagine, ImaginationConfig};
+use rwm_nets::policy::{ActorCritic, PolicyConfig};
+use rwm_nets::weights::load_safetensors;
+use rwm_nets::world_model::{WorldModel, WorldModelConfig};
+use rwm_protocol::{ContextRequest, RobotSpec, Rollout, TransitionBatch, Weights, Wire};
+
+use super::*;
+use crate::world_model_training::TrainConfig;
+
+const KEY: &str = "rwm/t/actor/a0/transitions";
+
+/// A small learner: the world model trains after 600 transitions, the first policy
+/// goes out after 12 model steps, an update waits for two rollouts.
+fn config() -> LearnerConfig {
+    let world_model = TrainConfig { history: 8, forecast: 4, batch: 16, lr: 1e-3, ..TrainConfig::default() };
+    let mbpo = MbpoConfig {
+        world_model,
+        gru_hidden: 16,
+        head_hidden: 16,
+        policy_hidden: vec![16, 16],
+        min_transitions: 600,
+        warmup_model_steps: 12,
+        publish_model_every: 6,
+        rollouts_per_update: 2,
+        ..MbpoConfig::default()
+    };
+    LearnerConfig { checkpoint_every_s: 10.0, report_every_s: 1.0, mbpo, ..LearnerConfig::default() }
+}
+
+fn evaluation() -> EvaluationConfig {
+    EvaluationConfig { every_s: 3.0, ..EvaluationConfig::default() }
+}
+
+fn evaluator() -> Box<dyn PolicyEvaluator> {
+    Box::new(TrueSimulator { robot: "pendulum".into(), task: None, episodes: 2 })
+}
+
+struct Pendulum {
+    env: VecEnv,
+    spec: RobotSpec,
+    rows: StepBatch,
+}
+
+impl Pendulum {
+    fn new() -> Self {
+        let env = robot_by_name("pendulum", None, 8, 0).unwrap();
+        let spec = rwm_actors::spec_of(&env, "a0");
+        let rows = StepBatch::new(&env.info().layouts);
+        Pendulum { env, spec, rows }
+    }
+
+    /// `steps` control steps of all 8 environments with swinging actions, as one batch.
+    fn batch(&mut self, steps: usize) -> TransitionBatch {
+        let mut b = TransitionBatch {
+            protocol_version: rwm_protocol::PROTOCOL_VERSION,
+            actor_id: "a0".into(),
+            spec_digest: spec_digest(&self.spec),
+            ..Default::default()
+        };
+        for t in 0..steps {
+            let actions: Vec<f32> = (0..8).map(|e| ((t as f32) * 0.1 + e as f32).sin()).collect();
+            self.rows.clear();
+            self.env.step(&actions, &mut self.rows).unwrap();
+            rwm_actors::append_step(&mut b, &self.rows);
+        }
+        b
+    }
+}
+
+/// The imaginer's side: networks from published weights, one rollout.
+struct Imagination {
+    model: Option<(tch::nn::VarStore, WorldModel)>,
+    policy: Option<(tch::nn::VarStore, ActorCritic, u64)>,
+}
+
+impl Imagination {
+    fn take(&mut self, out: &[Out]) {
+        for o in out {
+            match o {
+                Out::ModelWeights(w) => self.model = Some(model_from(w)),
+                Out::PolicyWeights(w) => self.policy = Some(policy_from(w)),
+                _ => {}
+            }
+        }
+    }
+
+    fn rollout(&self, runner: &mut Runner) -> Vec<u8> {
+        let request = ContextRequest { count: 40, history: 0, ..Default::default() }.to_bytes();
+        let contexts = runner.on_context_request(Some(&request)).unwrap();
+        assert_eq!(contexts.history, 8, "history 0 gets the learner's M");
+        assert_eq!(contexts.next_privileged.len(), 40 * 8, "start histories carry c_t+1 (priv dim 1)");
+        let ((_, model), (_, policy, version)) = (self.model.as_ref().unwrap(), self.policy.as_ref().unwrap());
+        let task = rwm_actors::task_by_name("pendulum_swingup").unwrap();
+        let cfg = ImaginationConfig { steps: 12, ..ImaginationConfig::default() };
+        let mut rng = <rand::rngs::StdRng as rand::SeedableRng>::seed_from_u64(1);
+        let (mut rollout, _) = imagine(model, policy, task.as_ref(), &contexts, 32, &cfg, &mut rng).unwrap();
+        rollout.policy_version = *version;
+        rollout.to_bytes()
+    }
+}
+
+impl Imagination {
+    /// A rollout made now, handed to the runner as if it came from imaginer `id`.
+    fn send(&self, runner: &mut Runner, id: &str, now: f64) -> RolloutVerdict {
+        let bytes = self.rollout(runner);
+        runner.on_rollout(id, &bytes, now)
+    }
+}
+
+fn model_from(w: &Weights) -> (tch::nn::VarStore, WorldModel) {
+    let cfg = WorldModelConfig::from_json(&w.architecture_json).unwrap();
+    let mut vs = tch::nn::VarStore::new(tch::Device::Cpu);
+    let model = WorldModel::new(&vs.root(), &cfg).unwrap();
+    load_safetensors(&mut vs, &w.safetensors).unwrap();
+    (vs, model)
+}
+
+fn policy_from(w: &Weights) -> (tch::nn::VarStore, ActorCritic, u64) {
+    let cfg = PolicyConfig::from_json(&w.architecture_json).unwrap();
+    let mut vs = tch::nn::VarStore::new(tch::Device::Cpu);
+    let policy = ActorCritic::new(&vs.root(), &cfg);
+    load_safetensors(&mut vs, &w.safetensors).unwrap();
+    (vs, policy, w.version)
+}
+
+fn policy_versions(out: &[Out]) -> Vec<u64> {
+    out.iter().filter_map(|o| if let Out::PolicyWeights(w) = o { Some(w.version) } else { None }).collect()
+}
+
+/// Turns until the first policy is out (at most `turns`), on a clock that stands still.
+fn warm_up(runner: &mut Runner, imagination: &mut Imagination, now: f64) -> Vec<Out> {
+    let mut all = Vec::new();
+    for _ in 0..200 {
+        let (out, _) = runner.turn(now).unwrap();
+        imagination.take(&out);
+        let done = !policy_versions(&out).is_empty();
+        all.extend(out);
+        if done {
+            return all;
+        }
+    }
+    panic!("no policy after 200 turns");
+}
+
+/// Algorithm 1 top to bottom: real data in, the world model out, then the first policy;
+/// two fresh rollouts (one per live imaginer) make an update and policy 2; a rollout
+/// made with policy 1 is then stale.
+#[test]
+fn algorithm_1_runs_in_one_process() {
+    tch::manual_seed(0);
+    let dir = tempfile::tempdir().unwrap();
+    let mut robot = Pendulum::new();
+    let mut runner = Runner::new(config(), evaluation(), &robot.spec, evaluator(), dir.path()).unwrap();
+    runner.set_live_imaginers(2);
+    let mut imagination = Imagination { model: None, policy: None };
+
+    // Not enough data: nothing trains, nothing goes out but metrics.
+    runner.on_transitions(KEY, &robot.batch(40).to_bytes(), 0.0);
+    let (out, trained) = runner.turn(0.0).unwrap();
+    assert!(!trained && out.iter().all(|o| matches!(o, Out::Metrics(..))), "{out:?}");
+    runner.on_transitions(KEY, &robot.batch(60).to_bytes(), 0.0);
+    assert_eq!(runner.ingested(), 800);
+
+    let out = warm_up(&mut runner, &mut imagination, 0.5);
+    let first_model = out.iter().position(|o| matches!(o, Out::ModelWeights(_))).expect("the world model went out");
+    let first_policy = out.iter().position(|o| matches!(o, Out::PolicyWeights(_))).unwrap();
+    assert!(first_model < first_policy, "p goes out before the first pi");
+    assert_eq!(policy_versions(&out), [1]);
+    assert!(runner.mbpo().model_steps() >= 12);
+
+    // One rollout of two: no update yet.
+    assert_eq!(imagination.send(&mut runner, "i0", 0.5), RolloutVerdict::Accepted);
+    let (out, _) = runner.turn(0.6).unwrap();
+    assert!(policy_versions(&out).is_empty(), "an update waits for both imaginers");
+    assert_eq!(imagination.send(&mut runner, "i1", 0.6), RolloutVerdict::Accepted);
+    let before = runner.mbpo().ppo().weights_bytes().unwrap();
+    let (out, _) = runner.turn(0.7).unwrap();
+    assert_eq!(policy_versions(&out), [2]);
+    assert_ne!(runner.mbpo().ppo().weights_bytes().unwrap(), before, "PPO changed the policy");
+    assert_eq!(runner.mbpo().counters().imagined_transitions, 2 * 32 * 12);
+
+    // The imaginer still holds policy 1: its rollout is stale now.
+    assert_eq!(imagination.send(&mut runner, "i0", 0.8), RolloutVerdict::Stale);
+    assert_eq!(runner.mbpo().counters().stale_rollouts, 1);
+    assert_eq!(runner.bad_messages(), 0);
+}
+
+/// Garbage, wrong shapes, NaN and hostile sizes are counted and refused; the runner goes on.
+#[test]
+fn malformed_and_hostile_messages_are_counted_not_fatal() {
+    tch::manual_seed(1);
+    let dir = tempfile::tempdir().unwrap();
+    let mut robot = Pendulum::new();
+    let mut runner = Runner::new(config(), evaluation(), &robot.spec, evaluator(), dir.path()).unwrap();
+    runner.set_live_imaginers(1);
+
+    runner.on_transitions(KEY, &[0xff; 37], 0.0);
+    let mut nan = robot.batch(4);
+    nan.obs[3] = f32::NAN;
+    runner.on_transitions(KEY, &nan.to_bytes(), 0.0);
+    let mut short = robot.batch(4);
+    short.action.pop();
+    runner.on_transitions(KEY, &short.to_bytes(), 0.0);
+    assert_eq!((runner.bad_messages(), runner.ingested()), (3, 0));
+
+    // An actor of another spec is refused once by name, then only counted.
+    let mut other = robot.batch(2);
+    other.spec_digest = "another".into();
+    other.actor_id = "cartpole-0".into();
+    let out = runner.on_transitions(KEY, &other.to_bytes(), 0.0);
+    assert!(matches!(&out[..], [Out::Refused(a)] if a == "cartpole-0"), "{out:?}");
+    assert!(runner.on_transitions(KEY, &other.to_bytes(), 0.0).is_empty());
+
+    // Context requests: no payload, garbage, a wrong M, 4e9 histories.
+    runner.on_transitions(KEY, &robot.batch(100).to_bytes(), 0.0);
+    let ask = |count: u32, history: u32| ContextRequest { count, history, ..Default::default() }.to_bytes();
+    assert!(runner.on_context_request(None).unwrap_err().contains("payload"));
+    assert!(runner.on_context_request(Some(&[0xff; 9])).unwrap_err().contains("bad context request"));
+    let wrong_m = runner.on_context_request(Some(&ask(4, 32))).unwrap_err();
+    assert!(wrong_m.contains("learner.mbpo.world_model.history") && wrong_m.contains("32"), "{wrong_m}");
+    let huge = runner.on_context_request(Some(&ask(4_000_000_000, 0))).unwrap_err();
+    assert!(huge.contains("4000000000") && huge.contains(&MAX_CONTEXTS.to_string()), "{huge}");
+    assert_eq!(runner.on_context_request(Some(&ask(4, 8))).unwrap().count, 4);
+
+    // Rollouts: garbage, and a forged one with an empty action column, once a policy exists.
+    let mut imagination = Imagination { model: None, policy: None };
+    warm_up(&mut runner, &mut imagination, 0.0);
+    let bad_before = runner.bad_messages();
+    assert_eq!(runner.on_rollout("i0", &[1, 2, 3], 0.0), RolloutVerdict::Invalid);
+    let mut forged = Rollout::from_bytes(&imagination.rollout(&mut runner)).unwrap();
+    forged.action.clear();
+    assert_eq!(runner.on_rollout("i0", &forged.to_bytes(), 0.0), RolloutVerdict::Invalid);
+    let mut nan = Rollout::from_bytes(&imagination.rollout(&mut runner)).unwrap();
+    nan.reward[5] = f32::INFINITY;
+    assert_eq!(runner.on_rollout("i0", &nan.to_bytes(), 0.0), RolloutVerdict::Invalid);
+    assert_eq!(runner.bad_messages(), bad_before + 3);
+    let (out, _) = runner.turn(0.1).unwrap();
+    assert!(policy_versions(&out).is_empty(), "no update from refused rollouts");
+}
+
+/// A pool that loses an imaginer goes on with the one that is left.
+#[test]
+fn a_missing_imaginer_is_not_waited_for() {
+    tch::manual_seed(2);
+    let dir = tempfile::tempdir().unwrap();
+    let mut robot = Pendulum::new();
+    let mut runner = Runner::new(config(), evaluation(), &robot.spec, evaluator(), dir.path()).unwrap();
+    runner.set_live_imaginers(2);
+    runner.on_transitions(KEY, &robot.batch(100).to_bytes(), 0.0);
+    let mut imagination = Imagination { model: None, policy: None };
+    warm_up(&mut runner, &mut imagination, 0.0);
+    imagination.send(&mut runner, "i0", 0.0);
+    assert!(policy_versions(&runner.turn(0.1).unwrap().0).is_empty());
+    runner.set_live_imaginers(1);
+    assert_eq!(policy_versions(&runner.turn(0.2).unwrap().0), [2]);
+}
+
+/// A restarted runner resumes from the checkpoint of a clean stop: same versions and
+/// networks, republished at once.
+#[test]
+fn a_restarted_runner_resumes_from_its_checkpoint() {
+    tch::manual_seed(3);
+    let dir = tempfile::tempdir().unwrap();
+    let mut robot = Pendulum::new();
+    let mut runner = Runner::new(config(), evaluation(), &robot.spec, evaluator(), dir.path()).unwrap();
+    assert!(runner.resumed_from().is_none() && runner.republish().unwrap().is_empty());
+    runner.set_live_imaginers(1);
+    runner.on_transitions(KEY, &robot.batch(100).to_bytes(), 0.0);
+    let mut imagination = Imagination { model: None, policy: None };
+    warm_up(&mut runner, &mut imagination, 0.0);
+    imagination.send(&mut runner, "i0", 0.0);
+    runner.turn(0.1).unwrap();
+    let summary = runner.finish().unwrap();
+    let (policy, model) = (runner.mbpo().counters().policy_version, runner.mbpo().counters().model_version);
+    assert_eq!(summary["policy_version"].as_u64(), Some(policy));
+    assert!(policy >= 2 && summary["checkpoint"].is_string(), "{summary}");
+    let weights = runner.mbpo().ppo().weights_bytes().unwrap();
+
+    let resumed = Runner::new(config(), evaluation(), &robot.spec, evaluator(), dir.path()).unwrap();
+    assert!(resumed.resumed_from().is_some());
+    assert_eq!(resumed.mbpo().counters(), runner.mbpo().counters());
+    assert_eq!(resumed.mbpo().ppo().weights_bytes().unwrap(), weights);
+    let versions: Vec<(bool, u64)> = resumed
+        .republish()
+        .unwrap()
+        .iter()
+        .filter_map(|o| match o {
+            Out::ModelWeights(w) => Some((true, w.version)),
+            Out::PolicyWeights(w) => Some((false, w.version)),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(versions, [(true, model), (false, policy)]);
+
+    // Another robot's checkpoint is refused, naming the way out.
+    let cartpole = rwm_actors::spec_of(&robot_by_name("cartpole", None, 1, 0).unwrap(), "c");
+    let err = Runner::new(config(), evaluation(), &cartpole, evaluator(), dir.path()).err().unwrap();
+    assert!(err.to_string().contains("fresh --checkpoint-dir"), "{err}");
+}
+
+/// Metrics every `report_every_s`, evaluations every `every_s` (no sooner than the share
+/// allows), checkpoints every `checkpoint_every_s`, all on the caller's clock; every name
+/// reported is one the catalogue lists for the learner, and after an update and an
+/// evaluation every one of them is reported.
+#[test]
+fn publishing_follows_the_clock_and_the_catalogue() {
+    tch::manual_seed(4);
+    let dir = tempfile::tempdir().unwrap();
+    let mut robot = Pendulum::new();
+    let mut runner = Runner::new(config(), evaluation(), &robot.spec, evaluator(), dir.path()).unwrap();
+    runner.set_live_imaginers(1);
+    runner.on_transitions(KEY, &robot.batch(100).to_bytes(), 0.0);
+    let mut imagination = Imagination { model: None, policy: None };
+    let count = |out: &[Out], f: fn(&Out) -> bool| out.iter().filter(|o| f(o)).count();
+    let is_metrics = |o: &Out| matches!(o, Out::Metrics(..));
+    let is_eval = |o: &Out| matches!(o, Out::Evaluated(..));
+    let is_ckpt = |o: &Out| matches!(o, Out::Checkpoint(..));
+
+    let out = warm_up(&mut runner, &mut imagination, 10.0);
+    assert_eq!(count(&out, is_metrics), 1, "one report per report period, however many turns");
+    assert_eq!(count(&out, is_eval), 1, "the first policy is evaluated at once");
+    assert!(out.iter().any(|o| matches!(o, Out::BestPolicy(p) if p.join("selection.json").exists())));
+    assert_eq!(count(&runner.turn(10.5).unwrap().0, is_metrics), 0);
+    assert_eq!(count(&runner.turn(11.0).unwrap().0, is_metrics), 1);
+    assert_eq!(count(&runner.turn(12.0).unwrap().0, is_eval), 0, "3 s between evaluations");
+    // The next evaluation is due 3 s after the first ended (a pendulum evaluation takes
+    // well under a second, so the 20 % share does not push it later than 16 s).
+    imagination.send(&mut runner, "i0", 16.0);
+    let out = runner.turn(16.0).unwrap().0;
+    assert_eq!((count(&out, is_eval), policy_versions(&out).len()), (1, 1));
+    assert_eq!(count(&runner.turn(19.9).unwrap().0, is_ckpt), 0);
+    let out = runner.turn(20.0).unwrap().0;
+    assert_eq!(count(&out, is_ckpt), 1, "a checkpoint 10 s after the first policy");
+    let scalars = out.iter().find_map(|o| if let Out::Metrics(_, v) = o { Some(v.clone()) } else { None }).unwrap();
+
+    let catalogue = names::published_by(rwm_protocol::Role::Learner);
+    for (name, value) in &scalars {
+        assert!(
+            catalogue.contains(&name.as_str()) || name.starts_with(names::EVAL_MEASURE_PREFIX),
+            "{name} is not in the learner's catalogue"
+        );
+        assert!(value.is_finite(), "{name} = {value}");
+    }
+    for name in catalogue {
+        assert!(scalars.iter().any(|(n, _)| n == name), "the learner never reported {name}");
+    }
+    assert!(scalars.iter().any(|(n, _)| n == "eval/upright_fraction"), "the task's own measure");
+}

@@ -1,0 +1,320 @@
+//! The cluster's one typed configuration (`cluster.toml`): every setting of every role,
+//! each default written once, here or in the core that owns it (`LearnerConfig`,
+//! `MbpoConfig`, `PpoConfig`, `TrainConfig` and `EvaluationConfig` in rwm-learner). The
+//! process flags take their defaults from it; `rwm launch` writes the effective
+//! configuration into the run folder and starts every child with `--config` on that file.
+//!
+//! Values that must agree do so by construction: the imaginers ask for start histories of
+//! the learner's own M (history 0 in the request), every layout comes from the task, and
+//! every network is rebuilt from the architecture published with its weights.
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context};
+use rwm_learner::runner::{EvaluationConfig, LearnerConfig};
+use rwm_protocol::session::{NetConfig, DEFAULT_ENDPOINT};
+use rwm_protocol::Keys;
+use serde::{Deserialize, Serialize};
+
+/// The file name of the effective configuration in a run folder.
+pub const CONFIG_FILE: &str = "cluster.toml";
+
+/// The cluster configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ClusterConfig {
+    /// Cluster name: the `<cluster>` in every key `rwm/<cluster>/...` (default: "default").
+    pub cluster: String,
+    /// Endpoint the launcher listens on and every process connects to (default: tcp/127.0.0.1:7447).
+    pub endpoint: String,
+    /// Folder for this run's recordings, checkpoints and logs; `{unix_time}` is replaced by
+    /// the start time in seconds (default: "runs/{unix_time}").
+    pub run_dir: String,
+    /// Stop after this many seconds (default: 600; 0: run until Ctrl-C).
+    pub duration_s: f64,
+    /// The robot and task the cluster trains.
+    pub robot: RobotConfig,
+    /// Robot actors started with the cluster.
+    pub actors: ActorsConfig,
+    /// The recorder.
+    pub recorder: RecorderConfig,
+    /// The learner: replay, world model, PPO, checkpoints.
+    pub learner: LearnerConfig,
+    /// The imagination pool.
+    pub imaginers: ImaginersConfig,
+    /// Policy evaluation in the true simulator, and when the launcher stops on success.
+    pub evaluation: EvaluationConfig,
+}
+
+/// Which robot and task.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RobotConfig {
+    /// Built-in robot name (pendulum, cartpole, anymal, g1, arm7) or a .urdf path (default: pendulum).
+    pub name: String,
+    /// Task; empty: the robot's own (the effective configuration names it) (default: empty).
+    pub task: String,
+}
+
+/// Actors started by the launcher (and the defaults of `rwm actor`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ActorsConfig {
+    /// How many the launcher starts (default: 1).
+    pub count: usize,
+    /// Environments per actor (default: 8: 400 real transitions/s in real time, ample for
+    /// the swing-up's world model; MBPO is bound by imagination, not by real data).
+    pub envs: usize,
+    /// Control steps per published batch; a batch holds envs x steps transitions (default: 8).
+    pub steps_per_batch: usize,
+    /// Pace control at real time, like real robots (default: true; false: flat out).
+    pub realtime: bool,
+}
+
+/// The recorder (and the defaults of `rwm record`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RecorderConfig {
+    /// Rotate MCAP files at this many MiB (default: 256).
+    pub max_file_mb: u64,
+    /// Flush chunks at least this often, in ms (default: 1000).
+    pub flush_ms: u64,
+}
+
+/// The imagination pool (and the defaults of `rwm imaginer`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ImaginersConfig {
+    /// Workers the launcher starts (default: 2).
+    pub count: usize,
+    /// Imagined environments per worker (default: 128, i.e. 8192 imagined transitions per
+    /// PPO update with 2 workers and 32 steps; paper: 4096 in all, 100 steps).
+    pub envs: usize,
+    /// Imagined steps per rollout, T (default: 32; paper: 100). Short rollouts mean
+    /// frequent PPO updates, which is what the swing-up needs on 2 cores.
+    pub steps: usize,
+    /// Rollouts made with one policy version before waiting for the next (default: 1; 0:
+    /// no limit). PPO is on-policy, so a rollout made after the learner's update is dropped
+    /// as stale; waiting leaves the cores to the learner instead.
+    pub rollouts_per_policy: u64,
+    /// Longest wait (s) for a newer policy before imagining with the current one again
+    /// (default: 2; a learner that needs more rollouts than the pool has workers gets them
+    /// this way).
+    pub policy_wait_s: f64,
+    /// Imagine with the predicted mean instead of a sample of o_{t+1} (default: false).
+    pub deterministic_model: bool,
+}
+
+impl Default for ClusterConfig {
+    fn default() -> Self {
+        ClusterConfig {
+            cluster: "default".into(),
+            endpoint: DEFAULT_ENDPOINT.into(),
+            run_dir: "runs/{unix_time}".into(),
+            duration_s: 600.0,
+            robot: RobotConfig::default(),
+            actors: ActorsConfig::default(),
+            recorder: RecorderConfig::default(),
+            learner: LearnerConfig::default(),
+            imaginers: ImaginersConfig::default(),
+            evaluation: EvaluationConfig::default(),
+        }
+    }
+}
+impl Default for RobotConfig {
+    fn default() -> Self {
+        RobotConfig { name: "pendulum".into(), task: String::new() }
+    }
+}
+impl Default for ActorsConfig {
+    fn default() -> Self {
+        ActorsConfig { count: 1, envs: 8, steps_per_batch: 8, realtime: true }
+    }
+}
+impl Default for RecorderConfig {
+    fn default() -> Self {
+        RecorderConfig { max_file_mb: 256, flush_ms: 1000 }
+    }
+}
+impl Default for ImaginersConfig {
+    fn default() -> Self {
+        ImaginersConfig {
+            count: 2,
+            envs: 128,
+            steps: 32,
+            rollouts_per_policy: 1,
+            policy_wait_s: 2.0,
+            deterministic_model: false,
+        }
+    }
+}
+
+impl RobotConfig {
+    /// The task, `None` for the robot's own.
+    pub fn task(&self) -> Option<&str> {
+        (!self.task.is_empty()).then_some(self.task.as_str())
+    }
+
+    /// The built-in robot whose own task is `task` (for `rwm launch --task` alone).
+    pub fn for_task(task: &str) -> anyhow::Result<RobotConfig> {
+        match rwm_actors::BUILTIN_ROBOTS.iter().find(|r| r.default_task == task) {
+            Some(r) => Ok(RobotConfig { name: r.name.into(), task: task.into() }),
+            None => bail!(
+                "no built-in robot has the task {task:?} as its own (tasks: {:?}); name the robot with --robot",
+                rwm_actors::TASKS
+            ),
+        }
+    }
+}
+
+impl ClusterConfig {
+    /// Reads a configuration file (missing keys keep their defaults) and checks it.
+    pub fn load(path: &Path) -> anyhow::Result<ClusterConfig> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read the cluster config {}", path.display()))?;
+        let c: ClusterConfig = toml::from_str(&text).with_context(|| {
+            format!("{} is not a valid cluster config (see `rwm launch --print-config`)", path.display())
+        })?;
+        c.checked().with_context(|| format!("in {}", path.display()))
+    }
+
+    /// The configuration as TOML, every setting included.
+    pub fn to_toml(&self) -> anyhow::Result<String> {
+        toml::to_string_pretty(self).context("writing the configuration as TOML")
+    }
+
+    /// Checks every setting, names the robot's own task, and returns the effective
+    /// configuration; an error names the setting, its value and what would work.
+    pub fn checked(mut self) -> anyhow::Result<ClusterConfig> {
+        Keys::new(&self.cluster).context("setting `cluster`")?;
+        NetConfig::listen(&self.endpoint).validate().context("setting `endpoint`")?;
+        let env = rwm_actors::robot_by_name(&self.robot.name, self.robot.task(), 1, 0).with_context(|| {
+            format!("settings `robot.name` = {:?}, `robot.task` = {:?}", self.robot.name, self.robot.task)
+        })?;
+        self.robot.task = rwm_actors::Robot::info(&env).task.clone();
+        let at_least_one = [
+            ("actors.envs", self.actors.envs),
+            ("actors.steps_per_batch", self.actors.steps_per_batch),
+            ("imaginers.envs", self.imaginers.envs),
+            ("imaginers.steps", self.imaginers.steps),
+            ("learner.threads", self.learner.threads),
+            ("learner.mbpo.rollouts_per_update", self.learner.mbpo.rollouts_per_update),
+            ("learner.mbpo.world_model.forecast", self.learner.mbpo.world_model.forecast),
+            ("learner.mbpo.world_model.batch", self.learner.mbpo.world_model.batch),
+            ("evaluation.success_streak", self.evaluation.success_streak),
+        ];
+        for (name, value) in at_least_one {
+            if value == 0 {
+                bail!("setting `{name}` is 0: it must be at least 1");
+            }
+        }
+        let m = self.learner.mbpo.world_model.history;
+        if m < 2 {
+            bail!("setting `learner.mbpo.world_model.history` is {m}: the GRU needs a history of at least 2 steps");
+        }
+        let share = self.evaluation.max_share;
+        if !(share > 0.0 && share <= 1.0) {
+            bail!("setting `evaluation.max_share` is {share}: it must be in (0, 1], e.g. 0.2");
+        }
+        for (name, value) in [
+            ("duration_s", self.duration_s),
+            ("evaluation.every_s", self.evaluation.every_s),
+            ("learner.checkpoint_every_s", self.learner.checkpoint_every_s),
+            ("imaginers.policy_wait_s", self.imaginers.policy_wait_s),
+        ] {
+            if !(value.is_finite() && value >= 0.0) {
+                bail!("setting `{name}` is {value}: it must be a number of seconds, 0 or more");
+            }
+        }
+        Ok(self)
+    }
+
+    /// The run folder, `{unix_time}` replaced by `unix_s`.
+    pub fn run_dir_at(&self, unix_s: u64) -> PathBuf {
+        PathBuf::from(self.run_dir.replace("{unix_time}", &unix_s.to_string()))
+    }
+}
+
+/// The cluster configuration a role runs with: the file's, checked, or the defaults.
+pub fn load_or_default(path: Option<&Path>) -> anyhow::Result<ClusterConfig> {
+    match path {
+        Some(p) => ClusterConfig::load(p),
+        None => Ok(ClusterConfig::default()),
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    /// Keys of a TOML or JSON tree as dotted paths.
+    fn paths(prefix: &str, v: &serde_json::Value, out: &mut Vec<String>) {
+        if let serde_json::Value::Object(m) = v {
+            for (k, child) in m {
+                let p = if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") };
+                paths(&p, child, out);
+            }
+        } else {
+            out.push(prefix.to_owned());
+        }
+    }
+
+    /// Print, load, print again: the same text; and the text holds every setting (every
+    /// field the JSON form has, where a `None` would show as null but TOML would drop it).
+    #[test]
+    fn print_config_round_trips_and_lists_every_setting() {
+        let effective = ClusterConfig::default().checked().unwrap();
+        assert_eq!(effective.robot.task, "pendulum_swingup", "the effective config names the task");
+        let printed = effective.to_toml().unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join(CONFIG_FILE);
+        std::fs::write(&path, &printed).unwrap();
+        let loaded = ClusterConfig::load(&path).unwrap();
+        assert_eq!(loaded, effective);
+        assert_eq!(loaded.to_toml().unwrap(), printed);
+
+        let from_toml: serde_json::Value =
+            serde_json::to_value(toml::from_str::<toml::Value>(&printed).unwrap()).unwrap();
+        let (mut in_toml, mut in_struct) = (Vec::new(), Vec::new());
+        paths("", &from_toml, &mut in_toml);
+        paths("", &serde_json::to_value(&effective).unwrap(), &mut in_struct);
+        in_toml.sort();
+        in_struct.sort();
+        assert_eq!(in_toml, in_struct);
+        for setting in
+            ["learner.mbpo.world_model.history", "learner.mbpo.ppo.clip", "imaginers.steps", "evaluation.every_s"]
+        {
+            assert!(in_toml.contains(&setting.to_owned()), "{setting} missing");
+        }
+    }
+
+    #[test]
+    fn bad_settings_are_named_with_their_value() {
+        let err = |c: ClusterConfig| format!("{:#}", c.checked().unwrap_err());
+        let mut c = ClusterConfig::default();
+        c.actors.envs = 0;
+        assert!(err(c).contains("`actors.envs` is 0"));
+        let mut c = ClusterConfig::default();
+        c.evaluation.max_share = 1.5;
+        assert!(err(c).contains("`evaluation.max_share` is 1.5"));
+        let mut c = ClusterConfig::default();
+        c.robot.task = "anymal_velocity".into();
+        let e = err(c);
+        assert!(e.contains("robot.task") && e.contains("anymal_velocity"), "{e}");
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("c.toml");
+        std::fs::write(&path, "[learner]\nthreads = 2\nspeed = 3\n").unwrap();
+        let e = format!("{:#}", ClusterConfig::load(&path).unwrap_err());
+        assert!(e.contains("speed") && e.contains("--print-config"), "{e}");
+        // A partial file keeps every other default.
+        std::fs::write(&path, "[learner.mbpo.world_model]\nhistory = 12\n").unwrap();
+        let c = ClusterConfig::load(&path).unwrap();
+        assert_eq!((c.learner.mbpo.world_model.history, c.learner.mbpo.world_model.forecast), (12, 8));
+    }
+
+    #[test]
+    fn a_task_alone_picks_its_robot() {
+        assert_eq!(RobotConfig::for_task("anymal_velocity").unwrap().name, "anymal");
+        assert!(RobotConfig::for_task("fly").unwrap_err().to_string().contains("--robot"));
+    }
+}
