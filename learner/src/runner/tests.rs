@@ -334,6 +334,7 @@ fn publishing_follows_the_clock_and_the_catalogue() {
     assert_eq!(count(&runner.turn(19.9).unwrap().0, is_ckpt), 0);
     let out = runner.turn(20.0).unwrap().0;
     assert_eq!(count(&out, is_ckpt), 1, "a checkpoint 10 s after the first policy");
+    let out = runner.turn(21.0).unwrap().0;
     let scalars = out.iter().find_map(|o| if let Out::Metrics(_, v) = o { Some(v.clone()) } else { None }).unwrap();
 
     let catalogue = names::published_by(rwm_protocol::Role::Learner);
