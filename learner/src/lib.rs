@@ -7,10 +7,8 @@
 //! - [`world_model_training`]: dual-autoregressive training of RWM (SPEC sections 2, 3).
 //! - [`ppo`]: PPO on rollouts (SPEC section 6).
 //! - [`model_free`]: the baseline: PPO directly on the simulator.
-//! - [`eval`]: the world-model evaluation suite (RWM against MLP, RSSM, transformer; SPEC sections 4, 5).
 #![warn(missing_docs)]
 
-pub mod eval;
 pub mod mbpo;
 pub mod model_free;
 pub mod ppo;

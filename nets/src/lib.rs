@@ -8,11 +8,8 @@
 //! - [`world_model`]: RWM: GRU base, Gaussian observation head, privileged and termination heads.
 //! - [`mlp`]: plain MLPs.
 //! - [`policy`]: the Gaussian actor-critic of MBPO-PPO.
-//! - [`baselines`]: MLP, RSSM and transformer world models, and the forecast interface
-//!   they share with RWM (the evaluation suite's models).
 #![warn(missing_docs)]
 
-pub mod baselines;
 pub mod mlp;
 pub mod policy;
 pub mod weights;

@@ -1,14 +1,14 @@
 //! `rwm eval world-model`: the shell around the evaluation suite
-//! (`rwm_learner::eval`): reads the MCAP dataset, runs the suite with progress on
+//! (`rwm_eval`): reads the MCAP dataset, runs the suite with progress on
 //! stderr, writes the tables and plots, and names the output folder when it finishes.
 use std::io::Write as _;
 use std::path::PathBuf;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use anyhow::Context;
-use rwm_learner::eval::config::ModelSizes;
-use rwm_learner::eval::report::write_all;
-use rwm_learner::eval::{run_suite, EvalConfig, ModelKind, Progress};
+use rwm_eval::config::ModelSizes;
+use rwm_eval::report::write_all;
+use rwm_eval::{run_suite, EvalConfig, ModelKind, Progress};
 
 /// `rwm eval` subcommands.
 #[derive(clap::Subcommand, Debug, Clone)]

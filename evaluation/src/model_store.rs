@@ -11,13 +11,13 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Context as _;
+use rwm_learner::replay::Dims;
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
 use super::config::EvalConfig;
 use super::results::DataSummary;
 use super::training::{Job, TrainedModel};
-use crate::replay::Dims;
 
 const WEIGHTS: &str = "weights.safetensors";
 const MANIFEST: &str = "manifest.json";

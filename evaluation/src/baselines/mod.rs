@@ -7,7 +7,7 @@
 //!   categorical latent (32 classes per variable).
 //! - [`transformer`]: decoder-only transformer, d 64, 8 heads, 2 layers, context 32,
 //!   sinusoidal positions.
-//! - [`rwm`]: the interface for the Robotic World Model itself ([`crate::world_model`]).
+//! - [`rwm`]: the interface for the Robotic World Model itself ([`rwm_nets::world_model`]).
 //!
 //! Everything here works in normalized space (o and a standardized with the training
 //! data's statistics by the caller), so that the relative error of SPEC section 5 and

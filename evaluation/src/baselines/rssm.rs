@@ -21,12 +21,12 @@
 //! RSSM, with N = 8 it is trained on 8-step latent overshooting, the autoregressive
 //! training the paper reports as close to RWM.
 
+use rwm_nets::mlp::{Activation, Mlp};
 use serde::{Deserialize, Serialize};
 use tch::nn::{self, GRUState, RNN};
 use tch::{Kind, Tensor};
 
 use super::{stack_steps, Forecast, ForecastFeedback, ForecastModel};
-use crate::mlp::{Activation, Mlp};
 
 /// Sizes and loss settings of the RSSM.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -32,11 +32,11 @@ pub enum ModelKind {
 pub enum Family {
     /// [`rwm_nets::world_model::WorldModel`].
     Rwm,
-    /// [`rwm_nets::baselines::mlp_dynamics::MlpDynamics`].
+    /// [`crate::baselines::mlp_dynamics::MlpDynamics`].
     Mlp,
-    /// [`rwm_nets::baselines::rssm::Rssm`].
+    /// [`crate::baselines::rssm::Rssm`].
     Rssm,
-    /// [`rwm_nets::baselines::transformer::TransformerDynamics`].
+    /// [`crate::baselines::transformer::TransformerDynamics`].
     Transformer,
 }
 

@@ -1,6 +1,6 @@
 //! Training of the baseline world models (MLP, RSSM, transformer) with the same windows,
 //! horizons, optimizer and observation loss as RWM's trainer
-//! ([`crate::world_model_training`]), through the [`ForecastModel`] interface.
+//! ([`rwm_learner::world_model_training`]), through the [`ForecastModel`] interface.
 //!
 //! One step on windows of M + N observations:
 //! 1. warm up on the M ground-truth history steps;
@@ -10,13 +10,13 @@
 //!    normalized space for a model with sigma and the squared error (a unit-variance
 //!    Gaussian) for one without; aux is the model's own term (the RSSM's ELBO over the history).
 
+use rwm_learner::replay::Windows;
+use rwm_learner::world_model_training::adamw::AdamW;
 use tch::nn::{self, VarStore};
 use tch::{Device, Kind};
 
 use super::normalizer::{Normalizer, WindowTensors};
-use crate::replay::Windows;
-use crate::world_model_training::adamw::AdamW;
-use rwm_nets::baselines::{ForecastFeedback, ForecastModel};
+use crate::baselines::{ForecastFeedback, ForecastModel};
 
 /// ln(2 pi) / 2.
 const HALF_LN_TWO_PI: f64 = 0.918_938_533_204_672_8;
@@ -121,9 +121,9 @@ impl BaselineTrainer {
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
+    use crate::baselines::mlp_dynamics::{MlpDynamics, MlpDynamicsConfig};
     use rand::rngs::StdRng;
     use rand::SeedableRng;
-    use rwm_nets::baselines::mlp_dynamics::{MlpDynamics, MlpDynamicsConfig};
 
     #[test]
     fn autoregressive_mlp_learns_a_linear_system() {

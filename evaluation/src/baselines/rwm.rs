@@ -2,10 +2,10 @@
 //! with the fused GRU kernel ([`WorldModel::warm_up_normalized`]), then the outer
 //! autoregression one GRU step at a time ([`WorldModel::step_normalized`]).
 
+use rwm_nets::world_model::WorldModel;
 use tch::Tensor;
 
 use super::{stack_steps, Forecast, ForecastFeedback, ForecastModel};
-use crate::world_model::WorldModel;
 
 impl ForecastModel for WorldModel {
     fn forecast(&self, history_obs: &Tensor, actions: &Tensor, horizon: usize, feedback: ForecastFeedback) -> Forecast {
@@ -38,7 +38,7 @@ impl ForecastModel for WorldModel {
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
-    use crate::world_model::WorldModelConfig;
+    use rwm_nets::world_model::WorldModelConfig;
     use tch::{nn, Device, Kind};
 
     #[test]

@@ -5,11 +5,11 @@
 //! autoregressive forecast feeds each prediction back as the next input. Deterministic:
 //! trained with the squared error, it predicts no sigma.
 
+use rwm_nets::mlp::{Activation, Mlp};
 use serde::{Deserialize, Serialize};
 use tch::{nn, Tensor};
 
 use super::{stack_steps, Forecast, ForecastFeedback, ForecastModel};
-use crate::mlp::{Activation, Mlp};
 
 /// Sizes of the MLP dynamics model.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -8,10 +8,9 @@ use anyhow::Context as _;
 use rand::rngs::StdRng;
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
+use rwm_learner::replay::ReplayBuffer;
 use rwm_protocol::log::Dataset;
 use rwm_protocol::TransitionBatch;
-
-use crate::replay::ReplayBuffer;
 
 /// The two sides of the split, each a replay buffer.
 #[derive(Debug)]

@@ -7,7 +7,6 @@ use anyhow::Context as _;
 use rand::rngs::StdRng;
 use rand::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
-use rwm_nets::baselines::{ForecastFeedback, ForecastModel};
 use rwm_protocol::log::Dataset;
 use tch::{Device, Kind, Tensor};
 
@@ -19,6 +18,7 @@ use super::normalizer::{ForecastProblem, Normalizer, WindowTensors};
 use super::results::{DataSummary, EvalResults, GridCell, ModelRun, NoiseCurve, ObsField, TrajectorySample};
 use super::split::split_by_episode;
 use super::training::{train, Job};
+use crate::baselines::{ForecastFeedback, ForecastModel};
 
 /// Seed of the train / held-out split (fixed: seeds vary the training, not the data).
 const SPLIT_SEED: u64 = 0x5EED_0001;

@@ -3,7 +3,7 @@
 //! Relative autoregressive error at forecast step k, normalized space:
 //!   e_k = sum_{b,d} |o'_{b,k,d} - o_{b,k,d}| / sum_{b,d} |o_{b,k,d}|
 //! The sums run over the held-out windows as well as the dimensions (as in the
-//! training statistics of [`crate::world_model_training`]): a per-window ratio explodes
+//! training statistics of [`rwm_learner::world_model_training`]): a per-window ratio explodes
 //! on a window whose normalized state is near zero at step k.
 //!
 //! Calibration at step k: the fraction of true values within mu +- sigma and mu +- 2 sigma

@@ -12,13 +12,13 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Context as _;
-use rwm_nets::baselines::{Forecast, ForecastFeedback, ForecastModel};
+use rwm_learner::mbpo::Mbpo;
+use rwm_learner::replay::Dims;
+use rwm_learner::world_model_training::WorldModelTrainer;
 use tch::{Device, Tensor};
 
 use super::normalizer::Normalizer;
-use crate::mbpo::Mbpo;
-use crate::replay::Dims;
-use crate::world_model_training::WorldModelTrainer;
+use crate::baselines::{Forecast, ForecastFeedback, ForecastModel};
 
 /// A learner checkpoint's world model behind the suite's normalization.
 pub struct ClusterModel {
@@ -97,8 +97,8 @@ impl ForecastModel for ClusterModel {
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
-    use crate::eval::test_data::linear_system;
-    use crate::world_model_training::TrainConfig;
+    use crate::test_data::linear_system;
+    use rwm_learner::world_model_training::TrainConfig;
     use rwm_nets::world_model::WorldModelConfig;
     use tch::Kind;
 

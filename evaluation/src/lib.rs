@@ -1,4 +1,9 @@
-//! The world-model evaluation suite (paper sec. 4, Fig. 3, 4 and S8; SPEC sections 4, 5).
+//! # rwm-eval
+//!
+//! The world-model evaluation suite (paper sec. 4, Fig. 3, 4 and S8; SPEC sections 4, 5),
+//! its SVG plots and the baseline networks it compares RWM against ([`baselines`]).
+//! It builds on the learner's cores (`rwm-learner`) and networks (`rwm-nets`); neither
+//! of them depends on it, so the learner process links neither plotters nor the baselines.
 //!
 //! Data flow:
 //!
@@ -19,7 +24,10 @@
 //! is built and trained right after `tch::manual_seed(seed)` with its own seeded
 //! `StdRng`, and the held-out windows and the noise come from fixed seeds of their own.
 
+#![warn(missing_docs)]
+
 pub mod baseline_training;
+pub mod baselines;
 pub mod cluster_model;
 pub mod config;
 pub mod metrics;
@@ -39,7 +47,7 @@ pub use suite::{run_suite, Progress};
 /// Small replay buffers for the suite's unit tests.
 #[cfg(test)]
 pub(crate) mod test_data {
-    use crate::replay::ReplayBuffer;
+    use rwm_learner::replay::ReplayBuffer;
     use rwm_protocol::TransitionBatch;
 
     /// o_{t+1} = 0.9 o_t + a_t with a_t = scale * sin(0.37 t), o_0 = scale: one episode of 400 steps.

@@ -1,9 +1,8 @@
 //! The data statistics every model of the suite sees its inputs through, and replay
 //! windows as normalized tensors cut into history, actions and targets.
 
+use rwm_learner::replay::{ObservationStatistics, Windows};
 use tch::{Device, Tensor};
-
-use crate::replay::{ObservationStatistics, Windows};
 
 /// Standard deviations are floored at this (RWM's `min_normalizer_std` default), so that
 /// the suite and RWM's own normalizer agree on every element.

@@ -7,18 +7,18 @@ use std::time::Instant;
 
 use rand::rngs::StdRng;
 use rand::SeedableRng;
-use rwm_nets::baselines::mlp_dynamics::{MlpDynamics, MlpDynamicsConfig};
-use rwm_nets::baselines::rssm::{Rssm, RssmConfig};
-use rwm_nets::baselines::transformer::{TransformerConfig, TransformerDynamics};
-use rwm_nets::baselines::ForecastModel;
+use rwm_learner::replay::{Dims, ReplayBuffer};
+use rwm_learner::world_model_training::{TrainConfig, WorldModelTrainer};
 use rwm_nets::world_model::WorldModelConfig;
 use tch::Device;
 
 use super::baseline_training::{BaselineTrainConfig, BaselineTrainer};
 use super::config::{EvalConfig, Family, ModelKind};
 use super::normalizer::Normalizer;
-use crate::replay::{Dims, ReplayBuffer};
-use crate::world_model_training::{TrainConfig, WorldModelTrainer};
+use crate::baselines::mlp_dynamics::{MlpDynamics, MlpDynamicsConfig};
+use crate::baselines::rssm::{Rssm, RssmConfig};
+use crate::baselines::transformer::{TransformerConfig, TransformerDynamics};
+use crate::baselines::ForecastModel;
 
 /// One training job: which model, with which horizons, for how long.
 #[derive(Debug, Clone)]

@@ -8,9 +8,9 @@
 use std::path::Path;
 
 use rwm_actors::{robot_by_name, Exploration, ExplorationConfig, Robot, StepBatch};
-use rwm_learner::eval::config::ModelSizes;
-use rwm_learner::eval::report::write_all;
-use rwm_learner::eval::{run_suite, EvalConfig, ModelKind};
+use rwm_eval::config::ModelSizes;
+use rwm_eval::report::write_all;
+use rwm_eval::{run_suite, EvalConfig, ModelKind};
 use rwm_protocol::log::{read_dataset, LogWriter, LogWriterConfig};
 use rwm_protocol::{RobotSpec, TransitionBatch, VectorField, VectorLayout, Wire};
 
