@@ -10,10 +10,8 @@
 //! - [`runner`]: Algorithm 1 with its schedule: what arrives in, what must go out back.
 //! - [`model_free`]: the baseline: PPO directly on the simulator.
 //! - [`policy_eval`]: task-generic policy evaluation in the true simulator.
-//! - [`eval`]: the world-model evaluation suite (RWM against MLP, RSSM, transformer; SPEC sections 4, 5).
 #![warn(missing_docs)]
 
-pub mod eval;
 pub mod mbpo;
 pub mod model_free;
 pub mod policy_eval;

@@ -373,10 +373,12 @@ impl Runner {
         let history = match req.history as usize {
             0 => m,
             h if h == m => h,
-            h => return Err(format!(
+            h => {
+                return Err(format!(
                 "history {h} was asked for, but the world model trains on M = {m} (learner.mbpo.world_model.history): \
                      ask for 0 (the learner's M) or {m}"
-            )),
+            ))
+            }
         };
         let count = req.count as usize;
         let width = self.spec.obs_dim() + self.spec.act_dim() + self.spec.priv_dim();
