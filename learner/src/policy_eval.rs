@@ -119,7 +119,14 @@ impl PolicyEvaluation {
     /// One line for people: `tracking 0.412 (lin_vel_error 0.61 m/s, ...), falls 2 of 16`.
     pub fn describe(&self) -> String {
         let rest: Vec<String> =
-            self.measures.iter().skip(1).map(|m| format!("{} {:.3} {}", m.name, m.mean, m.unit)).collect();
+            self.measures
+            .iter()
+            .skip(1)
+            .map(|m| match m.unit.as_str() {
+                "1" => format!("{} {:.3}", m.name, m.mean),
+                unit => format!("{} {:.3} {unit}", m.name, m.mean),
+            })
+            .collect();
         format!(
             "{} {:.3} (success from {}){}{}, falls {} of {}, mean return {:.2}",
             self.score_name,
