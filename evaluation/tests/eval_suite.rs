@@ -12,40 +12,14 @@ use rwm_eval::config::ModelSizes;
 use rwm_eval::report::write_all;
 use rwm_eval::{run_suite, EvalConfig, ModelKind};
 use rwm_protocol::log::{read_dataset, LogWriter, LogWriterConfig};
-use rwm_protocol::{RobotSpec, TransitionBatch, VectorField, VectorLayout, Wire};
+use rwm_protocol::{TransitionBatch, Wire};
 
 /// `steps` control steps of `envs` exploring pendulums, recorded to one MCAP file in `dir`.
 fn record_pendulum(dir: &Path, envs: usize, steps: usize, seed: u64) {
     let mut env = robot_by_name("pendulum", None, envs, seed).unwrap();
     let info = env.info().clone();
-    let layout = |l: &rwm_actors::Layout| VectorLayout {
-        fields: l
-            .fields
-            .iter()
-            .map(|f| VectorField {
-                name: f.name.clone(),
-                offset: f.offset as u32,
-                size: f.size as u32,
-                unit: f.unit.clone(),
-            })
-            .collect(),
-        dim: l.dim as u32,
-    };
     let l = &info.layouts;
-    let spec = RobotSpec {
-        protocol_version: rwm_protocol::PROTOCOL_VERSION,
-        actor_id: "sim".into(),
-        robot: info.robot.clone(),
-        task: info.task.clone(),
-        dt: info.dt,
-        observation: Some(layout(&l.observation)),
-        action: Some(layout(&l.action)),
-        privileged: Some(layout(&l.privileged)),
-        policy_observation: Some(layout(&l.policy_observation)),
-        command: Some(layout(&l.command)),
-        num_envs: envs as u32,
-        ..Default::default()
-    };
+    let spec = rwm_actors::spec_of(&env, "sim");
     let mut writer = LogWriter::new(LogWriterConfig::new(dir)).unwrap();
     writer.write_spec("rwm/test/actor/sim/spec", &spec, 0).unwrap();
     let mut explore = Exploration::new(ExplorationConfig::default(), envs, l.action.dim, info.dt as f32, seed);

@@ -118,8 +118,8 @@ impl PolicyEvaluation {
 
     /// One line for people: `tracking 0.412 (lin_vel_error 0.61 m/s, ...), falls 2 of 16`.
     pub fn describe(&self) -> String {
-        let rest: Vec<String> =
-            self.measures
+        let rest: Vec<String> = self
+            .measures
             .iter()
             .skip(1)
             .map(|m| match m.unit.as_str() {
