@@ -170,6 +170,19 @@ mod tests {
         // Every file repeats the specs, so each one is a dataset on its own.
         let last = read_dataset(&[files.last().unwrap().clone()]).unwrap();
         assert_eq!(last.specs.len(), 2);
+        // Regression: a rotated file's repeated specs were logged at time 0, so its
+        // statistics started in 1970. Each file starts at its first batch's time now.
+        for (i, f) in files.iter().enumerate() {
+            let bytes = std::fs::read(f).unwrap();
+            let stats = mcap::Summary::read(&bytes).unwrap().unwrap().stats.unwrap();
+            let floor = if i == 0 { 1 } else { 10 };
+            assert!(stats.message_start_time >= floor, "{} starts at {}", f.display(), stats.message_start_time);
+            let specs = mcap::MessageStream::new(&bytes)
+                .unwrap()
+                .filter(|m| m.as_ref().unwrap().channel.topic.ends_with("/spec"))
+                .count();
+            assert_eq!(specs, 2, "{}: each actor's spec once", f.display());
+        }
     }
 
     #[test]

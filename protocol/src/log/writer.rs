@@ -87,10 +87,11 @@ impl LogWriter {
         if self.specs.get(topic) == Some(&bytes) {
             return Ok(());
         }
-        self.specs.insert(topic.to_owned(), bytes.clone());
-        let file = self.file()?;
+        // A file opened here starts with the specs seen before; this one follows, once.
+        let file = self.file(log_time_ns)?;
         write_message(file, topic, RobotSpec::NAME, 0, log_time_ns, log_time_ns, &bytes)?;
         self.bytes_written += bytes.len() as u64;
+        self.specs.insert(topic.to_owned(), bytes);
         Ok(())
     }
 
@@ -103,7 +104,7 @@ impl LogWriter {
         log_time_ns: u64,
     ) -> anyhow::Result<()> {
         self.rotate_if_full()?;
-        let file = self.file()?;
+        let file = self.file(log_time_ns)?;
         write_message(file, topic, TransitionBatch::NAME, batch.seq as u32, log_time_ns, batch.sent_unix_ns, encoded)?;
         self.bytes_written += encoded.len() as u64;
         Ok(())
@@ -140,7 +141,10 @@ impl LogWriter {
         Ok(())
     }
 
-    fn file(&mut self) -> anyhow::Result<&mut OpenFile> {
+    /// The open file, or a new one that starts with every spec seen so far, logged at
+    /// `log_time_ns` (the time of the message that opens it, so that the file's time range
+    /// is that of its contents, not 1970).
+    fn file(&mut self, log_time_ns: u64) -> anyhow::Result<&mut OpenFile> {
         if self.current.is_none() {
             let path =
                 self.config.dir.join(format!("{}-{}-{:04}.mcap", self.config.prefix, self.stamp, self.file_index));
@@ -155,7 +159,7 @@ impl LogWriter {
                 .with_context(|| format!("cannot start MCAP file {}", path.display()))?;
             let mut file = OpenFile { path, writer, channels: HashMap::new(), message_bytes: 0 };
             for (topic, bytes) in &self.specs {
-                write_message(&mut file, topic, RobotSpec::NAME, 0, 0, 0, bytes)?;
+                write_message(&mut file, topic, RobotSpec::NAME, 0, log_time_ns, log_time_ns, bytes)?;
             }
             self.current = Some(file);
         }
