@@ -4,7 +4,6 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 mod config;
-mod policy;
 mod roles;
 mod shell;
 

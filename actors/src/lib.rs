@@ -15,7 +15,7 @@
 //! - [`step_batch`] — columnar transitions.
 //! - [`robot`] — the `Robot` trait (simulated or real).
 //! - [`vec_env`] — `VecEnv`.
-//! - [`wire`] — a robot's spec and its steps as protocol messages.
+//! - [`wire`] — a robot's spec as a protocol message.
 //! - [`exploration`] — smooth random actions.
 //! - [`scripted_gait`] — a scripted trot, the legged robots' data-collection policy.
 //! - [`reach_exploration`] — random joint-space commands, the arm's data-collection policy.
@@ -52,7 +52,7 @@ pub use step_batch::{StepBatch, Transition};
 pub use task::{Field, Layout, RewardOutput, RewardState, RewardTerm, SimTask, Task, TaskLayouts};
 pub use urdf::{urdf_digest, LoadOptions, RobotModel};
 pub use vec_env::VecEnv;
-pub use wire::{append_step, spec_of};
+pub use wire::spec_of;
 
 /// A robot shipped with the crate: its name, URDF text and the task it is made for.
 #[derive(Debug, Clone, Copy)]

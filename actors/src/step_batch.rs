@@ -4,6 +4,8 @@
 //! `env[i]`. A robot's `step` appends one row per environment; an actor may append several
 //! steps before publishing, then [`StepBatch::clear`] it and reuse its buffers.
 
+use rwm_protocol::TransitionBatch;
+
 use crate::task::TaskLayouts;
 
 /// Transitions in columns.
@@ -71,6 +73,22 @@ pub struct Transition<'a> {
 }
 
 impl StepBatch {
+    /// Appends these rows to a protobuf batch under construction (what an actor publishes).
+    pub fn append_to(&self, batch: &mut TransitionBatch) {
+        batch.count += self.len() as u32;
+        batch.env.extend_from_slice(&self.env);
+        batch.episode.extend_from_slice(&self.episode);
+        batch.step.extend_from_slice(&self.step);
+        batch.obs.extend_from_slice(&self.obs);
+        batch.action.extend_from_slice(&self.action);
+        batch.reward.extend_from_slice(&self.reward);
+        batch.next_obs.extend_from_slice(&self.next_obs);
+        batch.next_privileged.extend_from_slice(&self.next_privileged);
+        batch.terminated.extend_from_slice(&self.terminated);
+        batch.truncated.extend_from_slice(&self.truncated);
+        batch.command.extend_from_slice(&self.command);
+    }
+
     /// An empty batch for a task's dimensions.
     pub fn new(layouts: &TaskLayouts) -> Self {
         Self {

@@ -1,9 +1,10 @@
-//! What a simulated robot puts on the wire: its [`RobotSpec`] (layouts, rates, URDF
-//! digest) and its control steps as [`TransitionBatch`] columns. Every producer of
-//! transitions (the actor process, `rwm collect`, the learner's tests) builds them here.
-use rwm_protocol::{RobotSpec, TransitionBatch, VectorField, VectorLayout};
+//! A robot's [`RobotSpec`] (layouts, rates, URDF digest) as it goes on the wire: every
+//! producer of transitions (the actor process, `rwm collect`, the learner's tests) and the
+//! learner's cluster spec build it here. (The steps themselves go out through
+//! [`crate::StepBatch::append_to`].)
+use rwm_protocol::{RobotSpec, VectorField, VectorLayout};
 
-use crate::{Robot, StepBatch};
+use crate::Robot;
 
 /// The spec an actor publishes for its robot.
 pub fn spec_of(robot: &dyn Robot, actor_id: &str) -> RobotSpec {
@@ -39,20 +40,4 @@ pub fn spec_of(robot: &dyn Robot, actor_id: &str) -> RobotSpec {
         contact_indices: ls.contact_indices.iter().map(|&i| i as u32).collect(),
         command: Some(layout(&ls.command)),
     }
-}
-
-/// Appends one control step's columns to a batch under construction.
-pub fn append_step(batch: &mut TransitionBatch, step: &StepBatch) {
-    batch.count += step.len() as u32;
-    batch.env.extend_from_slice(&step.env);
-    batch.episode.extend_from_slice(&step.episode);
-    batch.step.extend_from_slice(&step.step);
-    batch.obs.extend_from_slice(&step.obs);
-    batch.action.extend_from_slice(&step.action);
-    batch.reward.extend_from_slice(&step.reward);
-    batch.next_obs.extend_from_slice(&step.next_obs);
-    batch.next_privileged.extend_from_slice(&step.next_privileged);
-    batch.terminated.extend_from_slice(&step.terminated);
-    batch.truncated.extend_from_slice(&step.truncated);
-    batch.command.extend_from_slice(&step.command);
 }

@@ -12,8 +12,8 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Context as _;
-use rwm_learner::mbpo::Mbpo;
 use rwm_learner::replay::Dims;
+use rwm_learner::runner::Mbpo;
 use rwm_learner::world_model_training::WorldModelTrainer;
 use tch::{Device, Tensor};
 

@@ -6,13 +6,12 @@
 //! - [`replay`]: per-environment trajectories, windows of M + N steps that never cross a reset.
 //! - [`world_model_training`]: dual-autoregressive training of RWM (SPEC sections 2, 3).
 //! - [`ppo`]: PPO on rollouts (SPEC section 6).
-//! - [`mbpo`]: the MBPO-PPO core: D, p, pi and their versions.
-//! - [`runner`]: Algorithm 1 with its schedule: what arrives in, what must go out back.
+//! - [`runner`]: MBPO-PPO (Algorithm 1): the runner with its schedule (what arrives in, what
+//!   must go out back) and the core holding D, p, pi and their versions.
 //! - [`model_free`]: the baseline: PPO directly on the simulator.
 //! - [`policy_eval`]: task-generic policy evaluation in the true simulator.
 #![warn(missing_docs)]
 
-pub mod mbpo;
 pub mod model_free;
 pub mod policy_eval;
 pub mod ppo;

@@ -347,7 +347,7 @@ fn compare(task: &str, budget_s: f64, model_free_budget_s: f64, seed: u64, skip_
     let cfg = rwm_learner::model_free::ModelFreeConfig {
         robot: robot.name.clone(),
         task: Some(task.to_owned()),
-        hidden: rwm_learner::mbpo::MbpoConfig::default().policy_hidden,
+        hidden: rwm_learner::runner::MbpoConfig::default().policy_hidden,
         budget_seconds: Some(model_free_budget_s),
         iterations: usize::MAX,
         eval_every: 10,

@@ -278,7 +278,7 @@ fn final_evaluation(config: &ClusterConfig, checkpoints: &Path) -> anyhow::Resul
     let dir = if best.join("policy.safetensors").exists() {
         best
     } else {
-        match rwm_learner::mbpo::Mbpo::latest_checkpoint(checkpoints) {
+        match rwm_learner::runner::Mbpo::latest_checkpoint(checkpoints) {
             Some(c) => c.join("policy"),
             None => return Ok(None),
         }

@@ -64,7 +64,7 @@ impl Pendulum {
             let actions: Vec<f32> = (0..8).map(|e| ((t as f32) * 0.1 + e as f32).sin()).collect();
             self.rows.clear();
             self.env.step(&actions, &mut self.rows).unwrap();
-            rwm_actors::append_step(&mut b, &self.rows);
+            self.rows.append_to(&mut b);
         }
         b
     }
@@ -349,4 +349,99 @@ fn publishing_follows_the_clock_and_the_catalogue() {
         assert!(scalars.iter().any(|(n, _)| n == name), "the learner never reported {name}");
     }
     assert!(scalars.iter().any(|(n, _)| n == "eval/upright_fraction"), "the task's own measure");
+}
+
+/// The core alone: the PPO update beside world-model training.
+mod mbpo_core {
+    use super::*;
+    use rwm_protocol::VectorLayout;
+
+    /// o 2, a 1, no privileged state; the policy sees o.
+    fn spec() -> RobotSpec {
+        let layout = |dim| Some(VectorLayout { fields: vec![], dim });
+        RobotSpec {
+            observation: layout(2),
+            action: layout(1),
+            privileged: layout(0),
+            policy_observation: layout(2),
+            command: layout(0),
+            ..Default::default()
+        }
+    }
+
+    /// 4 environments x 100 steps of a damped oscillator driven by a sine.
+    fn transitions() -> TransitionBatch {
+        let mut b = TransitionBatch { actor_id: "a".into(), ..Default::default() };
+        for env in 0..4u32 {
+            let (mut x, mut v) = (env as f32 * 0.1, 0.0f32);
+            for t in 0..100u32 {
+                let a = (t as f32 * 0.2 + env as f32).sin();
+                b.count += 1;
+                b.env.push(env);
+                b.episode.push(0);
+                b.step.push(t);
+                b.obs.extend([x, v]);
+                b.action.push(a);
+                b.reward.push(0.0);
+                v += 0.05 * (a - x - 0.1 * v);
+                x += 0.05 * v;
+                b.next_obs.extend([x, v]);
+                b.terminated.push(false);
+                b.truncated.push(false);
+            }
+        }
+        b
+    }
+
+    fn rollout(version: u64, envs: usize, steps: usize) -> Rollout {
+        let n = envs * steps;
+        Rollout {
+            policy_version: version,
+            envs: envs as u32,
+            steps: steps as u32,
+            policy_obs: (0..n * 2).map(|i| (i as f32 * 0.37).sin()).collect(),
+            action: (0..n).map(|i| (i as f32 * 0.11).cos()).collect(),
+            log_prob: vec![-1.0; n],
+            value: vec![0.0; n],
+            reward: (0..n).map(|i| (i % 7) as f32 * 0.1).collect(),
+            terminated: vec![false; n],
+            truncated: vec![false; n],
+            timeout_value: vec![0.0; n],
+            last_policy_obs: vec![0.1; envs * 2],
+            ..Default::default()
+        }
+    }
+
+    /// The PPO update beside model training counts and publishes like the sequential
+    /// one, trains the world model meanwhile, and waits for the update to finish.
+    #[test]
+    fn the_update_beside_model_training_does_both() {
+        tch::manual_seed(0);
+        let cfg = MbpoConfig {
+            min_transitions: 100,
+            gru_hidden: 16,
+            head_hidden: 16,
+            rollouts_per_update: 1,
+            ..MbpoConfig::default()
+        };
+        let mut m = Mbpo::new(cfg, &spec()).unwrap();
+        m.add_transitions(&transitions()).unwrap();
+        assert!(m.has_enough_data());
+        let first = m.publish_policy().unwrap();
+        assert_eq!(first.version, 1);
+        let before = m.ppo().weights_bytes().unwrap();
+        assert_eq!(m.add_rollout(rollout(1, 64, 16)), RolloutVerdict::Accepted);
+        let (update, model_steps) = m.update_policy_beside_model_training(1000).unwrap();
+        let (_, summary) = update.expect("an update was due");
+        assert_eq!(summary.transitions, 64 * 16);
+        assert!(!model_steps.is_empty() && model_steps.len() < 1000, "{} model steps", model_steps.len());
+        assert!(model_steps.iter().all(|s| s.loss.is_finite()));
+        assert_eq!(m.model_steps(), model_steps.len() as u64);
+        assert_ne!(m.ppo().weights_bytes().unwrap(), before, "PPO changed the policy");
+        let c = m.counters();
+        assert_eq!((c.policy_updates, c.imagined_transitions), (1, 64 * 16));
+        // Nothing pending: no update, no model steps.
+        let (none, steps) = m.update_policy_beside_model_training(1000).unwrap();
+        assert!(none.is_none() && steps.is_empty());
+    }
 }
