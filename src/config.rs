@@ -207,6 +207,16 @@ impl ClusterConfig {
                 bail!("setting `{name}` is 0: it must be at least 1");
             }
         }
+        // An imaginer asks for envs + envs / 4 histories (spares for restarts).
+        let asked = self.imaginers.envs + self.imaginers.envs / 4;
+        if asked > rwm_learner::runner::MAX_CONTEXTS {
+            bail!(
+                "setting `imaginers.envs` is {}: each imaginer would ask for {asked} start histories, more than the \
+                 learner gives ({}); use more imaginers with fewer environments each",
+                self.imaginers.envs,
+                rwm_learner::runner::MAX_CONTEXTS
+            );
+        }
         let m = self.learner.mbpo.world_model.history;
         if m < 2 {
             bail!("setting `learner.mbpo.world_model.history` is {m}: the GRU needs a history of at least 2 steps");
@@ -294,6 +304,9 @@ mod tests {
         let mut c = ClusterConfig::default();
         c.actors.envs = 0;
         assert!(err(c).contains("`actors.envs` is 0"));
+        let mut c = ClusterConfig::default();
+        c.imaginers.envs = 60_000;
+        assert!(err(c).contains("`imaginers.envs` is 60000"));
         let mut c = ClusterConfig::default();
         c.evaluation.max_share = 1.5;
         assert!(err(c).contains("`evaluation.max_share` is 1.5"));
