@@ -148,6 +148,14 @@ impl Default for ImaginersConfig {
     }
 }
 
+impl ImaginersConfig {
+    /// Start histories an imaginer asks for at a time: one per environment and a quarter
+    /// more, the spares that restart environments whose imagined episode ended.
+    pub fn histories_per_request(&self) -> usize {
+        self.envs + self.envs / 4
+    }
+}
+
 impl RobotConfig {
     /// The task, `None` for the robot's own.
     pub fn task(&self) -> Option<&str> {
@@ -207,8 +215,7 @@ impl ClusterConfig {
                 bail!("setting `{name}` is 0: it must be at least 1");
             }
         }
-        // An imaginer asks for envs + envs / 4 histories (spares for restarts).
-        let asked = self.imaginers.envs + self.imaginers.envs / 4;
+        let asked = self.imaginers.histories_per_request();
         if asked > rwm_learner::runner::MAX_CONTEXTS {
             bail!(
                 "setting `imaginers.envs` is {}: each imaginer would ask for {asked} start histories, more than the \
@@ -241,14 +248,6 @@ impl ClusterConfig {
     /// The run folder, `{unix_time}` replaced by `unix_s`.
     pub fn run_dir_at(&self, unix_s: u64) -> PathBuf {
         PathBuf::from(self.run_dir.replace("{unix_time}", &unix_s.to_string()))
-    }
-}
-
-/// The cluster configuration a role runs with: the file's, checked, or the defaults.
-pub fn load_or_default(path: Option<&Path>) -> anyhow::Result<ClusterConfig> {
-    match path {
-        Some(p) => ClusterConfig::load(p),
-        None => Ok(ClusterConfig::default()),
     }
 }
 

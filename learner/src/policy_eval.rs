@@ -149,9 +149,10 @@ pub fn evaluate_policy(
     policy: &ActorCritic,
     cfg: &PolicyEvalConfig,
 ) -> Result<PolicyEvaluation, EvalError> {
-    let spec = {
-        let probe = robot_by_name(robot, task, 1, cfg.seed)?;
-        probe.task().evaluation()
+    // The task's own evaluation; a robot's default task is known once the robot is built.
+    let spec = match task {
+        Some(name) => rwm_actors::task_by_name(name)?.evaluation(),
+        None => robot_by_name(robot, None, 1, cfg.seed)?.task().evaluation(),
     };
     let episodes = if cfg.episodes == 0 { spec.episodes } else { cfg.episodes }.max(1);
     let mut env = robot_by_name(robot, task, episodes, cfg.seed)?;

@@ -22,7 +22,7 @@ use rwm_protocol::{session, ContextRequest, Contexts, RobotSpec, Role, Weights, 
 use zenoh::qos::CongestionControl;
 use zenoh::Wait;
 
-use crate::config::{load_or_default, ClusterConfig, ImaginersConfig};
+use crate::config::{ClusterConfig, ImaginersConfig};
 use crate::shell::{declare_alive, default_id, query_spec, Metrics, NetArgs, StopFlag};
 
 /// `rwm imaginer` flags. With `--config` the imagination settings come from that file
@@ -63,16 +63,15 @@ pub struct ImaginerArgs {
 impl ImaginerArgs {
     /// The effective `[imaginers]` settings: the file's, or the flags'.
     fn settings(&self) -> anyhow::Result<ImaginersConfig> {
-        let file = load_or_default(self.config.as_deref())?.imaginers;
-        if self.config.is_some() {
-            return Ok(file);
+        if let Some(path) = &self.config {
+            return Ok(ClusterConfig::load(path)?.imaginers);
         }
         let c = ImaginersConfig {
             envs: self.envs,
             steps: self.steps,
             rollouts_per_policy: self.rollouts_per_policy,
             policy_wait_s: self.policy_wait_s,
-            ..file
+            ..ImaginersConfig::default()
         };
         ClusterConfig { imaginers: c.clone(), ..ClusterConfig::default() }.checked()?;
         Ok(c)
@@ -154,7 +153,7 @@ pub fn run(args: ImaginerArgs) -> anyhow::Result<()> {
             made_for = (n.policy_version, 0, Instant::now());
         }
         // Start histories do not depend on the policy: fetch the next ones while waiting.
-        let count = settings.envs + settings.envs / 4;
+        let count = settings.histories_per_request();
         if prefetched.is_none() {
             prefetched = request_contexts(&session, &keys, &id, count);
         }

@@ -19,7 +19,7 @@ use zenoh::qos::CongestionControl;
 use zenoh::sample::SampleKind;
 use zenoh::Wait;
 
-use crate::config::{load_or_default, ClusterConfig};
+use crate::config::ClusterConfig;
 use crate::shell::{declare_alive, default_id, query_spec, ClusterRobotArgs, Metrics, NetArgs, StopFlag};
 
 /// `rwm learner` flags. With `--config` every setting comes from that file (what `rwm
@@ -56,8 +56,8 @@ pub struct LearnerArgs {
 impl LearnerArgs {
     /// The effective configuration: the file's, or the defaults with these flags.
     fn settings(&self) -> anyhow::Result<ClusterConfig> {
-        if self.config.is_some() {
-            return load_or_default(self.config.as_deref());
+        if let Some(path) = &self.config {
+            return ClusterConfig::load(path);
         }
         let mut c = ClusterConfig::default();
         c.robot.name.clone_from(&self.robot.robot);
