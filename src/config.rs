@@ -68,6 +68,9 @@ pub struct ActorsConfig {
     pub steps_per_batch: usize,
     /// Pace control at real time, like real robots (default: true; false: flat out).
     pub realtime: bool,
+    /// Simulator threads per actor (default: 0, which is 1 when paced at real time and
+    /// every core the process may use when flat out).
+    pub threads: usize,
 }
 
 /// The recorder (and the defaults of `rwm record`).
@@ -127,7 +130,7 @@ impl Default for RobotConfig {
 }
 impl Default for ActorsConfig {
     fn default() -> Self {
-        ActorsConfig { count: 1, envs: 8, steps_per_batch: 8, realtime: true }
+        ActorsConfig { count: 1, envs: 8, steps_per_batch: 8, realtime: true, threads: 0 }
     }
 }
 impl Default for RecorderConfig {

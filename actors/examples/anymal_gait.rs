@@ -1,7 +1,8 @@
 //! Diagnostic: runs the scripted trot on N randomized `anymal_velocity` environments and
 //! prints falls, ended episodes, mean forward speed and per-foot contact statistics.
 //! Gait settings from the environment: K_ROLL, K_PITCH, HZ, LIFT, STRIDE, NOISE, KNEE;
-//! SOLVER_ITERATIONS sets rapier's solver iterations per physics step.
+//! SOLVER_ITERATIONS sets rapier's solver iterations per physics step, SUBSTEPS the physics
+//! steps per control step, PGS rapier's PGS sweeps, FRICBIAS=0|1 friction in its bias pass, ARMATURE the actuators' armature.
 //!
 //! `cargo run --release -p rwm-actors --example anymal_gait -- [envs] [seconds] [seed]`
 
@@ -35,7 +36,19 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     // SOLVER_ITERATIONS overrides rapier's solver iterations per physics step.
     let mut task = rwm_actors::task::AnymalConfig::default();
     if let Some(n) = std::env::var("SOLVER_ITERATIONS").ok().and_then(|s| s.parse().ok()) {
-        task.solver_iterations = n;
+        task.solver.iterations = n;
+    }
+    if let Some(n) = std::env::var("SUBSTEPS").ok().and_then(|s| s.parse().ok()) {
+        task.substeps = n;
+    }
+    if let Some(n) = std::env::var("PGS").ok().and_then(|s| s.parse().ok()) {
+        task.solver.pgs_iterations = n;
+    }
+    if let Ok(v) = std::env::var("FRICBIAS") {
+        task.solver.friction_in_bias_pass = v == "1";
+    }
+    if let Some(a) = std::env::var("ARMATURE").ok().and_then(|s| s.parse().ok()) {
+        task.armature = a;
     }
     let urdf = include_str!("../robots/anymal.urdf");
     let model =

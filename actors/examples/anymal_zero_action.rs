@@ -4,12 +4,14 @@
 //! once with each randomization turned off in turn.
 //!
 //! `cargo run --release -p rwm-actors --example anymal_zero_action -- [envs] [seconds]`;
-//! environment variables KP, KD, ARMATURE override the task's PD and armature, TRACE=<env>
+//! environment variables KP, KD, ARMATURE, SUBSTEPS, SOLVER_ITERATIONS, PGS, FRICBIAS override the task's PD,
+//! armature, physics steps per control step and rapier solver iterations, TRACE=<env>
 //! prints that environment's state every other step of the first run.
 
 use std::path::Path;
 
 use rwm_actors::task::{AnymalConfig, AnymalVelocity};
+use rwm_actors::sim::Solver;
 use rwm_actors::{LoadOptions, Robot, RobotModel, StepBatch, VecEnv};
 
 fn run(
@@ -85,11 +87,18 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let seconds: f32 = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(5.0);
     let steps = (seconds / 0.02) as usize;
     let env_f = |k: &str, d: f32| std::env::var(k).ok().and_then(|s| s.parse().ok()).unwrap_or(d);
+    let d = AnymalConfig::default();
     let on = AnymalConfig {
         kp: env_f("KP", 80.0),
         kd: env_f("KD", 5.0),
         armature: env_f("ARMATURE", 0.02),
-        ..AnymalConfig::default()
+        substeps: env_f("SUBSTEPS", d.substeps as f32) as usize,
+        solver: Solver {
+            iterations: env_f("SOLVER_ITERATIONS", d.solver.iterations as f32) as usize,
+            pgs_iterations: env_f("PGS", d.solver.pgs_iterations as f32) as usize,
+            friction_in_bias_pass: env_f("FRICBIAS", d.solver.friction_in_bias_pass as u8 as f32) > 0.0,
+        },
+        ..d.clone()
     };
     run("all randomization on", on.clone(), envs, steps, std::env::var("TRACE").is_ok())?;
     let none = AnymalConfig {

@@ -16,7 +16,7 @@
 //!
 //! Actions are zero unless `G1_POLICY` is set (`G1_POLICY=` runs the balance exploration
 //! with its defaults; `G1_POLICY=k_pitch=0.5,ankle_pitch_bias=0` overrides settings).
-//! `G1_GAINS=knee=200/5` overrides PD gains, `G1_SOLVER_ITERATIONS=2` rapier's solver iterations, `G1_DAMP=knee=5` adds URDF joint damping, and
+//! `G1_GAINS=knee=200/5` overrides PD gains, `G1_SOLVER_ITERATIONS=2` rapier's solver iterations, `G1_SUBSTEPS=2` physics steps per control step, `G1_PGS=4` PGS sweeps, `G1_FRICBIAS=1` friction in the bias pass, `G1_DAMP=knee=5` adds URDF joint damping, and
 //! `G1_TRACE=variant:env` prints that one environment's joints, torques and soles instead.
 
 use rwm_actors::task::g1::{G1Config, G1Velocity, PdGains, G1_CONTACT_LINKS};
@@ -65,7 +65,16 @@ fn variant(name: &str) -> Option<G1Config> {
     let mut c = G1Config::default();
     gains(&mut c);
     if let Some(n) = std::env::var("G1_SOLVER_ITERATIONS").ok().and_then(|s| s.parse().ok()) {
-        c.solver_iterations = n;
+        c.solver.iterations = n;
+    }
+    if let Some(n) = std::env::var("G1_PGS").ok().and_then(|s| s.parse().ok()) {
+        c.solver.pgs_iterations = n;
+    }
+    if let Ok(v) = std::env::var("G1_FRICBIAS") {
+        c.solver.friction_in_bias_pass = v == "1";
+    }
+    if let Some(n) = std::env::var("G1_SUBSTEPS").ok().and_then(|s| s.parse().ok()) {
+        c.substeps = n;
     }
     match name {
         "all" => {}

@@ -43,6 +43,14 @@
 //! 72 / 71 / 81 / 80% (LF RF LH RH), 1311-1625 touch-downs per foot (before the armature
 //! and these reflexes: 72 falls / 101 ended, 0.021 m/s).
 //!
+//! The lift is 0.4-0.55 rad since the drives became implicit and the quadruped's physics
+//! 50 Hz (`task::anymal`): the implicit drive lags a fast knee target by a step or two, and
+//! with the old 0.3-0.45 the hind feet stayed down 85 % of the time and the trot barely
+//! moved (0.005 m/s). With 0.4-0.55 (`anymal_gait -- 32 60 SEED`, seeds 0 and 1): falls per
+//! ended episode 0.28 and 0.30, mean v_x 0.035 and 0.040 m/s, feet in contact 66-75 % of the
+//! steps; the explicit 200 Hz drive with 0.3-0.45 gave 0.39 and 0.45, 0.032 and 0.043 m/s,
+//! 72-80 %.
+//!
 //! Each environment draws its frequency, stride (negative walks backwards), lift, lateral
 //! and turning amplitudes uniformly from the configured ranges, and redraws them every
 //! `redraw_s` seconds (staggered), so the data covers a spread of speeds and contact
@@ -84,7 +92,7 @@ pub struct GaitConfig {
     pub frequency_hz: [f32; 2],
     /// Hip flexion amplitude (default: [-0.1, 0.25] rad; negative walks backwards).
     pub stride: [f32; 2],
-    /// Knee flexion at mid-swing (default: [0.3, 0.45] rad).
+    /// Knee flexion at mid-swing (default: [0.4, 0.55] rad; see the module docs).
     pub lift: [f32; 2],
     /// Hip abduction amplitude, sideways stepping (default: [-0.05, 0.05] rad).
     pub lateral: [f32; 2],
@@ -132,7 +140,7 @@ impl Default for GaitConfig {
         Self {
             frequency_hz: [1.6, 2.4],
             stride: [-0.1, 0.25],
-            lift: [0.3, 0.45],
+            lift: [0.4, 0.55],
             lateral: [-0.05, 0.05],
             turn: [-0.05, 0.05],
             knee_stance: 0.1,

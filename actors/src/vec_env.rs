@@ -3,8 +3,10 @@
 //! Per control step (dt = 0.02 s) and environment:
 //! 1. clip a_t to [-1, 1]; joint targets q* = default + scale * a_t; a floating base may
 //!    get a push ([`SimTask::push`]);
-//! 2. 4 physics substeps of 5 ms, each: read q, qdot; tau = PD(q*, q, qdot) clamped to the
-//!    effort limit (passive joints: 0); apply tau; step the rapier world;
+//! 2. set each actuated joint's implicit PD drive to q* ([`SimWorld::set_joint_drive`]:
+//!    rapier's joint motor, tau = PD(q*, q, qdot) clamped to the effort limit, solved with
+//!    the contacts; passive joints: no effort); the task's physics substeps (e.g. 4 of
+//!    5 ms); the applied tau, read back at the state the step ends in;
 //! 3. measure o_{t+1}, c_{t+1} ([`SimTask::observe`], or [`SimTask::observe_body`] with
 //!    the base state and contact forces for a floating base); r_t and the termination from
 //!    [`crate::task::Task::reward`] (the same function an imaginer calls on predictions),
@@ -172,14 +174,18 @@ impl Env {
             self.world.push_base(dv);
         }
 
+        // Implicit PD: the targets hold over the control step, the physics solves the
+        // drives, and the torque each applied is read back at the state the step ends in.
+        for (act, &target) in shared.actuation.iter().zip(&self.targets) {
+            self.world.set_joint_drive(act.joint, target, &act.pd);
+        }
         for _ in 0..shared.substeps {
-            self.world.joint_state(&mut self.q, &mut self.qdot);
-            for (act, &target) in shared.actuation.iter().zip(&self.targets) {
-                let j = act.joint;
-                self.effort[j] = act.pd.effort(target, self.q[j], self.qdot[j]);
-            }
-            self.world.set_joint_efforts(&self.effort);
             self.world.step();
+        }
+        self.world.joint_state(&mut self.q, &mut self.qdot);
+        for (act, &target) in shared.actuation.iter().zip(&self.targets) {
+            let j = act.joint;
+            self.effort[j] = act.pd.effort(target, self.q[j], self.qdot[j]);
         }
 
         let mut next_obs = std::mem::take(&mut self.row_next_obs);
@@ -307,7 +313,7 @@ impl VecEnv {
         }
         let config = SimConfig {
             physics_dt: (task.dt() / substeps as f64) as f32,
-            solver_iterations: task.solver_iterations(),
+            solver: task.solver(),
             ..SimConfig::default()
         };
         let n_joints = joint_names.len();
@@ -384,9 +390,19 @@ impl VecEnv {
         Ok(vec_env)
     }
 
-    /// Steps the environments on `threads` OS threads (default 1; results do not depend on it).
+    /// Steps the environments on `threads` OS threads (default 1; 0: every core this process
+    /// may use). Each environment is its own rapier world with its own RNG, so the results
+    /// do not depend on it.
     pub fn set_threads(&mut self, threads: usize) {
-        self.threads = threads.max(1);
+        self.threads = match threads {
+            0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
+            n => n,
+        };
+    }
+
+    /// The OS threads [`Robot::step`] uses.
+    pub fn threads(&self) -> usize {
+        self.threads
     }
 
     /// The task.

@@ -46,6 +46,10 @@ pub struct ActorArgs {
     #[arg(long, default_value_t = ActorsConfig::default().realtime, num_args = 0..=1, default_missing_value = "true",
           action = clap::ArgAction::Set, conflicts_with = "config")]
     pub realtime: bool,
+    /// Simulator threads (0: 1 when paced at real time, every core this process may use
+    /// when flat out; `actors.threads`).
+    #[arg(long, default_value_t = ActorsConfig::default().threads, conflicts_with = "config")]
+    pub threads: usize,
     /// Stop after this many control steps (default: run until stopped).
     #[arg(long)]
     pub max_steps: Option<u64>,
@@ -84,7 +88,8 @@ pub fn run_until(mut args: ActorArgs, stop: StopFlag) -> anyhow::Result<()> {
     rwm_protocol::keys::check_chunk("actor id", &id)?;
     if let Some(path) = &args.config {
         let c = ClusterConfig::load(path)?;
-        (args.envs, args.steps_per_batch, args.realtime) = (c.actors.envs, c.actors.steps_per_batch, c.actors.realtime);
+        (args.envs, args.steps_per_batch, args.realtime, args.threads) =
+            (c.actors.envs, c.actors.steps_per_batch, c.actors.realtime, c.actors.threads);
         args.robot = ClusterRobotArgs { robot: c.robot.name.clone(), task: c.robot.task().map(str::to_owned) };
     }
     if args.envs == 0 || args.steps_per_batch == 0 {
@@ -92,6 +97,10 @@ pub fn run_until(mut args: ActorArgs, stop: StopFlag) -> anyhow::Result<()> {
     }
     let mut robot = rwm_actors::robot_by_name(&args.robot.robot, args.robot.task.as_deref(), args.envs, args.seed)
         .with_context(|| format!("building robot {:?}", args.robot.robot))?;
+    robot.set_threads(match (args.threads, args.realtime) {
+        (0, true) => 1,
+        (n, _) => n,
+    });
     let mut spec = rwm_actors::spec_of(&robot, &id);
     let digest = spec_digest(&spec);
     let session = session::open(&net)?;

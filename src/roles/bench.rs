@@ -1,7 +1,7 @@
 //! `rwm bench`: benchmark programs that print rates (never timed tests).
 //!
-//! - `rwm bench sim`: control steps per second per core for each built-in task
-//!   (one thread, physics and task code, no network).
+//! - `rwm bench sim` ([`sim`]): control steps per second for each built-in task, per core
+//!   and per thread count (physics and task code, no network), MuJoCo beside it.
 //! - `rwm bench data-plane`: transitions per second from actors through zenoh into
 //!   MCAP, with the loss check: the recorder's count must equal what the actors sent.
 //!   Actors run with `--synthetic` (batches of the pendulum's shape without
@@ -19,18 +19,14 @@ use rwm_protocol::session::{free_local_port, open, NetConfig};
 use rwm_protocol::{Keys, Role};
 use zenoh::Wait;
 
+mod sim;
+
 /// `rwm bench` subcommands.
 #[derive(clap::Subcommand, Debug, Clone)]
 pub enum BenchCommand {
-    /// Sim control steps/s per core for each built-in task.
-    Sim {
-        /// Environments stepped together.
-        #[arg(long, default_value_t = 64)]
-        envs: usize,
-        /// Control steps to time (after 50 warm-up steps).
-        #[arg(long, default_value_t = 500)]
-        steps: usize,
-    },
+    /// Sim control steps/s per core and per thread count for each built-in robot, with
+    /// MuJoCo beside it (`--mujoco`).
+    Sim(sim::SimArgs),
     /// Transitions/s from actors through zenoh into MCAP, zero loss checked.
     DataPlane {
         /// Actor processes.
@@ -89,7 +85,7 @@ pub enum BenchCommand {
 /// Runs one benchmark.
 pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
     match cmd {
-        BenchCommand::Sim { envs, steps } => sim(envs, steps),
+        BenchCommand::Sim(args) => sim::run(args),
         BenchCommand::DataPlane { actors, envs, steps_per_batch, seconds } => {
             data_plane(actors, envs, steps_per_batch, seconds)
         }
@@ -100,40 +96,6 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
             compare(&task, budget_s, model_free_budget_s, seed, skip_mbpo)
         }
     }
-}
-
-fn sim(envs: usize, steps: usize) -> anyhow::Result<()> {
-    println!(
-        "rwm bench sim: {envs} envs, {steps} control steps, 1 thread, domain randomization as each task's default (on for anymal_velocity); actions: each task's data-collection policy"
-    );
-    for builtin in rwm_actors::BUILTIN_ROBOTS {
-        let mut robot = rwm_actors::robot_by_name(builtin.name, None, envs, 0)?;
-        let info = robot.info().clone();
-        let act_dim = info.layouts.action.dim;
-        let mut policy = rwm_actors::DataPolicy::for_task(&info.task, envs, act_dim, info.dt as f32, 0);
-        let mut actions = vec![0f32; envs * act_dim];
-        let mut out = StepBatch::default();
-        let mut run = |robot: &mut rwm_actors::VecEnv, n: usize| -> anyhow::Result<()> {
-            for _ in 0..n {
-                policy.act(robot.policy_observations(), &mut actions);
-                out.clear();
-                robot.step(&actions, &mut out)?;
-            }
-            Ok(())
-        };
-        run(&mut robot, 50)?;
-        let t = Instant::now();
-        run(&mut robot, steps)?;
-        let s = t.elapsed().as_secs_f64();
-        println!(
-            "  {:<18} {:>10.0} control steps/s per core  ({} physics substeps each, dt {} s)",
-            info.task,
-            (envs * steps) as f64 / s,
-            info.substeps,
-            info.dt
-        );
-    }
-    Ok(())
 }
 
 fn data_plane(actors: usize, envs: usize, steps_per_batch: usize, seconds: f64) -> anyhow::Result<()> {

@@ -36,6 +36,9 @@ pub struct CollectArgs {
     /// Random seed of the actor.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Simulator threads of the actor, which steps flat out (0: every core this process may use).
+    #[arg(long, default_value_t = 0)]
+    pub threads: usize,
 }
 
 /// Runs the collection and prints the dataset folder and its summary.
@@ -111,6 +114,10 @@ pub fn run(args: CollectArgs) -> anyhow::Result<()> {
         steps.to_string(),
         "--steps-per-batch".into(),
         "10".into(),
+        "--realtime".into(),
+        "false".into(),
+        "--threads".into(),
+        args.threads.to_string(),
     ];
     if let Some(t) = &args.robot.task {
         actor_args.extend(["--task".into(), t.clone()]);

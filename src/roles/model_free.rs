@@ -47,8 +47,8 @@ pub struct ModelFreeArgs {
     /// Seed of the simulator and of libtorch.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Simulator threads (default: both cores of this machine).
-    #[arg(long, default_value_t = 2)]
+    /// Simulator threads (0: every core this process may use).
+    #[arg(long, default_value_t = 0)]
     pub threads: usize,
     /// libtorch threads for action sampling and the PPO update (default 1: the networks
     /// are small, and on a loaded 2-core machine a second OpenMP thread spin-waits).
@@ -139,7 +139,10 @@ fn progress_line(r: &IterationReport) -> String {
 
 /// Trains, printing progress and the summary.
 pub fn run(args: ModelFreeArgs) -> anyhow::Result<()> {
-    let threads = args.threads.max(1);
+    let threads = match args.threads {
+        0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
+        n => n,
+    };
     tch::set_num_threads(args.torch_threads.max(1) as i32);
     let cfg = ModelFreeConfig {
         robot: args.robot.robot.clone(),

@@ -1,8 +1,13 @@
-//! Joint-position PD actuators with effort limits, computed by us at every physics substep
-//! (200 Hz), not by the physics engine's motors, so that the torque is known exactly and
-//! can be part of the world-model state.
+//! Joint-position PD actuators with effort limits:
 //!
 //! tau = clamp(Kp * (q_target - q) - Kd * qdot, -effort, +effort)
+//!
+//! The physics solves them implicitly (rapier's force-based joint motors,
+//! [`crate::sim::SimWorld::set_joint_drive`]: backward Euler, so the torque is the PD at the
+//! state the step ends in), which stays stable at any stiffness and physics rate where the
+//! torque computed from the state at the start of each step did not (paper Table S4's
+//! 200 Hz needed an armature against a knee's chatter). [`PdActuator::effort`] evaluated
+//! after the step is that torque, part of the world-model state.
 
 use std::f32::consts::PI;
 

@@ -5,4 +5,4 @@ pub mod actuator;
 pub mod world;
 
 pub use actuator::{wrap_angle, PdActuator};
-pub use world::{BaseState, SimConfig, SimWorld, TrackedPoint, WorldBinding};
+pub use world::{BaseState, SimConfig, SimWorld, Solver, TrackedPoint, WorldBinding};

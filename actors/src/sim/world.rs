@@ -21,13 +21,18 @@
 //! velocity pushes on the base.
 
 use rapier3d::prelude::{
-    ColliderBuilder, ColliderHandle, MassProperties, MultibodyJointHandle, PhysicsWorld, Pose, RigidBodyBuilder,
-    RigidBodyHandle, RigidBodyType, Rotation, Vector,
+    ColliderBuilder, ColliderHandle, JointAxis, MassProperties, MotorModel, MultibodyJointHandle, PhysicsWorld, Pose,
+    RigidBodyBuilder, RigidBodyHandle, RigidBodyType, Rotation, Vector,
 };
 use rapier3d_urdf::UrdfMultibodyOptions;
 
 use crate::error::UrdfError;
+use crate::sim::actuator::PdActuator;
 use crate::urdf::{JointKind, RobotModel};
+
+/// rapier's joint axes in the order of its 6-vector of joint coordinates.
+const JOINT_AXES: [JointAxis; 6] =
+    [JointAxis::LinX, JointAxis::LinY, JointAxis::LinZ, JointAxis::AngX, JointAxis::AngY, JointAxis::AngZ];
 
 /// Physics settings of one environment.
 #[derive(Debug, Clone, PartialEq)]
@@ -40,10 +45,30 @@ pub struct SimConfig {
     /// (default: `[100, 100, 0.05]` m: a legged robot walking at 2 m/s stays on it for a
     /// 20 s episode from any start near the origin).
     pub ground_half_extents: [f32; 3],
-    /// Rapier's solver iterations per physics step (default: 4, rapier's own). Its solver
-    /// (TGS soft) integrates a substep per iteration, and a multibody's mass matrix is
-    /// rebuilt at each: the main cost of a legged robot's step.
-    pub solver_iterations: usize,
+    /// Rapier's constraint solver (default: rapier's own settings).
+    pub solver: Solver,
+}
+
+/// Rapier's constraint solver settings for one physics step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Solver {
+    /// Solver iterations (rapier's `num_solver_iterations`, default 4). Rapier's solver (TGS
+    /// soft) integrates a substep of dt / iterations at each, and rebuilds a multibody's
+    /// mass matrix (and its LU) there: the main cost of a legged robot's step.
+    pub iterations: usize,
+    /// Projected Gauss-Seidel sweeps over the constraints per iteration (rapier's
+    /// `num_internal_pgs_iterations`, default 1): cheap, no mass-matrix rebuild; what keeps
+    /// feet from slipping when the step is coarse.
+    pub pgs_iterations: usize,
+    /// Friction is also solved in the pass that corrects penetration (rapier's
+    /// `friction_in_bias_pass`, default false).
+    pub friction_in_bias_pass: bool,
+}
+
+impl Default for Solver {
+    fn default() -> Self {
+        Self { iterations: 4, pgs_iterations: 1, friction_in_bias_pass: false }
+    }
 }
 
 impl Default for SimConfig {
@@ -52,7 +77,7 @@ impl Default for SimConfig {
             physics_dt: 1.0 / 200.0,
             gravity: [0.0, 0.0, -9.81],
             ground_half_extents: [100.0, 100.0, 0.05],
-            solver_iterations: 4,
+            solver: Solver::default(),
         }
     }
 }
@@ -188,7 +213,10 @@ impl SimWorld {
         let mut physics = PhysicsWorld::new();
         physics.gravity = Vector::from_array(config.gravity);
         physics.integration_parameters.dt = config.physics_dt;
-        physics.integration_parameters.num_solver_iterations = config.solver_iterations.max(1);
+        let solver = config.solver;
+        physics.integration_parameters.num_solver_iterations = solver.iterations.max(1);
+        physics.integration_parameters.num_internal_pgs_iterations = solver.pgs_iterations.max(1);
+        physics.integration_parameters.friction_in_bias_pass = solver.friction_in_bias_pass;
 
         let [hx, hy, hz] = config.ground_half_extents;
         let ground_body = physics.bodies.insert(RigidBodyBuilder::fixed().translation(Vector::new(0.0, 0.0, -hz)));
@@ -393,6 +421,33 @@ impl SimWorld {
             };
             multibody.armature_mut()[assembly_id] = a;
         }
+    }
+
+    /// Drives bound joint `j` towards `target` (rad or m) with `pd` until changed: rapier's
+    /// force-based joint motor, a spring-damper (stiffness Kp, damping Kd) solved implicitly
+    /// with the joint's other constraints, its effort bounded by `pd.effort` inside the
+    /// solver. Its torque is `pd.effort(target, q, qdot)` at the state the step ends in
+    /// (backward Euler), which is what [`crate::sim::PdActuator::effort`] reports after the
+    /// step. With `pd.wrap_error` the target is moved by whole turns to the one nearest the
+    /// joint's current angle (a continuous joint's motor would otherwise unwind it).
+    pub fn set_joint_drive(&mut self, j: usize, target: f32, pd: &PdActuator) {
+        let Some(joint) = self.joints.get(j) else { return };
+        let Some((multibody, link_id)) = self.physics.multibody_joints.get_mut(joint.handle) else {
+            return;
+        };
+        let Some(link) = multibody.link_mut(link_id) else { return };
+        let target = if pd.wrap_error {
+            let q = link.joint.coords()[joint.coord];
+            q + crate::sim::wrap_angle(target - q)
+        } else {
+            target
+        };
+        let axis = JOINT_AXES[joint.coord];
+        link.joint
+            .data
+            .set_motor(axis, target, 0.0, pd.kp, pd.kd)
+            .set_motor_max_force(axis, pd.effort)
+            .set_motor_model(axis, MotorModel::ForceBased);
     }
 
     /// Sets the efforts (N m or N) that act on the bound joints during the next
@@ -606,17 +661,16 @@ mod tests {
         SimWorld::new(&model, &[joint.to_string()], &points, &SimConfig::default()).unwrap()
     }
 
-    /// Runs `steps` physics steps under the PD actuator; returns the last (q, qdot, effort).
+    /// Runs `steps` physics steps under the implicit PD drive; returns the last (q, qdot,
+    /// applied effort).
     fn hold(world: &mut SimWorld, pd: &PdActuator, target: f32, steps: usize) -> (f32, f32, f32) {
-        let (mut q, mut qd, mut tau) = ([0.0], [0.0], 0.0);
+        let (mut q, mut qd) = ([0.0], [0.0]);
+        world.set_joint_drive(0, target, pd);
         for _ in 0..steps {
-            world.joint_state(&mut q, &mut qd);
-            tau = pd.effort(target, q[0], qd[0]);
-            world.set_joint_efforts(&[tau]);
             world.step();
         }
         world.joint_state(&mut q, &mut qd);
-        (q[0], qd[0], tau)
+        (q[0], qd[0], pd.effort(target, q[0], qd[0]))
     }
 
     #[test]
@@ -657,12 +711,10 @@ mod tests {
         let pd = PdActuator { kp: 100.0, kd: 5.0, effort: 2.0, wrap_error: false };
         let mut max_q: f32 = 0.0;
         let (mut q, mut qd) = ([0.0], [0.0]);
+        w.set_joint_drive(0, 1.5, &pd);
         for _ in 0..1000 {
-            w.joint_state(&mut q, &mut qd);
-            let tau = pd.effort(1.5, q[0], qd[0]);
-            assert!(tau.abs() <= 2.0);
-            w.set_joint_efforts(&[tau]);
             w.step();
+            w.joint_state(&mut q, &mut qd);
             max_q = max_q.max(q[0]);
         }
         let mgl = 9.81 * 0.5;

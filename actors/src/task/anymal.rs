@@ -18,41 +18,40 @@
 //! ANYmal's actuators are much stiffer than 40. [`AnymalConfig::kp`] sets it. (These Kp
 //! figures were measured before the armature below and not measured again.)
 //!
-//! Why every joint has an armature (reflected rotor inertia) of 0.02 kg m^2: the PD torque
-//! is computed from q and qdot at each 5 ms physics step and held over the step, so its
-//! damping is explicit, and explicit damping is stable only while Kd dt / I < 2 for the
-//! inertia I the joint moves. A shank with its foot in the air is I = 0.005 + 0.5 kg *
-//! (0.12 m)^2 = 0.0122 kg m^2 about the knee: Kd dt / I = 5 * 0.005 / 0.0122 = 2.05, and
-//! such a knee chattered, its velocity changing sign at every physics step, its torque at
-//! the +-80 N m limit (test `a_leg_in_the_air_settles_under_the_pd`). Every episode starts
-//! with the feet in the air, so with the randomized start pose 14 of 48 robots fell over
-//! within 5 s at a zero action (9 of 48 with the joint start as the only randomization, 0
-//! with everything but the joint start off but pushes: each randomization turned on alone,
-//! `cargo run --release -p rwm-actors --example anymal_zero_action -- 48 5` with
-//! `ARMATURE=0`). A geared motor's rotor adds its inertia times the gear ratio squared to
-//! the joint (e.g. 1e-5 kg m^2 behind a 45:1 gear: 0.02 kg m^2); with 0.02 kg m^2,
-//! Kd dt / I = 0.78 at the knee, the chatter is gone and 3 of 48 fall within 5 s (0 of 48
-//! without pushes; the 3 are pushed over: a push of up to 0.5 m/s per axis is a large
-//! disturbance for a body standing on PD alone). [`AnymalConfig::armature`] sets it.
+//! Why every joint has an armature (reflected rotor inertia) of 0.02 kg m^2: while the PD
+//! torque was computed from q and qdot at the start of each 5 ms physics step (explicit
+//! damping, stable only while Kd dt / I < 2), a shank with its foot in the air (I = 0.0122
+//! kg m^2 about the knee: Kd dt / I = 2.05) chattered at the +-80 N m limit and 14 of 48
+//! randomized robots fell within 5 s at a zero action. A geared motor's rotor adds its
+//! inertia times the gear ratio squared to the joint (e.g. 1e-5 kg m^2 behind a 45:1 gear:
+//! 0.02 kg m^2), which ended the chatter. The drives are implicit now (rapier's joint
+//! motors, [`crate::sim::SimWorld::set_joint_drive`]; test `a_leg_in_the_air_settles_under_the_pd`),
+//! stable without it; the armature stays as the physical rotor inertia it stands for.
+//! [`AnymalConfig::armature`] sets it.
 //!
-//! Why 2 rapier solver iterations per physics step and not rapier's 4: rapier's solver
-//! integrates one substep per iteration and rebuilds the 18-DOF multibody's mass matrix at
-//! each, which was 60 % of the step's time (perf); 2 iterations make the simulator 1.85x
-//! faster (64 randomized robots on the scripted trot, 1 thread: 1,320 -> 2,439 control
-//! steps/s; `rwm bench sim --envs 64 --steps 300` then gives 2,746) and the physics
-//! stays 200 Hz (the PD torque is still computed every 5 ms). What was measured to change
-//! nothing visible: zero-action falls (3 of 48 in 5 s, all pushed, with 4 or 2 iterations;
-//! `anymal_zero_action -- 48 5`), the scripted trot (`anymal_gait -- 32 60 SEED`, seeds 0
-//! and 1, `SOLVER_ITERATIONS=4` or `2`: 92 falls in 211 ended episodes with 4, 90 in 213 with
-//! 2, 0.037-0.039 m/s with either, feet in contact 72-80 % of the steps with either), and
-//! every test of this module and of the gait.
-//! [`AnymalConfig::solver_iterations`] sets it.
+//! Why physics at 50 Hz (one physics step per control step) with 1 rapier solver iteration
+//! of 8 PGS sweeps and friction in the penetration pass: rapier's solver integrates one
+//! substep per iteration and rebuilds the 18-DOF multibody's mass matrix and its LU at each,
+//! half of the step's time (perf); it ran at 200 Hz with 2 iterations, 8 rebuilds per
+//! control step, and the implicit drives let that be 1 (7x the control steps per second,
+//! `rwm bench sim`). With rapier's 1 PGS sweep the coarse step let feet slip (38 of 48 fell
+//! within 5 s at a zero action, all 48 at friction 0.5); 8 sweeps with friction in the
+//! penetration pass hold them. The implicit drive lags a fast knee target by a step or two
+//! at this rate, so the scripted trot lifts its feet 0.1 rad higher than before
+//! ([`crate::GaitConfig::lift`]). Measured before (200 Hz, explicit PD, 2 iterations, lift
+//! 0.3-0.45) and after, same commands: zero-action falls within 5 s, 3 of 48 (all pushed)
+//! -> 1 of 48 (`anymal_zero_action -- 48 5`; 10 -> 4 of 48 with a push every 2 s); the
+//! scripted trot (`anymal_gait -- 32 60 SEED`, seeds 0 and 1): falls per ended episode 0.39
+//! and 0.45 -> 0.28 and 0.30, forward speed 0.032 and 0.043 -> 0.035 and 0.040 m/s, feet in
+//! contact 72-80 % -> 66-75 % of the steps, touch-downs per foot 2,890-3,130 -> 3,230-3,620.
+//! At 100 Hz (2 rebuilds) the old lift gave 0.32 and 0.37 falls per episode and 0.023 and
+//! 0.018 m/s. [`AnymalConfig::substeps`] and [`AnymalConfig::solver`] set it.
 //!
 //! - Action 12 = joint position targets, q* = q0 + 0.5 a rad.
 //! - World-model state 45 = base linear velocity (3, m/s, base frame), base angular velocity
 //!   (3, rad/s, base frame), projected gravity (3, unit vector of gravity in the base frame:
 //!   `[0, 0, -1]` upright), joint positions relative to q0 (12, rad), joint velocities
-//!   (12, rad/s), joint torques applied during the last physics substep (12, N m).
+//!   (12, rad/s), joint torques the drives applied at the end of the step (12, N m).
 //! - Privileged 8 = thigh contact (4, LF RF LH RH), foot contact (4, LF RF LH RH): 1 when the
 //!   link's normal contact force against the ground exceeds 1 N, else 0 (all contact flags).
 //! - Command 3 = (v_x, v_y) m/s and w_z rad/s in the base frame, each uniform in [-1, 1],
@@ -105,7 +104,7 @@ use super::{
     random_episode_physics, random_push, sum_sq, weighted_reward, ActuatorRole, BaseState, BodySensors, EpisodePhysics,
     FloatingBaseRole, JointRole, Layout, RewardOutput, RewardState, RewardTerm, Sensors, SimTask, Task, TaskLayouts,
 };
-use crate::sim::TrackedPoint;
+use crate::sim::{Solver, TrackedPoint};
 
 /// Leg names in joint-vector order.
 pub const LEGS: [&str; 4] = ["LF", "RF", "LH", "RH"];
@@ -171,8 +170,11 @@ pub struct AnymalConfig {
     pub kd: f32,
     /// Reflected rotor inertia of every actuator (default: 0.02 kg m^2; see the module docs).
     pub armature: f32,
-    /// Rapier solver iterations per 5 ms physics step (default: 2; see the module docs).
-    pub solver_iterations: usize,
+    /// Physics steps per 20 ms control step (default: 1, 50 Hz; see the module docs).
+    pub substeps: usize,
+    /// Rapier's solver per physics step (default: 1 iteration of 8 PGS sweeps, friction in
+    /// the penetration pass too; see the module docs).
+    pub solver: Solver,
     /// Target change per unit action (default: 0.5 rad).
     pub action_scale: f32,
     /// Episode length (default: 1000 steps = 20 s).
@@ -215,7 +217,8 @@ impl Default for AnymalConfig {
             kp: 80.0,
             kd: 5.0,
             armature: 0.02,
-            solver_iterations: 2,
+            substeps: 1,
+            solver: Solver { iterations: 1, pgs_iterations: 8, friction_in_bias_pass: true },
             action_scale: 0.5,
             episode_steps: 1000,
             command_period_steps: 500,
@@ -443,8 +446,12 @@ impl SimTask for AnymalVelocity {
         &self.joints
     }
 
-    fn solver_iterations(&self) -> usize {
-        self.config.solver_iterations
+    fn substeps(&self) -> usize {
+        self.config.substeps
+    }
+
+    fn solver(&self) -> Solver {
+        self.config.solver
     }
 
     fn tracked_points(&self) -> &[TrackedPoint] {
@@ -763,41 +770,57 @@ mod tests {
     }
 
     /// Regression (issue 4): a leg in the air under the task's PD settles instead of chattering
-    /// at the effort limit (base held fixed in the air, knee started 0.05 rad off).
+    /// at the effort limit (base held fixed in the air, knee started 0.05 rad off, no
+    /// armature): the explicit PD of before, computed from the state at the start of each
+    /// 5 ms step, chattered (Kd dt / I = 2.05 > 2 at the knee); the implicit drive does not,
+    /// at 200 Hz or at the task's physics rate.
     #[test]
     fn a_leg_in_the_air_settles_under_the_pd() {
         use crate::sim::{PdActuator, SimConfig, SimWorld};
-        let run = |armature: f32| {
+        let c = AnymalConfig::default();
+        let pd = PdActuator { kp: c.kp, kd: c.kd, effort: 80.0, wrap_error: false };
+        let run = |implicit: bool, physics_dt: f32| {
             let urdf = include_str!("../../robots/anymal.urdf");
             let model = RobotModel::from_str(urdf, "builtin:anymal", Path::new("."), LoadOptions::default()).unwrap();
             let names: Vec<String> = ANYMAL_JOINTS.iter().map(|s| s.to_string()).collect();
             // A tiny ground under the fixed base, clear of the legs.
-            let config = SimConfig { ground_half_extents: [0.01; 3], ..SimConfig::default() };
+            let config = SimConfig {
+                ground_half_extents: [0.01; 3],
+                physics_dt,
+                solver: c.solver,
+                ..SimConfig::default()
+            };
             let mut world = SimWorld::new(&model, &names, &[], &config).unwrap();
-            world.set_joint_armature(&[armature; 12]);
-            let c = AnymalConfig::default();
-            let pd = PdActuator { kp: c.kp, kd: c.kd, effort: 80.0, wrap_error: false };
             let mut q = ANYMAL_DEFAULT_POSE.to_vec();
             q[2] += 0.05;
             world.set_joint_state(&q, &[0.0; 12]);
+            if implicit {
+                for (j, &target) in ANYMAL_DEFAULT_POSE.iter().enumerate() {
+                    world.set_joint_drive(j, target, &pd);
+                }
+            }
             let (mut qd, mut tau, mut peak) = ([0.0; 12], [0.0; 12], 0.0f32);
-            for _ in 0..100 {
+            for _ in 0..(0.5 / physics_dt) as usize {
                 world.joint_state(&mut q, &mut qd);
                 for j in 0..12 {
                     tau[j] = pd.effort(ANYMAL_DEFAULT_POSE[j], q[j], qd[j]);
                     peak = peak.max(tau[j].abs());
                 }
-                world.set_joint_efforts(&tau);
+                if !implicit {
+                    world.set_joint_efforts(&tau);
+                }
                 world.step();
             }
             (q[2] - ANYMAL_DEFAULT_POSE[2], peak)
         };
-        let (error, peak) = run(AnymalConfig::default().armature);
-        // 0.05 rad * Kp 80 = 4 N m at the start; it decays from there.
-        assert!(error.abs() < 0.01 && peak < 8.0, "knee error {error} rad, peak torque {peak} N m");
-        // Without the armature the knee chatters at the effort limit.
-        let (_, peak) = run(0.0);
-        assert!(peak > 40.0, "no chatter without armature: peak {peak} N m");
+        let task_dt = (AnymalVelocity::new(c.clone()).dt() / c.substeps as f64) as f32;
+        for dt in [1.0 / 200.0, task_dt] {
+            let (error, peak) = run(true, dt);
+            // 0.05 rad * Kp 80 = 4 N m at the start; it decays from there.
+            assert!(error.abs() < 0.01 && peak < 8.0, "dt {dt}: knee error {error} rad, peak torque {peak} N m");
+        }
+        let (_, peak) = run(false, 1.0 / 200.0);
+        assert!(peak > 40.0, "the explicit PD no longer chatters without armature: peak {peak} N m");
     }
 
     #[test]

@@ -45,15 +45,24 @@
 //! environment what ended the episode, when, and the tilt; `G1_GAINS=knee=200/5` gives the
 //! old gains).
 //!
-//! Physics runs at 400 Hz (8 substeps per 20 ms control step, [`G1Config::substeps`]): at
-//! 200 Hz the explicit PD of these gains on the light distal links vibrates (joint speeds
-//! of 20-50 rad/s within 0.1 s) and the robot falls within 2 s; halving every Kd instead
-//! leaves it under-damped (it falls too). The cost: twice the physics per control step.
+//! Physics runs at 50 Hz, one step per 20 ms control step with 1 rapier solver iteration
+//! of 8 PGS sweeps, friction in the penetration pass too ([`G1Config::substeps`],
+//! [`G1Config::solver`]). It ran at 400 Hz with 4 iterations (32 mass-matrix rebuilds per
+//! control step, 1) while the PD torque was computed from the state at the start of each
+//! physics step: at 200 Hz that explicit PD vibrated on the light distal links (joint speeds
+//! of 20-50 rad/s within 0.1 s) and the robot fell within 2 s. The drives are implicit now
+//! (rapier's joint motors, [`crate::sim::SimWorld::set_joint_drive`]), stable at any rate;
+//! what the coarse step needs is the extra PGS sweeps and friction in the penetration pass,
+//! without which feet slip. Measured before and after (`g1_falls -- 16 500 all`, 10 s, with
+//! `G1_POLICY=` for the balance exploration): balance exploration, first-episode falls 2 of
+//! 16 both (episodes ended in all: 2 -> 4), base angular velocity rms 0.403 -> 0.361 rad/s,
+//! joint offsets rms legs 0.031 -> 0.030 and arms 0.204 -> 0.199 rad, highest sole 0.252 ->
+//! 0.246 m; zero action, 0 of 16 both, 0.049 -> 0.051 rad/s. `rwm bench sim` gives the speed.
 //!
 //! - Action 29 = joint position targets, q* = q0 + 0.5 a rad.
 //! - World-model state 96 = base linear velocity (3, m/s, base frame), base angular velocity
 //!   (3, rad/s, base frame), projected gravity (3), joint positions relative to q0 (29, rad),
-//!   joint velocities (29, rad/s), joint torques during the last physics substep (29, N m).
+//!   joint velocities (29, rad/s), joint torques the drives applied at the end of the step (29, N m).
 //! - Privileged 30 = body contacts (26 flags: force against the ground > 1 N, for the links
 //!   of [`G1_CONTACT_LINKS`]: every link but the two ankle-pitch links and the two feet),
 //!   foot height (2, m: height of the centre of each sole above the ground, 0 when flat on
@@ -111,7 +120,7 @@ use super::{
     random_episode_physics, random_push, sum_sq, weighted_reward, ActuatorRole, BaseState, BodySensors, EpisodePhysics,
     FloatingBaseRole, JointRole, Layout, RewardOutput, RewardState, RewardTerm, Sensors, SimTask, Task, TaskLayouts,
 };
-use crate::sim::TrackedPoint;
+use crate::sim::{Solver, TrackedPoint};
 
 /// Number of joints.
 pub const G1_NUM_JOINTS: usize = 29;
@@ -339,12 +348,11 @@ pub struct G1Config {
     pub gains: G1Gains,
     /// Target change per unit action (default: 0.5 rad).
     pub action_scale: f32,
-    /// Physics substeps per 20 ms control step (default: 8, 400 Hz; see the module docs).
+    /// Physics steps per 20 ms control step (default: 1, 50 Hz; see the module docs).
     pub substeps: usize,
-    /// Rapier solver iterations per physics step (default: 4, rapier's own; with 2, as the
-    /// quadruped uses, the balance exploration's robots fall far more often: 7 of 16 within
-    /// 10 s against 2 of 16, `G1_SOLVER_ITERATIONS=2 G1_POLICY= g1_falls -- 16 500 all`).
-    pub solver_iterations: usize,
+    /// Rapier's solver per physics step (default: 1 iteration of 8 PGS sweeps, friction in
+    /// the penetration pass; see the module docs).
+    pub solver: Solver,
     /// Episode length (default: 1000 steps = 20 s).
     pub episode_steps: usize,
     /// Steps between command resamplings (default: 500 = 10 s).
@@ -392,8 +400,8 @@ impl Default for G1Config {
             base_link: "pelvis".into(),
             gains: G1Gains::default(),
             action_scale: 0.5,
-            substeps: 8,
-            solver_iterations: 4,
+            substeps: 1,
+            solver: Solver { iterations: 1, pgs_iterations: 8, friction_in_bias_pass: true },
             episode_steps: 1000,
             command_period_steps: 500,
             command_range: 1.0,
@@ -630,8 +638,8 @@ impl SimTask for G1Velocity {
         self.config.substeps
     }
 
-    fn solver_iterations(&self) -> usize {
-        self.config.solver_iterations
+    fn solver(&self) -> Solver {
+        self.config.solver
     }
 
     fn joints(&self) -> &[JointRole] {

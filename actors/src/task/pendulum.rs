@@ -309,9 +309,12 @@ mod tests {
             world.set_joint_state(&[PI - 0.15], &[0.0]);
             let (mut q, mut qd, mut worst) = ([0.0], [0.0], 0.0f32);
             for step in 0..800 {
-                world.joint_state(&mut q, &mut qd);
-                world.set_joint_efforts(&[pd.effort(target, q[0], qd[0])]);
+                // The task's drive: the target set once per 20 ms control step.
+                if step % 4 == 0 {
+                    world.set_joint_drive(0, target, &pd);
+                }
                 world.step();
+                world.joint_state(&mut q, &mut qd);
                 if step >= 700 {
                     worst = worst.max(wrap_angle(q[0] - PI).abs());
                 }

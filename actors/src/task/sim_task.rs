@@ -94,10 +94,10 @@ pub trait SimTask: Task {
         4
     }
 
-    /// Rapier solver iterations per physics step (default: 4; see
-    /// [`crate::sim::SimConfig::solver_iterations`]).
-    fn solver_iterations(&self) -> usize {
-        4
+    /// Rapier's constraint solver (default: rapier's own settings; see
+    /// [`crate::sim::Solver`]).
+    fn solver(&self) -> crate::sim::Solver {
+        crate::sim::Solver::default()
     }
 
     /// The joints the task reads, in the order of the joint vectors of [`Sensors`].
