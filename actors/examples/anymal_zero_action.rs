@@ -10,8 +10,8 @@
 
 use std::path::Path;
 
-use rwm_actors::task::{AnymalConfig, AnymalVelocity};
 use rwm_actors::sim::Solver;
+use rwm_actors::task::{AnymalConfig, AnymalVelocity};
 use rwm_actors::{LoadOptions, Robot, RobotModel, StepBatch, VecEnv};
 
 fn run(

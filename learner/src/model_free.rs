@@ -84,6 +84,9 @@ pub struct ModelFreeConfig {
     pub seed: u64,
     /// Simulator threads (default: 1).
     pub sim_threads: usize,
+    /// libtorch threads for the PPO update, during which the simulator threads are idle
+    /// (default: 0, as many as `sim_threads`); sampling actions keeps the caller's setting.
+    pub update_threads: usize,
     /// Run [`evaluate_policy`] every this many iterations, and after the last; 0: never
     /// (default: 0).
     pub eval_every: usize,
@@ -108,6 +111,7 @@ impl Default for ModelFreeConfig {
             ppo: PpoConfig::default(),
             seed: 0,
             sim_threads: 1,
+            update_threads: 0,
             eval_every: 0,
             eval: PolicyEvalConfig::default(),
             stop_at_success: None,
@@ -387,7 +391,14 @@ pub fn train(
         let t0 = Instant::now();
         let batch = collect_rollout(&mut env, &ppo, cfg.steps_per_iteration, &mut tracker, &mut mirror, &mut scratch)?;
         let t1 = Instant::now();
-        let update = ppo.update(&batch)?;
+        let sampling_threads = tch::get_num_threads();
+        tch::set_num_threads(match cfg.update_threads {
+            0 => env.threads(),
+            n => n,
+        } as i32);
+        let update = ppo.update(&batch);
+        tch::set_num_threads(sampling_threads);
+        let update = update?;
         rollout_s += (t1 - t0).as_secs_f64();
         update_s += t1.elapsed().as_secs_f64();
 

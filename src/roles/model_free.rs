@@ -50,10 +50,14 @@ pub struct ModelFreeArgs {
     /// Simulator threads (0: every core this process may use).
     #[arg(long, default_value_t = 0)]
     pub threads: usize,
-    /// libtorch threads for action sampling and the PPO update (default 1: the networks
-    /// are small, and on a loaded 2-core machine a second OpenMP thread spin-waits).
+    /// libtorch threads for action sampling (default 1: the networks are small, and a second
+    /// OpenMP thread spin-waits on the cores the simulator threads need).
     #[arg(long, default_value_t = 1)]
     pub torch_threads: usize,
+    /// libtorch threads for the PPO update, while the simulator threads are idle (0: as
+    /// many as --threads).
+    #[arg(long, default_value_t = 0)]
+    pub update_threads: usize,
     /// Initial standard deviation of the Gaussian policy (rsl_rl: 1.0).
     #[arg(long, default_value_t = 1.0)]
     pub init_std: f64,
@@ -154,6 +158,7 @@ pub fn run(args: ModelFreeArgs) -> anyhow::Result<()> {
         init_std: args.init_std,
         seed: args.seed,
         sim_threads: threads,
+        update_threads: args.update_threads,
         eval_every: args.eval_every,
         ..ModelFreeConfig::default()
     };

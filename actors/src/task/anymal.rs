@@ -784,12 +784,8 @@ mod tests {
             let model = RobotModel::from_str(urdf, "builtin:anymal", Path::new("."), LoadOptions::default()).unwrap();
             let names: Vec<String> = ANYMAL_JOINTS.iter().map(|s| s.to_string()).collect();
             // A tiny ground under the fixed base, clear of the legs.
-            let config = SimConfig {
-                ground_half_extents: [0.01; 3],
-                physics_dt,
-                solver: c.solver,
-                ..SimConfig::default()
-            };
+            let config =
+                SimConfig { ground_half_extents: [0.01; 3], physics_dt, solver: c.solver, ..SimConfig::default() };
             let mut world = SimWorld::new(&model, &names, &[], &config).unwrap();
             let mut q = ANYMAL_DEFAULT_POSE.to_vec();
             q[2] += 0.05;
