@@ -1,9 +1,12 @@
 //! One simulated environment's physics: a rapier world holding one robot (as a multibody,
-//! reduced coordinates) and a ground plane, gravity -9.81 m/s^2 along z, stepped at 200 Hz.
+//! reduced coordinates) and a ground plane, gravity -9.81 m/s^2 along z, stepped at the
+//! task's physics rate ([`SimConfig::physics_dt`], 200 Hz by default).
 //!
 //! The world knows nothing of tasks: it is bound to a list of joint names (the order of
 //! every joint vector it reads or writes) and a list of points on links (whose world
-//! positions it reports). Joint efforts are applied as equal and opposite wrenches on the
+//! positions it reports). Actuated joints are driven by implicit PD drives
+//! ([`SimWorld::set_joint_drive`]: rapier's joint motors). Efforts set directly
+//! ([`SimWorld::set_joint_efforts`]) are applied as equal and opposite wrenches on the
 //! two bodies of the joint, so they act on that joint's degree of freedom alone:
 //! - revolute: torque `+tau * axis` on the child body, `-tau * axis` on the parent;
 //! - prismatic: force `+f * axis` on the child, `-f * axis` on the parent, both at the
