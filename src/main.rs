@@ -32,6 +32,9 @@ enum Command {
     Metrics(roles::metrics_view::MetricsArgs),
     /// Collect a dataset with the task's data-collection policy: recorder + actor over zenoh.
     Collect(roles::collect::CollectArgs),
+    /// Train the world model on recorded MCAP files; writes a checkpoint `rwm launch
+    /// --pretrained` starts the learner from.
+    Pretrain(roles::pretrain::PretrainArgs),
     /// Model-free PPO on the simulator (any built-in robot or URDF + task); prints progress
     /// and a JSON summary.
     TrainModelFree(roles::model_free::ModelFreeArgs),
@@ -57,6 +60,7 @@ fn main() -> ExitCode {
         Command::Collect(a) => roles::collect::run(a),
         Command::Eval(c) => roles::eval::run(c),
         Command::TrainModelFree(a) => roles::model_free::run(a),
+        Command::Pretrain(a) => roles::pretrain::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -38,7 +38,9 @@ fn a_killed_imaginer_is_missed_and_a_restarted_learner_resumes_its_policy_versio
     let config_s = config.display().to_string();
     let recorder = hub.spawn(&["record", "--id", "rec", "--dir", rec_dir.to_str().unwrap()]);
     hub.wait_alive(Role::Recorder, "rec", Duration::from_secs(30));
-    let learner_args = ["learner", "--id", "lrn", "--config", &config_s, "--checkpoint-dir", &ckpt_s];
+    let rec_s = rec_dir.display().to_string();
+    let learner_args =
+        ["learner", "--id", "lrn", "--config", &config_s, "--checkpoint-dir", &ckpt_s, "--replay-from", &rec_s];
     let learner = hub.spawn(&learner_args);
     hub.wait_alive(Role::Learner, "lrn", Duration::from_secs(30));
     let actor = hub.spawn(&["actor", "--id", "a0", "--envs", "8", "--realtime"]);
@@ -94,9 +96,36 @@ fn a_killed_imaginer_is_missed_and_a_restarted_learner_resumes_its_policy_versio
     interrupt(&learner);
     let (ok, out, err) = finish(learner, Duration::from_secs(60));
     assert!(ok, "{err}");
-    let resumed: serde_json::Value = out.lines().find_map(|l| serde_json::from_str(l).ok()).unwrap();
+    let lines: Vec<serde_json::Value> = out.lines().filter_map(|l| serde_json::from_str(l).ok()).collect();
+    let line = |key: &str| lines.iter().find(|v| v.get(key).is_some()).cloned().unwrap_or_default();
+    let resumed = line("resumed_from");
     assert_eq!(resumed["policy_version"].as_u64(), Some(version), "{out}");
     assert!(resumed_version >= version as f64);
+    // D was refilled from the run's MCAP files, not started empty.
+    let refilled = line("replay_refilled")["replay_refilled"].as_u64().unwrap_or(0);
+    assert!(refilled >= 1000, "the restarted learner refilled {refilled} transitions: {out}");
+
+    // Killed hard, a learner restarts from its last checkpoint with D refilled again, from
+    // more files' worth of transitions.
+    let learner = hub.spawn(&learner_args);
+    hub.wait_alive(Role::Learner, "lrn", Duration::from_secs(30));
+    let mut learner = learner;
+    learner.kill().unwrap();
+    learner.wait().unwrap();
+    // Its liveliness token outlives it by the session's lease; start the next one after.
+    let gone = std::time::Instant::now();
+    while hub.is_alive(Role::Learner, "lrn") && gone.elapsed() < Duration::from_secs(30) {
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let learner = hub.spawn(&learner_args);
+    hub.wait_alive(Role::Learner, "lrn", Duration::from_secs(30));
+    interrupt(&learner);
+    let (ok, out, err) = finish(learner, Duration::from_secs(60));
+    assert!(ok, "{err}");
+    let lines: Vec<serde_json::Value> = out.lines().filter_map(|l| serde_json::from_str(l).ok()).collect();
+    let after_kill = lines.iter().find_map(|v| v["replay_refilled"].as_u64()).unwrap_or(0);
+    assert!(after_kill >= refilled, "after SIGKILL the learner refilled {after_kill} < {refilled}: {out}");
+    assert!(lines.iter().any(|v| v.get("resumed_from").is_some()), "{out}");
 
     for c in [actor, i0] {
         interrupt(&c);
@@ -132,4 +161,52 @@ fn a_short_mbpo_run_beats_the_untrained_policy_in_the_true_simulator() {
     let after = summary["final_evaluation"]["mean_return"].as_f64().unwrap_or_else(|| panic!("{summary}\n{err}"));
     // Returns are in [0, 10] for a 10 s episode (reward <= dt per step).
     assert!(after > before.mean_return + 1.0, "trained {after:.2} vs untrained {:.2}\n{err}", before.mean_return);
+}
+
+/// Pretraining from a recording: `rwm collect` writes MCAP files, `rwm pretrain` trains the
+/// world model on them with the later batches held out, its held-out error falls below the
+/// untrained model's and below predicting no change, and a learner started on the
+/// checkpoint resumes with that world model (version 1) and no policy.
+#[test]
+fn a_recording_pretrains_the_world_model_and_the_learner_starts_from_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    let out = std::process::Command::new(RWM)
+        .args(["collect", "--robot", "pendulum", "--transitions", "12000", "--envs", "16", "--out"])
+        .arg(&data)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let config = dir.path().join("cluster.toml");
+    std::fs::write(&config, CONFIG).unwrap();
+    let pretrained = dir.path().join("pretrained");
+    let out = std::process::Command::new(RWM)
+        .args(["pretrain", "--steps", "1500", "--report-every", "500", "--budget-s", "120", "--dataset"])
+        .arg(data.join("mcap"))
+        .arg("--config")
+        .arg(&config)
+        .arg("--out")
+        .arg(&pretrained)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    let summary = last_json(&String::from_utf8_lossy(&out.stdout));
+    let error = |which: &str, key: &str| summary[which][key].as_f64().unwrap_or(f64::NAN);
+    let (untrained, trained) = (error("first", "heldout_relative_error"), error("last", "heldout_relative_error"));
+    let no_change = error("last", "heldout_no_change_error");
+    assert!(trained < 0.7 * untrained, "held-out error {untrained} -> {trained}: {stderr}");
+    assert!(trained < no_change, "held-out error {trained} is not below no change {no_change}: {stderr}");
+    assert!(summary["heldout_transitions"].as_u64().unwrap() > 0, "{summary}");
+
+    let hub = Hub::new("pretrained");
+    let config_s = config.display().to_string();
+    let ckpt_s = pretrained.display().to_string();
+    let learner = hub.spawn(&["learner", "--id", "lrn", "--config", &config_s, "--checkpoint-dir", &ckpt_s]);
+    hub.wait_alive(Role::Learner, "lrn", Duration::from_secs(30));
+    interrupt(&learner);
+    let (ok, out, err) = finish(learner, Duration::from_secs(60));
+    assert!(ok, "{err}");
+    let resumed: serde_json::Value = out.lines().filter_map(|l| serde_json::from_str(l).ok()).next().unwrap();
+    assert_eq!((resumed["model_version"].as_u64(), resumed["policy_version"].as_u64()), (Some(1), Some(0)), "{out}");
 }

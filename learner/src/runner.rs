@@ -24,6 +24,7 @@ use std::time::Instant;
 
 use anyhow::Context;
 use rwm_nets::policy::ActorCritic;
+use rwm_protocol::log::Dataset;
 use rwm_protocol::metrics::names;
 use rwm_protocol::spec::spec_digest;
 use rwm_protocol::{ContextRequest, Contexts, RobotSpec, Rollout, TransitionBatch, Weights, Wire};
@@ -305,17 +306,34 @@ impl Runner {
     /// Step 1: a transition batch that arrived on `key`. Batches that do not decode, do not
     /// fit the cluster's spec or hold non-finite values are counted and dropped.
     pub fn on_transitions(&mut self, key: &str, bytes: &[u8], now: f64) -> Vec<Out> {
-        let batch = match TransitionBatch::from_bytes(bytes) {
-            Ok(b) => b,
+        match TransitionBatch::from_bytes(bytes) {
+            Ok(batch) => self.admit(key, &batch, now),
             Err(e) => {
                 self.count_bad(key, &e, now);
-                return Vec::new();
+                Vec::new()
             }
-        };
+        }
+    }
+
+    /// Refills D from recorded transitions (a restarted learner reads its run's MCAP files),
+    /// with the same checks as [`Runner::on_transitions`]: batches of another spec are
+    /// skipped, malformed ones counted. Returns the transitions added.
+    pub fn refill(&mut self, dataset: &Dataset) -> usize {
+        let before = self.intake.ingested;
+        for batch in &dataset.batches {
+            if batch.spec_digest == self.digest {
+                self.admit("replay refill", batch, 0.0);
+            }
+        }
+        self.intake.window = 0;
+        (self.intake.ingested - before) as usize
+    }
+
+    fn admit(&mut self, key: &str, batch: &TransitionBatch, now: f64) -> Vec<Out> {
         if batch.spec_digest != self.digest {
             let n = self.intake.refused.entry(batch.actor_id.clone()).or_default();
             *n += 1;
-            return if *n == 1 { vec![Out::Refused(batch.actor_id)] } else { Vec::new() };
+            return if *n == 1 { vec![Out::Refused(batch.actor_id.clone())] } else { Vec::new() };
         }
         if let Err(e) = batch.check_against(&self.spec) {
             self.count_bad(key, &e, now);
@@ -335,7 +353,7 @@ impl Runner {
             self.intake.heard.insert(batch.actor_id.clone(), now);
             return Vec::new();
         }
-        match self.mbpo.add_transitions(&batch) {
+        match self.mbpo.add_transitions(batch) {
             Ok(n) => {
                 self.intake.ingested += n as u64;
                 self.intake.window += n as u64;
@@ -805,8 +823,9 @@ impl Mbpo {
         Ok(Some(self.trainer.train_step(&windows)?))
     }
 
-    /// Whether p can train now; renormalizes it first when D has grown enough.
-    fn prepare_model_training(&mut self) -> anyhow::Result<bool> {
+    /// Whether p can train now; renormalizes it first when D has grown enough (pretraining
+    /// calls it before its first report, so that the untrained model is scored the same way).
+    pub fn prepare_model_training(&mut self) -> anyhow::Result<bool> {
         if !self.has_enough_data() {
             return Ok(false);
         }

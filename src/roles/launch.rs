@@ -69,6 +69,10 @@ pub struct LaunchArgs {
     /// Folder for this run's recordings and logs (overrides `run_dir`).
     #[arg(long)]
     pub run_dir: Option<PathBuf>,
+    /// Start the learner from the newest checkpoint in this folder (`rwm pretrain --out`,
+    /// or an earlier run's `checkpoints`): it is copied into this run's checkpoints first.
+    #[arg(long)]
+    pub pretrained: Option<PathBuf>,
 }
 
 /// The configuration file and the flags, checked: the effective configuration.
@@ -130,6 +134,14 @@ pub fn run(args: LaunchArgs) -> anyhow::Result<()> {
     let logs = run_dir.join("logs");
     std::fs::create_dir_all(&logs).with_context(|| format!("cannot create {}", logs.display()))?;
     let mcap_dir = run_dir.join("mcap");
+    if let Some(from) = &args.pretrained {
+        let source = rwm_learner::runner::Mbpo::latest_checkpoint(from).with_context(|| {
+            format!("--pretrained {}: no checkpoint in it (rwm pretrain --out writes one)", from.display())
+        })?;
+        let name = source.file_name().context("checkpoint folder name")?;
+        copy_dir(&source, &run_dir.join("checkpoints").join(name))?;
+        eprintln!("rwm: the learner starts from {}", source.display());
+    }
     // Every child starts from this file: the run folder says what the run was.
     let config_file = run_dir.join(CONFIG_FILE);
     std::fs::write(&config_file, config.to_toml()?)
@@ -196,6 +208,7 @@ pub fn run(args: LaunchArgs) -> anyhow::Result<()> {
 
         let mut lrn = common("learner", "learner");
         lrn.extend(["--checkpoint-dir".into(), run_dir.join("checkpoints").display().to_string()]);
+        lrn.extend(["--replay-from".into(), mcap_dir.display().to_string()]);
         children.push(spawn(&exe, Role::Learner, "learner", &lrn, &logs)?);
         wait_alive(&state, &mut children, &stop, Role::Learner, "learner")?;
 
@@ -516,4 +529,19 @@ fn read_last_json(path: &Path) -> Option<serde_json::Value> {
 /// Sends SIGINT to a child process (the clean-stop request every role obeys).
 pub(crate) fn interrupt(pid: u32) {
     signal(pid, libc::SIGINT);
+}
+
+/// Copies the files of `from` (a checkpoint: one level of subfolders) into `to`.
+fn copy_dir(from: &Path, to: &Path) -> anyhow::Result<()> {
+    std::fs::create_dir_all(to).with_context(|| format!("creating {}", to.display()))?;
+    for entry in std::fs::read_dir(from).with_context(|| format!("reading {}", from.display()))? {
+        let path = entry?.path();
+        let target = to.join(path.file_name().context("file name")?);
+        if path.is_dir() {
+            copy_dir(&path, &target)?;
+        } else {
+            std::fs::copy(&path, &target).with_context(|| format!("copying {}", path.display()))?;
+        }
+    }
+    Ok(())
 }

@@ -42,6 +42,11 @@ pub struct LearnerArgs {
     /// Folder for checkpoints; a restarted learner resumes from the newest one in it.
     #[arg(long, default_value = "runs/checkpoints")]
     pub checkpoint_dir: PathBuf,
+    /// MCAP files or folders of them to refill the replay buffer D from at start (the
+    /// launcher passes the run's own: a restarted learner trains on what the run recorded
+    /// before). Batches of another robot or task are skipped.
+    #[arg(long)]
+    pub replay_from: Vec<PathBuf>,
     /// Seconds between evaluations in the true simulator (0: never) (`evaluation.every_s`).
     #[arg(long, default_value_t = ClusterConfig::default().evaluation.every_s, conflicts_with = "config")]
     pub eval_every_s: f64,
@@ -92,6 +97,13 @@ pub fn run(args: LearnerArgs) -> anyhow::Result<()> {
         Box::new(evaluator),
         &args.checkpoint_dir,
     )?;
+    let sources: Vec<PathBuf> = args.replay_from.iter().filter(|p| p.exists()).cloned().collect();
+    if !sources.is_empty() {
+        let dataset = rwm_protocol::log::read_dataset(&sources)?;
+        let added = runner.refill(&dataset);
+        tracing::info!(added, files = dataset.files.len(), "replay refilled from MCAP");
+        println!("{}", serde_json::json!({"replay_refilled": added, "files": dataset.files.len()}));
+    }
     if let Some(path) = runner.resumed_from() {
         let c = runner.mbpo().counters();
         tracing::info!(checkpoint = %path.display(), policy_version = c.policy_version, "resumed");

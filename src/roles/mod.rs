@@ -10,4 +10,5 @@ pub mod launch;
 pub mod learner;
 pub mod metrics_view;
 pub mod model_free;
+pub mod pretrain;
 pub mod recorder;

@@ -242,6 +242,24 @@ fn malformed_and_hostile_messages_are_counted_not_fatal() {
 }
 
 /// A pool that loses an imaginer goes on with the one that is left.
+/// A restarted learner refills D from recorded batches with the checks of live ones:
+/// another spec's and NaN batches stay out.
+#[test]
+fn the_replay_refills_from_recorded_batches_with_the_live_checks() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut robot = Pendulum::new();
+    let mut runner = Runner::new(config(), evaluation(), &robot.spec, evaluator(), dir.path()).unwrap();
+    let good = robot.batch(10);
+    let mut nan = robot.batch(10);
+    nan.reward[0] = f32::NAN;
+    let mut other = robot.batch(10);
+    other.spec_digest = "another".into();
+    let dataset = Dataset { batches: vec![good, nan, other, robot.batch(5)], ..Dataset::default() };
+    assert_eq!(runner.refill(&dataset), 8 * 15);
+    assert_eq!(runner.mbpo().replay().transitions(), 8 * 15);
+    assert_eq!(runner.bad_messages(), 1);
+}
+
 #[test]
 fn a_missing_imaginer_is_not_waited_for() {
     tch::manual_seed(2);
