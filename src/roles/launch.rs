@@ -73,6 +73,10 @@ pub struct LaunchArgs {
     /// or an earlier run's `checkpoints`): it is copied into this run's checkpoints first.
     #[arg(long)]
     pub pretrained: Option<PathBuf>,
+    /// Also refill the learner's replay buffer from these MCAP files or folders at start
+    /// (repeatable; e.g. the recording it was pretrained on), besides this run's own.
+    #[arg(long)]
+    pub replay_from: Vec<PathBuf>,
 }
 
 /// The configuration file and the flags, checked: the effective configuration.
@@ -209,6 +213,9 @@ pub fn run(args: LaunchArgs) -> anyhow::Result<()> {
         let mut lrn = common("learner", "learner");
         lrn.extend(["--checkpoint-dir".into(), run_dir.join("checkpoints").display().to_string()]);
         lrn.extend(["--replay-from".into(), mcap_dir.display().to_string()]);
+        for extra in &args.replay_from {
+            lrn.extend(["--replay-from".into(), extra.display().to_string()]);
+        }
         children.push(spawn(&exe, Role::Learner, "learner", &lrn, &logs)?);
         wait_alive(&state, &mut children, &stop, Role::Learner, "learner")?;
 
