@@ -126,7 +126,7 @@ impl Env {
         self.contact_forces.fill(0.0);
         let mut obs = std::mem::take(&mut self.obs);
         let mut privileged = std::mem::take(&mut self.privileged);
-        self.measure(task, &mut obs, &mut privileged, false);
+        self.measure(task, &mut obs, &mut privileged, None);
         (self.obs, self.privileged) = (obs, privileged);
         self.command = task.sample_command(&mut self.rng);
         self.last_action.fill(0.0);
@@ -134,10 +134,23 @@ impl Env {
         self.step = 0;
     }
 
-    /// Reads the sensors into o and c; returns the body termination. `contacts`: read the
-    /// contact forces of the last physics step (not at a reset, before any step).
-    fn measure(&mut self, task: &dyn SimTask, obs: &mut [f32], privileged: &mut [f32], contacts: bool) -> bool {
+    /// Reads the sensors into o and c; returns the body termination. `drives`: after a
+    /// step, the torque each drive applied, from the state the step ended in (`None` at a
+    /// reset or teleport, where the efforts are zero); with it, the contact forces of the
+    /// last physics step are read too.
+    fn measure(
+        &mut self,
+        task: &dyn SimTask,
+        obs: &mut [f32],
+        privileged: &mut [f32],
+        drives: Option<&[Actuation]>,
+    ) -> bool {
         self.world.joint_state(&mut self.q, &mut self.qdot);
+        let contacts = drives.is_some();
+        for (act, &target) in drives.unwrap_or_default().iter().zip(&self.targets) {
+            let j = act.joint;
+            self.effort[j] = act.pd.effort(target, self.q[j], self.qdot[j]);
+        }
         self.world.point_positions(&mut self.points);
         let sensors = Sensors { q: &self.q, qdot: &self.qdot, effort: &self.effort, points: &self.points };
         if task.floating_base().is_none() {
@@ -182,15 +195,10 @@ impl Env {
         for _ in 0..shared.substeps {
             self.world.step();
         }
-        self.world.joint_state(&mut self.q, &mut self.qdot);
-        for (act, &target) in shared.actuation.iter().zip(&self.targets) {
-            let j = act.joint;
-            self.effort[j] = act.pd.effort(target, self.q[j], self.qdot[j]);
-        }
 
         let mut next_obs = std::mem::take(&mut self.row_next_obs);
         let mut next_privileged = std::mem::take(&mut self.row_next_privileged);
-        let body_terminated = self.measure(task, &mut next_obs, &mut next_privileged, true);
+        let body_terminated = self.measure(task, &mut next_obs, &mut next_privileged, Some(shared.actuation));
         (self.row_next_obs, self.row_next_privileged) = (next_obs, next_privileged);
         let finite = self.row_next_obs.iter().chain(&self.row_next_privileged).all(|v| v.is_finite());
         if !finite {
@@ -423,7 +431,7 @@ impl VecEnv {
             e.world.set_joint_state(q, qdot);
             e.effort.fill(0.0);
             let (mut obs, mut privileged) = (std::mem::take(&mut e.obs), std::mem::take(&mut e.privileged));
-            e.measure(task, &mut obs, &mut privileged, false);
+            e.measure(task, &mut obs, &mut privileged, None);
             (e.obs, e.privileged) = (obs, privileged);
         }
         self.update_policy_observations();
@@ -446,7 +454,7 @@ impl VecEnv {
         if let Some(e) = self.envs.get_mut(env) {
             e.world.set_base_state(base);
             let (mut obs, mut privileged) = (std::mem::take(&mut e.obs), std::mem::take(&mut e.privileged));
-            e.measure(task, &mut obs, &mut privileged, false);
+            e.measure(task, &mut obs, &mut privileged, None);
             (e.obs, e.privileged) = (obs, privileged);
         }
         self.update_policy_observations();

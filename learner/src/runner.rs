@@ -325,6 +325,7 @@ impl Runner {
                 self.admit("replay refill", batch, 0.0);
             }
         }
+        // Recorded transitions are not this run's intake rate.
         self.intake.window = 0;
         (self.intake.ingested - before) as usize
     }
@@ -339,11 +340,7 @@ impl Runner {
             self.count_bad(key, &e, now);
             return Vec::new();
         }
-        let finite = |v: &[f32]| v.iter().all(|x| x.is_finite());
-        if ![&batch.obs, &batch.action, &batch.next_obs, &batch.reward, &batch.next_privileged, &batch.command]
-            .iter()
-            .all(|v| finite(v))
-        {
+        if !batch.all_finite() {
             self.count_bad(key, &"a transition batch with NaN or infinite values", now);
             return Vec::new();
         }
@@ -870,14 +867,19 @@ impl Mbpo {
 
     /// The current world-model weights message.
     pub fn model_weights(&self) -> anyhow::Result<Weights> {
-        Ok(Weights {
+        let bytes = self.trainer.weights_bytes()?;
+        Ok(self.weights("world_model", self.counters.model_version, self.trainer.config_json(), bytes))
+    }
+
+    fn weights(&self, kind: &str, version: u64, architecture_json: String, safetensors: Vec<u8>) -> Weights {
+        Weights {
             protocol_version: rwm_protocol::PROTOCOL_VERSION,
-            kind: "world_model".into(),
-            version: self.counters.model_version,
+            kind: kind.into(),
+            version,
             spec_digest: rwm_protocol::spec::spec_digest(&self.spec),
-            architecture_json: self.trainer.config_json(),
-            safetensors: self.trainer.weights_bytes()?,
-        })
+            architecture_json,
+            safetensors,
+        }
     }
 
     /// Whether the first policy may go out: p has trained long enough to be worth imagining in.
@@ -897,14 +899,8 @@ impl Mbpo {
 
     /// The current policy weights message.
     pub fn policy_weights(&self) -> anyhow::Result<Weights> {
-        Ok(Weights {
-            protocol_version: rwm_protocol::PROTOCOL_VERSION,
-            kind: "policy".into(),
-            version: self.counters.policy_version,
-            spec_digest: rwm_protocol::spec::spec_digest(&self.spec),
-            architecture_json: self.ppo.config_json(),
-            safetensors: self.ppo.weights_bytes()?,
-        })
+        let bytes = self.ppo.weights_bytes()?;
+        Ok(self.weights("policy", self.counters.policy_version, self.ppo.config_json(), bytes))
     }
 
     /// Step 3: `count` start histories of `history` steps sampled from D.

@@ -231,6 +231,14 @@ impl RobotSpec {
 }
 
 impl TransitionBatch {
+    /// Whether every value (observations, actions, rewards, privileged values, commands) is
+    /// finite: what a learner or pretraining admits.
+    pub fn all_finite(&self) -> bool {
+        [&self.obs, &self.action, &self.next_obs, &self.reward, &self.next_privileged, &self.command]
+            .iter()
+            .all(|v| v.iter().all(|x| x.is_finite()))
+    }
+
     /// Checks the row widths against the actor's spec (the header check in
     /// [`Wire::from_bytes`] cannot know them).
     pub fn check_against(&self, spec: &RobotSpec) -> Result<(), DecodeError> {

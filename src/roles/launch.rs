@@ -538,7 +538,7 @@ pub(crate) fn interrupt(pid: u32) {
     signal(pid, libc::SIGINT);
 }
 
-/// Copies the files of `from` (a checkpoint: one level of subfolders) into `to`.
+/// Copies the folder `from` (a checkpoint) into `to`, subfolders included.
 fn copy_dir(from: &Path, to: &Path) -> anyhow::Result<()> {
     std::fs::create_dir_all(to).with_context(|| format!("creating {}", to.display()))?;
     for entry in std::fs::read_dir(from).with_context(|| format!("reading {}", from.display()))? {

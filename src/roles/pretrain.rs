@@ -93,10 +93,7 @@ pub fn run(args: PretrainArgs) -> anyhow::Result<()> {
     let mut held = ReplayBuffer::new(config.learner.mbpo.replay_capacity);
     let (mut train_n, mut held_n) = (0, 0);
     for (i, batch) in ours.iter().enumerate() {
-        let finite = [&batch.obs, &batch.action, &batch.next_obs, &batch.next_privileged, &batch.command]
-            .iter()
-            .all(|v| v.iter().all(|x| x.is_finite()));
-        if !finite || batch.check_against(&spec).is_err() {
+        if !batch.all_finite() || batch.check_against(&spec).is_err() {
             continue;
         }
         if i < held_from {
