@@ -11,6 +11,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context};
 use rwm_learner::runner::{EvaluationConfig, LearnerConfig};
+use rwm_nets::device::DeviceChoice;
 use rwm_protocol::session::{NetConfig, DEFAULT_ENDPOINT};
 use rwm_protocol::Keys;
 use serde::{Deserialize, Serialize};
@@ -105,6 +106,21 @@ pub struct ImaginersConfig {
     pub policy_wait_s: f64,
     /// Imagine with the predicted mean instead of a sample of o_{t+1} (default: false).
     pub deterministic_model: bool,
+    /// Imagined episodes persist from one rollout to the next, with their GRU state,
+    /// reward state and age; only episodes that ended restart from a real history (the
+    /// release's way). Default: false, every rollout starts fresh from histories, which is
+    /// what the swing-up demo was measured with.
+    pub persistent: bool,
+    /// Longest imagined episode, in steps: then it ends by time-out (0, the default: the
+    /// rollout's `steps`; paper: 100).
+    pub horizon: usize,
+    /// Add the task's uniform noise to the policy's imagined inputs (default: true; only
+    /// the legged tasks define any: lin vel 0.1, ang vel 0.2, gravity 0.05, joint pos
+    /// 0.01, joint vel 1.5, as the release).
+    pub observation_noise: bool,
+    /// Where the world model and the policy run (default: auto, CUDA when libtorch sees a
+    /// GPU; `rwm imaginer --device`).
+    pub device: DeviceChoice,
 }
 
 impl Default for ClusterConfig {
@@ -147,6 +163,10 @@ impl Default for ImaginersConfig {
             rollouts_per_policy: 1,
             policy_wait_s: 2.0,
             deterministic_model: false,
+            persistent: false,
+            horizon: 0,
+            observation_noise: true,
+            device: DeviceChoice::Auto,
         }
     }
 }
@@ -156,6 +176,16 @@ impl ImaginersConfig {
     /// more, the spares that restart environments whose imagined episode ended.
     pub fn histories_per_request(&self) -> usize {
         self.envs + self.envs / 4
+    }
+
+    /// The imagination settings of one rollout.
+    pub fn imagination(&self) -> rwm_imaginer::ImaginationConfig {
+        rwm_imaginer::ImaginationConfig {
+            steps: self.steps,
+            deterministic_model: self.deterministic_model,
+            horizon: self.horizon,
+            observation_noise: self.observation_noise,
+        }
     }
 }
 

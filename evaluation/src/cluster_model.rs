@@ -32,8 +32,8 @@ pub struct ClusterModel {
 
 impl ClusterModel {
     /// Loads the world model of the checkpoint `path` (a `ckpt-*` folder, or a checkpoint
-    /// folder of a run, whose newest checkpoint is taken).
-    pub fn load(path: &Path, norm: &Normalizer, dims: &Dims) -> anyhow::Result<Self> {
+    /// folder of a run, whose newest checkpoint is taken) onto `device` (the suite's).
+    pub fn load(path: &Path, norm: &Normalizer, dims: &Dims, device: Device) -> anyhow::Result<Self> {
         let ckpt = if path.join("world_model").is_dir() {
             path.to_owned()
         } else {
@@ -44,7 +44,7 @@ impl ClusterModel {
                 )
             })?
         };
-        let trainer = WorldModelTrainer::load(&ckpt.join("world_model"), Device::Cpu)
+        let trainer = WorldModelTrainer::load(&ckpt.join("world_model"), device)
             .with_context(|| format!("cannot load the learner's world model from {}", ckpt.display()))?;
         let cfg = trainer.model().config();
         anyhow::ensure!(
@@ -57,9 +57,8 @@ impl ClusterModel {
             dims.act
         );
         let model = trainer.model();
-        let obs_mean = model.denormalize_obs(&Tensor::zeros([dims.obs as i64], (tch::Kind::Float, Device::Cpu)));
-        let obs_std =
-            model.denormalize_obs(&Tensor::ones([dims.obs as i64], (tch::Kind::Float, Device::Cpu))) - &obs_mean;
+        let obs_mean = model.denormalize_obs(&Tensor::zeros([dims.obs as i64], (tch::Kind::Float, device)));
+        let obs_std = model.denormalize_obs(&Tensor::ones([dims.obs as i64], (tch::Kind::Float, device))) - &obs_mean;
         Ok(Self {
             path: ckpt,
             suite_obs: norm.obs_statistics(),
@@ -117,7 +116,7 @@ mod tests {
         // The suite's statistics come from other data (3x the scale).
         let suite_data = linear_system(3.0);
         let suite = Normalizer::new(&suite_data.observation_statistics().unwrap(), Device::Cpu);
-        let wrapped = ClusterModel::load(dir.path(), &suite, &suite_data.dims().unwrap()).unwrap();
+        let wrapped = ClusterModel::load(dir.path(), &suite, &suite_data.dims().unwrap(), Device::Cpu).unwrap();
 
         let history = Tensor::randn([2, 3, 1], (Kind::Float, Device::Cpu)) * 2.0;
         let actions = Tensor::randn([2, 3 + 4 - 1, 1], (Kind::Float, Device::Cpu));
@@ -141,7 +140,8 @@ mod tests {
         let data = linear_system(1.0);
         let norm = Normalizer::new(&data.observation_statistics().unwrap(), Device::Cpu);
         let empty = tempfile::tempdir().unwrap();
-        let err = ClusterModel::load(empty.path(), &norm, &data.dims().unwrap()).err().unwrap().to_string();
+        let err =
+            ClusterModel::load(empty.path(), &norm, &data.dims().unwrap(), Device::Cpu).err().unwrap().to_string();
         assert!(err.contains("holds no learner checkpoint"), "{err}");
     }
 }

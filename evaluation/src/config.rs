@@ -196,6 +196,10 @@ pub struct EvalConfig {
     /// A cluster learner's checkpoint (a `ckpt-*` folder or the checkpoints folder of an
     /// `rwm launch` run): its world model is scored too, as `rwm-cluster` (default: none).
     pub learner_checkpoint: Option<std::path::PathBuf>,
+    /// Where models train and are scored (default: auto, CUDA when libtorch sees a GPU).
+    /// Not part of a stored model's settings: a model trained on one device scores on another.
+    #[serde(skip)]
+    pub device: rwm_nets::device::DeviceChoice,
 }
 
 impl Default for EvalConfig {
@@ -227,6 +231,7 @@ impl Default for EvalConfig {
             sizes: ModelSizes::default(),
             models_dir: None,
             learner_checkpoint: None,
+            device: rwm_nets::device::DeviceChoice::Auto,
         }
     }
 }

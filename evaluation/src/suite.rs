@@ -8,7 +8,7 @@ use rand::rngs::StdRng;
 use rand::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
 use rwm_protocol::log::Dataset;
-use tch::{Device, Kind, Tensor};
+use tch::{Kind, Tensor};
 
 use super::cluster_model::ClusterModel;
 use super::config::{EvalConfig, ModelKind};
@@ -77,7 +77,8 @@ pub fn run_suite(
         spec.contact_indices.iter().map(|&i| i as usize).filter(|&i| i < spec.priv_dim()).collect();
     let split = split_by_episode(dataset, cfg.held_out_fraction, SPLIT_SEED)?;
     let stats = split.train.observation_statistics().context("the training split holds no transitions")?;
-    let norm = Normalizer::new(&stats, Device::Cpu);
+    let device = cfg.device.resolve()?;
+    let norm = Normalizer::new(&stats, device);
 
     // Held-out windows: s = max M history steps, then H forecast steps.
     let origin = cfg.max_history();
@@ -86,7 +87,7 @@ pub fn run_suite(
         .held_out
         .sample_windows(cfg.eval_windows, len, &mut StdRng::seed_from_u64(EVAL_WINDOW_SEED))
         .with_context(|| format!("held-out episodes are too short for history {origin} + {} forecast steps: record longer episodes or pass a smaller --steps", cfg.horizon))?;
-    let eval = WindowTensors::new(&windows, &norm, Device::Cpu);
+    let eval = WindowTensors::new(&windows, &norm, device);
     let problem = eval.problem(origin, cfg.history, cfg.horizon)?;
 
     let data = DataSummary {
@@ -108,7 +109,7 @@ pub fn run_suite(
     let unit_noise = |shape: Vec<i64>, rng: &mut StdRng| {
         let n: i64 = shape.iter().product();
         let values: Vec<f32> = (0..n).map(|_| StandardNormal.sample(rng)).collect();
-        Tensor::from_slice(&values).view(shape.as_slice())
+        Tensor::from_slice(&values).view(shape.as_slice()).to(device)
     };
     let history_noise = unit_noise(problem.history.size(), &mut noise_rng);
     let action_noise = unit_noise(problem.actions.size(), &mut noise_rng);
@@ -223,7 +224,7 @@ pub fn run_suite(
         }
     }
     if let Some(path) = &cfg.learner_checkpoint {
-        let cluster = ClusterModel::load(path, &norm, &dims)?;
+        let cluster = ClusterModel::load(path, &norm, &dims, device)?;
         let (clean, noisy, _, _) = score(&cluster);
         runs.push(ModelRun {
             kind: ModelKind::Cluster,

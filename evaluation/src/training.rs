@@ -10,7 +10,6 @@ use rand::SeedableRng;
 use rwm_learner::replay::{Dims, ReplayBuffer};
 use rwm_learner::world_model_training::{TrainConfig, WorldModelTrainer};
 use rwm_nets::world_model::WorldModelConfig;
-use tch::Device;
 
 use super::baseline_training::{BaselineTrainConfig, BaselineTrainer};
 use super::config::{EvalConfig, Family, ModelKind};
@@ -158,7 +157,7 @@ fn build(job: &Job, cfg: &EvalConfig, dims: &Dims, contact_indices: &[usize]) ->
                 max_grad_norm: cfg.max_grad_norm,
                 ..TrainConfig::default()
             };
-            Trained::Rwm(Box::new(WorldModelTrainer::new(train_cfg, model, Device::Cpu)?))
+            Trained::Rwm(Box::new(WorldModelTrainer::new(train_cfg, model, cfg.device.resolve()?)?))
         }
         family => {
             let train_cfg = BaselineTrainConfig {
@@ -170,7 +169,7 @@ fn build(job: &Job, cfg: &EvalConfig, dims: &Dims, contact_indices: &[usize]) ->
             };
             Trained::Baseline(BaselineTrainer::new(
                 train_cfg,
-                Device::Cpu,
+                cfg.device.resolve()?,
                 |p| -> anyhow::Result<Box<dyn ForecastModel>> {
                     Ok(match family {
                         Family::Mlp => Box::new(MlpDynamics::new(

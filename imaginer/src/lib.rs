@@ -2,7 +2,8 @@
 //!
 //! Rolling a policy out inside a learned world model (SPEC section 6, paper
 //! Algorithm 1 steps 3-4). The process shell in the `rwm` binary fetches start
-//! histories from the learner, calls [`imagine`] and publishes the rollout.
+//! histories from the learner, calls [`Imagination::rollout`] (persistent imagined
+//! episodes) or [`imagine`] (fresh ones) and publishes the rollout.
 //!
 //! - [`imagination`]: warm-up on real histories, then T imagined steps with rewards
 //!   from the same task code the actors use.
@@ -10,4 +11,4 @@
 
 pub mod imagination;
 
-pub use imagination::{imagine, ImaginationConfig, ImaginationStats};
+pub use imagination::{imagine, Imagination, ImaginationConfig, ImaginationStats};

@@ -25,6 +25,7 @@ use std::collections::VecDeque;
 use std::time::Instant;
 
 use rwm_actors::{robot_by_name, ActorError, RewardState, Robot, RobotError, SimTask, StepBatch, Transition, VecEnv};
+use rwm_nets::device::DeviceChoice;
 use rwm_nets::policy::PolicyConfig;
 use serde::{Deserialize, Serialize};
 use tch::Tensor;
@@ -94,6 +95,8 @@ pub struct ModelFreeConfig {
     pub eval: PolicyEvalConfig,
     /// Stop early once an evaluation's score reaches this (default: none).
     pub stop_at_success: Option<f64>,
+    /// Where the actor-critic computes (default: auto, CUDA when libtorch sees a GPU).
+    pub device: DeviceChoice,
 }
 
 impl Default for ModelFreeConfig {
@@ -115,6 +118,7 @@ impl Default for ModelFreeConfig {
             eval_every: 0,
             eval: PolicyEvalConfig::default(),
             stop_at_success: None,
+            device: DeviceChoice::Auto,
         }
     }
 }
@@ -318,7 +322,7 @@ fn collect_rollout(
     let mut final_obs = vec![0.0f32; o];
     for t in 0..steps {
         let obs = env.policy_observations().to_vec();
-        let sample = ppo.act(&Tensor::from_slice(&obs).view([e as i64, o as i64]));
+        let sample = ppo.act(&Tensor::from_slice(&obs).view([e as i64, o as i64]).to(ppo.device()));
         let actions: Vec<f32> = Vec::try_from(sample.actions.reshape([-1]))?;
         batch.policy_obs.extend_from_slice(&obs);
         batch.log_probs.extend(Vec::<f32>::try_from(&sample.log_prob)?);
@@ -343,14 +347,15 @@ fn collect_rollout(
         }
         if !timed_out.is_empty() {
             let flat: Vec<f32> = timed_out.iter().flat_map(|(_, x)| x.iter().copied()).collect();
-            let values = ppo.value(&Tensor::from_slice(&flat).view([timed_out.len() as i64, o as i64]));
+            let values =
+                ppo.value(&Tensor::from_slice(&flat).view([timed_out.len() as i64, o as i64]).to(ppo.device()));
             let values: Vec<f32> = Vec::try_from(&values)?;
             for ((i, _), v) in timed_out.iter().zip(values) {
                 batch.timeout_values[t * e + i] = v;
             }
         }
     }
-    let last = Tensor::from_slice(env.policy_observations()).view([e as i64, o as i64]);
+    let last = Tensor::from_slice(env.policy_observations()).view([e as i64, o as i64]).to(ppo.device());
     batch.last_values = Vec::try_from(&ppo.value(&last))?;
     Ok(batch)
 }
@@ -376,7 +381,8 @@ pub fn train(
         actor_output_gain: cfg.actor_output_gain,
         ..PolicyConfig::new(layouts.policy_observation.dim, layouts.action.dim)
     };
-    let mut ppo = Ppo::new(&policy_config, &cfg.ppo)?;
+    let device = cfg.device.resolve().map_err(|e| ModelFreeError::Config(e.to_string()))?;
+    let mut ppo = Ppo::new(&policy_config, &cfg.ppo, device)?;
     let mut tracker = EpisodeTracker::new(cfg.envs);
     let mut mirror = RewardMirror::new(&env);
     let mut scratch = StepBatch::new(&layouts);

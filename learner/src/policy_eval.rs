@@ -184,7 +184,7 @@ pub fn evaluate_policy(
     let mut rows = StepBatch::new(&info.layouts);
     let task = env.task().name().to_owned();
     for t in 0..steps {
-        let obs = Tensor::from_slice(env.policy_observations()).view([e as i64, o as i64]);
+        let obs = Tensor::from_slice(env.policy_observations()).view([e as i64, o as i64]).to(policy.device());
         let actions: Vec<f32> = Vec::try_from(tch::no_grad(|| policy.act_deterministic(&obs)).reshape([-1]))?;
         rows.clear();
         env.step(&actions, &mut rows)?;

@@ -391,11 +391,12 @@ impl std::fmt::Debug for Ppo {
 }
 
 impl Ppo {
-    /// A fresh actor-critic of `policy_config` on the CPU with Adam at `config.learning_rate`.
-    /// (Seed libtorch with `tch::manual_seed` first for a reproducible initialization.)
-    pub fn new(policy_config: &PolicyConfig, config: &PpoConfig) -> Result<Self, PpoError> {
+    /// A fresh actor-critic of `policy_config` on `device` with Adam at
+    /// `config.learning_rate`. (Seed libtorch with `tch::manual_seed` first for a
+    /// reproducible initialization.)
+    pub fn new(policy_config: &PolicyConfig, config: &PpoConfig, device: Device) -> Result<Self, PpoError> {
         config.validate()?;
-        let vs = VarStore::new(Device::Cpu);
+        let vs = VarStore::new(device);
         let policy = ActorCritic::new(&vs.root(), policy_config);
         let optimizer = nn::Adam::default().build(&vs, config.learning_rate)?;
         Ok(Self {
@@ -428,6 +429,11 @@ impl Ppo {
         self.learning_rate
     }
 
+    /// The device the actor-critic lives on (inputs to [`Ppo::act`] and [`Ppo::value`] go there).
+    pub fn device(&self) -> Device {
+        self.vs.device()
+    }
+
     /// Samples actions for a rollout (no gradient). Shape: `obs`: `[B, o]`.
     pub fn act(&self, obs: &Tensor) -> rwm_nets::policy::ActionSample {
         tch::no_grad(|| self.policy.act(obs))
@@ -454,12 +460,13 @@ impl Ppo {
 
         // Flatten [T, E, ...] into [N, ...], N = T * E.
         let Returns { advantages, returns } = compute_returns(batch, cfg.gamma, cfg.lambda);
-        let obs = Tensor::from_slice(&batch.policy_obs).view([n, o as i64]);
-        let actions = Tensor::from_slice(&batch.actions).view([n, a as i64]);
-        let old_log_probs = Tensor::from_slice(&batch.log_probs);
-        let old_values = Tensor::from_slice(&batch.values);
-        let returns = Tensor::from_slice(&returns);
-        let mut advantages = Tensor::from_slice(&advantages);
+        let device = self.vs.device();
+        let obs = Tensor::from_slice(&batch.policy_obs).view([n, o as i64]).to(device);
+        let actions = Tensor::from_slice(&batch.actions).view([n, a as i64]).to(device);
+        let old_log_probs = Tensor::from_slice(&batch.log_probs).to(device);
+        let old_values = Tensor::from_slice(&batch.values).to(device);
+        let returns = Tensor::from_slice(&returns).to(device);
+        let mut advantages = Tensor::from_slice(&advantages).to(device);
         if cfg.normalize_advantages && n > 1 {
             // A <- (A - mean A) / (std A + 1e-8)
             advantages = (&advantages - advantages.mean(Kind::Float)) / (advantages.std(true) + 1e-8);
@@ -473,7 +480,7 @@ impl Ppo {
         let mut sums = UpdateStats::default();
         let mut count = 0.0f64;
         for epoch in 0..cfg.epochs {
-            let permutation = Tensor::randperm(n, (Kind::Int64, Device::Cpu));
+            let permutation = Tensor::randperm(n, (Kind::Int64, device));
             for minibatch in 0..cfg.minibatches {
                 let start = minibatch as i64 * minibatch_size;
                 if start >= n {
@@ -589,15 +596,15 @@ impl Ppo {
         Ok(())
     }
 
-    /// Reads a checkpoint folder written by [`Ppo::save`].
-    pub fn load(dir: &Path) -> Result<Self, PpoError> {
+    /// Reads a checkpoint folder written by [`Ppo::save`] onto `device`.
+    pub fn load(dir: &Path, device: Device) -> Result<Self, PpoError> {
         let err = |message: String| PpoError::Checkpoint { path: dir.display().to_string(), message };
         let read = |name: &str| std::fs::read(dir.join(name)).map_err(|e| err(format!("reading {name}: {e}")));
         let state: CheckpointState =
             serde_json::from_slice(&read("ppo.json")?).map_err(|e| err(format!("ppo.json: {e}")))?;
         let policy_json = String::from_utf8(read("policy.json")?).map_err(|e| err(format!("policy.json: {e}")))?;
         let policy_config = PolicyConfig::from_json(&policy_json).map_err(|e| err(e.to_string()))?;
-        let mut ppo = Ppo::new(&policy_config, &state.ppo)?;
+        let mut ppo = Ppo::new(&policy_config, &state.ppo, device)?;
         rwm_nets::weights::load_safetensors(&mut ppo.vs, &read("policy.safetensors")?)
             .map_err(|e| err(format!("policy.safetensors: {e}")))?;
         ppo.learning_rate = state.learning_rate;
@@ -781,7 +788,7 @@ mod tests {
     fn update_reports_finite_stats_and_moves_the_policy() {
         tch::set_num_threads(1);
         tch::manual_seed(1);
-        let mut ppo = Ppo::new(&PolicyConfig::new(3, 2), &PpoConfig::default()).unwrap();
+        let mut ppo = Ppo::new(&PolicyConfig::new(3, 2), &PpoConfig::default(), Device::Cpu).unwrap();
         let mut batch = random_batch(8, 4, 3, 2, 0);
         // Log-probs of the current policy, so the first ratios are 1.
         let eval = ppo.policy().evaluate(
@@ -805,11 +812,11 @@ mod tests {
     fn checkpoint_round_trip_keeps_weights_and_learning_rate() {
         tch::set_num_threads(1);
         tch::manual_seed(2);
-        let mut ppo = Ppo::new(&PolicyConfig::new(3, 2), &PpoConfig::default()).unwrap();
+        let mut ppo = Ppo::new(&PolicyConfig::new(3, 2), &PpoConfig::default(), Device::Cpu).unwrap();
         ppo.update(&random_batch(4, 4, 3, 2, 3)).unwrap();
         let dir = tempfile::tempdir().unwrap();
         ppo.save(dir.path()).unwrap();
-        let loaded = Ppo::load(dir.path()).unwrap();
+        let loaded = Ppo::load(dir.path(), Device::Cpu).unwrap();
         let (a, b) = (ppo.var_store().variables(), loaded.var_store().variables());
         assert_eq!(a.len(), b.len());
         for (name, t) in &a {
@@ -817,7 +824,7 @@ mod tests {
         }
         assert_eq!(loaded.learning_rate(), ppo.learning_rate());
         assert_eq!(loaded.config(), ppo.config());
-        let err = Ppo::load(&dir.path().join("missing")).unwrap_err().to_string();
+        let err = Ppo::load(&dir.path().join("missing"), Device::Cpu).unwrap_err().to_string();
         assert!(err.contains("ppo.json"), "{err}");
     }
 }

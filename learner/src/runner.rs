@@ -23,6 +23,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::Context;
+use rwm_nets::device::DeviceChoice;
 use rwm_nets::policy::ActorCritic;
 use rwm_protocol::log::Dataset;
 use rwm_protocol::metrics::names;
@@ -57,6 +58,9 @@ pub struct LearnerConfig {
     /// At most this many world-model steps beside one PPO update (default: 64; an update
     /// takes about 10).
     pub max_model_steps_beside_ppo: usize,
+    /// Where the world model and PPO train (default: auto, CUDA when libtorch sees a GPU;
+    /// `--device` on the command line).
+    pub device: DeviceChoice,
     /// MBPO-PPO: replay, world model, PPO and their schedule.
     pub mbpo: MbpoConfig,
 }
@@ -69,6 +73,7 @@ impl Default for LearnerConfig {
             report_every_s: 1.0,
             threads: 1,
             max_model_steps_beside_ppo: 64,
+            device: DeviceChoice::Auto,
             mbpo: MbpoConfig::default(),
         }
     }
@@ -238,9 +243,10 @@ impl Runner {
         evaluator: Box<dyn PolicyEvaluator>,
         checkpoint_dir: &Path,
     ) -> anyhow::Result<Runner> {
+        let device = cfg.device.resolve()?;
         let (mbpo, resumed_from) = match Mbpo::latest_checkpoint(checkpoint_dir) {
-            Some(path) => (Mbpo::load_checkpoint(&path, spec)?, Some(path)),
-            None => (Mbpo::new(cfg.mbpo.clone(), spec)?, None),
+            Some(path) => (Mbpo::load_checkpoint(&path, spec, device)?, Some(path)),
+            None => (Mbpo::new(cfg.mbpo.clone(), spec, device)?, None),
         };
         Ok(Runner {
             mbpo,
@@ -750,18 +756,18 @@ pub struct Mbpo {
 }
 
 impl Mbpo {
-    /// A fresh learner for the cluster's `spec`.
-    pub fn new(cfg: MbpoConfig, spec: &RobotSpec) -> anyhow::Result<Self> {
+    /// A fresh learner for the cluster's `spec`, its networks on `device`.
+    pub fn new(cfg: MbpoConfig, spec: &RobotSpec, device: tch::Device) -> anyhow::Result<Self> {
         let contact_indices: Vec<usize> = spec.contact_indices.iter().map(|&i| i as usize).collect();
         let mut model = WorldModelConfig::new(spec.obs_dim(), spec.act_dim(), spec.priv_dim(), contact_indices);
         model.gru_hidden = cfg.gru_hidden;
         model.gru_layers = cfg.gru_layers;
         model.head_hidden = cfg.head_hidden;
-        let trainer = WorldModelTrainer::new(cfg.world_model.clone(), model, tch::Device::Cpu)?;
+        let trainer = WorldModelTrainer::new(cfg.world_model.clone(), model, device)?;
         let mut policy = PolicyConfig::new(spec.policy_obs_dim(), spec.act_dim());
         policy.hidden.clone_from(&cfg.policy_hidden);
         policy.init_std = cfg.policy_init_std;
-        let ppo = Ppo::new(&policy, &cfg.ppo)?;
+        let ppo = Ppo::new(&policy, &cfg.ppo, device)?;
         Ok(Mbpo {
             replay: ReplayBuffer::new(cfg.replay_capacity),
             rng: StdRng::seed_from_u64(cfg.seed),
@@ -1048,9 +1054,9 @@ impl Mbpo {
                 b.timeout_values.extend_from_slice(&r.timeout_value[row(1)]);
             }
         }
-        // An imagined rollout ends every environment at its last step (time-out or
-        // termination), and the imaginer has bootstrapped time-outs with V(o_T) in
-        // `timeout_value`: V(o_T) is computed once, there, and carried over here.
+        // The imaginer puts V(o_T) of every environment into the last row's
+        // `timeout_value`: the bootstrap of a time-out there and of an imagined episode
+        // that goes on in its next rollout (persistent imagination).
         let last_row = (steps - 1) * envs;
         b.last_values = b.timeout_values[last_row..last_row + envs].to_vec();
         Ok(b)
@@ -1085,7 +1091,8 @@ impl Mbpo {
 
     /// Resumes from a checkpoint: networks, optimizers, versions and counters. D starts
     /// empty (the MCAP logs are the dataset; the learner refills from new transitions).
-    pub fn load_checkpoint(path: &Path, spec: &RobotSpec) -> anyhow::Result<Self> {
+    /// The networks go onto `device`, whichever device wrote the checkpoint.
+    pub fn load_checkpoint(path: &Path, spec: &RobotSpec, device: tch::Device) -> anyhow::Result<Self> {
         let text = std::fs::read_to_string(path.join("manifest.json"))
             .with_context(|| format!("reading {}", path.join("manifest.json").display()))?;
         let manifest: serde_json::Value = serde_json::from_str(&text)?;
@@ -1097,9 +1104,9 @@ impl Mbpo {
         );
         let cfg: MbpoConfig = serde_json::from_value(manifest["config"].clone())?;
         let counters: Counters = serde_json::from_value(manifest["counters"].clone())?;
-        let mut m = Mbpo::new(cfg, spec)?;
-        m.trainer = WorldModelTrainer::load(&path.join("world_model"), tch::Device::Cpu)?;
-        m.ppo = Ppo::load(&path.join("policy"))?;
+        let mut m = Mbpo::new(cfg, spec, device)?;
+        m.trainer = WorldModelTrainer::load(&path.join("world_model"), device)?;
+        m.ppo = Ppo::load(&path.join("policy"), device)?;
         m.counters = counters;
         Ok(m)
     }

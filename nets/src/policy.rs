@@ -187,6 +187,11 @@ impl ActorCritic {
         &self.config
     }
 
+    /// The device the variables live on; inputs go there.
+    pub fn device(&self) -> Device {
+        self.log_std.device()
+    }
+
     /// (o - mean) / sqrt(var + 1e-8), clipped to +-10. Shape: `[B, obs_dim]`.
     pub fn normalize(&self, obs: &Tensor) -> Tensor {
         let n = &self.normalizer;

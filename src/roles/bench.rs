@@ -59,6 +59,9 @@ pub enum BenchCommand {
         /// Rollouts per worker to time.
         #[arg(long, default_value_t = 2)]
         rollouts: usize,
+        /// Where the networks run: cpu, cuda or auto (CUDA when libtorch sees a GPU).
+        #[arg(long, default_value_t = rwm_nets::device::DeviceChoice::Auto)]
+        device: rwm_nets::device::DeviceChoice,
     },
     /// MBPO-PPO vs model-free PPO on one task: real transitions and wall time until the
     /// task's own evaluation in the true simulator reaches its success score.
@@ -89,8 +92,8 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
         BenchCommand::DataPlane { actors, envs, steps_per_batch, seconds } => {
             data_plane(actors, envs, steps_per_batch, seconds)
         }
-        BenchCommand::Imagination { envs, steps, gru_hidden, gru_layers, rollouts } => {
-            imagination(envs, steps, gru_hidden, gru_layers, rollouts)
+        BenchCommand::Imagination { envs, steps, gru_hidden, gru_layers, rollouts, device } => {
+            imagination(envs, steps, gru_hidden, gru_layers, rollouts, device.resolve()?)
         }
         BenchCommand::Compare { task, budget_s, model_free_budget_s, seed, skip_mbpo } => {
             compare(&task, budget_s, model_free_budget_s, seed, skip_mbpo)
@@ -192,14 +195,22 @@ fn last_json(stdout: &str) -> Option<serde_json::Value> {
     stdout.lines().rev().find_map(|l| serde_json::from_str::<serde_json::Value>(l).ok().filter(|v| v.is_object()))
 }
 
-fn imagination(envs: usize, steps: usize, gru_hidden: usize, gru_layers: usize, rollouts: usize) -> anyhow::Result<()> {
+fn imagination(
+    envs: usize,
+    steps: usize,
+    gru_hidden: usize,
+    gru_layers: usize,
+    rollouts: usize,
+    device: tch::Device,
+) -> anyhow::Result<()> {
     tch::set_num_threads(1);
     let task = rwm_actors::task_by_name("pendulum_swingup")?;
     let l = task.layouts().clone();
     let (o, a) = (l.observation.dim, l.action.dim);
     println!(
-        "rwm bench imagination: task {}, {envs} envs x {steps} steps per rollout, GRU {gru_layers}x{gru_hidden}, heads 128, policy 128x3 ELU, CPU, 1 libtorch thread per worker",
-        task.name()
+        "rwm bench imagination: task {}, {envs} envs x {steps} steps per rollout, GRU {gru_layers}x{gru_hidden}, heads 128, policy 128x3 ELU, {}, 1 libtorch thread per worker",
+        task.name(),
+        rwm_nets::device::describe(device)
     );
     let history = 32usize;
     let run_worker = |seed: u64| -> anyhow::Result<f64> {
@@ -207,9 +218,9 @@ fn imagination(envs: usize, steps: usize, gru_hidden: usize, gru_layers: usize, 
         let mut cfg = rwm_nets::world_model::WorldModelConfig::new(o, a, l.privileged.dim, l.contact_indices.clone());
         cfg.gru_hidden = gru_hidden;
         cfg.gru_layers = gru_layers;
-        let vs = tch::nn::VarStore::new(tch::Device::Cpu);
+        let vs = tch::nn::VarStore::new(device);
         let model = rwm_nets::world_model::WorldModel::new(&vs.root(), &cfg)?;
-        let pvs = tch::nn::VarStore::new(tch::Device::Cpu);
+        let pvs = tch::nn::VarStore::new(device);
         let policy = rwm_nets::policy::ActorCritic::new(
             &pvs.root(),
             &rwm_nets::policy::PolicyConfig::new(l.policy_observation.dim, a),

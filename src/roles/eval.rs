@@ -97,6 +97,9 @@ pub struct WorldModelArgs {
     /// threads made the same training several times slower here).
     #[arg(long, default_value_t = 1)]
     pub threads: i32,
+    /// Where models train and are scored: cpu, cuda or auto (CUDA when libtorch sees a GPU).
+    #[arg(long, default_value_t = rwm_nets::device::DeviceChoice::Auto)]
+    pub device: rwm_nets::device::DeviceChoice,
     /// RWM GRU hidden units.
     #[arg(long, default_value_t = 256)]
     pub rwm_hidden: usize,
@@ -177,6 +180,7 @@ impl WorldModelArgs {
             },
             models_dir: self.models_dir.clone(),
             learner_checkpoint: self.learner_checkpoint.clone(),
+            device: self.device,
         };
         cfg.validate()?;
         Ok(cfg)

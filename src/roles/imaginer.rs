@@ -13,7 +13,8 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use rwm_imaginer::{imagine, ImaginationConfig, ImaginationStats};
+use rwm_imaginer::{imagine, Imagination, ImaginationStats};
+use rwm_nets::device::DeviceChoice;
 use rwm_nets::policy::{ActorCritic, PolicyConfig};
 use rwm_nets::weights::load_safetensors;
 use rwm_nets::world_model::{WorldModel, WorldModelConfig};
@@ -49,6 +50,10 @@ pub struct ImaginerArgs {
     /// (`imaginers.policy_wait_s`).
     #[arg(long, default_value_t = ImaginersConfig::default().policy_wait_s, conflicts_with = "config")]
     pub policy_wait_s: f64,
+    /// Where the world model and the policy run: cpu, cuda or auto (CUDA when libtorch
+    /// sees a GPU) (`imaginers.device`).
+    #[arg(long, default_value_t = ImaginersConfig::default().device, conflicts_with = "config")]
+    pub device: DeviceChoice,
     /// This imaginer's id.
     #[arg(long)]
     pub id: Option<String>,
@@ -71,6 +76,7 @@ impl ImaginerArgs {
             steps: self.steps,
             rollouts_per_policy: self.rollouts_per_policy,
             policy_wait_s: self.policy_wait_s,
+            device: self.device,
             ..ImaginersConfig::default()
         };
         ClusterConfig { imaginers: c.clone(), ..ClusterConfig::default() }.checked()?;
@@ -93,6 +99,7 @@ pub fn run(args: ImaginerArgs) -> anyhow::Result<()> {
     let settings = args.settings()?;
     tch::set_num_threads(1);
     tch::manual_seed(args.seed as i64);
+    let device = settings.device.resolve()?;
     let (keys, net) = args.net.resolve()?;
     let id = args.id.clone().unwrap_or_else(|| default_id("imaginer"));
     rwm_protocol::keys::check_chunk("imaginer id", &id)?;
@@ -123,11 +130,20 @@ pub fn run(args: ImaginerArgs) -> anyhow::Result<()> {
     // The learner's spec tells which task's reward code to run.
     let spec = wait_cluster_spec(&session, &keys, &stop)?;
     let task = rwm_actors::task_by_name(&spec.task).with_context(|| format!("the cluster's task {:?}", spec.task))?;
-    tracing::info!(id, task = spec.task, envs = settings.envs, steps = settings.steps, "imaginer started");
+    tracing::info!(
+        id,
+        task = spec.task,
+        envs = settings.envs,
+        steps = settings.steps,
+        device = rwm_nets::device::describe(device),
+        "imaginer started"
+    );
 
     let mut nets: Option<Nets> = None;
     let mut rng = <rand::rngs::StdRng as rand::SeedableRng>::seed_from_u64(args.seed);
-    let cfg = ImaginationConfig { steps: settings.steps, deterministic_model: settings.deterministic_model };
+    let cfg = settings.imagination();
+    // Persistent imagined episodes (`imaginers.persistent`) live here between rollouts.
+    let mut persistent = settings.persistent.then(|| Imagination::new(settings.envs));
     let (mut rollouts, mut steps_total) = (0u64, 0u64);
     // (policy version, rollouts made with it, when the last one was sent).
     let mut made_for = (0u64, 0u64, Instant::now());
@@ -140,20 +156,25 @@ pub fn run(args: ImaginerArgs) -> anyhow::Result<()> {
         };
         let (have_m, have_p) = nets.as_ref().map_or((0, 0), |n| (n.model_version, n.policy_version));
         let (m, p) = (fresh(&latest_model, have_m), fresh(&latest_policy, have_p));
+        let architecture = nets.as_ref().map(|n| n.model.config().clone());
         nets = match (nets.take(), m, p) {
-            (None, Some(m), Some(p)) => Some(build(&m, &p)?),
+            (None, Some(m), Some(p)) => Some(build(&m, &p, device)?),
             (None, _, _) => None,
-            (Some(n), m, p) => Some(update(n, m, p)?),
+            (Some(n), m, p) => Some(update(n, m, p, device)?),
         };
         let Some(n) = nets.as_ref() else {
             stop.sleep(Duration::from_millis(100));
             continue;
         };
+        if architecture.is_some_and(|a| &a != n.model.config()) {
+            // Another world-model architecture: the GRU states it kept mean nothing now.
+            persistent.as_mut().map(Imagination::reset);
+        }
         if n.policy_version != made_for.0 {
             made_for = (n.policy_version, 0, Instant::now());
         }
         // Start histories do not depend on the policy: fetch the next ones while waiting.
-        let count = settings.histories_per_request();
+        let count = persistent.as_ref().map_or(settings.histories_per_request(), Imagination::histories_wanted);
         if prefetched.is_none() {
             prefetched = request_contexts(&session, &keys, &id, count);
         }
@@ -166,8 +187,14 @@ pub fn run(args: ImaginerArgs) -> anyhow::Result<()> {
             stop.sleep(Duration::from_millis(200));
             continue;
         };
-        let (mut rollout, stats) =
-            imagine(&n.model, &n.policy, task.as_ref(), &contexts, settings.envs, &cfg, &mut rng)?;
+        let (mut rollout, stats) = match persistent.as_mut() {
+            Some(im) if (contexts.count as usize) < im.histories_wanted() => {
+                // Fewer histories than a fresh start needs (asked for before a reset).
+                continue;
+            }
+            Some(im) => im.rollout(&n.model, &n.policy, task.as_ref(), &contexts, &cfg, &mut rng)?,
+            None => imagine(&n.model, &n.policy, task.as_ref(), &contexts, settings.envs, &cfg, &mut rng)?,
+        };
         rollout.imaginer_id.clone_from(&id);
         rollout.policy_version = n.policy_version;
         rollout.model_version = n.model_version;
@@ -189,25 +216,25 @@ pub fn run(args: ImaginerArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn build_model(w: &Weights) -> anyhow::Result<(tch::nn::VarStore, WorldModel)> {
+fn build_model(w: &Weights, device: tch::Device) -> anyhow::Result<(tch::nn::VarStore, WorldModel)> {
     let cfg = WorldModelConfig::from_json(&w.architecture_json)?;
-    let mut vs = tch::nn::VarStore::new(tch::Device::Cpu);
+    let mut vs = tch::nn::VarStore::new(device);
     let model = WorldModel::new(&vs.root(), &cfg)?;
     load_safetensors(&mut vs, &w.safetensors).with_context(|| format!("world model version {}", w.version))?;
     Ok((vs, model))
 }
 
-fn build_policy(w: &Weights) -> anyhow::Result<(tch::nn::VarStore, ActorCritic)> {
+fn build_policy(w: &Weights, device: tch::Device) -> anyhow::Result<(tch::nn::VarStore, ActorCritic)> {
     let cfg = PolicyConfig::from_json(&w.architecture_json)?;
-    let mut vs = tch::nn::VarStore::new(tch::Device::Cpu);
+    let mut vs = tch::nn::VarStore::new(device);
     let policy = ActorCritic::new(&vs.root(), &cfg);
     load_safetensors(&mut vs, &w.safetensors).with_context(|| format!("policy version {}", w.version))?;
     Ok((vs, policy))
 }
 
-fn build(m: &Weights, p: &Weights) -> anyhow::Result<Nets> {
-    let (model_vs, model) = build_model(m)?;
-    let (policy_vs, policy) = build_policy(p)?;
+fn build(m: &Weights, p: &Weights, device: tch::Device) -> anyhow::Result<Nets> {
+    let (model_vs, model) = build_model(m, device)?;
+    let (policy_vs, policy) = build_policy(p, device)?;
     Ok(Nets {
         model,
         _model_vs: model_vs,
@@ -218,18 +245,18 @@ fn build(m: &Weights, p: &Weights) -> anyhow::Result<Nets> {
     })
 }
 
-fn update(mut n: Nets, model: Option<Weights>, policy: Option<Weights>) -> anyhow::Result<Nets> {
+fn update(mut n: Nets, model: Option<Weights>, policy: Option<Weights>, device: tch::Device) -> anyhow::Result<Nets> {
     if let Some(m) = model {
         let cfg = WorldModelConfig::from_json(&m.architecture_json)?;
         if &cfg == n.model.config() {
             load_safetensors(&mut n._model_vs, &m.safetensors)?;
         } else {
-            (n._model_vs, n.model) = build_model(&m)?;
+            (n._model_vs, n.model) = build_model(&m, device)?;
         }
         n.model_version = m.version;
     }
     if let Some(p) = policy {
-        (n._policy_vs, n.policy) = build_policy(&p)?;
+        (n._policy_vs, n.policy) = build_policy(&p, device)?;
         n.policy_version = p.version;
     }
     Ok(n)

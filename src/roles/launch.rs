@@ -303,7 +303,8 @@ fn final_evaluation(config: &ClusterConfig, checkpoints: &Path) -> anyhow::Resul
             None => return Ok(None),
         }
     };
-    let ppo = rwm_learner::ppo::Ppo::load(&dir)?;
+    // The final evaluation steps the simulator one control step at a time: the CPU is fastest.
+    let ppo = rwm_learner::ppo::Ppo::load(&dir, tch::Device::Cpu)?;
     let cfg = PolicyEvalConfig { seed: config.evaluation.final_seed, ..config.evaluation.episodes.clone() };
     let evaluation = evaluate_policy(&config.robot.name, config.robot.task(), ppo.policy(), &cfg)?;
     let selection =

@@ -13,6 +13,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use rwm_learner::runner::{LearnerConfig, Out, Runner, TrueSimulator};
+use rwm_nets::device::DeviceChoice;
 use rwm_protocol::spec::mismatch;
 use rwm_protocol::{session, Role, Wire};
 use zenoh::qos::CongestionControl;
@@ -56,6 +57,10 @@ pub struct LearnerArgs {
     /// libtorch threads for world-model training and PPO updates (`learner.threads`).
     #[arg(long, default_value_t = LearnerConfig::default().threads, conflicts_with = "config")]
     pub threads: usize,
+    /// Where the world model and PPO train: cpu, cuda or auto (CUDA when libtorch sees a
+    /// GPU) (`learner.device`).
+    #[arg(long, default_value_t = LearnerConfig::default().device, conflicts_with = "config")]
+    pub device: DeviceChoice,
 }
 
 impl LearnerArgs {
@@ -70,6 +75,7 @@ impl LearnerArgs {
         c.evaluation.every_s = self.eval_every_s;
         c.learner.ingest_only = self.ingest_only;
         c.learner.threads = self.threads;
+        c.learner.device = self.device;
         c.checked()
     }
 }

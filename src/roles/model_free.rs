@@ -71,6 +71,9 @@ pub struct ModelFreeArgs {
     /// the final policy, after training).
     #[arg(long, default_value_t = 0)]
     pub eval_every: usize,
+    /// Where the actor-critic computes: cpu, cuda or auto (CUDA when libtorch sees a GPU).
+    #[arg(long, default_value_t = rwm_nets::device::DeviceChoice::Auto)]
+    pub device: rwm_nets::device::DeviceChoice,
 }
 
 /// The final JSON line.
@@ -159,6 +162,7 @@ pub fn run(args: ModelFreeArgs) -> anyhow::Result<()> {
         seed: args.seed,
         sim_threads: threads,
         update_threads: args.update_threads,
+        device: args.device,
         eval_every: args.eval_every,
         ..ModelFreeConfig::default()
     };

@@ -16,6 +16,7 @@ use rand::rngs::StdRng;
 use rand::SeedableRng;
 use rwm_learner::replay::ReplayBuffer;
 use rwm_learner::runner::Mbpo;
+use rwm_nets::device::DeviceChoice;
 use rwm_protocol::spec::spec_digest;
 
 use crate::config::ClusterConfig;
@@ -54,6 +55,10 @@ pub struct PretrainArgs {
     /// Held-out windows per report.
     #[arg(long, default_value_t = 256)]
     pub report_windows: usize,
+    /// Where the world model trains: cpu, cuda or auto (CUDA when libtorch sees a GPU);
+    /// default: the configuration's `learner.device` (auto).
+    #[arg(long)]
+    pub device: Option<DeviceChoice>,
 }
 
 /// Trains, reporting progress, and writes the checkpoint.
@@ -89,7 +94,8 @@ pub fn run(args: PretrainArgs) -> anyhow::Result<()> {
         );
     }
     let held_from = ours.len() - ((ours.len() as f64 * args.holdout).round() as usize).min(ours.len() - 1);
-    let mut mbpo = Mbpo::new(config.learner.mbpo.clone(), &spec)?;
+    let device = args.device.unwrap_or(config.learner.device).resolve()?;
+    let mut mbpo = Mbpo::new(config.learner.mbpo.clone(), &spec, device)?;
     let mut held = ReplayBuffer::new(config.learner.mbpo.replay_capacity);
     let (mut train_n, mut held_n) = (0, 0);
     for (i, batch) in ours.iter().enumerate() {
@@ -104,11 +110,12 @@ pub fn run(args: PretrainArgs) -> anyhow::Result<()> {
     }
     let window = config.learner.mbpo.world_model.window_len();
     eprintln!(
-        "rwm pretrain: {} / {}: {train_n} training and {held_n} held-out transitions from {} files ({} batches of other specs skipped); window {window}",
+        "rwm pretrain: {} / {}: {train_n} training and {held_n} held-out transitions from {} files ({} batches of other specs skipped); window {window}; device {}",
         spec.robot,
         spec.task,
         dataset.files.len(),
-        others.len()
+        others.len(),
+        rwm_nets::device::describe(device)
     );
     if !mbpo.has_enough_data() {
         bail!(

@@ -423,6 +423,10 @@ impl Task for AnymalVelocity {
         out[36..48].copy_from_slice(last_action);
     }
 
+    fn policy_observation_noise(&self) -> Vec<f32> {
+        super::legged_policy_noise(12)
+    }
+
     fn sample_command(&self, rng: &mut dyn RngCore) -> Vec<f32> {
         if rng.random::<f32>() < self.config.standing_probability {
             return vec![0.0; 3];

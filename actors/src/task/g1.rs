@@ -615,6 +615,10 @@ impl Task for G1Velocity {
         out[12 + 2 * n..12 + 3 * n].copy_from_slice(last_action);
     }
 
+    fn policy_observation_noise(&self) -> Vec<f32> {
+        super::legged_policy_noise(G1_NUM_JOINTS)
+    }
+
     fn sample_command(&self, rng: &mut dyn RngCore) -> Vec<f32> {
         if rng.random::<f32>() < self.config.standing_probability {
             return vec![0.0; 3];

@@ -122,6 +122,13 @@ pub trait Task: Send + Sync {
         a.copy_from_slice(last_action);
     }
 
+    /// Half-widths of the uniform noise imagination adds to each policy-observation entry,
+    /// so that the policy does not fit the world model's exact predictions (release; SPEC
+    /// section 6). Empty (the default): none.
+    fn policy_observation_noise(&self) -> Vec<f32> {
+        Vec::new()
+    }
+
     /// A command for a new episode (empty for tasks without one).
     fn sample_command(&self, rng: &mut dyn RngCore) -> Vec<f32>;
 
@@ -135,6 +142,15 @@ pub trait Task: Send + Sync {
     /// Shapes: `next_obs`: `[obs_dim]`; `next_privileged`: `[priv_dim]`; `command`:
     /// `[cmd_dim]`; `out`: `[evaluation().measures.len()]`.
     fn measure(&self, next_obs: &[f32], next_privileged: &[f32], command: &[f32], out: &mut [f32]);
+}
+
+/// The release's policy-observation noise of a legged robot with `joints` joints, in the
+/// order lin vel, ang vel, gravity, command, joint pos, joint vel, last action: 0.1, 0.2,
+/// 0.05, 0, 0.01, 1.5, 0 (SPEC section 6).
+pub(crate) fn legged_policy_noise(joints: usize) -> Vec<f32> {
+    let groups: [(usize, f32); 7] =
+        [(3, 0.1), (3, 0.2), (3, 0.05), (3, 0.0), (joints, 0.01), (joints, 1.5), (joints, 0.0)];
+    groups.iter().flat_map(|&(n, w)| std::iter::repeat_n(w, n)).collect()
 }
 
 /// Sums weighted terms into a [`RewardOutput`]: `terms[i] = dt * weights[i] * values[i]`.

@@ -442,7 +442,7 @@ mod mbpo_core {
             rollouts_per_update: 1,
             ..MbpoConfig::default()
         };
-        let mut m = Mbpo::new(cfg, &spec()).unwrap();
+        let mut m = Mbpo::new(cfg, &spec(), tch::Device::Cpu).unwrap();
         m.add_transitions(&transitions()).unwrap();
         assert!(m.has_enough_data());
         let first = m.publish_policy().unwrap();
