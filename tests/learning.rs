@@ -136,8 +136,14 @@ fn a_killed_imaginer_is_missed_and_a_restarted_learner_resumes_its_policy_versio
     assert!(finish(recorder, Duration::from_secs(30)).0);
 }
 
+/// The pipeline of the paper's Table 1, small, as real processes: `rwm collect` records
+/// MCAP files, `rwm pretrain` trains the world model on them with the later batches held
+/// out (its held-out error falls below the untrained model's and below predicting no
+/// change), and `rwm launch --pretrained --replay-from` fine-tunes with MBPO-PPO from that
+/// world model (version 1, no policy yet) for 100 s: its policy beats the untrained one
+/// in the true simulator, on the launcher's own fresh evaluation episodes.
 #[test]
-fn a_short_mbpo_run_beats_the_untrained_policy_in_the_true_simulator() {
+fn record_pretrain_and_fine_tune_beats_the_untrained_policy() {
     // The untrained policy, evaluated the same way the launcher evaluates the trained one.
     tch::manual_seed(0);
     let spec_env = rwm_actors::robot_by_name("pendulum", None, 1, 0).unwrap();
@@ -148,27 +154,6 @@ fn a_short_mbpo_run_beats_the_untrained_policy_in_the_true_simulator() {
     let eval = rwm_learner::policy_eval::PolicyEvalConfig { seed: 7_000_001, ..Default::default() };
     let before = rwm_learner::policy_eval::evaluate_policy("pendulum", None, &untrained, &eval).unwrap();
 
-    let port = rwm_protocol::session::free_local_port().unwrap();
-    let dir = tempfile::tempdir().unwrap();
-    let out = std::process::Command::new(RWM)
-        .args(["launch", "--listen", &format!("tcp/127.0.0.1:{port}"), "--cluster", &format!("mbpo-{port}")])
-        .args(["--duration", "100", "--run-dir", dir.path().to_str().unwrap()])
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "{err}");
-    let summary = last_json(&String::from_utf8_lossy(&out.stdout));
-    let after = summary["final_evaluation"]["mean_return"].as_f64().unwrap_or_else(|| panic!("{summary}\n{err}"));
-    // Returns are in [0, 10] for a 10 s episode (reward <= dt per step).
-    assert!(after > before.mean_return + 1.0, "trained {after:.2} vs untrained {:.2}\n{err}", before.mean_return);
-}
-
-/// Pretraining from a recording: `rwm collect` writes MCAP files, `rwm pretrain` trains the
-/// world model on them with the later batches held out, its held-out error falls below the
-/// untrained model's and below predicting no change, and a learner started on the
-/// checkpoint resumes with that world model (version 1) and no policy.
-#[test]
-fn a_recording_pretrains_the_world_model_and_the_learner_starts_from_it() {
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("data");
     let out = std::process::Command::new(RWM)
@@ -193,20 +178,39 @@ fn a_recording_pretrains_the_world_model_and_the_learner_starts_from_it() {
     assert!(out.status.success(), "{stderr}");
     let summary = last_json(&String::from_utf8_lossy(&out.stdout));
     let error = |which: &str, key: &str| summary[which][key].as_f64().unwrap_or(f64::NAN);
-    let (untrained, trained) = (error("first", "heldout_relative_error"), error("last", "heldout_relative_error"));
+    let (untrained_error, trained) =
+        (error("first", "heldout_relative_error"), error("last", "heldout_relative_error"));
     let no_change = error("last", "heldout_no_change_error");
-    assert!(trained < 0.7 * untrained, "held-out error {untrained} -> {trained}: {stderr}");
+    assert!(trained < 0.7 * untrained_error, "held-out error {untrained_error} -> {trained}: {stderr}");
     assert!(trained < no_change, "held-out error {trained} is not below no change {no_change}: {stderr}");
     assert!(summary["heldout_transitions"].as_u64().unwrap() > 0, "{summary}");
 
-    let hub = Hub::new("pretrained");
-    let config_s = config.display().to_string();
-    let ckpt_s = pretrained.display().to_string();
-    let learner = hub.spawn(&["learner", "--id", "lrn", "--config", &config_s, "--checkpoint-dir", &ckpt_s]);
-    hub.wait_alive(Role::Learner, "lrn", Duration::from_secs(30));
-    interrupt(&learner);
-    let (ok, out, err) = finish(learner, Duration::from_secs(60));
-    assert!(ok, "{err}");
-    let resumed: serde_json::Value = out.lines().filter_map(|l| serde_json::from_str(l).ok()).next().unwrap();
-    assert_eq!((resumed["model_version"].as_u64(), resumed["policy_version"].as_u64()), (Some(1), Some(0)), "{out}");
+    let port = rwm_protocol::session::free_local_port().unwrap();
+    let run = dir.path().join("run");
+    let out = std::process::Command::new(RWM)
+        .args(["launch", "--listen", &format!("tcp/127.0.0.1:{port}"), "--cluster", &format!("mbpo-{port}")])
+        .args(["--duration", "100", "--run-dir", run.to_str().unwrap(), "--pretrained"])
+        .arg(&pretrained)
+        .arg("--replay-from")
+        .arg(data.join("mcap"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    // The learner started from the pretrained world model, with no policy yet.
+    let log = std::fs::read_to_string(run.join("logs").join("learner.log")).unwrap();
+    let resumed = log
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .find(|v| v.get("resumed_from").is_some());
+    let resumed = resumed.unwrap_or_else(|| panic!("the learner did not start from the pretrained checkpoint:\n{log}"));
+    assert_eq!(
+        (resumed["model_version"].as_u64(), resumed["policy_version"].as_u64()),
+        (Some(1), Some(0)),
+        "{resumed}"
+    );
+    let summary = last_json(&String::from_utf8_lossy(&out.stdout));
+    let after = summary["final_evaluation"]["mean_return"].as_f64().unwrap_or_else(|| panic!("{summary}\n{err}"));
+    // Returns are in [0, 10] for a 10 s episode (reward <= dt per step).
+    assert!(after > before.mean_return + 1.0, "trained {after:.2} vs untrained {:.2}\n{err}", before.mean_return);
 }

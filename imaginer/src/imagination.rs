@@ -66,6 +66,9 @@ pub struct ImaginationStats {
     pub time_outs: usize,
     /// Imagined environment steps.
     pub steps: usize,
+    /// Mean per step of each reward term (weighted, times dt), in the order of
+    /// [`Task::reward_terms`].
+    pub terms: Vec<f64>,
 }
 
 /// Per-environment imagination state.
@@ -196,7 +199,7 @@ impl Imagination {
             ..Default::default()
         };
         out.policy_obs.reserve(t_steps * envs * p);
-        let mut stats = ImaginationStats::default();
+        let mut stats = ImaginationStats { terms: vec![0.0; task.reward_terms().len()], ..Default::default() };
         let mut pobs = vec![0f32; envs * p];
 
         for t in 0..t_steps {
@@ -239,6 +242,9 @@ impl Imagination {
                 out.truncated.push(truncated);
                 out.timeout_value.push(0.0);
                 stats.mean_reward += r.reward as f64;
+                for (sum, &term) in stats.terms.iter_mut().zip(&r.terms) {
+                    *sum += f64::from(term);
+                }
                 stats.terminations += usize::from(terminated);
                 stats.time_outs += usize::from(truncated);
                 if terminated || truncated {
@@ -291,6 +297,9 @@ impl Imagination {
         self.hidden = Some(hidden);
         stats.steps = t_steps * envs;
         stats.mean_reward /= stats.steps.max(1) as f64;
+        for sum in &mut stats.terms {
+            *sum /= stats.steps.max(1) as f64;
+        }
         Ok((out, stats))
     }
 }

@@ -78,6 +78,10 @@ pub struct PolicyEvaluation {
     pub episode_scores: Vec<f64>,
     /// Mean undiscounted return of the episodes.
     pub mean_return: f64,
+    /// Mean reward per step over the steps the episodes ran (comparable with the
+    /// imagined reward per step of the same policy, paper Fig. 5).
+    #[serde(default)]
+    pub reward_per_step: f64,
     /// Episodes that terminated early (falls, spin-outs).
     pub falls: usize,
     /// Episode length (s).
@@ -108,6 +112,7 @@ impl PolicyEvaluation {
         let mix = |x: f64, y: f64| (x * a + y * b) / (a + b).max(1.0);
         self.score = mix(self.score, other.score);
         self.mean_return = mix(self.mean_return, other.mean_return);
+        self.reward_per_step = mix(self.reward_per_step, other.reward_per_step);
         for (m, o) in self.measures.iter_mut().zip(&other.measures) {
             m.mean = mix(m.mean, o.mean);
         }
@@ -180,6 +185,7 @@ pub fn evaluate_policy(
     let mut returns = vec![0.0f64; e];
     let mut running = vec![true; e];
     let mut falls = 0;
+    let mut steps_run = 0usize;
     let mut values = vec![0.0f32; n];
     let mut rows = StepBatch::new(&info.layouts);
     let task = env.task().name().to_owned();
@@ -193,6 +199,7 @@ pub fn evaluate_policy(
                 continue;
             }
             returns[i] += f64::from(rows.reward[i]);
+            steps_run += 1;
             // Row t holds o_{t+1}, at time (t + 1) dt: the judged window is t >= steps - judged.
             if t >= steps - judged {
                 env.task().measure(
@@ -236,6 +243,7 @@ pub fn evaluate_policy(
         measures,
         episode_scores,
         mean_return: returns.iter().sum::<f64>() / e as f64,
+        reward_per_step: returns.iter().sum::<f64>() / steps_run.max(1) as f64,
         falls,
         seconds: spec.seconds,
         judged_seconds: spec.judged_seconds,

@@ -125,6 +125,10 @@ impl Default for EvaluationConfig {
 /// Seed of the confirming evaluation (other starts than the first one's).
 const CONFIRM_SEED: u64 = 2_000_003;
 
+/// The file of the run's imagined-vs-true reward per policy version, in the checkpoint
+/// folder (one JSON object per line).
+pub const IMAGINATION_VS_REALITY: &str = "imagination_vs_reality.jsonl";
+
 /// At most this many start histories in one context request.
 pub const MAX_CONTEXTS: usize = 65_536;
 /// At most this many floats in one context reply (256 MB).
@@ -202,6 +206,56 @@ struct Latest {
     update: Option<(UpdateStats, RolloutSummary)>,
     eval: Option<(u64, PolicyEvaluation)>,
     best_score: Option<f64>,
+    /// Imagination beside reality, per policy version (paper Fig. 5).
+    fig5: ImaginationVsReality,
+}
+
+/// The imagined reward per step of each policy version (from the rollouts PPO trained
+/// on) beside its reward per step in the true simulator (from its evaluation). The two
+/// arrive at different times; a version with both becomes a line of
+/// `<checkpoints>/imagination_vs_reality.jsonl` and the `charts/imagination_gap` metric.
+#[derive(Debug, Default)]
+struct ImaginationVsReality {
+    imagined: BTreeMap<u64, f64>,
+    /// (reward per step, score, falls, episodes).
+    real: BTreeMap<u64, (f64, f64, usize, usize)>,
+    /// The newest complete pair: (version, imagined, real).
+    latest: Option<(u64, f64, f64)>,
+}
+
+/// Versions kept waiting for their other half.
+const FIG5_PENDING: usize = 64;
+
+impl ImaginationVsReality {
+    /// Records one half; returns the line of a version that now has both.
+    fn imagined(&mut self, version: u64, reward_per_step: f64) -> Option<serde_json::Value> {
+        self.imagined.insert(version, reward_per_step);
+        self.pair(version)
+    }
+
+    fn real(&mut self, version: u64, e: &PolicyEvaluation) -> Option<serde_json::Value> {
+        self.real.insert(version, (e.reward_per_step, e.score, e.falls, e.episodes()));
+        self.pair(version)
+    }
+
+    fn pair(&mut self, version: u64) -> Option<serde_json::Value> {
+        // A version evaluated but never trained on (or the reverse) waits, but not forever.
+        while self.imagined.len() > FIG5_PENDING {
+            self.imagined.pop_first();
+        }
+        while self.real.len() > FIG5_PENDING {
+            self.real.pop_first();
+        }
+        let imagined = *self.imagined.get(&version)?;
+        let (real, score, falls, episodes) = *self.real.get(&version)?;
+        self.imagined.remove(&version);
+        self.real.remove(&version);
+        self.latest = Some((version, imagined, real));
+        Some(serde_json::json!({
+            "policy_version": version, "imagined_reward_per_step": imagined, "real_reward_per_step": real,
+            "gap": imagined - real, "real_score": score, "real_falls": falls, "real_episodes": episodes,
+        }))
+    }
 }
 
 /// The clock's schedule, in the caller's seconds.
@@ -439,9 +493,13 @@ impl Runner {
             // Step 5: PPO on the fresh rollouts, the world model training beside it.
             if self.mbpo.update_due() {
                 let t = Instant::now();
+                let version = self.mbpo.counters().policy_version;
                 let (update, model_steps) =
                     self.mbpo.update_policy_beside_model_training(self.cfg.max_model_steps_beside_ppo)?;
                 if let Some(update) = update {
+                    if let Some(line) = self.latest.fig5.imagined(version, update.1.mean_reward) {
+                        self.write_fig5(&line);
+                    }
                     self.latest.update = Some(update);
                     out.push(Out::PolicyWeights(self.mbpo.publish_policy()?));
                 }
@@ -526,9 +584,25 @@ impl Runner {
                 .with_context(|| format!("writing {}", dir.join("selection.json").display()))?;
             out.push(Out::BestPolicy(dir));
         }
+        if let Some(line) = self.latest.fig5.real(version, &evaluation) {
+            self.write_fig5(&line);
+        }
         out.push(Out::Evaluated(version, Box::new(evaluation.clone())));
         self.latest.eval = Some((version, evaluation));
         Ok(())
+    }
+
+    /// Appends one policy version's imagined and true reward to
+    /// `<checkpoints>/imagination_vs_reality.jsonl` (a failed write is logged, not fatal).
+    fn write_fig5(&self, line: &serde_json::Value) {
+        use std::io::Write as _;
+        let path = self.checkpoint_dir.join(IMAGINATION_VS_REALITY);
+        let written = std::fs::create_dir_all(&self.checkpoint_dir)
+            .and_then(|()| std::fs::OpenOptions::new().create(true).append(true).open(&path))
+            .and_then(|mut f| writeln!(f, "{line}"));
+        if let Err(e) = written {
+            tracing::warn!("cannot append to {}: {e}", path.display());
+        }
     }
 
     /// Writes a checkpoint of the core.
@@ -604,12 +678,17 @@ impl Runner {
             put(names::ACTION_STD, u.action_std);
             put(names::IMAGINED_REWARD_PER_STEP, r.mean_reward);
         }
+        if let Some((version, imagined, real)) = self.latest.fig5.latest {
+            put(names::IMAGINATION_GAP, imagined - real);
+            put(names::IMAGINATION_GAP_POLICY_VERSION, version as f64);
+        }
         if let Some((version, e)) = &self.latest.eval {
             put(names::EVAL_SCORE, e.score);
             put(names::EVAL_SUCCESS_SCORE, e.success_score);
             put(names::EVAL_POLICY_VERSION, *version as f64);
             put(names::EVAL_FALLS, e.falls as f64);
             put(names::REAL_RETURN, e.mean_return);
+            put(names::REAL_REWARD_PER_STEP, e.reward_per_step);
             for m in &e.measures {
                 v.push((names::eval_measure(&m.name), m.mean));
             }
@@ -653,6 +732,9 @@ pub struct MbpoConfig {
     pub policy_hidden: Vec<usize>,
     /// Initial policy std (default: 1.0).
     pub policy_init_std: f64,
+    /// Factor on the actor's initial output layer (default: 1.0; small values start from
+    /// a policy whose mean action is near zero, i.e. near the robot's default pose).
+    pub policy_output_gain: f64,
     /// PPO settings (paper values by default).
     pub ppo: PpoConfig,
     /// Real transitions in D before the world model trains (default: 10,000).
@@ -686,6 +768,7 @@ impl Default for MbpoConfig {
             head_hidden: 64,
             policy_hidden: vec![64, 64],
             policy_init_std: 1.0,
+            policy_output_gain: 1.0,
             ppo: PpoConfig::default(),
             min_transitions: 10_000,
             warmup_model_steps: 300,
@@ -767,6 +850,7 @@ impl Mbpo {
         let mut policy = PolicyConfig::new(spec.policy_obs_dim(), spec.act_dim());
         policy.hidden.clone_from(&cfg.policy_hidden);
         policy.init_std = cfg.policy_init_std;
+        policy.actor_output_gain = cfg.policy_output_gain;
         let ppo = Ppo::new(&policy, &cfg.ppo, device)?;
         Ok(Mbpo {
             replay: ReplayBuffer::new(cfg.replay_capacity),
@@ -801,6 +885,13 @@ impl Mbpo {
     /// The world-model trainer.
     pub fn trainer(&self) -> &WorldModelTrainer {
         &self.trainer
+    }
+
+    /// Replaces the world model (and its optimizer) with the one saved in `dir` (a
+    /// checkpoint's `world_model/` folder), onto the device the policy is on.
+    pub fn load_world_model(&mut self, dir: &Path) -> anyhow::Result<()> {
+        self.trainer = WorldModelTrainer::load(dir, self.ppo.device())?;
+        Ok(())
     }
 
     /// Step 1: real transitions into D.

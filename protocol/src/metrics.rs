@@ -119,6 +119,13 @@ pub mod names {
     pub const EVAL_FALLS: &str = "eval/falls";
     /// Mean return of the last evaluation's episodes in the true simulator.
     pub const REAL_RETURN: &str = "charts/real_return";
+    /// Mean reward per step of the last evaluation in the true simulator.
+    pub const REAL_REWARD_PER_STEP: &str = "charts/real_reward_per_step";
+    /// Imagined minus true reward per step of the newest policy version with both (paper
+    /// Fig. 5: a policy that exploits the world model shows a growing gap).
+    pub const IMAGINATION_GAP: &str = "charts/imagination_gap";
+    /// The policy version of `charts/imagination_gap`.
+    pub const IMAGINATION_GAP_POLICY_VERSION: &str = "charts/imagination_gap_policy_version";
     /// Prefix of each task measure of the last evaluation (`eval/tracking`, ...).
     pub const EVAL_MEASURE_PREFIX: &str = "eval/";
 
@@ -189,6 +196,9 @@ pub mod names {
                 EVAL_POLICY_VERSION,
                 EVAL_FALLS,
                 REAL_RETURN,
+                REAL_REWARD_PER_STEP,
+                IMAGINATION_GAP,
+                IMAGINATION_GAP_POLICY_VERSION,
             ],
             Role::Imaginer => &[
                 STEPS_PER_SECOND,

@@ -20,6 +20,7 @@ use rwm_protocol::{Keys, Role};
 use zenoh::Wait;
 
 mod sim;
+mod table1;
 
 /// `rwm bench` subcommands.
 #[derive(clap::Subcommand, Debug, Clone)]
@@ -63,12 +64,27 @@ pub enum BenchCommand {
         #[arg(long, default_value_t = rwm_nets::device::DeviceChoice::Auto)]
         device: rwm_nets::device::DeviceChoice,
     },
-    /// MBPO-PPO vs model-free PPO on one task: real transitions and wall time until the
-    /// task's own evaluation in the true simulator reaches its success score.
+    /// MBPO-PPO vs model-free PPO on one task. The swing-ups: real transitions and wall
+    /// time until the task's own evaluation reaches its success score. `anymal_velocity`:
+    /// the paper's Table 1 (collect, pretrain and fine-tune as real `rwm` processes, then
+    /// model-free PPO; transitions, stage times, policy step time, tracking and falls).
     Compare {
         /// Task (default: the main job's, pendulum_swingup); its built-in robot is used.
         #[arg(long, default_value = "pendulum_swingup")]
         task: String,
+        /// anymal_velocity: real transitions `rwm collect` records for pretraining.
+        #[arg(long, default_value_t = 200_000)]
+        collect_transitions: u64,
+        /// anymal_velocity: wall-time budget of `rwm pretrain`, seconds.
+        #[arg(long, default_value_t = 300.0)]
+        pretrain_budget_s: f64,
+        /// anymal_velocity: the MBPO run's cluster configuration (default: the repository's
+        /// configs/anymal-2core.toml, built in).
+        #[arg(long)]
+        config: Option<std::path::PathBuf>,
+        /// anymal_velocity: keep the recording, checkpoints and logs in this folder.
+        #[arg(long)]
+        keep: Option<std::path::PathBuf>,
         /// Wall-time budget of the MBPO run (the main job's), seconds.
         #[arg(long, default_value_t = 600.0)]
         budget_s: f64,
@@ -95,9 +111,29 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
         BenchCommand::Imagination { envs, steps, gru_hidden, gru_layers, rollouts, device } => {
             imagination(envs, steps, gru_hidden, gru_layers, rollouts, device.resolve()?)
         }
-        BenchCommand::Compare { task, budget_s, model_free_budget_s, seed, skip_mbpo } => {
-            compare(&task, budget_s, model_free_budget_s, seed, skip_mbpo)
-        }
+        BenchCommand::Compare {
+            task,
+            budget_s,
+            model_free_budget_s,
+            seed,
+            skip_mbpo,
+            collect_transitions,
+            pretrain_budget_s,
+            config,
+            keep,
+        } => match task.as_str() {
+            "anymal_velocity" => table1::run(&table1::Table1 {
+                task,
+                collect_transitions,
+                pretrain_budget_s,
+                budget_s,
+                model_free_budget_s,
+                config,
+                seed,
+                keep,
+            }),
+            _ => compare(&task, budget_s, model_free_budget_s, seed, skip_mbpo),
+        },
     }
 }
 

@@ -77,6 +77,10 @@ pub struct LaunchArgs {
     /// (repeatable; e.g. the recording it was pretrained on), besides this run's own.
     #[arg(long)]
     pub replay_from: Vec<PathBuf>,
+    /// Where the learner and the imaginers compute: cpu, cuda or auto (overrides
+    /// `learner.device` and `imaginers.device`).
+    #[arg(long)]
+    pub device: Option<rwm_nets::device::DeviceChoice>,
 }
 
 /// The configuration file and the flags, checked: the effective configuration.
@@ -113,6 +117,9 @@ pub fn resolve(args: &LaunchArgs) -> anyhow::Result<ClusterConfig> {
     }
     if let Some(d) = &args.run_dir {
         c.run_dir = d.display().to_string();
+    }
+    if let Some(d) = args.device {
+        (c.learner.device, c.imaginers.device) = (d, d);
     }
     c.checked()
 }
@@ -267,8 +274,11 @@ pub fn run(args: LaunchArgs) -> anyhow::Result<()> {
         Ok(None) => eprintln!("rwm: no policy to evaluate"),
         Err(e) => eprintln!("rwm: final evaluation failed: {e:#}"),
     }
+    let fig5 = run_dir.join("checkpoints").join(rwm_learner::runner::IMAGINATION_VS_REALITY);
+    print_imagination_vs_reality(&fig5);
     let summary = serde_json::json!({
         "outcome": outcome,
+        "imagination_vs_reality": fig5.exists().then(|| fig5.display().to_string()),
         "recorder": recorder,
         "learner": learner,
         "final_evaluation": evaluation.as_ref().ok().and_then(|e| e.as_ref()),
@@ -276,6 +286,36 @@ pub fn run(args: LaunchArgs) -> anyhow::Result<()> {
     });
     println!("{summary}");
     evaluation.map(|_| ())
+}
+
+/// The learner's imagined beside true reward per step of each policy version (paper
+/// Fig. 5), at most 8 rows spread over the run, so that a user sees whether and when the
+/// policy began to exploit the world model.
+fn print_imagination_vs_reality(path: &Path) {
+    let Ok(text) = std::fs::read_to_string(path) else { return };
+    let rows: Vec<serde_json::Value> = text.lines().filter_map(|l| serde_json::from_str(l).ok()).collect();
+    if rows.is_empty() {
+        return;
+    }
+    eprintln!(
+        "rwm: imagined vs true reward per step of the same policy ({} versions, all in {}):",
+        rows.len(),
+        path.display()
+    );
+    eprintln!("  {:>8} {:>10} {:>10} {:>10} {:>7}", "policy", "imagined", "true", "gap", "score");
+    let shown = 8.min(rows.len());
+    for k in 0..shown {
+        let r = &rows[k * (rows.len() - 1) / (shown - 1).max(1)];
+        let f = |name: &str| r[name].as_f64().unwrap_or(f64::NAN);
+        eprintln!(
+            "  {:>8} {:>10.4} {:>10.4} {:>10.4} {:>7.3}",
+            r["policy_version"].as_u64().unwrap_or(0),
+            f("imagined_reward_per_step"),
+            f("real_reward_per_step"),
+            f("gap"),
+            f("real_score")
+        );
+    }
 }
 
 /// The final evaluation printed by `rwm launch`.

@@ -60,7 +60,8 @@
 //!   joint pos 12, joint vel 12, last action 12 (no torques: the policy does not see them).
 //! - Termination: the base touches the ground (contact force > 1 N; measured by the
 //!   simulator, [`SimTask::body_terminated`], predicted by the world model's termination head
-//!   in imagination) or a non-finite state.
+//!   in imagination), the base tilts more than 1 rad from upright (from the projected
+//!   gravity of o_{t+1}, so in the simulator and in imagination alike), or a non-finite state.
 //! - Reward (Table S6, ANYmal D column), each term times its weight, summed, times dt:
 //!   | term | value | weight |
 //!   |---|---|---|
@@ -187,6 +188,13 @@ pub struct AnymalConfig {
     pub standing_probability: f32,
     /// Contact force above which a link counts as in contact (default: 1 N).
     pub contact_threshold: f32,
+    /// The episode terminates once the base tilts more than this from upright (rad,
+    /// default: 1.0; Isaac Lab's `bad_orientation`; 0: never). Our base's primitive
+    /// collider does not touch the ground when the robot lies on its side, so without it a
+    /// fallen robot lay there unterminated: 10 % of the scripted trot's and 10 % of a
+    /// learning policy's states were tilted past 40 degrees, up to lying on the side,
+    /// and imagination, which ends episodes the same way, handed PPO the same.
+    pub max_tilt: f32,
     /// Air time subtracted at touch-down (default: 0.5 s).
     pub air_time_threshold: f32,
     /// |c_xy| above which feet air time is rewarded (default: 0.1 m/s).
@@ -225,6 +233,7 @@ impl Default for AnymalConfig {
             command_range: 1.0,
             standing_probability: 0.02,
             contact_threshold: 1.0,
+            max_tilt: 1.0,
             air_time_threshold: 0.5,
             air_time_min_command: 0.1,
             randomize: true,
@@ -411,7 +420,9 @@ impl Task for AnymalVelocity {
             next_obs[obs::JOINT_POS].iter().map(|q| q.abs()).sum(),
         ];
         state.values[PREV_ACTION].copy_from_slice(&action[..12]);
-        let terminated = next_obs.iter().any(|x| !x.is_finite());
+        // Tilt beyond max_tilt: the upright component of gravity -g_z < cos(max_tilt).
+        let tilted = self.config.max_tilt > 0.0 && -g[2] < self.config.max_tilt.cos();
+        let terminated = tilted || next_obs.iter().any(|x| !x.is_finite());
         weighted_reward(self.dt(), &ANYMAL_REWARD_TERMS, &values, terminated)
     }
 
@@ -637,6 +648,22 @@ mod tests {
     fn term(out: &RewardOutput, name: &str) -> f32 {
         let i = ANYMAL_REWARD_TERMS.iter().position(|t| t.name == name).unwrap();
         out.terms[i]
+    }
+
+    /// Tilted past 1 rad (from the projected gravity of o_{t+1}) ends the episode, in the
+    /// simulator and in imagination alike; 0.9 rad does not, nor anything with max_tilt 0.
+    #[test]
+    fn a_base_tilted_past_the_limit_terminates() {
+        let tilted = |angle: f32, max_tilt: f32| -> bool {
+            let t = AnymalVelocity::new(AnymalConfig { max_tilt, ..AnymalConfig::default() });
+            let mut next = resting();
+            (next[obs::GRAVITY.start + 1], next[obs::GRAVITY.start + 2]) = (angle.sin(), -angle.cos());
+            let mut state = t.new_reward_state();
+            t.reward(&mut state, &resting(), &[0.0; 12], &next, &[0.0; 8], &[0.0; 3]).terminated
+        };
+        assert!(!tilted(0.0, 1.0) && !tilted(0.9, 1.0));
+        assert!(tilted(1.1, 1.0) && tilted(std::f32::consts::FRAC_PI_2, 1.0));
+        assert!(!tilted(std::f32::consts::FRAC_PI_2, 0.0));
     }
 
     #[test]

@@ -367,6 +367,22 @@ fn publishing_follows_the_clock_and_the_catalogue() {
         assert!(scalars.iter().any(|(n, _)| n == name), "the learner never reported {name}");
     }
     assert!(scalars.iter().any(|(n, _)| n == "eval/upright_fraction"), "the task's own measure");
+
+    // Policy 1 was evaluated at 10 s and trained on at 16 s: its imagined reward stands
+    // beside its true one (paper Fig. 5), in the metrics and in the run's file.
+    let text = std::fs::read_to_string(dir.path().join(crate::runner::IMAGINATION_VS_REALITY)).unwrap();
+    let lines: Vec<serde_json::Value> = text.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert_eq!(lines.len(), 1, "{text}");
+    let line = &lines[0];
+    assert_eq!(line["policy_version"], 1);
+    let (imagined, real) =
+        (line["imagined_reward_per_step"].as_f64().unwrap(), line["real_reward_per_step"].as_f64().unwrap());
+    assert!((line["gap"].as_f64().unwrap() - (imagined - real)).abs() < 1e-12);
+    let metric = |name: &str| scalars.iter().find(|(n, _)| n == name).map(|(_, v)| *v).unwrap();
+    assert_eq!(metric(names::IMAGINATION_GAP_POLICY_VERSION), 1.0);
+    assert!((metric(names::IMAGINATION_GAP) - (imagined - real)).abs() < 1e-9);
+    // Rewards per step of a pendulum: at most 1 per second of upright pole, times dt.
+    assert!(real.abs() < 0.1 && imagined.abs() < 0.1 && real != 0.0, "{line}");
 }
 
 /// The core alone: the PPO update beside world-model training.

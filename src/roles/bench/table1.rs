@@ -1,0 +1,309 @@
+//! `rwm bench compare --task anymal_velocity`: the paper's Table 1 on our quadruped.
+//!
+//! MBPO-PPO as a user runs it, stage by stage, each a real `rwm` process: `rwm collect`
+//! (the pretraining recording), `rwm pretrain` (RWM on it), `rwm launch --pretrained`
+//! (MBPO-PPO fine-tuning with the simulated actor as the robot). Then model-free PPO on the
+//! true simulator, in this process, until it reaches MBPO-PPO's final tracking or its
+//! budget runs out. Both final policies are judged on the same fresh evaluation episodes
+//! (the launcher's final seed); the table gives real transitions, wall time per stage,
+//! policy step time, tracking and falls, and the real transitions model-free PPO needed for
+//! MBPO-PPO's level (a lower bound when it did not get there).
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context};
+use rwm_learner::model_free::{train, ModelFreeConfig};
+use rwm_learner::policy_eval::{evaluate_policy, PolicyEvalConfig, PolicyEvaluation};
+use rwm_learner::ppo::Ppo;
+use rwm_nets::policy::PolicyRunner;
+use rwm_protocol::session::free_local_port;
+
+use crate::config::ClusterConfig;
+
+/// The configuration the comparison runs MBPO-PPO with unless told otherwise.
+pub const TWO_CORE_CONFIG: &str = include_str!("../../../configs/anymal-2core.toml");
+
+/// Settings of the legged comparison.
+pub struct Table1 {
+    /// The task (its built-in robot is used).
+    pub task: String,
+    /// Real transitions recorded for pretraining.
+    pub collect_transitions: u64,
+    /// Wall-time budget of `rwm pretrain`, seconds.
+    pub pretrain_budget_s: f64,
+    /// Wall-time budget of the MBPO-PPO run (`rwm launch --duration`), seconds.
+    pub budget_s: f64,
+    /// Wall-time budget of model-free PPO, seconds.
+    pub model_free_budget_s: f64,
+    /// The cluster configuration of the MBPO run (default: configs/anymal-2core.toml).
+    pub config: Option<PathBuf>,
+    /// Seed of collection and model-free PPO.
+    pub seed: u64,
+    /// Keep the runs' folders (recording, checkpoints, logs) here instead of a temporary one.
+    pub keep: Option<PathBuf>,
+}
+
+/// One row of the table.
+struct Row {
+    method: &'static str,
+    real_transitions: u64,
+    stages: Vec<(&'static str, f64)>,
+    policy_step_ms: f64,
+    evaluation: PolicyEvaluation,
+}
+
+/// Runs the comparison and prints the table.
+pub fn run(t: &Table1) -> anyhow::Result<()> {
+    let exe = std::env::current_exe()?;
+    let dir = match &t.keep {
+        Some(d) => d.clone(),
+        None => std::env::temp_dir().join(format!("rwm-table1-{}", std::process::id())),
+    };
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    let config_path = match &t.config {
+        Some(p) => p.clone(),
+        None => {
+            let p = dir.join("mbpo.toml");
+            std::fs::write(&p, TWO_CORE_CONFIG)?;
+            p
+        }
+    };
+    let config = ClusterConfig::load(&config_path)?;
+    if config.robot.task != t.task {
+        bail!(
+            "{} trains {} but --task is {}: pass a --config for {}",
+            config_path.display(),
+            config.robot.task,
+            t.task,
+            t.task
+        );
+    }
+    let robot = config.robot.name.clone();
+    println!(
+        "rwm bench compare (Table 1): {} on {robot}; MBPO-PPO = collect {} + pretrain {} s + fine-tune {} s ({}), model-free PPO up to {} s; runs in {}",
+        t.task,
+        t.collect_transitions,
+        t.pretrain_budget_s,
+        t.budget_s,
+        config_path.display(),
+        t.model_free_budget_s,
+        dir.display()
+    );
+    let stage = |name: &str, args: &[String]| -> anyhow::Result<(f64, String)> {
+        eprintln!("  [{name}] rwm {}", args.join(" "));
+        let started = Instant::now();
+        let out = Command::new(&exe)
+            .args(args)
+            .stdin(Stdio::null())
+            .stderr(Stdio::inherit())
+            .output()
+            .with_context(|| format!("running rwm {name}"))?;
+        if !out.status.success() {
+            bail!("rwm {name} failed ({})", out.status);
+        }
+        Ok((started.elapsed().as_secs_f64(), String::from_utf8_lossy(&out.stdout).into_owned()))
+    };
+    let s = |x: &str| x.to_owned();
+    let path = |p: &Path| p.display().to_string();
+
+    // MBPO-PPO: collect, pretrain, fine-tune.
+    let collect_dir = dir.join("collect");
+    let (collect_s, _) = stage(
+        "collect",
+        &[
+            s("collect"),
+            s("--robot"),
+            robot.clone(),
+            s("--task"),
+            t.task.clone(),
+            s("--transitions"),
+            t.collect_transitions.to_string(),
+            s("--envs"),
+            s("32"),
+            s("--seed"),
+            t.seed.to_string(),
+            s("--out"),
+            path(&collect_dir),
+        ],
+    )?;
+    let pretrained = dir.join("pretrained");
+    let (pretrain_s, pretrain_out) = stage(
+        "pretrain",
+        &[
+            s("pretrain"),
+            s("--config"),
+            path(&config_path),
+            s("--dataset"),
+            path(&collect_dir.join("mcap")),
+            s("--steps"),
+            s("100000000"),
+            s("--budget-s"),
+            t.pretrain_budget_s.to_string(),
+            s("--report-every"),
+            s("1000"),
+            s("--out"),
+            path(&pretrained),
+        ],
+    )?;
+    let pretrain_summary = last_json(&pretrain_out);
+    let port = free_local_port()?;
+    let run_dir = dir.join("mbpo");
+    let (launch_s, launch_out) = stage(
+        "fine-tune",
+        &[
+            s("launch"),
+            s("--config"),
+            path(&config_path),
+            s("--pretrained"),
+            path(&pretrained),
+            s("--replay-from"),
+            path(&collect_dir.join("mcap")),
+            s("--duration"),
+            t.budget_s.to_string(),
+            s("--run-dir"),
+            path(&run_dir),
+            s("--listen"),
+            format!("tcp/127.0.0.1:{port}"),
+            s("--cluster"),
+            format!("table1-{port}"),
+        ],
+    )?;
+    let summary = last_json(&launch_out).context("rwm launch printed no summary")?;
+    let evaluation: PolicyEvaluation = serde_json::from_value(summary["final_evaluation"].clone())
+        .context("rwm launch made no final evaluation (no policy was trained)")?;
+    let online = summary["recorder"]["transitions"].as_u64().unwrap_or(0);
+    let policy_dir = PathBuf::from(summary["final_evaluation"]["policy"].as_str().unwrap_or_default());
+    let mbpo = Row {
+        method: "MBPO-PPO (rwm)",
+        real_transitions: t.collect_transitions + online,
+        stages: vec![("collect", collect_s), ("pretrain", pretrain_s), ("fine-tune", launch_s)],
+        policy_step_ms: policy_step_ms(&policy_dir)?,
+        evaluation,
+    };
+    let target = mbpo.evaluation.score;
+
+    // Model-free PPO on the true simulator, judged on the same starts.
+    let eval = PolicyEvalConfig { seed: config.evaluation.final_seed, ..config.evaluation.episodes.clone() };
+    let cfg = ModelFreeConfig {
+        robot: robot.clone(),
+        task: Some(t.task.clone()),
+        envs: 128,
+        steps_per_iteration: 24,
+        iterations: usize::MAX,
+        budget_seconds: Some(t.model_free_budget_s),
+        hidden: config.learner.mbpo.policy_hidden.clone(),
+        sim_threads: 0,
+        eval_every: 20,
+        eval: eval.clone(),
+        stop_at_success: Some(target),
+        seed: t.seed,
+        ..ModelFreeConfig::default()
+    };
+    let cfg = ModelFreeConfig { sim_threads: std::thread::available_parallelism().map_or(1, |n| n.get()), ..cfg };
+    // Its evaluation once it has used as many real transitions as MBPO-PPO did.
+    let mut at_same_budget: Option<(u64, PolicyEvaluation)> = None;
+    let mut last_print = Instant::now();
+    let started = Instant::now();
+    let trained = train(&cfg, |r| {
+        if let Some(e) = &r.eval {
+            if at_same_budget.is_none() && r.transitions >= mbpo.real_transitions {
+                at_same_budget = Some((r.transitions, e.clone()));
+            }
+        }
+        if last_print.elapsed() > Duration::from_secs(30) {
+            eprintln!("  [model-free] {} transitions, {:.0} s", r.transitions, r.wall_s);
+            last_print = Instant::now();
+        }
+    })?;
+    let model_free_s = started.elapsed().as_secs_f64();
+    let last = trained.last.as_ref().context("model-free PPO ran no iteration")?;
+    let reached = trained.best_eval.as_ref().is_some_and(|e| e.score >= target);
+    let final_eval = match &last.eval {
+        Some(e) => e.clone(),
+        None => evaluate_policy(&robot, Some(&t.task), trained.ppo.policy(), &eval)?,
+    };
+    let mf_dir = dir.join("model-free-policy");
+    trained.ppo.save(&mf_dir)?;
+    let model_free = Row {
+        method: "model-free PPO (sim)",
+        real_transitions: last.transitions,
+        stages: vec![("train", model_free_s)],
+        policy_step_ms: policy_step_ms(&mf_dir)?,
+        evaluation: final_eval,
+    };
+
+    println!();
+    println!(
+        "  {:<22} {:>14} {:>34} {:>10} {:>9} {:>7}",
+        "method", "real transit.", "wall time per stage (s)", "step (ms)", "tracking", "falls"
+    );
+    for r in [&mbpo, &model_free] {
+        let stages: Vec<String> = r.stages.iter().map(|(n, s)| format!("{n} {s:.0}")).collect();
+        println!(
+            "  {:<22} {:>14} {:>34} {:>10.3} {:>9.3} {:>4}/{}",
+            r.method,
+            r.real_transitions,
+            stages.join(", "),
+            r.policy_step_ms,
+            r.evaluation.score,
+            r.evaluation.falls,
+            r.evaluation.episodes()
+        );
+    }
+    println!("  paper (Table 1, ANYmal D): MBPO-PPO 6 M transitions, pretrain 50 min + 5 min, 1 ms, tracking 0.90 +- 0.04; PPO 250 M, 10 min, 1 ms, 0.90 +- 0.03");
+    if let Some(p) = &pretrain_summary {
+        println!(
+            "  pretraining: {} steps, held-out error {} -> {} (predicting no change: {})",
+            p["steps"],
+            p["first"]["heldout_relative_error"],
+            p["last"]["heldout_relative_error"],
+            p["last"]["heldout_no_change_error"]
+        );
+    }
+    match &at_same_budget {
+        Some((n, e)) => println!(
+            "  model-free PPO at MBPO-PPO's {} real transitions ({n}): tracking {:.3}, falls {}/{}",
+            mbpo.real_transitions,
+            e.score,
+            e.falls,
+            e.episodes()
+        ),
+        None => println!("  model-free PPO never evaluated past MBPO-PPO's {} real transitions", mbpo.real_transitions),
+    }
+    match reached {
+        true => println!(
+            "  real transitions model-free PPO needed for MBPO-PPO's tracking {target:.3}: {} ({:.1}x)",
+            last.transitions,
+            last.transitions as f64 / mbpo.real_transitions.max(1) as f64
+        ),
+        false => println!(
+            "  model-free PPO did not reach MBPO-PPO's tracking {target:.3} within {} real transitions ({:.1}x; a lower bound; pass a longer --model-free-budget-s)",
+            last.transitions,
+            last.transitions as f64 / mbpo.real_transitions.max(1) as f64
+        ),
+    }
+    if t.keep.is_none() {
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+    Ok(())
+}
+
+/// Milliseconds per policy step on one robot (one observation, one CPU thread), the
+/// paper's "policy step inference".
+fn policy_step_ms(dir: &Path) -> anyhow::Result<f64> {
+    let ppo = Ppo::load(dir, tch::Device::Cpu).with_context(|| format!("loading the policy in {}", dir.display()))?;
+    let runner = PolicyRunner::new(&ppo.config_json(), &ppo.weights_bytes()?, true)?;
+    let obs = vec![0.1f32; runner.config().obs_dim];
+    let _ = runner.act(&obs, 1)?;
+    let reps = 2000;
+    let started = Instant::now();
+    for _ in 0..reps {
+        let _ = runner.act(&obs, 1)?;
+    }
+    Ok(started.elapsed().as_secs_f64() * 1e3 / reps as f64)
+}
+
+fn last_json(stdout: &str) -> Option<serde_json::Value> {
+    stdout.lines().rev().find_map(|l| serde_json::from_str::<serde_json::Value>(l).ok().filter(|v| v.is_object()))
+}
