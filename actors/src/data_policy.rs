@@ -43,6 +43,22 @@ impl DataPolicy {
         DataPolicy::Smooth(Box::new(Exploration::new(ExplorationConfig::default(), num_envs, act_dim, dt, seed)))
     }
 
+    /// The scripted trot with its action noise spread from `max_std / n` to `max_std` over
+    /// the environments ([`ScriptedGait::spread_noise`]); an error names the policy of
+    /// any other task, which has no such setting.
+    pub fn with_action_noise(mut self, max_std: f32) -> Result<Self, String> {
+        match &mut self {
+            DataPolicy::Gait(g) => {
+                g.spread_noise(max_std);
+                Ok(self)
+            }
+            other => Err(format!(
+                "an action noise of {max_std} is for the legged robots' scripted trot; this task's data policy is {}",
+                other.name()
+            )),
+        }
+    }
+
     /// What it is, for logs (`scripted gait`, `balance exploration`, ...).
     pub fn name(&self) -> &'static str {
         match self {

@@ -173,6 +173,8 @@ struct EnvGait {
     params: GaitParams,
     /// OU noise. Shape: `[act_dim]`.
     noise: Vec<f32>,
+    /// This environment's stationary noise std.
+    noise_std: f32,
     /// Time to the next redraw (s).
     until_redraw: f32,
 }
@@ -227,10 +229,21 @@ impl ScriptedGait {
                 phase: rng.random_range(0.0..2.0 * PI),
                 params: draw_params(&config, &mut rng),
                 noise: vec![0.0; act_dim],
+                noise_std: config.noise_std,
                 until_redraw: rng.random_range(0.0..config.redraw_s.max(dt)),
             })
             .collect();
         Self { config, legs: legs.to_vec(), inputs, act_dim, dt, envs, rng, offsets: vec![0.0; act_dim] }
+    }
+
+    /// Spreads the action noise over the environments: environment e of n gets the
+    /// stationary std `max_std (e + 1) / n`, so that one recording holds gentle and rough
+    /// deviations from the trot (the actions a learning policy tries), not only 0.05.
+    pub fn spread_noise(&mut self, max_std: f32) {
+        let n = self.envs.len().max(1) as f32;
+        for (e, env) in self.envs.iter_mut().enumerate() {
+            env.noise_std = max_std * (e as f32 + 1.0) / n;
+        }
     }
 
     /// The trot for `anymal_velocity` (12 actions, 50 Hz control).
@@ -254,7 +267,7 @@ impl ScriptedGait {
         let c = &self.config;
         // OU, exact discretization: x' = x e^{-theta dt} + sigma sqrt(1 - e^{-2 theta dt}) n.
         let decay = (-c.noise_rate * self.dt).exp();
-        let diffusion = c.noise_std * (1.0 - decay * decay).max(0.0).sqrt();
+        let unit_diffusion = (1.0 - decay * decay).max(0.0).sqrt();
         let inputs = self.inputs;
         let rows = out.chunks_exact_mut(self.act_dim.max(1)).zip(policy_obs.chunks_exact(inputs.dim.max(1)));
         for (env, (row, obs)) in self.envs.iter_mut().zip(rows) {
@@ -276,6 +289,7 @@ impl ScriptedGait {
                 offsets[leg.kfe] = k * p.lift * swing - k * c.knee_stance;
                 offsets[leg.haa] = (p.lateral + p.turn * -k) * psi.cos() + reflex_haa;
             }
+            let diffusion = env.noise_std * unit_diffusion;
             for ((a, offset), noise) in row.iter_mut().zip(offsets.iter()).zip(env.noise.iter_mut()) {
                 let n: f32 = StandardNormal.sample(&mut self.rng);
                 *noise = *noise * decay + diffusion * n;

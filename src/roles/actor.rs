@@ -69,6 +69,11 @@ pub struct ActorArgs {
     /// the actor acts with that policy until the first weights arrive.
     #[arg(long)]
     pub data_policy: bool,
+    /// The scripted trot's action noise, spread over the environments from this / envs to
+    /// this (stationary std in action units; default: the trot's own 0.05 everywhere).
+    /// Wider noise records the off-gait actions a learning policy will try.
+    #[arg(long)]
+    pub action_noise: Option<f32>,
     /// Fill batches with synthetic values instead of stepping physics (for
     /// benchmarking the data plane alone; never for training).
     #[arg(long, hide = true)]
@@ -133,7 +138,7 @@ pub fn run_until(mut args: ActorArgs, stop: StopFlag) -> anyhow::Result<()> {
         .map_err(|e| anyhow::anyhow!("declaring the transition publisher: {e}"))?;
     let _alive = declare_alive(&session, &keys, Role::Actor, &id)?;
     let metrics = Metrics::new(&session, &keys, Role::Actor, &id)?;
-    let mut policy = ActorPolicy::new(&session, &keys, &spec, args.envs, args.seed)?;
+    let mut policy = ActorPolicy::new(&session, &keys, &spec, args.envs, args.seed, args.action_noise)?;
     if args.data_policy {
         tracing::info!(policy = policy.data_policy_name(), "acting with the task's data-collection policy only");
     }
@@ -324,7 +329,15 @@ impl ActorPolicy {
         spec: &RobotSpec,
         envs: usize,
         seed: u64,
+        action_noise: Option<f32>,
     ) -> anyhow::Result<Self> {
+        let mut data_policy = rwm_actors::DataPolicy::for_task(&spec.task, envs, spec.act_dim(), spec.dt as f32, seed);
+        if let Some(std) = action_noise {
+            if !(std.is_finite() && std >= 0.0) {
+                anyhow::bail!("--action-noise {std} must be a finite std >= 0");
+            }
+            data_policy = data_policy.with_action_noise(std).map_err(|e| anyhow::anyhow!("--action-noise: {e}"))?;
+        }
         let latest: Arc<Mutex<Option<Weights>>> = Arc::default();
         let sink = latest.clone();
         let digest = rwm_protocol::spec::spec_digest(spec);
@@ -338,7 +351,7 @@ impl ActorPolicy {
             .wait()
             .map_err(|e| anyhow::anyhow!("subscribing to policy weights: {e}"))?;
         Ok(ActorPolicy {
-            data_policy: rwm_actors::DataPolicy::for_task(&spec.task, envs, spec.act_dim(), spec.dt as f32, seed),
+            data_policy,
             latest,
             runner: None,
             act_dim: spec.act_dim(),

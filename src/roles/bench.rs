@@ -85,6 +85,9 @@ pub enum BenchCommand {
         /// anymal_velocity: keep the recording, checkpoints and logs in this folder.
         #[arg(long)]
         keep: Option<std::path::PathBuf>,
+        /// anymal_velocity: `rwm collect --action-noise` for the pretraining recording.
+        #[arg(long)]
+        action_noise: Option<f32>,
         /// Wall-time budget of the MBPO run (the main job's), seconds.
         #[arg(long, default_value_t = 600.0)]
         budget_s: f64,
@@ -121,6 +124,7 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
             pretrain_budget_s,
             config,
             keep,
+            action_noise,
         } => match task.as_str() {
             "anymal_velocity" => table1::run(&table1::Table1 {
                 task,
@@ -131,6 +135,7 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
                 config,
                 seed,
                 keep,
+                action_noise,
             }),
             _ => compare(&task, budget_s, model_free_budget_s, seed, skip_mbpo),
         },

@@ -39,6 +39,10 @@ pub struct CollectArgs {
     /// Simulator threads of the actor, which steps flat out (0: every core this process may use).
     #[arg(long, default_value_t = 0)]
     pub threads: usize,
+    /// The scripted trot's action noise, spread over the environments from this / envs to
+    /// this (default: the trot's own 0.05 everywhere); see `rwm actor --action-noise`.
+    #[arg(long)]
+    pub action_noise: Option<f32>,
 }
 
 /// Runs the collection and prints the dataset folder and its summary.
@@ -123,6 +127,9 @@ pub fn run(args: CollectArgs) -> anyhow::Result<()> {
         actor_args.extend(["--task".into(), t.clone()]);
     }
     actor_args.push("--data-policy".into());
+    if let Some(n) = args.action_noise {
+        actor_args.extend(["--action-noise".into(), n.to_string()]);
+    }
     let started = Instant::now();
     let actor = spawn(&actor_args, &out.join("actor.log"))?.wait_with_output()?;
     crate::roles::launch::interrupt(recorder.id());

@@ -42,6 +42,8 @@ pub struct Table1 {
     pub seed: u64,
     /// Keep the runs' folders (recording, checkpoints, logs) here instead of a temporary one.
     pub keep: Option<PathBuf>,
+    /// `rwm collect --action-noise` for the pretraining recording.
+    pub action_noise: Option<f32>,
 }
 
 /// One row of the table.
@@ -125,7 +127,10 @@ pub fn run(t: &Table1) -> anyhow::Result<()> {
             t.seed.to_string(),
             s("--out"),
             path(&collect_dir),
-        ],
+        ]
+        .into_iter()
+        .chain(t.action_noise.iter().flat_map(|n| [s("--action-noise"), n.to_string()]))
+        .collect::<Vec<_>>(),
     )?;
     let pretrained = dir.join("pretrained");
     let (pretrain_s, pretrain_out) = stage(
@@ -196,19 +201,26 @@ pub fn run(t: &Table1) -> anyhow::Result<()> {
         sim_threads: 0,
         eval_every: 20,
         eval: eval.clone(),
-        stop_at_success: Some(target),
+        // Runs its whole budget: the first evaluation at MBPO-PPO's level gives the
+        // transitions it needed, the first past MBPO-PPO's transitions the comparison at
+        // equal data.
+        stop_at_success: None,
         seed: t.seed,
         ..ModelFreeConfig::default()
     };
     let cfg = ModelFreeConfig { sim_threads: std::thread::available_parallelism().map_or(1, |n| n.get()), ..cfg };
     // Its evaluation once it has used as many real transitions as MBPO-PPO did.
     let mut at_same_budget: Option<(u64, PolicyEvaluation)> = None;
+    let mut reached_at: Option<u64> = None;
     let mut last_print = Instant::now();
     let started = Instant::now();
     let trained = train(&cfg, |r| {
         if let Some(e) = &r.eval {
             if at_same_budget.is_none() && r.transitions >= mbpo.real_transitions {
                 at_same_budget = Some((r.transitions, e.clone()));
+            }
+            if reached_at.is_none() && e.score >= target {
+                reached_at = Some(r.transitions);
             }
         }
         if last_print.elapsed() > Duration::from_secs(30) {
@@ -218,7 +230,6 @@ pub fn run(t: &Table1) -> anyhow::Result<()> {
     })?;
     let model_free_s = started.elapsed().as_secs_f64();
     let last = trained.last.as_ref().context("model-free PPO ran no iteration")?;
-    let reached = trained.best_eval.as_ref().is_some_and(|e| e.score >= target);
     let final_eval = match &last.eval {
         Some(e) => e.clone(),
         None => evaluate_policy(&robot, Some(&t.task), trained.ppo.policy(), &eval)?,
@@ -271,13 +282,12 @@ pub fn run(t: &Table1) -> anyhow::Result<()> {
         ),
         None => println!("  model-free PPO never evaluated past MBPO-PPO's {} real transitions", mbpo.real_transitions),
     }
-    match reached {
-        true => println!(
-            "  real transitions model-free PPO needed for MBPO-PPO's tracking {target:.3}: {} ({:.1}x)",
-            last.transitions,
-            last.transitions as f64 / mbpo.real_transitions.max(1) as f64
+    match reached_at {
+        Some(n) => println!(
+            "  real transitions model-free PPO needed for MBPO-PPO's tracking {target:.3}: {n} ({:.2}x MBPO-PPO's)",
+            n as f64 / mbpo.real_transitions.max(1) as f64
         ),
-        false => println!(
+        None => println!(
             "  model-free PPO did not reach MBPO-PPO's tracking {target:.3} within {} real transitions ({:.1}x; a lower bound; pass a longer --model-free-budget-s)",
             last.transitions,
             last.transitions as f64 / mbpo.real_transitions.max(1) as f64
