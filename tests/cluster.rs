@@ -161,3 +161,74 @@ fn launch_runs_a_cluster_and_stops_it_leaving_finished_files() {
     assert_eq!(data.specs.len(), 2);
     assert!(err.contains("recorded"), "{err}");
 }
+
+/// A robot never runs a broken policy: forged weights on the policy key reach a running
+/// actor. NaN weights are refused (it keeps its data policy, version 0); finite weights so
+/// large that the actions overflow are taken, then dropped at their first non-finite
+/// action, and the robot holds its default pose (action 0) until a newer version arrives;
+/// a sound newer policy is taken up. Every action recorded in MCAP is finite.
+#[test]
+fn forged_and_broken_policies_never_reach_the_motors() {
+    let hub = Hub::new("forged");
+    let dir = tempfile::tempdir().unwrap();
+    let dir_s = dir.path().display().to_string();
+    let recorder = hub.spawn(&["record", "--id", "rec", "--dir", &dir_s, "--flush-ms", "100"]);
+    hub.wait_alive(Role::Recorder, "rec", Duration::from_secs(30));
+    let a0 = actor(&hub, "a0", "0");
+    hub.wait_alive(Role::Actor, "a0", Duration::from_secs(30));
+    hub.wait_metric(Role::Actor, "a0", names::BATCHES_SENT, |v| v >= 2.0, Duration::from_secs(30));
+
+    let robot = rwm_actors::robot_by_name("pendulum", None, 1, 0).unwrap();
+    let spec = rwm_actors::spec_of(&robot, "a0");
+    let cfg = rwm_nets::policy::PolicyConfig::new(spec.policy_obs_dim(), spec.act_dim());
+    let publish = |version: u64, scale: Option<f64>| {
+        let vs = tch::nn::VarStore::new(tch::Device::Cpu);
+        let _ac = rwm_nets::policy::ActorCritic::new(&vs.root(), &cfg);
+        if let Some(x) = scale {
+            tch::no_grad(|| {
+                for (name, t) in vs.variables() {
+                    if name.starts_with("actor") {
+                        let _ = t.shallow_clone().fill_(x);
+                    }
+                }
+            });
+        }
+        let mut w = rwm_protocol::Weights {
+            protocol_version: rwm_protocol::PROTOCOL_VERSION,
+            kind: "policy".into(),
+            version,
+            spec_digest: rwm_protocol::spec::spec_digest(&spec),
+            architecture_json: cfg.to_json(),
+            safetensors: rwm_nets::weights::to_safetensors(&vs).unwrap(),
+        };
+        hub.session.put(hub.keys.policy_weights(), rwm_protocol::Wire::to_bytes(&mut w)).wait().unwrap();
+    };
+    let version = || hub.last_metric(Role::Actor, "a0", names::POLICY_VERSION).unwrap_or(-1.0);
+
+    publish(5, Some(f64::NAN));
+    std::thread::sleep(Duration::from_secs(2));
+    assert_eq!(version(), 0.0, "NaN weights were taken");
+    // Finite weights whose actions overflow f32 to infinity (1e37 per weight, 3 layers).
+    publish(6, Some(1e37));
+    hub.wait_metric(Role::Actor, "a0", names::POLICY_VERSION, |v| v == 6.0, Duration::from_secs(20));
+    std::thread::sleep(Duration::from_secs(1));
+    publish(7, None);
+    hub.wait_metric(Role::Actor, "a0", names::POLICY_VERSION, |v| v == 7.0, Duration::from_secs(20));
+    hub.wait_metric(Role::Actor, "a0", names::BATCHES_SENT, |v| v >= 40.0, Duration::from_secs(30));
+
+    interrupt(&a0);
+    let (ok, out, err) = finish(a0, Duration::from_secs(30));
+    assert!(ok, "{err}");
+    let summary = last_json(&out);
+    assert!(summary["policy_safe_holds"].as_u64().unwrap() >= 1, "{summary}");
+    interrupt(&recorder);
+    assert!(finish(recorder, Duration::from_secs(30)).0);
+
+    let data = rwm_protocol::log::read_dataset(&[dir.path().to_owned()]).unwrap();
+    let by_version = |v: u64| data.batches.iter().filter(move |b| b.policy_version == v);
+    assert!(data.batches.iter().all(|b| b.action.iter().all(|a| a.is_finite())), "a non-finite action was sent");
+    // Under version 6 the robot held its default pose: zero actions, after the first step.
+    let held: Vec<f32> = by_version(6).flat_map(|b| b.action.iter().copied()).collect();
+    assert!(!held.is_empty() && held.iter().filter(|a| **a == 0.0).count() + 4 >= held.len(), "{held:?}");
+    assert!(by_version(7).flat_map(|b| &b.action).any(|a| *a != 0.0), "the sound policy never acted");
+}

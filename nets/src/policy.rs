@@ -61,10 +61,33 @@ pub enum PolicyError {
         /// The policy's observation width.
         obs_dim: usize,
     },
+    /// An architecture beyond what a robot runs (a forged or corrupted message).
+    #[error("the policy architecture {what} is {got}, above the limit of {limit}; a robot runs no such network")]
+    TooLarge {
+        /// Which size.
+        what: &'static str,
+        /// Its value.
+        got: usize,
+        /// The limit.
+        limit: usize,
+    },
+    /// A weight is NaN or infinite.
+    #[error("the policy weight {name} holds a non-finite value; such a policy is never run")]
+    NonFinite {
+        /// The variable's name.
+        name: String,
+    },
     /// A libtorch error.
     #[error("libtorch: {0}")]
     Torch(#[from] tch::TchError),
 }
+
+/// Largest observation or action width, hidden layer width and hidden layer count a
+/// [`PolicyRunner`] accepts: far above any robot's (G1: 99 inputs, 29 actions; paper: 3 x
+/// 128), far below what would exhaust an actor's memory.
+pub const MAX_POLICY_WIDTH: usize = 4096;
+/// See [`MAX_POLICY_WIDTH`].
+pub const MAX_POLICY_LAYERS: usize = 8;
 
 /// Architecture of the actor-critic; it travels as JSON next to the weights.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -303,6 +326,17 @@ impl PolicyRunner {
     pub fn new(config_json: &str, safetensors: &[u8], deterministic: bool) -> Result<Self, PolicyError> {
         tch::set_num_threads(1);
         let config = PolicyConfig::from_json(config_json)?;
+        let widest = config.hidden.iter().copied().max().unwrap_or(0);
+        for (what, got, limit) in [
+            ("obs_dim", config.obs_dim, MAX_POLICY_WIDTH),
+            ("act_dim", config.act_dim, MAX_POLICY_WIDTH),
+            ("hidden width", widest, MAX_POLICY_WIDTH),
+            ("hidden layer count", config.hidden.len(), MAX_POLICY_LAYERS),
+        ] {
+            if got > limit {
+                return Err(PolicyError::TooLarge { what, got, limit });
+            }
+        }
         let mut vs = VarStore::new(Device::Cpu);
         let policy = ActorCritic::new(&vs.root(), &config);
         crate::weights::load_safetensors(&mut vs, safetensors).map_err(|e| PolicyError::Weights {
@@ -311,6 +345,12 @@ impl PolicyRunner {
             hidden: config.hidden.clone(),
             message: e.to_string(),
         })?;
+        for (name, t) in vs.variables() {
+            let finite = t.isfinite().all().int64_value(&[]) == 1;
+            if !finite {
+                return Err(PolicyError::NonFinite { name });
+            }
+        }
         Ok(Self { _vs: vs, policy, deterministic })
     }
 
@@ -416,5 +456,31 @@ mod tests {
         let wrong = PolicyConfig::new(5, 2).to_json();
         let err = PolicyRunner::new(&wrong, &bytes, true).unwrap_err().to_string();
         assert!(err.contains("obs_dim 5"), "{err}");
+    }
+
+    /// Forged or corrupted policies are refused before they can act: a NaN or infinite
+    /// weight, and architectures no robot runs (which would also exhaust memory).
+    #[test]
+    fn a_runner_refuses_non_finite_weights_and_oversized_architectures() {
+        let cfg = PolicyConfig::new(4, 2);
+        for bad in [f32::NAN, f32::INFINITY] {
+            let (vs, _ac) = policy(&cfg);
+            tch::no_grad(|| {
+                let _ = vs.variables()["log_std"].shallow_clone().fill_(f64::from(bad));
+            });
+            let bytes = crate::weights::to_safetensors(&vs).unwrap();
+            let err = PolicyRunner::new(&cfg.to_json(), &bytes, true).unwrap_err().to_string();
+            assert!(err.contains("log_std") && err.contains("non-finite"), "{err}");
+        }
+        let (vs, _ac) = policy(&cfg);
+        let bytes = crate::weights::to_safetensors(&vs).unwrap();
+        for (huge, what) in [
+            (PolicyConfig { hidden: vec![1 << 20], ..cfg.clone() }, "hidden width"),
+            (PolicyConfig { hidden: vec![8; 9], ..cfg.clone() }, "hidden layer count"),
+            (PolicyConfig { obs_dim: 1 << 30, ..cfg.clone() }, "obs_dim"),
+        ] {
+            let err = PolicyRunner::new(&huge.to_json(), &bytes, true).unwrap_err().to_string();
+            assert!(err.contains(what) && err.contains("limit"), "{err}");
+        }
     }
 }

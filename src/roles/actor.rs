@@ -253,7 +253,7 @@ pub fn run_until(mut args: ActorArgs, stop: StopFlag) -> anyhow::Result<()> {
     }
     println!(
         "{}",
-        serde_json::json!({"actor": id, "batches_sent": seq, "transitions_sent": transitions_sent, "recorder_confirmed": confirmed, "seconds": started.elapsed().as_secs_f64()})
+        serde_json::json!({"actor": id, "batches_sent": seq, "transitions_sent": transitions_sent, "recorder_confirmed": confirmed, "policy_safe_holds": policy.safe_holds(), "seconds": started.elapsed().as_secs_f64()})
     );
     drop(_alive);
     let _ = session.close().wait();
@@ -317,6 +317,11 @@ pub struct ActorPolicy {
     latest: Arc<Mutex<Option<Weights>>>,
     runner: Option<rwm_nets::policy::PolicyRunner>,
     act_dim: usize,
+    /// Policy observation width of this robot.
+    obs_dim: usize,
+    /// A learned policy failed: act 0 (the default pose) until a newer one arrives.
+    holding: bool,
+    safe_holds: u64,
     version: u64,
     _subscriber: zenoh::pubsub::Subscriber<()>,
 }
@@ -355,6 +360,9 @@ impl ActorPolicy {
             latest,
             runner: None,
             act_dim: spec.act_dim(),
+            obs_dim: spec.policy_obs_dim(),
+            holding: false,
+            safe_holds: 0,
             version: 0,
             _subscriber: subscriber,
         })
@@ -367,9 +375,20 @@ impl ActorPolicy {
             return;
         }
         match rwm_nets::policy::PolicyRunner::new(&w.architecture_json, &w.safetensors, false) {
+            Ok(runner) if runner.config().obs_dim != self.obs_dim || runner.config().act_dim != self.act_dim => {
+                tracing::warn!(
+                    version = w.version,
+                    "refusing policy weights for {} inputs and {} actions: this robot has {} and {}",
+                    runner.config().obs_dim,
+                    runner.config().act_dim,
+                    self.obs_dim,
+                    self.act_dim
+                );
+            }
             Ok(runner) => {
                 self.runner = Some(runner);
                 self.version = w.version;
+                self.holding = false;
             }
             Err(e) => tracing::warn!(version = w.version, "cannot run these policy weights: {e}"),
         }
@@ -385,20 +404,38 @@ impl ActorPolicy {
         self.version
     }
 
-    /// Actions `[envs, act_dim]` for policy observations `[envs, pobs_dim]`.
+    /// Actions `[envs, act_dim]` for policy observations `[envs, pobs_dim]`. A learned
+    /// policy that fails or returns a non-finite action is dropped and the robot holds its
+    /// default pose (action 0) until a newer version arrives: once learned weights were
+    /// taken, falling back to exploration would not be safe on a real robot.
     pub fn act(&mut self, policy_obs: &[f32], actions: &mut [f32]) {
         let envs = actions.len() / self.act_dim.max(1);
         if let Some(runner) = &self.runner {
             match runner.act(policy_obs, envs) {
-                Ok(a) if a.len() == actions.len() => {
+                Ok(a) if a.len() == actions.len() && a.iter().all(|x| x.is_finite()) => {
                     actions.copy_from_slice(&a);
                     return;
                 }
+                Ok(a) if a.len() == actions.len() => tracing::warn!(
+                    version = self.version,
+                    "the policy returned a non-finite action; holding the default pose until a newer policy arrives"
+                ),
                 Ok(a) => tracing::warn!("the policy returned {} actions, expected {}", a.len(), actions.len()),
                 Err(e) => tracing::warn!("the policy failed: {e}"),
             }
             self.runner = None;
+            self.holding = true;
+            self.safe_holds += 1;
+        }
+        if self.holding {
+            actions.fill(0.0);
+            return;
         }
         self.data_policy.act(policy_obs, actions);
+    }
+
+    /// Times a learned policy was dropped for a failure or a non-finite action.
+    pub fn safe_holds(&self) -> u64 {
+        self.safe_holds
     }
 }
