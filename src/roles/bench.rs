@@ -9,7 +9,9 @@
 //! - `rwm bench imagination`: imagined steps per second at 4096 environments for one
 //!   and for two workers (threads of one process, one libtorch thread each).
 //! - `rwm bench compare`: real transitions and wall time MBPO-PPO (`rwm launch`) and
-//!   model-free PPO each need to reach the swing-up success level (paper Table 1, small).
+//!   model-free PPO each need to reach the swing-up success level (paper Table 1, small);
+//!   with `--task anymal_velocity`, Table 1 on the quadruped (`bench/table1.rs`: collect,
+//!   pretrain, fine-tune, model-free PPO).
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
