@@ -175,7 +175,7 @@ impl ImaginersConfig {
     /// Start histories an imaginer asks for at a time: one per environment and a quarter
     /// more, the spares that restart environments whose imagined episode ended.
     pub fn histories_per_request(&self) -> usize {
-        self.envs + self.envs / 4
+        rwm_imaginer::Imagination::new(self.envs).histories_wanted()
     }
 
     /// The imagination settings of one rollout.

@@ -79,14 +79,13 @@ fn main() -> anyhow::Result<()> {
     let mut rng = <rand::rngs::StdRng as rand::SeedableRng>::seed_from_u64(1);
     let started = Instant::now();
     for it in 0..iterations {
-        let count = if persistent { imagination.histories_wanted() } else { envs + envs / 4 };
-        let contexts = mbpo.contexts(count, history)?;
         if !persistent {
             imagination.reset();
         }
+        let contexts = mbpo.contexts(imagination.histories_wanted(), history)?;
         let policy = mbpo.ppo().policy();
         let (mut rollout, stats) =
-            imagination.rollout(mbpo_model(&mbpo), policy, task.as_ref(), &contexts, &cfg, &mut rng)?;
+            imagination.rollout(mbpo.trainer().model(), policy, task.as_ref(), &contexts, &cfg, &mut rng)?;
         rollout.policy_version = mbpo.counters().policy_version;
         if env_or("POSITIVE", 0u8) == 1 {
             // legged_gym's only_positive_rewards: a step alive is never worse than none.
@@ -115,8 +114,4 @@ fn main() -> anyhow::Result<()> {
         println!("{line}");
     }
     Ok(())
-}
-
-fn mbpo_model(m: &Mbpo) -> &rwm_nets::world_model::WorldModel {
-    m.trainer().model()
 }

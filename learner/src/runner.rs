@@ -1196,7 +1196,7 @@ impl Mbpo {
         let cfg: MbpoConfig = serde_json::from_value(manifest["config"].clone())?;
         let counters: Counters = serde_json::from_value(manifest["counters"].clone())?;
         let mut m = Mbpo::new(cfg, spec, device)?;
-        m.trainer = WorldModelTrainer::load(&path.join("world_model"), device)?;
+        m.load_world_model(&path.join("world_model"))?;
         m.ppo = Ppo::load(&path.join("policy"), device)?;
         m.counters = counters;
         Ok(m)

@@ -156,17 +156,20 @@ pub fn run(args: ImaginerArgs) -> anyhow::Result<()> {
         };
         let (have_m, have_p) = nets.as_ref().map_or((0, 0), |n| (n.model_version, n.policy_version));
         let (m, p) = (fresh(&latest_model, have_m), fresh(&latest_policy, have_p));
-        let architecture = nets.as_ref().map(|n| n.model.config().clone());
-        nets = match (nets.take(), m, p) {
-            (None, Some(m), Some(p)) => Some(build(&m, &p, device)?),
-            (None, _, _) => None,
-            (Some(n), m, p) => Some(update(n, m, p, device)?),
+        let rebuilt_model;
+        (nets, rebuilt_model) = match (nets.take(), m, p) {
+            (None, Some(m), Some(p)) => (Some(build(&m, &p, device)?), false),
+            (None, _, _) => (None, false),
+            (Some(n), m, p) => {
+                let (n, rebuilt) = update(n, m, p, device)?;
+                (Some(n), rebuilt)
+            }
         };
         let Some(n) = nets.as_ref() else {
             stop.sleep(Duration::from_millis(100));
             continue;
         };
-        if architecture.is_some_and(|a| &a != n.model.config()) {
+        if rebuilt_model {
             // Another world-model architecture: the GRU states it kept mean nothing now.
             persistent.as_mut().map(Imagination::reset);
         }
@@ -245,13 +248,22 @@ fn build(m: &Weights, p: &Weights, device: tch::Device) -> anyhow::Result<Nets> 
     })
 }
 
-fn update(mut n: Nets, model: Option<Weights>, policy: Option<Weights>, device: tch::Device) -> anyhow::Result<Nets> {
+/// Takes up newer weights; also says whether the world model was rebuilt for another
+/// architecture.
+fn update(
+    mut n: Nets,
+    model: Option<Weights>,
+    policy: Option<Weights>,
+    device: tch::Device,
+) -> anyhow::Result<(Nets, bool)> {
+    let mut rebuilt = false;
     if let Some(m) = model {
         let cfg = WorldModelConfig::from_json(&m.architecture_json)?;
         if &cfg == n.model.config() {
             load_safetensors(&mut n._model_vs, &m.safetensors)?;
         } else {
             (n._model_vs, n.model) = build_model(&m, device)?;
+            rebuilt = true;
         }
         n.model_version = m.version;
     }
@@ -259,7 +271,7 @@ fn update(mut n: Nets, model: Option<Weights>, policy: Option<Weights>, device: 
         (n._policy_vs, n.policy) = build_policy(&p, device)?;
         n.policy_version = p.version;
     }
-    Ok(n)
+    Ok((n, rebuilt))
 }
 
 /// What an imaginer reports after a rollout (the names are the catalogue's,

@@ -19,6 +19,7 @@ use rwm_learner::ppo::Ppo;
 use rwm_nets::policy::PolicyRunner;
 use rwm_protocol::session::free_local_port;
 
+use super::last_json;
 use crate::config::ClusterConfig;
 
 /// The configuration the comparison runs MBPO-PPO with unless told otherwise.
@@ -183,7 +184,10 @@ pub fn run(t: &Table1) -> anyhow::Result<()> {
         method: "MBPO-PPO (rwm)",
         real_transitions: t.collect_transitions + online,
         stages: vec![("collect", collect_s), ("pretrain", pretrain_s), ("fine-tune", launch_s)],
-        policy_step_ms: policy_step_ms(&policy_dir)?,
+        policy_step_ms: policy_step_ms(
+            &Ppo::load(&policy_dir, tch::Device::Cpu)
+                .with_context(|| format!("loading MBPO-PPO's policy in {}", policy_dir.display()))?,
+        )?,
         evaluation,
     };
     let target = mbpo.evaluation.score;
@@ -198,6 +202,7 @@ pub fn run(t: &Table1) -> anyhow::Result<()> {
         iterations: usize::MAX,
         budget_seconds: Some(t.model_free_budget_s),
         hidden: config.learner.mbpo.policy_hidden.clone(),
+        // 0: every core.
         sim_threads: 0,
         eval_every: 20,
         eval: eval.clone(),
@@ -208,7 +213,6 @@ pub fn run(t: &Table1) -> anyhow::Result<()> {
         seed: t.seed,
         ..ModelFreeConfig::default()
     };
-    let cfg = ModelFreeConfig { sim_threads: std::thread::available_parallelism().map_or(1, |n| n.get()), ..cfg };
     // Its evaluation once it has used as many real transitions as MBPO-PPO did.
     let mut at_same_budget: Option<(u64, PolicyEvaluation)> = None;
     let mut reached_at: Option<u64> = None;
@@ -240,7 +244,7 @@ pub fn run(t: &Table1) -> anyhow::Result<()> {
         method: "model-free PPO (sim)",
         real_transitions: last.transitions,
         stages: vec![("train", model_free_s)],
-        policy_step_ms: policy_step_ms(&mf_dir)?,
+        policy_step_ms: policy_step_ms(&trained.ppo)?,
         evaluation: final_eval,
     };
 
@@ -299,10 +303,9 @@ pub fn run(t: &Table1) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Milliseconds per policy step on one robot (one observation, one CPU thread), the
-/// paper's "policy step inference".
-fn policy_step_ms(dir: &Path) -> anyhow::Result<f64> {
-    let ppo = Ppo::load(dir, tch::Device::Cpu).with_context(|| format!("loading the policy in {}", dir.display()))?;
+/// Milliseconds per policy step on one robot (one observation, one CPU thread, as an
+/// actor runs it), the paper's "policy step inference".
+fn policy_step_ms(ppo: &Ppo) -> anyhow::Result<f64> {
     let runner = PolicyRunner::new(&ppo.config_json(), &ppo.weights_bytes()?, true)?;
     let obs = vec![0.1f32; runner.config().obs_dim];
     let _ = runner.act(&obs, 1)?;
@@ -312,8 +315,4 @@ fn policy_step_ms(dir: &Path) -> anyhow::Result<f64> {
         let _ = runner.act(&obs, 1)?;
     }
     Ok(started.elapsed().as_secs_f64() * 1e3 / reps as f64)
-}
-
-fn last_json(stdout: &str) -> Option<serde_json::Value> {
-    stdout.lines().rev().find_map(|l| serde_json::from_str::<serde_json::Value>(l).ok().filter(|v| v.is_object()))
 }
