@@ -177,8 +177,10 @@ pub fn run_until(mut args: ActorArgs, stop: StopFlag) -> anyhow::Result<()> {
     let mut batch = TransitionBatch::default();
 
     while !stop.is_set() && args.max_steps.is_none_or(|m| steps < m) {
-        // Weights never taken up: the data-collection policy acts throughout.
-        if !args.data_policy {
+        // Weights never taken up: the data-collection policy acts throughout. New weights
+        // are taken up only as a batch begins, so that every step of a batch was acted by
+        // the policy version it is sent with.
+        if !args.data_policy && batch.count == 0 {
             policy.poll();
         }
         policy.act(robot.policy_observations(), &mut actions);
@@ -319,8 +321,6 @@ pub struct ActorPolicy {
     act_dim: usize,
     /// Policy observation width of this robot.
     obs_dim: usize,
-    /// A learned policy failed: act 0 (the default pose) until a newer one arrives.
-    holding: bool,
     safe_holds: u64,
     version: u64,
     _subscriber: zenoh::pubsub::Subscriber<()>,
@@ -361,7 +361,6 @@ impl ActorPolicy {
             runner: None,
             act_dim: spec.act_dim(),
             obs_dim: spec.policy_obs_dim(),
-            holding: false,
             safe_holds: 0,
             version: 0,
             _subscriber: subscriber,
@@ -388,7 +387,6 @@ impl ActorPolicy {
             Ok(runner) => {
                 self.runner = Some(runner);
                 self.version = w.version;
-                self.holding = false;
             }
             Err(e) => tracing::warn!(version = w.version, "cannot run these policy weights: {e}"),
         }
@@ -424,10 +422,10 @@ impl ActorPolicy {
                 Err(e) => tracing::warn!("the policy failed: {e}"),
             }
             self.runner = None;
-            self.holding = true;
             self.safe_holds += 1;
         }
-        if self.holding {
+        // No runner after learned weights were taken (version > 0): that policy failed.
+        if self.version > 0 {
             actions.fill(0.0);
             return;
         }
