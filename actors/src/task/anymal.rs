@@ -191,9 +191,10 @@ pub struct AnymalConfig {
     /// The episode terminates once the base tilts more than this from upright (rad,
     /// default: 1.0; Isaac Lab's `bad_orientation`; 0: never). Our base's primitive
     /// collider does not touch the ground when the robot lies on its side, so without it a
-    /// fallen robot lay there unterminated: 10 % of the scripted trot's and 10 % of a
-    /// learning policy's states were tilted past 40 degrees, up to lying on the side,
-    /// and imagination, which ends episodes the same way, handed PPO the same.
+    /// fallen robot lay there unterminated: 10 % of the scripted trot's states were tilted
+    /// about 40 degrees or more, 10 % of a learning policy's 66 degrees or more, 1 % of the
+    /// latter lay on the side, and imagination, which ends episodes the same way, handed
+    /// PPO the same.
     pub max_tilt: f32,
     /// Air time subtracted at touch-down (default: 0.5 s).
     pub air_time_threshold: f32,
