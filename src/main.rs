@@ -38,6 +38,9 @@ enum Command {
     /// Model-free PPO on the simulator (any built-in robot or URDF + task); prints progress
     /// and a JSON summary.
     TrainModelFree(roles::model_free::ModelFreeArgs),
+    /// Write a trained policy as a folder a robot's computer runs without rwm (numpy, or a
+    /// port of the documented forward pass), with a self-test of rwm's own actions.
+    Export(roles::export::ExportArgs),
     /// Benchmarks that print rates.
     #[command(subcommand)]
     Bench(roles::bench::BenchCommand),
@@ -61,6 +64,7 @@ fn main() -> ExitCode {
         Command::Eval(c) => roles::eval::run(c),
         Command::TrainModelFree(a) => roles::model_free::run(a),
         Command::Pretrain(a) => roles::pretrain::run(a),
+        Command::Export(a) => roles::export::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -506,7 +506,17 @@ fn supervise(
 
 fn progress_line(s: &ClusterState, elapsed: Duration) -> String {
     let sum = |role: Role, name: &str| -> f64 {
-        s.metrics.iter().filter(|((r, _), _)| *r == role).filter_map(|(_, m)| m.scalars.get(name)).sum()
+        // + 0.0: an empty float sum is -0.0, which prints as "-0".
+        s.metrics.iter().filter(|((r, _), _)| *r == role).filter_map(|(_, m)| m.scalars.get(name)).sum::<f64>() + 0.0
+    };
+    // Rates only of processes still alive: a departed actor's last report is not a rate.
+    let rate = |role: Role| -> f64 {
+        s.metrics
+            .iter()
+            .filter(|(k, _)| k.0 == role && s.alive.contains(k))
+            .filter_map(|(_, m)| m.scalars.get(names::STEPS_PER_SECOND))
+            .sum::<f64>()
+            + 0.0
     };
     let learner = |name: &str| -> Option<f64> {
         s.metrics.iter().find(|((r, _), _)| *r == Role::Learner).and_then(|(_, m)| m.scalars.get(name).copied())
@@ -517,10 +527,10 @@ fn progress_line(s: &ClusterState, elapsed: Duration) -> String {
     format!(
         "[{:>4.0} s] actors {actors} ({:.0} steps/s) recorded {:.0} gaps {} | imaginers {imaginers} ({:.0} steps/s) | policy v{} | wm err {} | return real {} imagined/step {} | eval score {}",
         elapsed.as_secs_f64(),
-        sum(Role::Actor, names::STEPS_PER_SECOND),
+        rate(Role::Actor),
         sum(Role::Recorder, names::RECORDED),
         sum(Role::Recorder, names::GAPS),
-        sum(Role::Imaginer, names::STEPS_PER_SECOND),
+        rate(Role::Imaginer),
         opt(learner(names::LEARNER_POLICY_VERSION), 0),
         opt(learner(names::WM_RELATIVE_ERROR), 3),
         opt(learner(names::REAL_RETURN), 1),
@@ -592,4 +602,27 @@ fn copy_dir(from: &Path, to: &Path) -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn report(steps_per_s: f64) -> MetricsMessage {
+        MetricsMessage::now("actor", "a", 0, [(names::STEPS_PER_SECOND.to_owned(), steps_per_s)].into())
+    }
+
+    #[test]
+    fn the_progress_line_counts_only_actors_still_alive() {
+        let mut s = ClusterState { alive: BTreeSet::new(), metrics: BTreeMap::new() };
+        for (id, rate) in [("actor-0", 100.0), ("actor-1", 7000.0)] {
+            s.alive.insert((Role::Actor, id.to_owned()));
+            s.metrics.insert((Role::Actor, id.to_owned()), report(rate));
+        }
+        assert!(progress_line(&s, Duration::ZERO).contains("actors 2 (7100 steps/s)"));
+        // actor-1 leaves: its last report stays in the map but is no longer a rate.
+        s.alive.remove(&(Role::Actor, "actor-1".to_owned()));
+        let line = progress_line(&s, Duration::ZERO);
+        assert!(line.contains("actors 1 (100 steps/s)"), "{line}");
+    }
 }

@@ -5,6 +5,7 @@ pub mod actor;
 pub mod bench;
 pub mod collect;
 pub mod eval;
+pub mod export;
 pub mod imaginer;
 pub mod launch;
 pub mod learner;

@@ -14,6 +14,7 @@
 //! A message that does not decode is counted and reported on stderr, never fatal.
 mod board;
 mod draw;
+mod tty;
 
 use std::io::{IsTerminal, Write};
 use std::sync::mpsc;
@@ -253,6 +254,32 @@ impl Drop for RestoreTerminal {
     }
 }
 
+/// What a key asks of the dashboard.
+enum KeyAction {
+    Quit,
+    Redraw,
+    Ignore,
+}
+
+fn on_key(key: ratatui::crossterm::event::KeyEvent, board: &Board, ui: &mut draw::Ui) -> KeyAction {
+    if key.kind == KeyEventKind::Release {
+        return KeyAction::Ignore;
+    }
+    match key.code {
+        KeyCode::Char('q') | KeyCode::Esc => return KeyAction::Quit,
+        KeyCode::Char('c') if key.modifiers.contains(KeyModifiers::CONTROL) => return KeyAction::Quit,
+        KeyCode::Up | KeyCode::Char('k') => ui.move_selection(board, -1),
+        KeyCode::Down | KeyCode::Char('j') => ui.move_selection(board, 1),
+        KeyCode::PageUp => ui.move_selection(board, -10),
+        KeyCode::PageDown => ui.move_selection(board, 10),
+        KeyCode::Home => ui.move_selection(board, isize::MIN / 2),
+        KeyCode::End => ui.move_selection(board, isize::MAX / 2),
+        _ => return KeyAction::Ignore,
+    }
+    // Show the new selection at once.
+    KeyAction::Redraw
+}
+
 /// The terminal dashboard.
 fn dashboard(
     rx: &mpsc::Receiver<Event>,
@@ -265,6 +292,7 @@ fn dashboard(
 ) -> anyhow::Result<()> {
     let _restore = RestoreTerminal;
     let mut terminal = ratatui::try_init().context("setting up the terminal (raw mode, alternate screen)")?;
+    let input = tty::Tty::open().context("opening the terminal for keys")?;
     let mut ui = draw::Ui::new(title);
     while !should_stop(stop, deadline) {
         let now = start.elapsed().as_secs_f64();
@@ -272,29 +300,29 @@ fn dashboard(
         board.tick(now);
         terminal.draw(|f| draw::draw(f, &board, &mut ui, now)).context("drawing the dashboard")?;
         let next = Instant::now() + refresh;
-        // Keys until the next redraw.
-        loop {
+        // Keys until the next redraw: first those crossterm has already read (it may read
+        // several at once), then wait on the terminal itself, which also tells a hang-up.
+        'keys: loop {
+            while term_event::poll(Duration::ZERO).context("reading the terminal")? {
+                let TermEvent::Key(key) = term_event::read().context("reading the terminal")? else { continue };
+                match on_key(key, &board, &mut ui) {
+                    KeyAction::Quit => return Ok(()),
+                    KeyAction::Redraw => break 'keys,
+                    KeyAction::Ignore => {}
+                }
+            }
             let left = wait_for(next.saturating_duration_since(Instant::now()), deadline);
-            if left.is_zero() || !term_event::poll(left).context("reading the terminal")? {
+            if left.is_zero() || stop.is_set() {
                 break;
             }
-            let TermEvent::Key(key) = term_event::read().context("reading the terminal")? else { continue };
-            if key.kind == KeyEventKind::Release {
-                continue;
+            match input.wait(left) {
+                tty::Input::Gone => {
+                    tracing::warn!("the terminal went away; rwm metrics stops");
+                    return Ok(());
+                }
+                tty::Input::Idle => break,
+                tty::Input::Ready => {}
             }
-            match key.code {
-                KeyCode::Char('q') | KeyCode::Esc => return Ok(()),
-                KeyCode::Char('c') if key.modifiers.contains(KeyModifiers::CONTROL) => return Ok(()),
-                KeyCode::Up | KeyCode::Char('k') => ui.move_selection(&board, -1),
-                KeyCode::Down | KeyCode::Char('j') => ui.move_selection(&board, 1),
-                KeyCode::PageUp => ui.move_selection(&board, -10),
-                KeyCode::PageDown => ui.move_selection(&board, 10),
-                KeyCode::Home => ui.move_selection(&board, isize::MIN / 2),
-                KeyCode::End => ui.move_selection(&board, isize::MAX / 2),
-                _ => continue,
-            }
-            // Show the new selection at once.
-            break;
         }
     }
     Ok(())
