@@ -52,8 +52,12 @@ pub struct ClusterConfig {
 pub struct RobotConfig {
     /// Built-in robot name (pendulum, cartpole, anymal, g1, arm7) or a .urdf path (default: pendulum).
     pub name: String,
-    /// Task; empty: the robot's own (the effective configuration names it) (default: empty).
+    /// Task; empty: the robot's own, or the binding's (the effective configuration names it) (default: empty).
     pub task: String,
+    /// Robot binding file (TOML) mapping the task's roles to the robot's own joint and link
+    /// names, gains and pose (actors/robots/bindings/*.toml); empty: the task's own names
+    /// (default: empty).
+    pub binding: String,
 }
 
 /// Actors started by the launcher (and the defaults of `rwm actor`).
@@ -141,7 +145,7 @@ impl Default for ClusterConfig {
 }
 impl Default for RobotConfig {
     fn default() -> Self {
-        RobotConfig { name: "pendulum".into(), task: String::new() }
+        RobotConfig { name: "pendulum".into(), task: String::new(), binding: String::new() }
     }
 }
 impl Default for ActorsConfig {
@@ -195,10 +199,26 @@ impl RobotConfig {
         (!self.task.is_empty()).then_some(self.task.as_str())
     }
 
+    /// The binding file, read and checked (`None` when `binding` is empty).
+    pub fn load_binding(&self) -> anyhow::Result<Option<rwm_actors::RobotBinding>> {
+        if self.binding.is_empty() {
+            return Ok(None);
+        }
+        Ok(Some(
+            rwm_actors::RobotBinding::load(std::path::Path::new(&self.binding)).context("setting `robot.binding`")?,
+        ))
+    }
+
+    /// `envs` copies of this robot running its task, as bound.
+    pub fn build(&self, envs: usize, seed: u64) -> anyhow::Result<rwm_actors::VecEnv> {
+        let binding = self.load_binding()?;
+        Ok(rwm_actors::robot_with_binding(&self.name, self.task(), binding.as_ref(), envs, seed)?)
+    }
+
     /// The built-in robot whose own task is `task` (for `rwm launch --task` alone).
     pub fn for_task(task: &str) -> anyhow::Result<RobotConfig> {
         match rwm_actors::BUILTIN_ROBOTS.iter().find(|r| r.default_task == task) {
-            Some(r) => Ok(RobotConfig { name: r.name.into(), task: task.into() }),
+            Some(r) => Ok(RobotConfig { name: r.name.into(), task: task.into(), binding: String::new() }),
             None => bail!(
                 "no built-in robot has the task {task:?} as its own (tasks: {:?}); name the robot with --robot",
                 rwm_actors::TASKS
@@ -228,8 +248,16 @@ impl ClusterConfig {
     pub fn checked(mut self) -> anyhow::Result<ClusterConfig> {
         Keys::new(&self.cluster).context("setting `cluster`")?;
         NetConfig::listen(&self.endpoint).validate().context("setting `endpoint`")?;
-        let env = rwm_actors::robot_by_name(&self.robot.name, self.robot.task(), 1, 0).with_context(|| {
-            format!("settings `robot.name` = {:?}, `robot.task` = {:?}", self.robot.name, self.robot.task)
+        // Children may run elsewhere in the tree: the binding travels as an absolute path.
+        if !self.robot.binding.is_empty() {
+            let p = std::path::Path::new(&self.robot.binding);
+            self.robot.binding = std::path::absolute(p).unwrap_or_else(|_| p.to_path_buf()).display().to_string();
+        }
+        let env = self.robot.build(1, 0).with_context(|| {
+            format!(
+                "settings `robot.name` = {:?}, `robot.task` = {:?}, `robot.binding` = {:?}",
+                self.robot.name, self.robot.task, self.robot.binding
+            )
         })?;
         self.robot.task = rwm_actors::Robot::info(&env).task.clone();
         let at_least_one = [

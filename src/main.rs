@@ -41,6 +41,9 @@ enum Command {
     /// Write a trained policy as a folder a robot's computer runs without rwm (numpy, or a
     /// port of the documented forward pass), with a self-test of rwm's own actions.
     Export(roles::export::ExportArgs),
+    /// Stand a legged robot (a built-in one, or a published URDF with its binding file) at
+    /// zero action and report falls, foot contacts and speed: the check before it runs a task.
+    CheckRobot(roles::check_robot::CheckRobotArgs),
     /// Benchmarks that print rates.
     #[command(subcommand)]
     Bench(roles::bench::BenchCommand),
@@ -65,6 +68,7 @@ fn main() -> ExitCode {
         Command::TrainModelFree(a) => roles::model_free::run(a),
         Command::Pretrain(a) => roles::pretrain::run(a),
         Command::Export(a) => roles::export::run(a),
+        Command::CheckRobot(a) => roles::check_robot::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

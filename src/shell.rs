@@ -1,6 +1,7 @@
 //! What every process shell shares: network flags, the stop flag, metrics
 //! publishing, liveliness tokens.
 use std::collections::BTreeMap;
+use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, OnceLock};
 use std::time::Duration;
@@ -200,9 +201,20 @@ pub struct RobotArgs {
     /// Robot: a built-in name (pendulum, cartpole, anymal, g1, arm7) or a path to a .urdf file.
     #[arg(long, default_value_t = RobotConfig::default().name)]
     pub robot: String,
-    /// Task (default: the robot's own task, e.g. pendulum_swingup).
+    /// Task (default: the robot's own task, e.g. pendulum_swingup; with --binding, the binding's).
     #[arg(long)]
     pub task: Option<String>,
+    /// Robot binding file (TOML): the task's roles on the robot's own joint and link names,
+    /// gains and pose, so a published URDF runs unedited (actors/robots/bindings/*.toml).
+    #[arg(long)]
+    pub binding: Option<PathBuf>,
+}
+
+impl RobotArgs {
+    /// The binding file, read and checked.
+    pub fn load_binding(&self) -> anyhow::Result<Option<rwm_actors::RobotBinding>> {
+        Ok(self.binding.as_deref().map(rwm_actors::RobotBinding::load).transpose()?)
+    }
 }
 
 /// The robot and task of a role that can also take them from `--config` (`[robot]`).
@@ -215,4 +227,8 @@ pub struct ClusterRobotArgs {
     /// Task (default: the robot's own task, e.g. pendulum_swingup) (`robot.task`).
     #[arg(long, conflicts_with = "config")]
     pub task: Option<String>,
+    /// Robot binding file (TOML) mapping the task's roles to the robot's own names
+    /// (`robot.binding`; actors/robots/bindings/*.toml).
+    #[arg(long, conflicts_with = "config")]
+    pub binding: Option<PathBuf>,
 }

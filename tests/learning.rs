@@ -152,7 +152,7 @@ fn record_pretrain_and_fine_tune_beats_the_untrained_policy() {
     let cfg = rwm_nets::policy::PolicyConfig::new(info.layouts.policy_observation.dim, info.layouts.action.dim);
     let untrained = rwm_nets::policy::ActorCritic::new(&vs.root(), &cfg);
     let eval = rwm_learner::policy_eval::PolicyEvalConfig { seed: 7_000_001, ..Default::default() };
-    let before = rwm_learner::policy_eval::evaluate_policy("pendulum", None, &untrained, &eval).unwrap();
+    let before = rwm_learner::policy_eval::evaluate_policy("pendulum", None, None, &untrained, &eval).unwrap();
 
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("data");

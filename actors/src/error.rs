@@ -25,7 +25,7 @@ pub enum UrdfError {
         message: String,
     },
     /// A collision mesh named in the URDF does not exist on disk.
-    #[error("URDF {origin}: link {link:?} names the collision mesh {mesh:?}, looked up as {resolved}, which does not exist; put the mesh there or fix <mesh filename=..> (it is read relative to the URDF's folder)")]
+    #[error("URDF {origin}: link {link:?} names the collision mesh {mesh:?}, looked up as {resolved} (and {tried} places in all), which does not exist; put the mesh there or fix <mesh filename=..> (a plain path is read relative to the URDF's folder; for package://NAME/... list the folder holding NAME in the binding file's package_paths or in ROS_PACKAGE_PATH)")]
     MissingMesh {
         /// Where the URDF came from.
         origin: String,
@@ -33,8 +33,10 @@ pub enum UrdfError {
         link: String,
         /// The file name as written in the URDF.
         mesh: String,
-        /// The path it was looked up at.
+        /// The first path it was looked up at.
         resolved: PathBuf,
+        /// How many paths were tried.
+        tried: usize,
     },
     /// A mesh has a format no loader is compiled in for.
     #[error(
@@ -70,7 +72,7 @@ pub enum UrdfError {
     },
     /// A task's joints and links, checked all at once against a URDF: every missing one is
     /// named.
-    #[error("URDF {origin} lacks what task {task} needs: missing joints {missing_joints:?}, missing links {missing_links:?}; the URDF's movable joints are {:?} and its links with bodies are {:?}; rename them in the URDF to the task's names or choose another --task", .available.0, .available.1)]
+    #[error("URDF {origin} lacks what task {task} needs: missing joints {missing_joints:?}, missing links {missing_links:?}; the URDF's movable joints are {:?} and its links with bodies are {:?}; bind the task's roles to the robot's own names with a binding file (--binding, see actors/robots/*.binding.toml), or choose another --task", .available.0, .available.1)]
     TaskMismatch {
         /// Where the URDF came from.
         origin: String,
@@ -184,6 +186,14 @@ pub enum ActorError {
         path: String,
         /// The tasks that exist.
         known: Vec<&'static str>,
+    },
+    /// A robot binding file that does not parse or does not fit its task.
+    #[error("robot binding {path}: {message}")]
+    Binding {
+        /// The binding file.
+        path: PathBuf,
+        /// What is wrong, naming the key.
+        message: String,
     },
     /// A configuration value is out of range.
     #[error("invalid configuration: {0}")]

@@ -26,6 +26,8 @@
 #![cfg_attr(test, allow(clippy::unwrap_used))]
 
 pub mod balance_exploration;
+pub mod binding;
+pub mod check;
 pub mod data_policy;
 pub mod error;
 pub mod exploration;
@@ -42,6 +44,7 @@ pub mod wire;
 use std::path::Path;
 
 pub use balance_exploration::{BalanceConfig, BalanceExploration};
+pub use binding::RobotBinding;
 pub use data_policy::DataPolicy;
 pub use error::{ActorError, RobotError, UrdfError};
 pub use exploration::{Exploration, ExplorationConfig};
@@ -89,6 +92,22 @@ pub fn sim_task_by_name(name: &str) -> Result<Box<dyn SimTask>, ActorError> {
     }
 }
 
+/// The simulator task a binding names, with the binding's names and numbers. Tasks that
+/// take a binding: `anymal_velocity` (any 12-joint quadruped), `pendulum_swingup`.
+pub fn sim_task_with_binding(binding: &RobotBinding) -> Result<Box<dyn SimTask>, ActorError> {
+    match binding.task.as_str() {
+        "anymal_velocity" => Ok(Box::new(task::AnymalVelocity::new(task::anymal::AnymalConfig::default().with_binding(binding)?))),
+        "pendulum_swingup" => {
+            Ok(Box::new(task::PendulumSwingup::new(task::pendulum::PendulumConfig::default().with_binding(binding)?)))
+        }
+        other if TASKS.contains(&other) => Err(binding.error(
+            "task",
+            format!("{other} does not take a binding yet (anymal_velocity and pendulum_swingup do); name the robot's parts as the built-in robot's"),
+        )),
+        other => Err(ActorError::UnknownTask { name: other.to_string(), known: TASKS.to_vec() }),
+    }
+}
+
 /// The task called `name` with its default settings (what an imaginer uses to reward
 /// predicted transitions exactly as the simulator does).
 pub fn task_by_name(name: &str) -> Result<Box<dyn Task>, ActorError> {
@@ -103,20 +122,19 @@ pub fn task_by_name(name: &str) -> Result<Box<dyn Task>, ActorError> {
 }
 
 /// The robot model called `name_or_path`: a built-in robot name, or a path to a `.urdf`
-/// file. Returns the model and, for a built-in robot, its default task.
-pub fn robot_model_by_name(name_or_path: &str) -> Result<(RobotModel, Option<&'static str>), ActorError> {
+/// file (meshes resolved with `options`). Returns the model and, for a built-in robot, its
+/// default task.
+pub fn robot_model_by_name(
+    name_or_path: &str,
+    options: LoadOptions,
+) -> Result<(RobotModel, Option<&'static str>), ActorError> {
     if let Some(builtin) = BUILTIN_ROBOTS.iter().find(|r| r.name == name_or_path) {
-        let model = RobotModel::from_str(
-            builtin.urdf,
-            &format!("builtin:{}", builtin.name),
-            Path::new("."),
-            LoadOptions::default(),
-        )?;
+        let model = RobotModel::from_str(builtin.urdf, &format!("builtin:{}", builtin.name), Path::new("."), options)?;
         return Ok((model, Some(builtin.default_task)));
     }
     let path = Path::new(name_or_path);
     if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("urdf")) {
-        return Ok((RobotModel::from_file(path, LoadOptions::default())?, None));
+        return Ok((RobotModel::from_file(path, options)?, None));
     }
     Err(ActorError::UnknownRobot {
         name: name_or_path.to_string(),
@@ -128,9 +146,32 @@ pub fn robot_model_by_name(name_or_path: &str) -> Result<(RobotModel, Option<&'s
 ///
 /// `name_or_path` is a built-in robot (`pendulum`, `cartpole`, `anymal`, `g1`, `arm7`) or a path to a `.urdf`
 /// file; `task` names the task (default for a built-in robot: the task it is made for; a
-/// URDF path needs one, and its joint names must match the task's).
+/// URDF path needs one, and its joint names must match the task's, or see
+/// [`robot_with_binding`]).
 pub fn robot_by_name(name_or_path: &str, task: Option<&str>, num_envs: usize, seed: u64) -> Result<VecEnv, ActorError> {
-    let (model, default_task) = robot_model_by_name(name_or_path)?;
+    robot_with_binding(name_or_path, task, None, num_envs, seed)
+}
+
+/// [`robot_by_name`] with the task's roles bound to the robot's own names by `binding`
+/// (its `task` is the task; `task`, when given too, must be the same).
+pub fn robot_with_binding(
+    name_or_path: &str,
+    task: Option<&str>,
+    binding: Option<&RobotBinding>,
+    num_envs: usize,
+    seed: u64,
+) -> Result<VecEnv, ActorError> {
+    let options = LoadOptions {
+        package_paths: binding.map(RobotBinding::package_paths).unwrap_or_default(),
+        ..LoadOptions::default()
+    };
+    let (model, default_task) = robot_model_by_name(name_or_path, options)?;
+    if let Some(b) = binding {
+        if let Some(t) = task.filter(|t| *t != b.task) {
+            return Err(b.error("task", format!("binds {:?}, but the task asked for is {t:?}", b.task)));
+        }
+        return VecEnv::new(&model, sim_task_with_binding(b)?, num_envs, seed);
+    }
     let task_name = match (task, default_task) {
         (Some(t), _) | (None, Some(t)) => t,
         (None, None) => return Err(ActorError::TaskRequired { path: name_or_path.to_string(), known: TASKS.to_vec() }),
@@ -176,6 +217,56 @@ mod tests {
         // The pendulum URDF has no `slider` joint: the error names it and lists `hinge`.
         let err = robot_by_name(&path, Some("cartpole_swingup"), 1, 0).err().map(|e| e.to_string()).unwrap_or_default();
         assert!(err.contains("\"slider\"") && err.contains("[\"hinge\"]"), "{err}");
+    }
+
+    /// The built-in quadruped's binding file spells out the task's defaults: with it, the
+    /// robot steps exactly as without.
+    #[test]
+    fn the_builtin_binding_file_is_the_task_default() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("robots/bindings/anymal.toml");
+        let binding = RobotBinding::load(&path).unwrap();
+        let mut plain = robot_by_name("anymal", None, 2, 5).unwrap();
+        let mut bound = robot_with_binding("anymal", None, Some(&binding), 2, 5).unwrap();
+        let actions: Vec<f32> = (0..24).map(|i| ((i as f32) * 0.37).sin() * 0.5).collect();
+        let (mut a, mut b) = (StepBatch::default(), StepBatch::default());
+        for _ in 0..20 {
+            plain.step(&actions, &mut a).unwrap();
+            bound.step(&actions, &mut b).unwrap();
+        }
+        assert_eq!(a.next_obs, b.next_obs);
+        assert_eq!(a.next_privileged, b.next_privileged);
+        assert_eq!(spec_of(&plain, "x"), spec_of(&bound, "x"));
+    }
+
+    /// A quadruped whose joints and links have other names runs the task through a binding,
+    /// and a binding of the wrong length names its key.
+    #[test]
+    fn a_binding_maps_the_task_onto_other_names() {
+        let dir = tempfile::tempdir().unwrap();
+        let anymal = BUILTIN_ROBOTS.iter().find(|r| r.name == "anymal").unwrap().urdf;
+        let renamed = anymal.replace("\"LF_KFE\"", "\"lf_knee\"").replace("\"LF_SHANK\"", "\"lf_lower_leg\"");
+        let urdf = dir.path().join("dog.urdf");
+        std::fs::write(&urdf, renamed).unwrap();
+        let mut text =
+            std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("robots/bindings/anymal.toml")).unwrap();
+        text = text.replace("\"LF_KFE\"", "\"lf_knee\"").replace("\"LF_SHANK\"", "\"lf_lower_leg\"");
+        let file = dir.path().join("dog.toml");
+        std::fs::write(&file, &text).unwrap();
+        let binding = RobotBinding::load(&file).unwrap();
+        let path = urdf.to_string_lossy().to_string();
+        assert!(robot_by_name(&path, Some("anymal_velocity"), 1, 0).is_err(), "the task's own names are missing");
+        let env = robot_with_binding(&path, None, Some(&binding), 1, 0).unwrap();
+        assert_eq!(env.info().task, "anymal_velocity");
+        let check = check::check_standing(&path, None, Some(&binding), 1, 1.0).unwrap();
+        assert!(check.warnings.is_empty() && check.foot_contact[0] > 0.9, "{check:?}");
+
+        std::fs::write(&file, text.replace("default_pose = [0.0, 0.4,", "default_pose = [0.4,")).unwrap();
+        let err =
+            robot_with_binding(&path, None, Some(&RobotBinding::load(&file).unwrap()), 1, 0).err().unwrap().to_string();
+        assert!(err.contains("dog.toml") && err.contains("default_pose") && err.contains("needs 12"), "{err}");
+        std::fs::write(&file, format!("{text}\nfeet_links = []\n")).unwrap();
+        let err = RobotBinding::load(&file).err().unwrap().to_string();
+        assert!(err.contains("feet_links"), "an unknown key is named: {err}");
     }
 
     #[test]

@@ -1,9 +1,10 @@
 //! Loading a robot from a URDF file or string.
 //!
 //! Data flow: URDF text -> `urdf-rs` (XML, with its error text) -> checks done here
-//! (mesh files exist, joint types supported) -> `rapier3d-urdf` (rigid bodies with the URDF
-//! inertias, colliders from the `<collision>` primitives and STL/OBJ/DAE meshes, joints with
-//! their limits) -> [`RobotModel`], which every simulated environment clones into its own
+//! (mesh files exist, joint types supported; `package://` and `file://` mesh paths resolved
+//! to files, see [`resolve_mesh`]) -> `rapier3d-urdf` (rigid bodies with the URDF inertias,
+//! colliders from the `<collision>` primitives and STL/OBJ/DAE meshes, each mesh as its
+//! convex hull unless [`MeshColliders::TriMesh`] is asked for, joints with their limits) -> [`RobotModel`], which every simulated environment clones into its own
 //! physics world as a multibody (reduced coordinates: joint positions are exact state, not
 //! the result of constraint solving).
 //!
@@ -12,7 +13,7 @@
 
 use std::path::{Path, PathBuf};
 
-use rapier3d::prelude::RigidBodyBuilder;
+use rapier3d::prelude::{MeshConverter, RigidBodyBuilder};
 use rapier3d_urdf::{UrdfLoaderOptions, UrdfRobot};
 use sha2::{Digest, Sha256};
 
@@ -89,16 +90,75 @@ pub struct RobotModel {
 }
 
 /// Options for turning a URDF into rigid bodies.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 pub struct LoadOptions {
     /// Fix the root link to the world (default: `true`; set `false` for floating-base robots).
     pub fixed_base: bool,
+    /// Folders searched for `package://NAME/...` mesh paths before `ROS_PACKAGE_PATH` and
+    /// the URDF's own ancestors (see [`resolve_mesh`]).
+    pub package_paths: Vec<PathBuf>,
+    /// How collision meshes become colliders (default: convex hulls).
+    pub mesh_colliders: MeshColliders,
+}
+
+/// The shape a collision mesh becomes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum MeshColliders {
+    /// Its convex hull: fast contacts, what published robots' `*_convex.stl` meshes are
+    /// made for. A triangle mesh of a real robot's links (thousands of triangles each) made
+    /// the humanoid step at 4-7 environment steps/s.
+    #[default]
+    ConvexHull,
+    /// The triangles as they are (exact, slow, and hollow: a triangle mesh has no inside).
+    TriMesh,
 }
 
 impl Default for LoadOptions {
     fn default() -> Self {
-        Self { fixed_base: true }
+        Self { fixed_base: true, package_paths: Vec::new(), mesh_colliders: MeshColliders::ConvexHull }
     }
+}
+
+/// The file a `<mesh filename>` names.
+///
+/// - `package://NAME/REST`: `ROOT/NAME/REST` for the first ROOT that has it, searched in
+///   `package_paths`, then the folders of the `ROS_PACKAGE_PATH` variable (':'-separated),
+///   then the URDF's own folder and its ancestors, where an ancestor called NAME also
+///   counts as the package itself (`.../NAME/REST`), so a description unpacked as
+///   published loads with no flag at all.
+/// - `file://PATH`: PATH.
+/// - anything else: relative to the URDF's folder `mesh_dir` (or absolute).
+///
+/// Returns every path tried when none exists.
+pub fn resolve_mesh(filename: &str, mesh_dir: &Path, package_paths: &[PathBuf]) -> Result<PathBuf, Vec<PathBuf>> {
+    if let Some(path) = filename.strip_prefix("file://") {
+        let p = PathBuf::from(path);
+        return if p.is_file() { Ok(p) } else { Err(vec![p]) };
+    }
+    let Some(rest) = filename.strip_prefix("package://") else {
+        let p = mesh_dir.join(filename);
+        return if p.is_file() { Ok(p) } else { Err(vec![p]) };
+    };
+    let (package, inner) = rest.split_once('/').unwrap_or((rest, ""));
+    let mut tried = Vec::new();
+    let ros: Vec<PathBuf> =
+        std::env::var_os("ROS_PACKAGE_PATH").map(|v| std::env::split_paths(&v).collect()).unwrap_or_default();
+    let mut candidates: Vec<PathBuf> =
+        package_paths.iter().chain(&ros).map(|root| root.join(package).join(inner)).collect();
+    let absolute = std::path::absolute(mesh_dir).unwrap_or_else(|_| mesh_dir.to_path_buf());
+    for up in absolute.ancestors() {
+        candidates.push(up.join(package).join(inner));
+        if up.file_name().is_some_and(|n| n == package) {
+            candidates.push(up.join(inner));
+        }
+    }
+    for c in candidates {
+        if c.is_file() {
+            return Ok(c);
+        }
+        tried.push(c);
+    }
+    Err(tried)
 }
 
 /// SHA-256 of a URDF text as 64 lower-case hex characters.
@@ -120,7 +180,7 @@ impl RobotModel {
     pub fn from_str(text: &str, origin: &str, mesh_dir: &Path, options: LoadOptions) -> Result<Self, UrdfError> {
         let robot = urdf_rs::read_from_string(text)
             .map_err(|e| UrdfError::Malformed { origin: origin.to_string(), message: e.to_string() })?;
-        check_meshes(&robot, origin, mesh_dir)?;
+        let robot = resolve_meshes(robot, origin, mesh_dir, &options.package_paths)?;
         let mut joints = Vec::with_capacity(robot.joints.len());
         for joint in &robot.joints {
             joints.push(joint_spec(joint, origin)?);
@@ -130,6 +190,10 @@ impl RobotModel {
             make_roots_fixed: options.fixed_base,
             // Bodies never sleep: a sleeping pendulum would ignore the actuator.
             rigid_body_blueprint: RigidBodyBuilder::dynamic().can_sleep(false),
+            mesh_converter: Some(match options.mesh_colliders {
+                MeshColliders::ConvexHull => MeshConverter::ConvexHull,
+                MeshColliders::TriMesh => MeshConverter::TriMesh,
+            }),
             ..UrdfLoaderOptions::default()
         };
         let rapier = UrdfRobot::from_robot(&robot, loader, mesh_dir);
@@ -208,14 +272,20 @@ fn joint_spec(joint: &urdf_rs::Joint, origin: &str) -> Result<JointSpec, UrdfErr
     })
 }
 
-/// rapier-urdf skips a mesh it cannot load without telling; we refuse instead, so that a robot
-/// never silently loses its collision shapes.
-fn check_meshes(robot: &urdf_rs::Robot, origin: &str, mesh_dir: &Path) -> Result<(), UrdfError> {
-    for link in &robot.links {
-        for collision in &link.collision {
-            if let urdf_rs::Geometry::Mesh { filename, .. } = &collision.geometry {
-                let resolved = mesh_dir.join(filename);
-                let extension = resolved.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
+/// Replaces every collision mesh's file name by the file it resolves to ([`resolve_mesh`]).
+/// rapier-urdf skips a mesh it cannot load without telling; we refuse instead, so that a
+/// robot never silently loses its collision shapes. Visual meshes are not loaded.
+fn resolve_meshes(
+    mut robot: urdf_rs::Robot,
+    origin: &str,
+    mesh_dir: &Path,
+    package_paths: &[PathBuf],
+) -> Result<urdf_rs::Robot, UrdfError> {
+    for link in &mut robot.links {
+        for collision in &mut link.collision {
+            if let urdf_rs::Geometry::Mesh { filename, .. } = &mut collision.geometry {
+                let extension =
+                    Path::new(filename.as_str()).extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
                 if !matches!(extension.as_deref(), Some("stl" | "obj" | "dae")) {
                     return Err(UrdfError::UnsupportedMesh {
                         origin: origin.to_string(),
@@ -223,18 +293,22 @@ fn check_meshes(robot: &urdf_rs::Robot, origin: &str, mesh_dir: &Path) -> Result
                         mesh: filename.clone(),
                     });
                 }
-                if !resolved.is_file() {
-                    return Err(UrdfError::MissingMesh {
-                        origin: origin.to_string(),
-                        link: link.name.clone(),
-                        mesh: filename.clone(),
-                        resolved,
-                    });
+                match resolve_mesh(filename, mesh_dir, package_paths) {
+                    Ok(path) => *filename = path.display().to_string(),
+                    Err(tried) => {
+                        return Err(UrdfError::MissingMesh {
+                            origin: origin.to_string(),
+                            link: link.name.clone(),
+                            mesh: filename.clone(),
+                            resolved: tried.first().cloned().unwrap_or_default(),
+                            tried: tried.len(),
+                        })
+                    }
                 }
             }
         }
     }
-    Ok(())
+    Ok(robot)
 }
 
 #[cfg(test)]
@@ -368,6 +442,54 @@ mod tests {
         let aabb = collider.shape().compute_local_aabb();
         let extent = aabb.maxs - aabb.mins;
         assert!((extent.x - 0.1).abs() < 1e-4 && (extent.z - 0.1).abs() < 1e-4, "{extent:?}");
+    }
+
+    /// `package://NAME/...` resolves from the URDF's own ancestors (a description unpacked as
+    /// published), from a given search path, and otherwise names where it looked.
+    #[test]
+    fn package_paths_resolve_as_ros_does() {
+        let dir = tempfile::tempdir().unwrap();
+        let pkg = dir.path().join("share").join("my_robot_description");
+        std::fs::create_dir_all(pkg.join("meshes")).unwrap();
+        std::fs::create_dir_all(pkg.join("urdf")).unwrap();
+        std::fs::write(pkg.join("meshes/tip.stl"), box_stl(0.1)).unwrap();
+        let urdf = TWO_LINKS.replace(
+            r#"<box size="0.1 0.1 0.1"/>"#,
+            r#"<mesh filename="package://my_robot_description/meshes/tip.stl"/>"#,
+        );
+        let path = pkg.join("urdf/arm.urdf");
+        std::fs::write(&path, &urdf).unwrap();
+        let model = RobotModel::from_file(&path, LoadOptions::default()).unwrap();
+        assert_eq!(model.rapier.links[model.body_index("tip").unwrap()].colliders.len(), 1);
+        assert_eq!(model.urdf_digest, urdf_digest(&urdf), "the digest is of the file as published");
+        // The same URDF elsewhere: found through package_paths, else refused with the places tried.
+        let elsewhere = dir.path().join("arm.urdf");
+        std::fs::write(&elsewhere, &urdf).unwrap();
+        let err = RobotModel::from_file(&elsewhere, LoadOptions::default()).unwrap_err().to_string();
+        assert!(
+            err.contains("package://my_robot_description/meshes/tip.stl") && err.contains("package_paths"),
+            "{err}"
+        );
+        let options = LoadOptions { package_paths: vec![dir.path().join("share")], ..LoadOptions::default() };
+        assert!(RobotModel::from_file(&elsewhere, options).is_ok());
+    }
+
+    /// A collision mesh becomes its convex hull by default: a hull of the box's 8 corners.
+    #[test]
+    fn meshes_become_convex_hulls_unless_asked_otherwise() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(dir.path().join("tip.stl"), box_stl(0.1)).unwrap();
+        let urdf = TWO_LINKS.replace(r#"<box size="0.1 0.1 0.1"/>"#, r#"<mesh filename="tip.stl"/>"#);
+        let path = dir.path().join("arm.urdf");
+        std::fs::write(&path, urdf).unwrap();
+        let shape_of = |options: LoadOptions| {
+            let model = RobotModel::from_file(&path, options).unwrap();
+            let tip = model.body_index("tip").unwrap();
+            model.rapier.links[tip].colliders[0].collider.shape().shape_type()
+        };
+        assert_eq!(shape_of(LoadOptions::default()), rapier3d::geometry::ShapeType::ConvexPolyhedron);
+        let exact = LoadOptions { mesh_colliders: MeshColliders::TriMesh, ..LoadOptions::default() };
+        assert_eq!(shape_of(exact), rapier3d::geometry::ShapeType::TriMesh);
     }
 
     #[test]

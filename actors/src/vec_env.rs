@@ -294,18 +294,19 @@ impl VecEnv {
         for (j, role) in task.joints().iter().enumerate() {
             let spec = model.joint(&role.joint)?;
             if let Some(act) = &role.actuator {
-                if spec.effort.is_nan() || spec.effort <= 0.0 {
+                let effort = act.effort_limit.map_or(spec.effort, f64::from);
+                if effort.is_nan() || effort <= 0.0 {
                     return Err(crate::error::UrdfError::NoEffortLimit {
                         origin: model.origin.clone(),
                         joint: spec.name.clone(),
-                        effort: spec.effort,
+                        effort,
                     }
                     .into());
                 }
                 actuation.push(Actuation {
                     joint: j,
                     armature: act.armature,
-                    pd: PdActuator { kp: act.kp, kd: act.kd, effort: spec.effort as f32, wrap_error: act.wrap_error },
+                    pd: PdActuator { kp: act.kp, kd: act.kd, effort: effort as f32, wrap_error: act.wrap_error },
                     default_position: act.default_position,
                     action_scale: act.action_scale,
                 });

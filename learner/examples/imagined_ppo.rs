@@ -107,8 +107,13 @@ fn main() -> anyhow::Result<()> {
             terms.join(" ")
         );
         if eval_every > 0 && (it % eval_every == 0 || it + 1 == iterations) {
-            let e =
-                evaluate_policy(&robot_name, None, mbpo.ppo().policy(), &PolicyEvalConfig { episodes: 16, seed: 7 })?;
+            let e = evaluate_policy(
+                &robot_name,
+                None,
+                None,
+                mbpo.ppo().policy(),
+                &PolicyEvalConfig { episodes: 16, seed: 7 },
+            )?;
             line += &format!(" || true/step {:.4} {}", e.reward_per_step, e.describe());
         }
         println!("{line}");

@@ -24,7 +24,9 @@
 use std::collections::VecDeque;
 use std::time::Instant;
 
-use rwm_actors::{robot_by_name, ActorError, RewardState, Robot, RobotError, SimTask, StepBatch, Transition, VecEnv};
+use rwm_actors::{
+    robot_with_binding, ActorError, RewardState, Robot, RobotError, SimTask, StepBatch, Transition, VecEnv,
+};
 use rwm_nets::device::DeviceChoice;
 use rwm_nets::policy::PolicyConfig;
 use serde::{Deserialize, Serialize};
@@ -64,6 +66,9 @@ pub struct ModelFreeConfig {
     pub robot: String,
     /// Task; `None`: the robot's default task (default: `None`).
     pub task: Option<String>,
+    /// The task's roles on the robot's own names (default: none: the task's names).
+    #[serde(skip)]
+    pub binding: Option<rwm_actors::RobotBinding>,
     /// Parallel environments E (default: 64).
     pub envs: usize,
     /// Steps per environment per iteration T (default: 32).
@@ -104,6 +109,7 @@ impl Default for ModelFreeConfig {
         Self {
             robot: "pendulum".into(),
             task: None,
+            binding: None,
             envs: 64,
             steps_per_iteration: 32,
             iterations: 1000,
@@ -372,7 +378,7 @@ pub fn train(
         )));
     }
     tch::manual_seed(cfg.seed as i64);
-    let mut env = robot_by_name(&cfg.robot, cfg.task.as_deref(), cfg.envs, cfg.seed)?;
+    let mut env = robot_with_binding(&cfg.robot, cfg.task.as_deref(), cfg.binding.as_ref(), cfg.envs, cfg.seed)?;
     env.set_threads(cfg.sim_threads);
     let layouts = env.info().layouts.clone();
     let policy_config = PolicyConfig {
@@ -413,7 +419,8 @@ pub fn train(
         let eval_now = cfg.eval_every > 0 && ((iteration + 1) % cfg.eval_every == 0 || is_last);
         let eval = if eval_now {
             let t0 = Instant::now();
-            let report = evaluate_policy(&cfg.robot, cfg.task.as_deref(), ppo.policy(), &cfg.eval)?;
+            let report =
+                evaluate_policy(&cfg.robot, cfg.task.as_deref(), cfg.binding.as_ref(), ppo.policy(), &cfg.eval)?;
             eval_s += t0.elapsed().as_secs_f64();
             Some(report)
         } else {

@@ -7,7 +7,7 @@
 //! (the last `judged_seconds`), a step after an early termination counting 0; the score of
 //! an evaluation is the mean over episodes. The other measures are means over the judged
 //! steps the episodes were still running. Falls are episodes that terminated early.
-use rwm_actors::{robot_by_name, ActorError, Robot, RobotError, StepBatch};
+use rwm_actors::{robot_with_binding, ActorError, Robot, RobotBinding, RobotError, StepBatch};
 use rwm_nets::policy::ActorCritic;
 use serde::{Deserialize, Serialize};
 use tch::Tensor;
@@ -147,20 +147,22 @@ impl PolicyEvaluation {
 }
 
 /// Runs the deterministic policy mu(o) on `robot` (built-in name or URDF path) and `task`
-/// (`None`: the robot's own) through the task's evaluation episode.
+/// (`None`: the robot's own, or the binding's) through the task's evaluation episode;
+/// `binding` maps the task's roles onto the robot's names (see [`rwm_actors::RobotBinding`]).
 pub fn evaluate_policy(
     robot: &str,
     task: Option<&str>,
+    binding: Option<&RobotBinding>,
     policy: &ActorCritic,
     cfg: &PolicyEvalConfig,
 ) -> Result<PolicyEvaluation, EvalError> {
     // The task's own evaluation; a robot's default task is known once the robot is built.
     let spec = match task {
         Some(name) => rwm_actors::task_by_name(name)?.evaluation(),
-        None => robot_by_name(robot, None, 1, cfg.seed)?.task().evaluation(),
+        None => robot_with_binding(robot, None, binding, 1, cfg.seed)?.task().evaluation(),
     };
     let episodes = if cfg.episodes == 0 { spec.episodes } else { cfg.episodes }.max(1);
-    let mut env = robot_by_name(robot, task, episodes, cfg.seed)?;
+    let mut env = robot_with_binding(robot, task, binding, episodes, cfg.seed)?;
     let info = env.info().clone();
     let bad = |why: String| EvalError::Spec { task: info.task.clone(), why };
     let steps = (spec.seconds / info.dt).round() as usize;
@@ -258,7 +260,7 @@ mod tests {
 
     fn untrained(robot: &str) -> (tch::nn::VarStore, ActorCritic) {
         tch::manual_seed(0);
-        let env = robot_by_name(robot, None, 1, 0).unwrap();
+        let env = rwm_actors::robot_by_name(robot, None, 1, 0).unwrap();
         let l = &env.info().layouts;
         let vs = tch::nn::VarStore::new(tch::Device::Cpu);
         let policy = ActorCritic::new(&vs.root(), &PolicyConfig::new(l.policy_observation.dim, l.action.dim));
@@ -269,7 +271,7 @@ mod tests {
     fn an_untrained_policy_does_not_swing_up() {
         tch::set_num_threads(1);
         let (_vs, policy) = untrained("pendulum");
-        let r = evaluate_policy("pendulum", None, &policy, &PolicyEvalConfig { episodes: 4, seed: 1 }).unwrap();
+        let r = evaluate_policy("pendulum", None, None, &policy, &PolicyEvalConfig { episodes: 4, seed: 1 }).unwrap();
         assert_eq!((r.episodes(), r.score_name.as_str()), (4, "upright_fraction"));
         assert!(r.score < 0.1 && !r.solved(), "{r:?}");
         let twice = r.clone().merged(&r);
@@ -289,7 +291,7 @@ mod tests {
             ("arm7", "position_tracking"),
         ] {
             let (_vs, policy) = untrained(robot);
-            let r = evaluate_policy(robot, None, &policy, &PolicyEvalConfig { episodes: 2, seed: 3 }).unwrap();
+            let r = evaluate_policy(robot, None, None, &policy, &PolicyEvalConfig { episodes: 2, seed: 3 }).unwrap();
             assert_eq!(r.score_name, score, "{robot}");
             assert!(r.score.is_finite() && (0.0..=1.0).contains(&r.score), "{robot}: {r:?}");
             assert!(r.measures.iter().all(|m| m.mean.is_finite()), "{robot}: {r:?}");

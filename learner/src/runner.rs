@@ -147,13 +147,21 @@ pub struct TrueSimulator {
     pub robot: String,
     /// Task (`None`: the robot's own).
     pub task: Option<String>,
+    /// The task's roles on the robot's names (`None`: the task's own names).
+    pub binding: Option<rwm_actors::RobotBinding>,
     /// Episodes per evaluation (0: the task's own).
     pub episodes: usize,
 }
 
 impl PolicyEvaluator for TrueSimulator {
     fn evaluate(&mut self, policy: &ActorCritic, seed: u64) -> Result<PolicyEvaluation, EvalError> {
-        evaluate_policy(&self.robot, self.task.as_deref(), policy, &PolicyEvalConfig { episodes: self.episodes, seed })
+        evaluate_policy(
+            &self.robot,
+            self.task.as_deref(),
+            self.binding.as_ref(),
+            policy,
+            &PolicyEvalConfig { episodes: self.episodes, seed },
+        )
     }
 }
 

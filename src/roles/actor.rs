@@ -74,6 +74,10 @@ pub struct ActorArgs {
     /// Wider noise records the off-gait actions a learning policy will try.
     #[arg(long)]
     pub action_noise: Option<f32>,
+    /// Start without the check of a legged robot's bound roles (feet that touch the ground
+    /// at the default pose, contact links with colliders)
+    #[arg(long)]
+    pub skip_check: bool,
     /// Fill batches with synthetic values instead of stepping physics (for
     /// benchmarking the data plane alone; never for training).
     #[arg(long, hide = true)]
@@ -95,13 +99,38 @@ pub fn run_until(mut args: ActorArgs, stop: StopFlag) -> anyhow::Result<()> {
         let c = ClusterConfig::load(path)?;
         (args.envs, args.steps_per_batch, args.realtime, args.threads) =
             (c.actors.envs, c.actors.steps_per_batch, c.actors.realtime, c.actors.threads);
-        args.robot = ClusterRobotArgs { robot: c.robot.name.clone(), task: c.robot.task().map(str::to_owned) };
+        args.robot = ClusterRobotArgs {
+            robot: c.robot.name.clone(),
+            task: c.robot.task().map(str::to_owned),
+            binding: (!c.robot.binding.is_empty()).then(|| PathBuf::from(&c.robot.binding)),
+        };
     }
     if args.envs == 0 || args.steps_per_batch == 0 {
         bail!("--envs ({}) and --steps-per-batch ({}) must be at least 1", args.envs, args.steps_per_batch);
     }
-    let mut robot = rwm_actors::robot_by_name(&args.robot.robot, args.robot.task.as_deref(), args.envs, args.seed)
-        .with_context(|| format!("building robot {:?}", args.robot.robot))?;
+    let binding = args.robot.binding.as_deref().map(rwm_actors::RobotBinding::load).transpose()?;
+    let mut robot = rwm_actors::robot_with_binding(
+        &args.robot.robot,
+        args.robot.task.as_deref(),
+        binding.as_ref(),
+        args.envs,
+        args.seed,
+    )
+    .with_context(|| format!("building robot {:?}", args.robot.robot))?;
+    // The check before start: a legged robot whose bound feet do not touch the ground at
+    // its default pose, or whose contact links have no collider, would train on wrong inputs.
+    if robot.info().task == "anymal_velocity" && !args.skip_check {
+        let check =
+            rwm_actors::check::check_standing(&args.robot.robot, Some("anymal_velocity"), binding.as_ref(), 1, 1.0)?;
+        if !check.warnings.is_empty() {
+            bail!(
+                "robot {:?} does not fit {}: {}. Fix the binding (--binding), or pass --skip-check to run anyway",
+                args.robot.robot,
+                check.task,
+                check.warnings.join("; ")
+            );
+        }
+    }
     robot.set_threads(match (args.threads, args.realtime) {
         (0, true) => 1,
         (n, _) => n,

@@ -51,7 +51,8 @@ pub fn run(args: CollectArgs) -> anyhow::Result<()> {
         bail!("--transitions ({}) and --envs ({}) must be at least 1", args.transitions, args.envs);
     }
     // The task's own data-collection policy (the actor runs it with --data-policy).
-    let probe = rwm_actors::robot_by_name(&args.robot.robot, args.robot.task.as_deref(), 1, 0)
+    let binding = args.robot.load_binding()?;
+    let probe = rwm_actors::robot_with_binding(&args.robot.robot, args.robot.task.as_deref(), binding.as_ref(), 1, 0)
         .with_context(|| format!("building robot {:?}", args.robot.robot))?;
     let info = rwm_actors::Robot::info(&probe).clone();
     let task = info.task.clone();
@@ -125,6 +126,9 @@ pub fn run(args: CollectArgs) -> anyhow::Result<()> {
     ];
     if let Some(t) = &args.robot.task {
         actor_args.extend(["--task".into(), t.clone()]);
+    }
+    if let Some(b) = &args.robot.binding {
+        actor_args.extend(["--binding".into(), b.display().to_string()]);
     }
     actor_args.push("--data-policy".into());
     if let Some(n) = args.action_noise {

@@ -44,6 +44,10 @@ pub struct LaunchArgs {
     /// it is (e.g. `--task anymal_velocity` trains the quadruped).
     #[arg(long)]
     pub task: Option<String>,
+    /// Robot binding file (TOML) mapping the task's roles to the robot's own names
+    /// (overrides `robot.binding`; actors/robots/bindings/*.toml)
+    #[arg(long)]
+    pub binding: Option<std::path::PathBuf>,
     /// Endpoint to listen on (overrides `endpoint`).
     #[arg(long)]
     pub listen: Option<String>,
@@ -90,9 +94,14 @@ pub fn resolve(args: &LaunchArgs) -> anyhow::Result<ClusterConfig> {
         None => ClusterConfig::default(),
     };
     match (&args.robot, &args.task) {
-        (Some(r), t) => c.robot = RobotConfig { name: r.clone(), task: t.clone().unwrap_or_default() },
+        (Some(r), t) => {
+            c.robot = RobotConfig { name: r.clone(), task: t.clone().unwrap_or_default(), binding: String::new() }
+        }
         (None, Some(t)) => c.robot = RobotConfig::for_task(t)?,
         (None, None) => {}
+    }
+    if let Some(b) = &args.binding {
+        c.robot.binding = b.display().to_string();
     }
     if let Some(l) = &args.listen {
         c.endpoint.clone_from(l);
@@ -346,7 +355,8 @@ fn final_evaluation(config: &ClusterConfig, checkpoints: &Path) -> anyhow::Resul
     // The final evaluation steps the simulator one control step at a time: the CPU is fastest.
     let ppo = rwm_learner::ppo::Ppo::load(&dir, tch::Device::Cpu)?;
     let cfg = PolicyEvalConfig { seed: config.evaluation.final_seed, ..config.evaluation.episodes.clone() };
-    let evaluation = evaluate_policy(&config.robot.name, config.robot.task(), ppo.policy(), &cfg)?;
+    let binding = config.robot.load_binding()?;
+    let evaluation = evaluate_policy(&config.robot.name, config.robot.task(), binding.as_ref(), ppo.policy(), &cfg)?;
     let selection =
         std::fs::read_to_string(dir.join("selection.json")).ok().and_then(|t| serde_json::from_str(&t).ok());
     Ok(Some(FinalEvaluation { evaluation, policy: dir.display().to_string(), selection }))

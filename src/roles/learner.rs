@@ -72,6 +72,7 @@ impl LearnerArgs {
         let mut c = ClusterConfig::default();
         c.robot.name.clone_from(&self.robot.robot);
         c.robot.task = self.robot.task.clone().unwrap_or_default();
+        c.robot.binding = self.robot.binding.as_ref().map(|b| b.display().to_string()).unwrap_or_default();
         c.evaluation.every_s = self.eval_every_s;
         c.learner.ingest_only = self.ingest_only;
         c.learner.threads = self.threads;
@@ -88,12 +89,13 @@ pub fn run(args: LearnerArgs) -> anyhow::Result<()> {
     tch::manual_seed(config.learner.mbpo.seed as i64);
     let (keys, net) = args.net.resolve()?;
     let id = args.id.clone().unwrap_or_else(|| default_id("learner"));
-    let robot = rwm_actors::robot_by_name(&config.robot.name, config.robot.task(), 1, 0)?;
+    let robot = config.robot.build(1, 0)?;
     let cluster_spec = rwm_actors::spec_of(&robot, "cluster");
     drop(robot);
     let evaluator = TrueSimulator {
         robot: config.robot.name.clone(),
         task: config.robot.task().map(str::to_owned),
+        binding: config.robot.load_binding()?,
         episodes: config.evaluation.episodes.episodes,
     };
     let mut runner = Runner::new(

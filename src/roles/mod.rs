@@ -3,6 +3,7 @@
 //! zenoh plumbing, signals, metrics and liveliness.
 pub mod actor;
 pub mod bench;
+pub mod check_robot;
 pub mod collect;
 pub mod eval;
 pub mod export;

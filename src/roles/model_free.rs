@@ -154,6 +154,7 @@ pub fn run(args: ModelFreeArgs) -> anyhow::Result<()> {
     let cfg = ModelFreeConfig {
         robot: args.robot.robot.clone(),
         task: args.robot.task.clone(),
+        binding: args.robot.load_binding()?,
         envs: args.envs,
         steps_per_iteration: args.steps_per_iteration,
         iterations: args.iterations,
@@ -166,7 +167,7 @@ pub fn run(args: ModelFreeArgs) -> anyhow::Result<()> {
         eval_every: args.eval_every,
         ..ModelFreeConfig::default()
     };
-    let probe = rwm_actors::robot_by_name(&cfg.robot, cfg.task.as_deref(), 1, 0)
+    let probe = rwm_actors::robot_with_binding(&cfg.robot, cfg.task.as_deref(), cfg.binding.as_ref(), 1, 0)
         .with_context(|| format!("building robot {:?}", cfg.robot))?;
     let task = rwm_actors::Robot::info(&probe).task.clone();
     drop(probe);
@@ -192,7 +193,7 @@ pub fn run(args: ModelFreeArgs) -> anyhow::Result<()> {
 
     let final_evaluation = match &last.eval {
         Some(e) => e.clone(),
-        None => evaluate_policy(&cfg.robot, cfg.task.as_deref(), trained.ppo.policy(), &cfg.eval)
+        None => evaluate_policy(&cfg.robot, cfg.task.as_deref(), cfg.binding.as_ref(), trained.ppo.policy(), &cfg.eval)
             .context("evaluating the final policy in the true simulator")?,
     };
     eprintln!("final evaluation in the true simulator: {}", final_evaluation.describe());

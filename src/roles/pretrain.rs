@@ -77,7 +77,7 @@ pub fn run(args: PretrainArgs) -> anyhow::Result<()> {
     };
     tch::set_num_threads(config.learner.threads.clamp(1, 64) as i32);
     tch::manual_seed(config.learner.mbpo.seed as i64);
-    let robot = rwm_actors::robot_by_name(&config.robot.name, config.robot.task(), 1, 0)?;
+    let robot = config.robot.build(1, 0)?;
     let spec = rwm_actors::spec_of(&robot, "cluster");
     drop(robot);
     let digest = spec_digest(&spec);

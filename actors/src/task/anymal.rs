@@ -165,6 +165,18 @@ pub mod privileged {
 pub struct AnymalConfig {
     /// Base link (default: `base`).
     pub base_link: String,
+    /// The 12 actuated joints in the task's order (legs LF RF LH RH, each hip
+    /// abduction, hip flexion, knee; default: [`ANYMAL_JOINTS`]).
+    pub joints: Vec<String>,
+    /// Joint targets at a zero action, in the order of `joints` (default: [`ANYMAL_DEFAULT_POSE`]).
+    pub default_pose: Vec<f32>,
+    /// The links whose ground contact is penalized, one per leg (default: `<leg>_THIGH`).
+    pub thigh_links: Vec<String>,
+    /// The links whose ground contact is foot contact, one per leg (default: `<leg>_SHANK`:
+    /// the built-in robot's feet are spheres on its shanks).
+    pub foot_links: Vec<String>,
+    /// Effort limits per joint in place of the URDF's (default: the URDF's).
+    pub effort_limits: Option<Vec<f32>>,
     /// Kp (default: 80 N m/rad; see the module docs for why not Isaac Lab's 40).
     pub kp: f32,
     /// Kd (default: 5 N m s/rad).
@@ -223,6 +235,11 @@ impl Default for AnymalConfig {
     fn default() -> Self {
         Self {
             base_link: "base".into(),
+            joints: ANYMAL_JOINTS.iter().map(|j| (*j).to_owned()).collect(),
+            default_pose: ANYMAL_DEFAULT_POSE.to_vec(),
+            thigh_links: LEGS.iter().map(|leg| format!("{leg}_THIGH")).collect(),
+            foot_links: LEGS.iter().map(|leg| format!("{leg}_SHANK")).collect(),
+            effort_limits: None,
             kp: 80.0,
             kd: 5.0,
             armature: 0.02,
@@ -246,6 +263,54 @@ impl Default for AnymalConfig {
             push_interval_s: 12.5,
             push_velocity: 0.5,
         }
+    }
+}
+
+impl AnymalConfig {
+    /// These settings with a binding's names and numbers in place of the built-in robot's;
+    /// every list must have the task's length (12 joints, 4 legs).
+    pub fn with_binding(mut self, b: &crate::binding::RobotBinding) -> Result<Self, crate::ActorError> {
+        if !b.joints.is_empty() {
+            b.check_len("joints", Some(&b.joints), ANYMAL_JOINTS.len())?;
+            self.joints.clone_from(&b.joints);
+        }
+        b.check_len("default_pose", b.default_pose.as_deref(), ANYMAL_JOINTS.len())?;
+        b.check_len("feet", b.feet.as_deref(), LEGS.len())?;
+        b.check_len("undesired_contacts", b.undesired_contacts.as_deref(), LEGS.len())?;
+        b.check_len("effort_limits", b.effort_limits.as_deref(), ANYMAL_JOINTS.len())?;
+        if let Some(v) = &b.default_pose {
+            self.default_pose.clone_from(v);
+        }
+        if let Some(v) = &b.feet {
+            self.foot_links.clone_from(v);
+        }
+        if let Some(v) = &b.undesired_contacts {
+            self.thigh_links.clone_from(v);
+        }
+        if let Some(v) = &b.base_link {
+            self.base_link.clone_from(v);
+        }
+        self.effort_limits = b.effort_limits.clone().or(self.effort_limits);
+        for (key, value, slot) in [
+            ("kp", b.kp, &mut self.kp),
+            ("kd", b.kd, &mut self.kd),
+            ("armature", b.armature, &mut self.armature),
+            ("action_scale", b.action_scale, &mut self.action_scale),
+        ] {
+            if let Some(v) = value {
+                if !(v.is_finite() && v >= 0.0) {
+                    return Err(b.error(key, format!("{v} must be a finite number >= 0")));
+                }
+                *slot = v;
+            }
+        }
+        if let Some(n) = b.substeps {
+            if n == 0 {
+                return Err(b.error("substeps", "must be at least 1"));
+            }
+            self.substeps = n;
+        }
+        Ok(self)
     }
 }
 
@@ -303,11 +368,13 @@ pub fn anymal_layouts() -> TaskLayouts {
 impl AnymalVelocity {
     /// The task with the given settings.
     pub fn new(config: AnymalConfig) -> Self {
-        let joints = ANYMAL_JOINTS
+        let joints = config
+            .joints
             .iter()
-            .zip(ANYMAL_DEFAULT_POSE)
-            .map(|(name, q0)| JointRole {
-                joint: (*name).to_string(),
+            .zip(&config.default_pose)
+            .enumerate()
+            .map(|(j, (name, &q0))| JointRole {
+                joint: name.clone(),
                 actuator: Some(ActuatorRole {
                     kp: config.kp,
                     kd: config.kd,
@@ -315,12 +382,13 @@ impl AnymalVelocity {
                     action_scale: config.action_scale,
                     wrap_error: false,
                     armature: config.armature,
+                    effort_limit: config.effort_limits.as_ref().and_then(|e| e.get(j).copied()),
                 }),
             })
             .collect();
         let mut contact_links = vec![config.base_link.clone()];
-        contact_links.extend(LEGS.iter().map(|leg| format!("{leg}_THIGH")));
-        contact_links.extend(LEGS.iter().map(|leg| format!("{leg}_SHANK")));
+        contact_links.extend(config.thigh_links.iter().cloned());
+        contact_links.extend(config.foot_links.iter().cloned());
         let floating = FloatingBaseRole { base_link: config.base_link.clone(), contact_links };
         Self { layouts: anymal_layouts(), config, joints, floating }
     }
@@ -476,7 +544,7 @@ impl SimTask for AnymalVelocity {
 
     fn reset_state(&self, rng: &mut dyn RngCore, q: &mut [f32], qdot: &mut [f32]) {
         let c = &self.config;
-        for ((q, qd), q0) in q.iter_mut().zip(qdot.iter_mut()).zip(ANYMAL_DEFAULT_POSE) {
+        for ((q, qd), &q0) in q.iter_mut().zip(qdot.iter_mut()).zip(&c.default_pose) {
             *q = if c.randomize {
                 q0 * rng.random_range(c.reset_joint_scale[0]..=c.reset_joint_scale[1])
                     + rng.random_range(-c.reset_joint_offset..=c.reset_joint_offset)
@@ -507,7 +575,7 @@ impl SimTask for AnymalVelocity {
         obs[obs::LIN_VEL].copy_from_slice(&base.to_base_frame(base.linear_velocity));
         obs[obs::ANG_VEL].copy_from_slice(&base.to_base_frame(base.angular_velocity));
         obs[obs::GRAVITY].copy_from_slice(&base.to_base_frame([0.0, 0.0, -1.0]));
-        for (j, q0) in ANYMAL_DEFAULT_POSE.iter().enumerate() {
+        for (j, q0) in self.config.default_pose.iter().enumerate() {
             obs[obs::JOINT_POS.start + j] = sensors.q[j] - q0;
             obs[obs::JOINT_VEL.start + j] = sensors.qdot[j];
             obs[obs::JOINT_TORQUE.start + j] = sensors.effort[j];

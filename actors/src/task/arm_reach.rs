@@ -218,6 +218,7 @@ impl ArmReach {
                         action_scale: config.action_scale,
                         wrap_error: false,
                         armature: 0.0,
+                        effort_limit: None,
                     }),
                 }
             })

@@ -136,6 +136,7 @@ impl CartpoleSwingup {
                     action_scale: config.action_scale,
                     wrap_error: false,
                     armature: 0.0,
+                    effort_limit: None,
                 }),
             },
             JointRole { joint: config.pole_joint.clone(), actuator: None },

@@ -491,6 +491,7 @@ impl G1Velocity {
                         action_scale: config.action_scale,
                         wrap_error: false,
                         armature: 0.0,
+                        effort_limit: None,
                     }),
                 }
             })

@@ -86,6 +86,29 @@ impl Default for PendulumConfig {
     }
 }
 
+impl PendulumConfig {
+    /// These settings with a binding's hinge (`joints`, one), `kp`, `kd` and `action_scale`.
+    pub fn with_binding(mut self, b: &crate::binding::RobotBinding) -> Result<Self, crate::ActorError> {
+        if !b.joints.is_empty() {
+            b.check_len("joints", Some(&b.joints), 1)?;
+            self.joint.clone_from(&b.joints[0]);
+        }
+        for (key, given) in [
+            ("feet", b.feet.is_some()),
+            ("base_link", b.base_link.is_some()),
+            ("default_pose", b.default_pose.is_some()),
+        ] {
+            if given {
+                return Err(b.error(key, "pendulum_swingup has no such role (it reads joints, kp, kd, action_scale)"));
+            }
+        }
+        self.kp = b.kp.unwrap_or(self.kp);
+        self.kd = b.kd.unwrap_or(self.kd);
+        self.action_scale = b.action_scale.unwrap_or(self.action_scale);
+        Ok(self)
+    }
+}
+
 /// The `pendulum_swingup` task.
 #[derive(Debug, Clone)]
 pub struct PendulumSwingup {
@@ -131,6 +154,7 @@ impl PendulumSwingup {
                 action_scale: config.action_scale,
                 wrap_error: true,
                 armature: 0.0,
+                effort_limit: None,
             }),
         }];
         let points = vec![

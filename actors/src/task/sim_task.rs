@@ -27,6 +27,8 @@ pub struct ActuatorRole {
     /// Reflected rotor inertia of the actuator (kg m^2 or kg), added to the joint's own
     /// inertia in the physics (0: none, the URDF's links alone).
     pub armature: f32,
+    /// Effort limit (N m or N) in place of the URDF's `<limit effort>` (`None`: the URDF's).
+    pub effort_limit: Option<f32>,
 }
 
 /// One joint the task reads; actuated joints take the action elements in order.

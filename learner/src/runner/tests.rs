@@ -35,7 +35,7 @@ fn evaluation() -> EvaluationConfig {
 }
 
 fn evaluator() -> Box<dyn PolicyEvaluator> {
-    Box::new(TrueSimulator { robot: "pendulum".into(), task: None, episodes: 2 })
+    Box::new(TrueSimulator { robot: "pendulum".into(), task: None, binding: None, episodes: 2 })
 }
 
 struct Pendulum {

@@ -236,7 +236,7 @@ pub fn run(t: &Table1) -> anyhow::Result<()> {
     let last = trained.last.as_ref().context("model-free PPO ran no iteration")?;
     let final_eval = match &last.eval {
         Some(e) => e.clone(),
-        None => evaluate_policy(&robot, Some(&t.task), trained.ppo.policy(), &eval)?,
+        None => evaluate_policy(&robot, Some(&t.task), None, trained.ppo.policy(), &eval)?,
     };
     let mf_dir = dir.join("model-free-policy");
     trained.ppo.save(&mf_dir)?;
