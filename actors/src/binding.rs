@@ -55,6 +55,15 @@ pub struct RobotBinding {
     pub action_scale: Option<f32>,
     /// Physics steps per control step (the control period is the task's).
     pub substeps: Option<usize>,
+    /// The link that carries the tool centre point (reach).
+    pub end_effector: Option<String>,
+    /// The tool centre point in that link's frame (m).
+    pub end_effector_offset: Option<[f32; 3]>,
+    /// The tool frame's turn about the link's z axis (rad), so that its x axis points along
+    /// -x of the base at the default pose (reach).
+    pub end_effector_yaw: Option<f32>,
+    /// The link whose origin is the privileged elbow position (reach).
+    pub elbow: Option<String>,
     /// The file it was read from (`None` when built in code).
     #[serde(skip)]
     pub origin: Option<PathBuf>,

@@ -198,3 +198,88 @@ mod tests {
         );
     }
 }
+
+/// A joint that drifts further than this from q0 holding still is named (rad).
+const MAX_HOLD_DEVIATION: f64 = 0.15;
+
+/// What [`check_holding`] measured: a fixed-base arm at zero action.
+#[derive(Debug, Clone, Serialize)]
+pub struct HoldingCheck {
+    /// The URDF's robot name.
+    pub robot: String,
+    /// The task.
+    pub task: String,
+    /// Arms simulated side by side.
+    pub envs: usize,
+    /// Seconds of robot time each held.
+    pub seconds: f64,
+    /// Largest |q - q0| of any joint at the end (rad): the sag under gravity.
+    pub max_joint_deviation: f64,
+    /// The TCP's height above the base at the end (m).
+    pub tcp_height: f64,
+    /// Environment control steps per second of wall time (one thread).
+    pub steps_per_second: f64,
+    /// What looks wrong, one sentence each (empty: nothing).
+    pub warnings: Vec<String>,
+}
+
+/// Builds `arm_reach` with the binding (or the built-in arm's roles), starts at q0 and
+/// holds zero action for `seconds`.
+pub fn check_holding(
+    name_or_path: &str,
+    binding: Option<&RobotBinding>,
+    envs: usize,
+    seconds: f64,
+) -> Result<HoldingCheck, ActorError> {
+    use crate::task::arm_reach::{obs, ArmReach, ArmReachConfig};
+    let options = LoadOptions {
+        package_paths: binding.map(RobotBinding::package_paths).unwrap_or_default(),
+        ..LoadOptions::default()
+    };
+    let (model, _) = robot_model_by_name(name_or_path, options)?;
+    let mut config = ArmReachConfig::default();
+    if let Some(b) = binding {
+        config = config.with_binding(b)?;
+    }
+    config.reset_joint_offset = 0.0;
+    let names = config.joints.clone();
+    let mut env = VecEnv::new(&model, Box::new(ArmReach::new(config)), envs, 0)?;
+    env.set_threads(1);
+    let info = env.info().clone();
+    let steps = (seconds / info.dt).round() as usize;
+    let actions = vec![0.0f32; envs * info.layouts.action.dim];
+    let mut batch = StepBatch::default();
+    let started = Instant::now();
+    for _ in 0..steps {
+        batch.clear();
+        env.step(&actions, &mut batch).map_err(|e| ActorError::Config(e.to_string()))?;
+    }
+    let wall = started.elapsed().as_secs_f64();
+    let dim = info.layouts.observation.dim;
+    let (mut worst, mut worst_joint, mut tcp_height) = (0.0f64, 0usize, 0.0f64);
+    for o in batch.next_obs.chunks(dim) {
+        for (j, q) in o[obs::JOINT_POS].iter().enumerate() {
+            if f64::from(q.abs()) > worst {
+                (worst, worst_joint) = (f64::from(q.abs()), j);
+            }
+        }
+        tcp_height += f64::from(o[obs::TCP_POS.start + 2]) / envs as f64;
+    }
+    let mut warnings = Vec::new();
+    if !worst.is_finite() || worst > MAX_HOLD_DEVIATION {
+        warnings.push(format!(
+            "joint {:?} is {worst:.3} rad from its default pose after {seconds} s at zero action: check kp, kd and default_pose",
+            names.get(worst_joint).cloned().unwrap_or_default()
+        ));
+    }
+    Ok(HoldingCheck {
+        robot: info.robot.clone(),
+        task: info.task.clone(),
+        envs,
+        seconds,
+        max_joint_deviation: worst,
+        tcp_height,
+        steps_per_second: (steps * envs) as f64 / wall.max(1e-9),
+        warnings,
+    })
+}

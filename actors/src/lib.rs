@@ -93,16 +93,18 @@ pub fn sim_task_by_name(name: &str) -> Result<Box<dyn SimTask>, ActorError> {
 }
 
 /// The simulator task a binding names, with the binding's names and numbers. Tasks that
-/// take a binding: `anymal_velocity` (any 12-joint quadruped), `pendulum_swingup`.
+/// take a binding: `anymal_velocity` (any 12-joint quadruped), `arm_reach` (any 7-joint
+/// arm), `pendulum_swingup`.
 pub fn sim_task_with_binding(binding: &RobotBinding) -> Result<Box<dyn SimTask>, ActorError> {
     match binding.task.as_str() {
         "anymal_velocity" => Ok(Box::new(task::AnymalVelocity::new(task::anymal::AnymalConfig::default().with_binding(binding)?))),
         "pendulum_swingup" => {
             Ok(Box::new(task::PendulumSwingup::new(task::pendulum::PendulumConfig::default().with_binding(binding)?)))
         }
+        "arm_reach" => Ok(Box::new(task::ArmReach::new(task::ArmReachConfig::default().with_binding(binding)?))),
         other if TASKS.contains(&other) => Err(binding.error(
             "task",
-            format!("{other} does not take a binding yet (anymal_velocity and pendulum_swingup do); name the robot's parts as the built-in robot's"),
+            format!("{other} does not take a binding yet (anymal_velocity, arm_reach and pendulum_swingup do); name the robot's parts as the built-in robot's"),
         )),
         other => Err(ActorError::UnknownTask { name: other.to_string(), known: TASKS.to_vec() }),
     }
@@ -219,23 +221,25 @@ mod tests {
         assert!(err.contains("\"slider\"") && err.contains("[\"hinge\"]"), "{err}");
     }
 
-    /// The built-in quadruped's binding file spells out the task's defaults: with it, the
-    /// robot steps exactly as without.
+    /// The built-in quadruped's and arm's binding files spell out their tasks' defaults:
+    /// with them, the robots step exactly as without.
     #[test]
-    fn the_builtin_binding_file_is_the_task_default() {
-        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("robots/bindings/anymal.toml");
-        let binding = RobotBinding::load(&path).unwrap();
-        let mut plain = robot_by_name("anymal", None, 2, 5).unwrap();
-        let mut bound = robot_with_binding("anymal", None, Some(&binding), 2, 5).unwrap();
-        let actions: Vec<f32> = (0..24).map(|i| ((i as f32) * 0.37).sin() * 0.5).collect();
-        let (mut a, mut b) = (StepBatch::default(), StepBatch::default());
-        for _ in 0..20 {
-            plain.step(&actions, &mut a).unwrap();
-            bound.step(&actions, &mut b).unwrap();
+    fn the_builtin_binding_files_are_the_task_defaults() {
+        for (robot, act_dim) in [("anymal", 12), ("arm7", 7)] {
+            let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("robots/bindings/{robot}.toml"));
+            let binding = RobotBinding::load(&path).unwrap();
+            let mut plain = robot_by_name(robot, None, 2, 5).unwrap();
+            let mut bound = robot_with_binding(robot, None, Some(&binding), 2, 5).unwrap();
+            let actions: Vec<f32> = (0..2 * act_dim).map(|i| ((i as f32) * 0.37).sin() * 0.5).collect();
+            let (mut a, mut b) = (StepBatch::default(), StepBatch::default());
+            for _ in 0..20 {
+                plain.step(&actions, &mut a).unwrap();
+                bound.step(&actions, &mut b).unwrap();
+            }
+            assert_eq!(a.next_obs, b.next_obs, "{robot}");
+            assert_eq!(a.next_privileged, b.next_privileged, "{robot}");
+            assert_eq!(spec_of(&plain, "x"), spec_of(&bound, "x"), "{robot}");
         }
-        assert_eq!(a.next_obs, b.next_obs);
-        assert_eq!(a.next_privileged, b.next_privileged);
-        assert_eq!(spec_of(&plain, "x"), spec_of(&bound, "x"));
     }
 
     /// A quadruped whose joints and links have other names runs the task through a binding,

@@ -13,7 +13,8 @@ pub struct CheckRobotArgs {
     /// Robot: a built-in name or a .urdf path (e.g. a published description as unpacked)
     #[arg(long, default_value = "anymal")]
     pub robot: String,
-    /// Task: anymal_velocity or g1_velocity (default: the binding's, the built-in robot's own, else anymal_velocity)
+    /// Task: anymal_velocity, g1_velocity (legs: stands?) or arm_reach (holds its pose?)
+    /// (default: the binding's, the built-in robot's own, else anymal_velocity)
     #[arg(long)]
     pub task: Option<String>,
     /// Binding file that maps the task's roles to the robot's names (actors/robots/bindings/*.toml)
@@ -33,6 +34,23 @@ pub fn run(args: CheckRobotArgs) -> anyhow::Result<()> {
         anyhow::bail!("--envs ({}) must be at least 1 and --seconds ({}) positive", args.envs, args.seconds);
     }
     let binding = args.binding.as_deref().map(RobotBinding::load).transpose()?;
+    let task = args.task.clone().or(binding.as_ref().map(|b| b.task.clone()));
+    if task.as_deref() == Some("arm_reach") || (task.is_none() && args.robot == "arm7") {
+        let check = rwm_actors::check::check_holding(&args.robot, binding.as_ref(), args.envs, args.seconds)
+            .with_context(|| format!("checking {}", args.robot))?;
+        eprintln!(
+            "rwm: {} / {}: after {} s at zero action the joints are at most {:.3} rad from the default pose, TCP {:.3} m above the base; {:.0} control steps/s on one thread",
+            check.robot, check.task, check.seconds, check.max_joint_deviation, check.tcp_height, check.steps_per_second
+        );
+        for w in &check.warnings {
+            eprintln!("rwm: warning: {w}");
+        }
+        println!("{}", serde_json::to_string(&check)?);
+        if !check.warnings.is_empty() {
+            anyhow::bail!("{} problem(s) found (above)", check.warnings.len());
+        }
+        return Ok(());
+    }
     let check =
         rwm_actors::check::check_standing(&args.robot, args.task.as_deref(), binding.as_ref(), args.envs, args.seconds)
             .with_context(|| format!("checking {}", args.robot))?;

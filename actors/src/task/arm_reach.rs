@@ -139,6 +139,61 @@ pub struct ArmReachConfig {
     pub command_rpy: [[f32; 2]; 3],
     /// Half-width of the joint offsets at a reset (default: 0.1 rad; 0: start at q0).
     pub reset_joint_offset: f32,
+    /// The 7 actuated joints, base to flange (default: [`ARM_JOINTS`]).
+    pub joints: Vec<String>,
+    /// q0, in the order of `joints` (default: [`ARM_DEFAULT_POSE`]).
+    pub default_pose: Vec<f32>,
+    /// The link carrying the TCP (default: `link7`).
+    pub tcp_link: String,
+    /// The TCP in that link's frame (default: 0.21 m along its z axis).
+    pub tcp_offset: [f32; 3],
+    /// The TCP frame's turn about the link's z axis (default: -pi/4, see the module docs).
+    pub tcp_yaw: f32,
+    /// The link whose origin is the privileged elbow position (default: `link4`).
+    pub elbow_link: String,
+    /// Effort limits per joint in place of the URDF's (default: the URDF's).
+    pub effort_limits: Option<Vec<f32>>,
+}
+
+impl ArmReachConfig {
+    /// These settings with a binding's names and numbers (7 joints, base to flange).
+    pub fn with_binding(mut self, b: &crate::binding::RobotBinding) -> Result<Self, crate::ActorError> {
+        if !b.joints.is_empty() {
+            b.check_len("joints", Some(&b.joints), ARM_NUM_JOINTS)?;
+            self.joints.clone_from(&b.joints);
+        }
+        b.check_len("default_pose", b.default_pose.as_deref(), ARM_NUM_JOINTS)?;
+        b.check_len("effort_limits", b.effort_limits.as_deref(), ARM_NUM_JOINTS)?;
+        for (key, given) in [
+            ("feet", b.feet.is_some()),
+            ("base_link", b.base_link.is_some()),
+            ("undesired_contacts", b.undesired_contacts.is_some()),
+        ] {
+            if given {
+                return Err(b.error(key, "arm_reach has no such role (a fixed-base arm)"));
+            }
+        }
+        if let Some(v) = &b.default_pose {
+            self.default_pose.clone_from(v);
+        }
+        if let Some(kp) = b.kp {
+            (self.shoulder_gains[0], self.wrist_gains[0]) = (kp, kp);
+        }
+        if let Some(kd) = b.kd {
+            (self.shoulder_gains[1], self.wrist_gains[1]) = (kd, kd);
+        }
+        self.action_scale = b.action_scale.unwrap_or(self.action_scale);
+        self.effort_limits = b.effort_limits.clone().or(self.effort_limits);
+        if let Some(l) = &b.end_effector {
+            self.tcp_link.clone_from(l);
+        }
+        self.tcp_offset = b.end_effector_offset.unwrap_or(self.tcp_offset);
+        self.tcp_yaw = b.end_effector_yaw.unwrap_or(self.tcp_yaw);
+        if let Some(l) = &b.elbow {
+            self.elbow_link.clone_from(l);
+        }
+        Ok(self)
+    }
 }
 
 impl Default for ArmReachConfig {
@@ -152,6 +207,13 @@ impl Default for ArmReachConfig {
             command_box: [[0.35, -0.2, 0.15], [0.65, 0.2, 0.5]],
             command_rpy: [[0.0, 0.0], [std::f32::consts::PI, std::f32::consts::PI], [-1.0, 1.0]],
             reset_joint_offset: 0.1,
+            joints: ARM_JOINTS.iter().map(|j| (*j).to_owned()).collect(),
+            default_pose: ARM_DEFAULT_POSE.to_vec(),
+            tcp_link: TCP.1.to_owned(),
+            tcp_offset: TCP.0,
+            tcp_yaw: TCP_YAW,
+            elbow_link: "link4".to_owned(),
+            effort_limits: None,
         }
     }
 }
@@ -203,14 +265,15 @@ impl Default for ArmReach {
 impl ArmReach {
     /// The task with the given settings.
     pub fn new(config: ArmReachConfig) -> Self {
-        let joints = ARM_JOINTS
+        let joints = config
+            .joints
             .iter()
-            .zip(ARM_DEFAULT_POSE)
+            .zip(config.default_pose.iter().copied())
             .enumerate()
             .map(|(i, (name, q0))| {
                 let [kp, kd] = if i < 4 { config.shoulder_gains } else { config.wrist_gains };
                 JointRole {
-                    joint: (*name).to_string(),
+                    joint: name.clone(),
                     actuator: Some(ActuatorRole {
                         kp,
                         kd,
@@ -218,18 +281,19 @@ impl ArmReach {
                         action_scale: config.action_scale,
                         wrap_error: false,
                         armature: 0.0,
-                        effort_limit: None,
+                        effort_limit: config.effort_limits.as_ref().and_then(|e| e.get(i).copied()),
                     }),
                 }
             })
             .collect();
-        let [x, y, z] = TCP.0;
-        let (s, c) = TCP_YAW.sin_cos();
+        let [x, y, z] = config.tcp_offset;
+        let (s, c) = config.tcp_yaw.sin_cos();
+        let tcp = &config.tcp_link;
         let points = vec![
-            TrackedPoint { link: TCP.1.to_string(), local: TCP.0 },
-            TrackedPoint { link: TCP.1.to_string(), local: [x + c, y + s, z] },
-            TrackedPoint { link: TCP.1.to_string(), local: [x, y, z + 1.0] },
-            TrackedPoint { link: "link4".to_string(), local: [0.0; 3] },
+            TrackedPoint { link: tcp.clone(), local: config.tcp_offset },
+            TrackedPoint { link: tcp.clone(), local: [x + c, y + s, z] },
+            TrackedPoint { link: tcp.clone(), local: [x, y, z + 1.0] },
+            TrackedPoint { link: config.elbow_link.clone(), local: [0.0; 3] },
         ];
         Self { layouts: arm_reach_layouts(), config, joints, points }
     }
@@ -344,14 +408,14 @@ impl SimTask for ArmReach {
 
     fn reset_state(&self, rng: &mut dyn RngCore, q: &mut [f32], qdot: &mut [f32]) {
         let w = self.config.reset_joint_offset;
-        for ((q, qd), q0) in q.iter_mut().zip(qdot.iter_mut()).zip(ARM_DEFAULT_POSE) {
+        for ((q, qd), &q0) in q.iter_mut().zip(qdot.iter_mut()).zip(&self.config.default_pose) {
             *q = if w > 0.0 { q0 + rng.random_range(-w..=w) } else { q0 };
             *qd = 0.0;
         }
     }
 
     fn observe(&self, sensors: &Sensors<'_>, obs: &mut [f32], privileged: &mut [f32]) {
-        for (j, q0) in ARM_DEFAULT_POSE.iter().enumerate() {
+        for (j, q0) in self.config.default_pose.iter().enumerate() {
             obs[obs::JOINT_POS.start + j] = sensors.q[j] - q0;
             obs[obs::JOINT_VEL.start + j] = sensors.qdot[j];
             obs[obs::JOINT_TORQUE.start + j] = sensors.effort[j];
