@@ -35,17 +35,18 @@ run "built-in g1" --robot g1
 run "Unitree G1 29 dof (g1_description)" --robot "$R/g1_description/urdf/g1_29dof_rev_1_0.urdf" --task g1_velocity
 run "built-in arm7" --robot arm7
 run "Franka Panda (panda_description)" --robot "$R/panda_description/urdf/panda.urdf" --binding $B/panda.toml
-run "UR5, 6 joints (ur_description)" --robot "$R/ur_description/urdf/ur5_robot.urdf" --task arm_reach
+run "Universal Robots UR5, 6 joints (ur_description)" --robot "$R/ur_description/urdf/ur5_robot.urdf" --binding $B/ur5.toml
 python3 - "$out" <<'PY'
 import json, re, sys
-print("| robot | task | falls at zero action (5 s) | feet in contact (legs) / largest joint sag and TCP height (arms) | control steps/s, one thread | problems |")
+print("| robot | task | falls at zero action (5 s) | feet in contact (legs) / largest joint sag, TCP height, tool axis (arms) | control steps/s, one thread | problems |")
 print("|---|---|---|---|---|---|")
 for line in open(sys.argv[1]):
     label, js = line.rstrip("\n").split("|", 1)
     r = json.loads(js)
     if "max_joint_deviation" in r:
         problems = "; ".join(r["warnings"]) or "none"
-        print(f"| {label} | {r['task']} | - | {r['max_joint_deviation']:.3f} rad, {r['tcp_height']:.2f} m | {r['steps_per_second']:,.0f} | {problems} |")
+        z = ", ".join(f"{v:.2f}" for v in r["tcp_axis_z"])
+        print(f"| {label} | {r['task']} | - | {r['max_joint_deviation']:.3f} rad, {r['tcp_height']:.2f} m, tool z ({z}) | {r['steps_per_second']:,.0f} | {problems} |")
         continue
     if "error" in r:
         text = re.sub(r"/\S*/([^/\s:]+)", r"\1", r["error"]).replace("rwm: error: ", "")

@@ -59,9 +59,10 @@ pub struct RobotBinding {
     pub end_effector: Option<String>,
     /// The tool centre point in that link's frame (m).
     pub end_effector_offset: Option<[f32; 3]>,
-    /// The tool frame's turn about the link's z axis (rad), so that its x axis points along
-    /// -x of the base at the default pose (reach).
-    pub end_effector_yaw: Option<f32>,
+    /// The tool frame's orientation in that link's frame, roll, pitch, yaw (rad, URDF
+    /// convention): its z axis points out of the flange, and at the default pose its x axis
+    /// should point along -x of the base (reach).
+    pub end_effector_rpy: Option<[f32; 3]>,
     /// The link whose origin is the privileged elbow position (reach).
     pub elbow: Option<String>,
     /// The file it was read from (`None` when built in code).

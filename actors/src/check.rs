@@ -217,6 +217,9 @@ pub struct HoldingCheck {
     pub max_joint_deviation: f64,
     /// The TCP's height above the base at the end (m).
     pub tcp_height: f64,
+    /// The TCP frame's z axis at the end, in the base frame (the task's commands point it
+    /// down: about (0, 0, -1)).
+    pub tcp_axis_z: [f64; 3],
     /// Environment control steps per second of wall time (one thread).
     pub steps_per_second: f64,
     /// What looks wrong, one sentence each (empty: nothing).
@@ -231,7 +234,7 @@ pub fn check_holding(
     envs: usize,
     seconds: f64,
 ) -> Result<HoldingCheck, ActorError> {
-    use crate::task::arm_reach::{obs, ArmReach, ArmReachConfig};
+    use crate::task::arm_reach::{ArmIndex, ArmReach, ArmReachConfig};
     let options = LoadOptions {
         package_paths: binding.map(RobotBinding::package_paths).unwrap_or_default(),
         ..LoadOptions::default()
@@ -243,6 +246,7 @@ pub fn check_holding(
     }
     config.reset_joint_offset = 0.0;
     let names = config.joints.clone();
+    let ix = ArmIndex { n: names.len() };
     let mut env = VecEnv::new(&model, Box::new(ArmReach::new(config)), envs, 0)?;
     env.set_threads(1);
     let info = env.info().clone();
@@ -256,20 +260,29 @@ pub fn check_holding(
     }
     let wall = started.elapsed().as_secs_f64();
     let dim = info.layouts.observation.dim;
-    let (mut worst, mut worst_joint, mut tcp_height) = (0.0f64, 0usize, 0.0f64);
+    let (mut worst, mut worst_joint, mut tcp_height, mut axis) = (0.0f64, 0usize, 0.0f64, [0.0f64; 3]);
     for o in batch.next_obs.chunks(dim) {
-        for (j, q) in o[obs::JOINT_POS].iter().enumerate() {
+        for (j, q) in o[ix.joint_pos()].iter().enumerate() {
             if f64::from(q.abs()) > worst {
                 (worst, worst_joint) = (f64::from(q.abs()), j);
             }
         }
-        tcp_height += f64::from(o[obs::TCP_POS.start + 2]) / envs as f64;
+        tcp_height += f64::from(o[ix.tcp_pos().start + 2]) / envs as f64;
+        for (a, v) in axis.iter_mut().zip(&o[ix.tcp_axis_z()]) {
+            *a += f64::from(*v) / envs as f64;
+        }
     }
     let mut warnings = Vec::new();
     if !worst.is_finite() || worst > MAX_HOLD_DEVIATION {
         warnings.push(format!(
             "joint {:?} is {worst:.3} rad from its default pose after {seconds} s at zero action: check kp, kd and default_pose",
             names.get(worst_joint).cloned().unwrap_or_default()
+        ));
+    }
+    if axis[2] > -0.5 {
+        warnings.push(format!(
+            "the tool's z axis is ({:.2}, {:.2}, {:.2}) at the default pose, not pointing down as the task's commands ask: check end_effector_rpy and default_pose",
+            axis[0], axis[1], axis[2]
         ));
     }
     Ok(HoldingCheck {
@@ -279,6 +292,7 @@ pub fn check_holding(
         seconds,
         max_joint_deviation: worst,
         tcp_height,
+        tcp_axis_z: axis,
         steps_per_second: (steps * envs) as f64 / wall.max(1e-9),
         warnings,
     })

@@ -110,6 +110,27 @@ pub fn sim_task_with_binding(binding: &RobotBinding) -> Result<Box<dyn SimTask>,
     }
 }
 
+/// The task of a spec, sized by it (what an imaginer rewards predicted transitions with):
+/// [`task_by_name`], except that `arm_reach` takes its joint count from the action width,
+/// so an arm bound with 6 or 8 joints is rewarded with its own layout.
+pub fn task_for_spec(spec: &rwm_protocol::RobotSpec) -> Result<Box<dyn Task>, ActorError> {
+    if spec.task == "arm_reach" && spec.act_dim() != task::arm_reach::ARM_NUM_JOINTS {
+        let n = spec.act_dim();
+        if n < 6 {
+            return Err(ActorError::Config(format!(
+                "an arm_reach spec with {n} actions: the task needs 6 or more joints"
+            )));
+        }
+        let config = task::ArmReachConfig {
+            joints: (0..n).map(|j| format!("joint{j}")).collect(),
+            default_pose: vec![0.0; n],
+            ..task::ArmReachConfig::default()
+        };
+        return Ok(Box::new(task::ArmReach::new(config)));
+    }
+    task_by_name(&spec.task)
+}
+
 /// The task called `name` with its default settings (what an imaginer uses to reward
 /// predicted transitions exactly as the simulator does).
 pub fn task_by_name(name: &str) -> Result<Box<dyn Task>, ActorError> {
@@ -240,6 +261,27 @@ mod tests {
             assert_eq!(a.next_privileged, b.next_privileged, "{robot}");
             assert_eq!(spec_of(&plain, "x"), spec_of(&bound, "x"), "{robot}");
         }
+    }
+
+    /// An arm of 6 joints gets the reach layouts of 6 joints, in the simulator and in the
+    /// task an imaginer builds from the spec.
+    #[test]
+    fn a_six_joint_arm_is_rewarded_with_its_own_layout() {
+        let spec = rwm_protocol::RobotSpec {
+            task: "arm_reach".into(),
+            action: Some(rwm_protocol::VectorLayout::from_fields(&[("joint_pos_target", 6, "1")])),
+            ..Default::default()
+        };
+        let task = task_for_spec(&spec).unwrap();
+        assert_eq!(task.layouts(), &task::arm_reach::arm_reach_layouts(6));
+        assert_eq!((task.layouts().observation.dim, task.layouts().policy_observation.dim), (27, 40));
+        let mut state = task.new_reward_state();
+        let obs = vec![0.0f32; 27];
+        let out = task.reward(&mut state, &obs, &[0.5; 6], &obs, &[0.0; 3], &[0.5, 0.0, 0.3, 1.0, 0.0, 0.0, 0.0]);
+        assert!(out.reward.is_finite() && state.values == vec![0.5; 6], "{out:?}");
+        let seven =
+            rwm_protocol::RobotSpec { action: Some(rwm_protocol::VectorLayout::from_fields(&[("a", 7, "1")])), ..spec };
+        assert_eq!(task_for_spec(&seven).unwrap().layouts(), task_by_name("arm_reach").unwrap().layouts());
     }
 
     /// A quadruped whose joints and links have other names runs the task through a binding,

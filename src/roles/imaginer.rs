@@ -129,7 +129,7 @@ pub fn run(args: ImaginerArgs) -> anyhow::Result<()> {
     let metrics = Metrics::new(&session, &keys, Role::Imaginer, &id)?;
     // The learner's spec tells which task's reward code to run.
     let spec = wait_cluster_spec(&session, &keys, &stop)?;
-    let task = rwm_actors::task_by_name(&spec.task).with_context(|| format!("the cluster's task {:?}", spec.task))?;
+    let task = rwm_actors::task_for_spec(&spec).with_context(|| format!("the cluster's task {:?}", spec.task))?;
     tracing::info!(
         id,
         task = spec.task,

@@ -94,6 +94,41 @@ mod point {
     pub const ELBOW: usize = 3;
 }
 
+/// Index ranges of the world-model state of an arm with `n` joints (the [`obs`] constants
+/// are those of the built-in 7-joint arm).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ArmIndex {
+    /// Actuated joints.
+    pub n: usize,
+}
+
+impl ArmIndex {
+    /// Joint positions relative to q0 (rad).
+    pub fn joint_pos(self) -> std::ops::Range<usize> {
+        0..self.n
+    }
+    /// Joint velocities (rad/s).
+    pub fn joint_vel(self) -> std::ops::Range<usize> {
+        self.n..2 * self.n
+    }
+    /// Joint torques (N m).
+    pub fn joint_torque(self) -> std::ops::Range<usize> {
+        2 * self.n..3 * self.n
+    }
+    /// TCP position (m).
+    pub fn tcp_pos(self) -> std::ops::Range<usize> {
+        3 * self.n..3 * self.n + 3
+    }
+    /// TCP frame x axis (unit vector).
+    pub fn tcp_axis_x(self) -> std::ops::Range<usize> {
+        3 * self.n + 3..3 * self.n + 6
+    }
+    /// TCP frame z axis (unit vector, out of the flange).
+    pub fn tcp_axis_z(self) -> std::ops::Range<usize> {
+        3 * self.n + 6..3 * self.n + 9
+    }
+}
+
 /// Index ranges of the world-model state.
 pub mod obs {
     use std::ops::Range;
@@ -147,8 +182,9 @@ pub struct ArmReachConfig {
     pub tcp_link: String,
     /// The TCP in that link's frame (default: 0.21 m along its z axis).
     pub tcp_offset: [f32; 3],
-    /// The TCP frame's turn about the link's z axis (default: -pi/4, see the module docs).
-    pub tcp_yaw: f32,
+    /// The TCP frame's orientation in the link's frame as roll, pitch, yaw (rad, URDF
+    /// convention; default: yaw -pi/4, see the module docs).
+    pub tcp_rpy: [f32; 3],
     /// The link whose origin is the privileged elbow position (default: `link4`).
     pub elbow_link: String,
     /// Effort limits per joint in place of the URDF's (default: the URDF's).
@@ -156,14 +192,24 @@ pub struct ArmReachConfig {
 }
 
 impl ArmReachConfig {
-    /// These settings with a binding's names and numbers (7 joints, base to flange).
+    /// These settings with a binding's names and numbers (6 or more joints, base to flange;
+    /// the last three are the wrist).
     pub fn with_binding(mut self, b: &crate::binding::RobotBinding) -> Result<Self, crate::ActorError> {
         if !b.joints.is_empty() {
-            b.check_len("joints", Some(&b.joints), ARM_NUM_JOINTS)?;
+            if b.joints.len() < 6 {
+                return Err(b.error(
+                    "joints",
+                    format!("has {} entries; arm_reach needs 6 or more, base to flange", b.joints.len()),
+                ));
+            }
             self.joints.clone_from(&b.joints);
+            if b.default_pose.is_none() && b.joints.len() != ARM_NUM_JOINTS {
+                return Err(b.error("default_pose", "is needed for an arm of other than 7 joints"));
+            }
         }
-        b.check_len("default_pose", b.default_pose.as_deref(), ARM_NUM_JOINTS)?;
-        b.check_len("effort_limits", b.effort_limits.as_deref(), ARM_NUM_JOINTS)?;
+        let n = self.joints.len();
+        b.check_len("default_pose", b.default_pose.as_deref(), n)?;
+        b.check_len("effort_limits", b.effort_limits.as_deref(), n)?;
         for (key, given) in [
             ("feet", b.feet.is_some()),
             ("base_link", b.base_link.is_some()),
@@ -188,7 +234,7 @@ impl ArmReachConfig {
             self.tcp_link.clone_from(l);
         }
         self.tcp_offset = b.end_effector_offset.unwrap_or(self.tcp_offset);
-        self.tcp_yaw = b.end_effector_yaw.unwrap_or(self.tcp_yaw);
+        self.tcp_rpy = b.end_effector_rpy.unwrap_or(self.tcp_rpy);
         if let Some(l) = &b.elbow {
             self.elbow_link.clone_from(l);
         }
@@ -211,16 +257,15 @@ impl Default for ArmReachConfig {
             default_pose: ARM_DEFAULT_POSE.to_vec(),
             tcp_link: TCP.1.to_owned(),
             tcp_offset: TCP.0,
-            tcp_yaw: TCP_YAW,
+            tcp_rpy: [0.0, 0.0, TCP_YAW],
             elbow_link: "link4".to_owned(),
             effort_limits: None,
         }
     }
 }
 
-/// The layouts of `arm_reach`.
-pub fn arm_reach_layouts() -> TaskLayouts {
-    let n = ARM_NUM_JOINTS;
+/// The layouts of `arm_reach` for an arm of `n` joints (7: the built-in arm's).
+pub fn arm_reach_layouts(n: usize) -> TaskLayouts {
     let observation = Layout::new(&[
         ("joint_pos", n, "rad"),
         ("joint_vel", n, "rad/s"),
@@ -251,6 +296,7 @@ pub fn arm_reach_layouts() -> TaskLayouts {
 #[derive(Debug, Clone)]
 pub struct ArmReach {
     config: ArmReachConfig,
+    ix: ArmIndex,
     layouts: TaskLayouts,
     joints: Vec<JointRole>,
     points: Vec<TrackedPoint>,
@@ -271,7 +317,8 @@ impl ArmReach {
             .zip(config.default_pose.iter().copied())
             .enumerate()
             .map(|(i, (name, q0))| {
-                let [kp, kd] = if i < 4 { config.shoulder_gains } else { config.wrist_gains };
+                // The last three joints are the wrist.
+                let [kp, kd] = if i + 3 < config.joints.len() { config.shoulder_gains } else { config.wrist_gains };
                 JointRole {
                     joint: name.clone(),
                     actuator: Some(ActuatorRole {
@@ -286,16 +333,19 @@ impl ArmReach {
                 }
             })
             .collect();
+        // The TCP, and 1 m along the TCP frame's x and z axes (columns of its rotation).
         let [x, y, z] = config.tcp_offset;
-        let (s, c) = config.tcp_yaw.sin_cos();
+        let [roll, pitch, yaw] = config.tcp_rpy;
+        let r = quat_to_matrix(&quat_from_rpy(roll, pitch, yaw));
         let tcp = &config.tcp_link;
         let points = vec![
             TrackedPoint { link: tcp.clone(), local: config.tcp_offset },
-            TrackedPoint { link: tcp.clone(), local: [x + c, y + s, z] },
-            TrackedPoint { link: tcp.clone(), local: [x, y, z + 1.0] },
+            TrackedPoint { link: tcp.clone(), local: [x + r[0][0], y + r[1][0], z + r[2][0]] },
+            TrackedPoint { link: tcp.clone(), local: [x + r[0][2], y + r[1][2], z + r[2][2]] },
             TrackedPoint { link: config.elbow_link.clone(), local: [0.0; 3] },
         ];
-        Self { layouts: arm_reach_layouts(), config, joints, points }
+        let ix = ArmIndex { n: config.joints.len() };
+        Self { layouts: arm_reach_layouts(ix.n), ix, config, joints, points }
     }
 
     /// The settings.
@@ -321,12 +371,12 @@ pub const ARM_EVALUATION: EvaluationSpec = EvaluationSpec {
 
 /// The TCP's position error e = |p_tcp - p_cmd| (m) and orientation error, the angle of
 /// R_cmd^T R_tcp (rad), at o_{t+1}.
-fn pose_errors(next_obs: &[f32], command: &[f32]) -> (f32, f32) {
+fn pose_errors(ix: ArmIndex, next_obs: &[f32], command: &[f32]) -> (f32, f32) {
     let error =
-        next_obs[obs::TCP_POS].iter().zip(&command[cmd::POS]).map(|(p, c)| (p - c) * (p - c)).sum::<f32>().sqrt();
+        next_obs[ix.tcp_pos()].iter().zip(&command[cmd::POS]).map(|(p, c)| (p - c) * (p - c)).sum::<f32>().sqrt();
     let theta = rotation_angle_between(
         &quat_to_matrix(&command[cmd::QUAT]),
-        &frame_from_axes(&next_obs[obs::TCP_AXIS_X], &next_obs[obs::TCP_AXIS_Z]),
+        &frame_from_axes(&next_obs[ix.tcp_axis_x()], &next_obs[ix.tcp_axis_z()]),
     );
     (error, theta)
 }
@@ -353,7 +403,7 @@ impl Task for ArmReach {
     }
 
     fn new_reward_state(&self) -> RewardState {
-        RewardState { values: vec![0.0; ARM_NUM_JOINTS] }
+        RewardState { values: vec![0.0; self.ix.n] }
     }
 
     fn reward(
@@ -365,14 +415,15 @@ impl Task for ArmReach {
         _next_privileged: &[f32],
         command: &[f32],
     ) -> RewardOutput {
-        if state.values.len() < ARM_NUM_JOINTS {
-            state.values.resize(ARM_NUM_JOINTS, 0.0);
+        let n = self.ix.n;
+        if state.values.len() < n {
+            state.values.resize(n, 0.0);
         }
-        let (error, theta) = pose_errors(next_obs, command);
+        let (error, theta) = pose_errors(self.ix, next_obs, command);
         let action_rate: f32 = action.iter().zip(&state.values).map(|(a, p)| (a - p) * (a - p)).sum();
-        let joint_vel: f32 = next_obs[obs::JOINT_VEL].iter().map(|v| v * v).sum();
+        let joint_vel: f32 = next_obs[self.ix.joint_vel()].iter().map(|v| v * v).sum();
         let values = [error, 1.0 - (error / 0.1).tanh(), theta, action_rate, joint_vel];
-        state.values.copy_from_slice(&action[..ARM_NUM_JOINTS]);
+        state.values[..n].copy_from_slice(&action[..n]);
         let terminated = next_obs.iter().any(|x| !x.is_finite());
         weighted_reward(self.dt(), &ARM_REWARD_TERMS, &values, terminated)
     }
@@ -390,7 +441,7 @@ impl Task for ArmReach {
     }
 
     fn measure(&self, next_obs: &[f32], _next_privileged: &[f32], command: &[f32], out: &mut [f32]) {
-        let (position, orientation) = pose_errors(next_obs, command);
+        let (position, orientation) = pose_errors(self.ix, next_obs, command);
         out[0] = 1.0 - (position / 0.1).tanh();
         out[1] = position;
         out[2] = orientation;
@@ -415,14 +466,15 @@ impl SimTask for ArmReach {
     }
 
     fn observe(&self, sensors: &Sensors<'_>, obs: &mut [f32], privileged: &mut [f32]) {
+        let ix = self.ix;
         for (j, q0) in self.config.default_pose.iter().enumerate() {
-            obs[obs::JOINT_POS.start + j] = sensors.q[j] - q0;
-            obs[obs::JOINT_VEL.start + j] = sensors.qdot[j];
-            obs[obs::JOINT_TORQUE.start + j] = sensors.effort[j];
+            obs[ix.joint_pos().start + j] = sensors.q[j] - q0;
+            obs[ix.joint_vel().start + j] = sensors.qdot[j];
+            obs[ix.joint_torque().start + j] = sensors.effort[j];
         }
         let tcp = sensors.points[point::TCP];
-        obs[obs::TCP_POS].copy_from_slice(&tcp);
-        for (axis, tip) in [(obs::TCP_AXIS_X, point::TCP_PLUS_X), (obs::TCP_AXIS_Z, point::TCP_PLUS_Z)] {
+        obs[ix.tcp_pos()].copy_from_slice(&tcp);
+        for (axis, tip) in [(ix.tcp_axis_x(), point::TCP_PLUS_X), (ix.tcp_axis_z(), point::TCP_PLUS_Z)] {
             for (o, (t, p)) in obs[axis].iter_mut().zip(sensors.points[tip].iter().zip(tcp)) {
                 *o = t - p;
             }
@@ -453,7 +505,7 @@ mod tests {
 
     #[test]
     fn layouts_index_by_index() {
-        let l = arm_reach_layouts();
+        let l = arm_reach_layouts(ARM_NUM_JOINTS);
         let got: Vec<(&str, usize, usize)> =
             l.observation.fields.iter().map(|f| (f.name.as_str(), f.offset, f.size)).collect();
         assert_eq!(
