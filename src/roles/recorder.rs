@@ -44,6 +44,27 @@ pub struct RecordArgs {
     pub id: Option<String>,
 }
 
+/// The most transitions one batch may hold (an actor sends envs x steps_per_batch: 2,048
+/// in the data-plane benchmark); beyond it a batch is refused, not written.
+const MAX_BATCH_TRANSITIONS: usize = 1 << 18;
+
+/// How long after an unanswered spec query the recorder asks that actor again.
+const SPEC_RETRY: Duration = Duration::from_secs(5);
+
+/// The spec of actor `id` from its queryable, at most once per [`SPEC_RETRY`] per actor.
+fn ask_spec(
+    session: &zenoh::Session,
+    keys: &rwm_protocol::Keys,
+    id: &str,
+    asked: &mut std::collections::HashMap<String, Instant>,
+) -> Option<RobotSpec> {
+    if asked.get(id).is_some_and(|t| t.elapsed() < SPEC_RETRY) {
+        return None;
+    }
+    asked.insert(id.to_owned(), Instant::now());
+    crate::shell::query_spec(session, keys.actor_spec(id), Duration::from_millis(500)).filter(|s| s.actor_id == id)
+}
+
 enum Inbox {
     Transitions { key: String, bytes: Vec<u8>, at_ns: u64 },
     Spec { key: String, bytes: Vec<u8> },
@@ -113,6 +134,7 @@ pub fn run_until(mut args: RecordArgs, stop: StopFlag) -> anyhow::Result<()> {
     let mut specs: std::collections::BTreeMap<String, RobotSpec> = Default::default();
     let mut bad = BadMessages::new();
     let mut refused = 0u64;
+    let mut asked: std::collections::HashMap<String, Instant> = Default::default();
     let flush_every = Duration::from_millis(args.flush_ms.max(10));
     let (mut last_flush, mut last_report, started) = (Instant::now(), Instant::now(), Instant::now());
     let (mut window_start, mut window_transitions) = (Instant::now(), 0u64);
@@ -124,6 +146,11 @@ pub fn run_until(mut args: RecordArgs, stop: StopFlag) -> anyhow::Result<()> {
         }
         match rx.recv_timeout(Duration::from_millis(50)) {
             Ok(Inbox::Spec { key, bytes }) => match RobotSpec::from_bytes(&bytes) {
+                // A spec put under another actor's key would make the recorder judge that
+                // actor's batches by a stranger's spec.
+                Ok(spec) if keys.actor_of(&key) != Some(spec.actor_id.as_str()) => {
+                    bad.record(&key, &format!("spec names actor {:?}, key names another", spec.actor_id))
+                }
                 Ok(spec) => {
                     writer.write_spec(&key, &spec, unix_ns())?;
                     specs.insert(spec.actor_id.clone(), spec);
@@ -142,15 +169,47 @@ pub fn run_until(mut args: RecordArgs, stop: StopFlag) -> anyhow::Result<()> {
                     bad.record(&key, &format!("batch names actor {:?}, key names another", batch.actor_id));
                     continue;
                 }
-                if let Some(spec) = specs.get(&batch.actor_id) {
-                    if let Err(e) = batch.check_against(spec) {
-                        refused += 1;
-                        bad.record(&key, &e);
-                        continue;
+                // A batch before its actor's spec: this recorder started after the actor (ask
+                // the actor's queryable, so the file holds the spec too), or nobody is there.
+                if !specs.contains_key(&batch.actor_id) {
+                    match ask_spec(&session, &keys, &batch.actor_id, &mut asked) {
+                        Some(spec) => {
+                            writer.write_spec(&keys.actor_spec(&batch.actor_id), &spec, unix_ns())?;
+                            specs.insert(spec.actor_id.clone(), spec);
+                        }
+                        None => {
+                            refused += 1;
+                            bad.record(&key, &"a batch from an actor whose spec is unknown (none was put, none answers on actor/<id>/spec)");
+                            continue;
+                        }
                     }
+                }
+                let spec = &specs[&batch.actor_id];
+                if let Err(e) = batch.check_against(spec) {
+                    refused += 1;
+                    bad.record(&key, &e);
+                    continue;
+                }
+                if !batch.all_finite() {
+                    refused += 1;
+                    bad.record(&key, &"a batch with NaN or infinite values");
+                    continue;
+                }
+                if batch.count as usize > MAX_BATCH_TRANSITIONS {
+                    refused += 1;
+                    bad.record(
+                        &key,
+                        &format!("a batch of {} transitions, above the limit of {MAX_BATCH_TRANSITIONS}", batch.count),
+                    );
+                    continue;
                 }
                 match seqs.observe(&batch.actor_id, batch.seq, batch.count as u64) {
                     Verdict::Duplicate => continue,
+                    Verdict::Implausible { jump } => {
+                        refused += 1;
+                        bad.record(&key, &format!("batch seq {} is {jump} ahead of the expected one", batch.seq));
+                        continue;
+                    }
                     Verdict::Gap { missing } => {
                         tracing::warn!(actor = batch.actor_id, seq = batch.seq, missing, "gap in the actor's sequence")
                     }

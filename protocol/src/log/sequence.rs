@@ -2,8 +2,15 @@
 //!
 //! Actors number their batches 0, 1, 2, ... A batch whose number was already seen
 //! is a duplicate (dropped, counted); a jump forward is a gap of that many missing
-//! batches (counted; the batch itself is kept).
+//! batches (counted; the batch itself is kept). A jump beyond [`MAX_SEQ_JUMP`] is not
+//! believed: one forged batch numbered 10^12 would otherwise make every later batch of that
+//! actor look like a duplicate.
 use std::collections::BTreeMap;
+
+/// The largest forward jump of an actor's sequence number that is taken as a gap (2^24
+/// batches: 4.6 hours of an actor sending 1,000 batches/s, also as the first number a
+/// recorder sees of an actor that started long before it).
+pub const MAX_SEQ_JUMP: u64 = 1 << 24;
 
 /// What to do with a batch.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -17,6 +24,12 @@ pub enum Verdict {
     },
     /// Seen before (or older than what was seen): do not write it again.
     Duplicate,
+    /// A jump of more than [`MAX_SEQ_JUMP`]: a forged or corrupted number; drop it and
+    /// keep expecting the next one.
+    Implausible {
+        /// How far ahead of the expected number it was.
+        jump: u64,
+    },
 }
 
 /// Sequence state of one actor.
@@ -49,6 +62,9 @@ impl Sequences {
             return Verdict::Duplicate;
         }
         let missing = seq - s.next;
+        if missing > MAX_SEQ_JUMP {
+            return Verdict::Implausible { jump: missing };
+        }
         s.next = seq + 1;
         s.written += 1;
         s.transitions += count;
@@ -95,5 +111,21 @@ mod tests {
         assert_eq!(s.transitions(), 35);
         assert_eq!(s.actors()["a"].next, 5);
         assert_eq!(s.actors()["a"].written, 3);
+    }
+
+    /// A forged far-ahead number is dropped, and the actor's real batches go on in order.
+    #[test]
+    fn an_implausible_jump_does_not_swallow_the_batches_after_it() {
+        let mut s = Sequences::default();
+        assert_eq!(s.observe("a", 0, 1), Verdict::InOrder);
+        assert_eq!(s.observe("a", 1_000_000_000_000, 1), Verdict::Implausible { jump: 1_000_000_000_000 - 1 });
+        assert_eq!(s.observe("a", 1, 1), Verdict::InOrder);
+        assert!(matches!(s.observe("b", u64::MAX, 1), Verdict::Implausible { .. }), "nor as an actor's first batch");
+        assert_eq!(s.observe("b", 0, 1), Verdict::InOrder);
+        assert_eq!(
+            s.observe("c", MAX_SEQ_JUMP, 1),
+            Verdict::Gap { missing: MAX_SEQ_JUMP },
+            "a late joiner's first batch"
+        );
     }
 }

@@ -1,0 +1,145 @@
+//! Hostile and malformed messages against a real recorder (issue 14's poisoning rows): a
+//! forged client on the cluster's zenoh network puts batches and specs in a real actor's
+//! name and in names nobody uses. Each is dropped and counted under its reason; the real
+//! actor's batches are still recorded, every one, and nothing forged reaches the file.
+#![allow(clippy::unwrap_used, missing_docs)]
+
+mod common;
+
+use std::time::Duration;
+
+use common::*;
+use rwm_protocol::metrics::names;
+use rwm_protocol::spec::spec_digest;
+use rwm_protocol::{RobotSpec, Role, TransitionBatch, Wire};
+use zenoh::Wait;
+
+/// A well-formed batch of `count` transitions of `spec`'s widths, every value `fill`.
+fn batch(spec: &RobotSpec, actor: &str, seq: u64, count: usize, fill: f32) -> Vec<u8> {
+    let (o, a, c, k) = (spec.obs_dim(), spec.act_dim(), spec.priv_dim(), spec.cmd_dim());
+    let mut b = TransitionBatch {
+        actor_id: actor.into(),
+        seq,
+        spec_digest: spec_digest(spec),
+        policy_version: 0,
+        count: count as u32,
+        env: vec![0; count],
+        episode: vec![0; count],
+        step: (0..count as u32).collect(),
+        obs: vec![fill; count * o],
+        action: vec![fill.clamp(-1.0, 1.0); count * a],
+        reward: vec![0.0; count],
+        next_obs: vec![fill; count * o],
+        next_privileged: vec![0.0; count * c],
+        terminated: vec![false; count],
+        truncated: vec![false; count],
+        command: vec![0.0; count * k],
+        ..Default::default()
+    };
+    b.to_bytes()
+}
+
+#[test]
+fn forged_batches_and_specs_never_reach_the_recording() {
+    let hub = Hub::new("hostile");
+    let dir = tempfile::tempdir().unwrap();
+    let dir_s = dir.path().display().to_string();
+    let recorder = hub.spawn(&["record", "--id", "rec", "--dir", &dir_s, "--flush-ms", "100"]);
+    hub.wait_alive(Role::Recorder, "rec", Duration::from_secs(30));
+    let a0 = hub.spawn(&[
+        "actor",
+        "--robot",
+        "pendulum",
+        "--id",
+        "a0",
+        "--envs",
+        "2",
+        "--steps-per-batch",
+        "4",
+        "--realtime",
+    ]);
+    hub.wait_alive(Role::Actor, "a0", Duration::from_secs(30));
+    hub.wait_metric(Role::Actor, "a0", names::BATCHES_SENT, |v| v >= 3.0, Duration::from_secs(30));
+
+    // The victim's spec, as any client on the network can ask for it.
+    let replies = hub.session.get(hub.keys.actor_spec("a0")).timeout(Duration::from_secs(2)).wait().unwrap();
+    let spec = RobotSpec::from_bytes(&replies.recv().unwrap().result().unwrap().payload().to_bytes()).unwrap();
+    let put = |key: String, bytes: Vec<u8>| hub.session.put(key, bytes).wait().unwrap();
+    let victim = hub.keys.actor_transitions("a0");
+    // NaN values in the victim's name.
+    put(victim.clone(), batch(&spec, "a0", 1_000, 4, f32::NAN));
+    // A sequence number far ahead, which would make every later real batch a "duplicate".
+    put(victim.clone(), batch(&spec, "a0", 1_000_000_000_000, 4, 0.5));
+    // A batch far above any actor's size.
+    put(victim, batch(&spec, "a0", 2_000, 300_000, 0.5));
+    // A well-formed batch from an actor that has no spec and answers no query.
+    put(hub.keys.actor_transitions("ghost"), batch(&spec, "ghost", 0, 4, 0.5));
+    // The victim's spec under another actor's key.
+    let mut forged = spec.clone();
+    put(hub.keys.actor_spec("forger"), forged.to_bytes());
+
+    hub.wait_metric(Role::Recorder, "rec", names::REFUSED, |v| v >= 4.0, Duration::from_secs(20));
+    hub.wait_metric(Role::Recorder, "rec", names::BAD_MESSAGES, |v| v >= 5.0, Duration::from_secs(20));
+    // The real actor goes on being recorded after all of it.
+    let sent = hub.last_metric(Role::Actor, "a0", names::BATCHES_SENT).unwrap();
+    hub.wait_metric(Role::Actor, "a0", names::BATCHES_SENT, |v| v >= sent + 3.0, Duration::from_secs(30));
+
+    interrupt(&a0);
+    let (ok, out, err) = finish(a0, Duration::from_secs(30));
+    assert!(ok, "{err}");
+    interrupt(&recorder);
+    let (okr, outr, errr) = finish(recorder, Duration::from_secs(30));
+    assert!(okr, "{errr}");
+    let report = last_json(&out);
+    assert_eq!(report["recorder_confirmed"], true, "{report}");
+    let rec = last_json(&outr);
+    assert_eq!(rec["gaps"], 0, "{rec}");
+
+    let by_actor = count_by_actor(dir.path());
+    assert_eq!(by_actor.keys().collect::<Vec<_>>(), vec!["a0"], "only the real actor is in the file");
+    let seqs: Vec<u64> = by_actor["a0"].iter().map(|b| b.0).collect();
+    assert_eq!(seqs, (0..report["batches_sent"].as_u64().unwrap()).collect::<Vec<_>>(), "every real batch, once");
+    let data = rwm_protocol::log::read_dataset(&[dir.path().to_owned()]).unwrap();
+    assert!(data.batches.iter().all(TransitionBatch::all_finite), "no NaN reached the file");
+    assert!(data.batches.iter().all(|b| b.count <= 8), "no oversized batch reached the file");
+}
+
+/// A recorder that starts after the actor missed the spec it put: it asks the actor's
+/// queryable on the first batch, so its file can be read alone (issue 14: "a file written
+/// by a restarted recorder holds no robot specs").
+#[test]
+fn a_recorder_started_after_its_actor_still_logs_the_spec() {
+    let hub = Hub::new("late");
+    let (first, second) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let dir_s = first.path().display().to_string();
+    let r1 = hub.spawn(&["record", "--id", "r1", "--dir", &dir_s, "--flush-ms", "100"]);
+    hub.wait_alive(Role::Recorder, "r1", Duration::from_secs(30));
+    let a0 = hub.spawn(&[
+        "actor",
+        "--robot",
+        "pendulum",
+        "--id",
+        "a0",
+        "--envs",
+        "2",
+        "--steps-per-batch",
+        "4",
+        "--realtime",
+    ]);
+    hub.wait_metric(Role::Actor, "a0", names::BATCHES_SENT, |v| v >= 2.0, Duration::from_secs(30));
+    interrupt(&r1);
+    assert!(finish(r1, Duration::from_secs(30)).0);
+
+    let dir_s = second.path().display().to_string();
+    let r2 = hub.spawn(&["record", "--id", "r2", "--dir", &dir_s, "--flush-ms", "100"]);
+    hub.wait_metric(Role::Recorder, "r2", names::RECORDED, |v| v > 0.0, Duration::from_secs(30));
+    interrupt(&a0);
+    assert!(finish(a0, Duration::from_secs(30)).0);
+    interrupt(&r2);
+    let (ok, out, err) = finish(r2, Duration::from_secs(30));
+    assert!(ok, "{err}");
+    assert_eq!(last_json(&out)["bad_messages"], 0, "{out}");
+    let data = rwm_protocol::log::read_dataset(&[second.path().to_owned()]).unwrap();
+    assert!(!data.batches.is_empty());
+    assert_eq!(data.specs.get("a0").map(|s| s.robot.as_str()), Some("pendulum"), "the second file holds the spec");
+}
