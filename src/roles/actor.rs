@@ -203,6 +203,8 @@ pub fn run_until(mut args: ActorArgs, stop: StopFlag) -> anyhow::Result<()> {
     let mut running_return = vec![0f64; args.envs];
     let (mut last_report, mut window_start, mut window_steps) = (Instant::now(), Instant::now(), 0u64);
     let started = Instant::now();
+    // This process's epoch: a restart under the same id numbers its batches from 0 again.
+    let epoch = unix_ns();
     let mut batch = TransitionBatch::default();
 
     while !stop.is_set() && args.max_steps.is_none_or(|m| steps < m) {
@@ -234,6 +236,7 @@ pub fn run_until(mut args: ActorArgs, stop: StopFlag) -> anyhow::Result<()> {
         if steps % args.steps_per_batch as u64 == 0 || args.max_steps == Some(steps) {
             batch.actor_id.clone_from(&id);
             batch.seq = seq;
+            batch.epoch = epoch;
             batch.spec_digest.clone_from(&digest);
             batch.policy_version = policy.version();
             batch.sent_unix_ns = unix_ns();

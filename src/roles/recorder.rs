@@ -203,7 +203,15 @@ pub fn run_until(mut args: RecordArgs, stop: StopFlag) -> anyhow::Result<()> {
                     );
                     continue;
                 }
-                match seqs.observe(&batch.actor_id, batch.seq, batch.count as u64) {
+                let was_shared = seqs.actors().get(&batch.actor_id).is_some_and(|s| s.shared);
+                let verdict = seqs.observe(&batch.actor_id, batch.epoch, batch.seq, batch.count as u64);
+                if !was_shared && seqs.actors().get(&batch.actor_id).is_some_and(|s| s.shared) {
+                    tracing::warn!(
+                        actor = batch.actor_id,
+                        "two processes send as this actor (their epochs interleave); both are recorded: give each actor its own --id"
+                    );
+                }
+                match verdict {
                     Verdict::Duplicate => continue,
                     Verdict::Implausible { jump } => {
                         refused += 1;
@@ -272,7 +280,7 @@ pub fn run_until(mut args: RecordArgs, stop: StopFlag) -> anyhow::Result<()> {
         "bad_messages": bad.count(),
         "seconds": started.elapsed().as_secs_f64(),
         "files": files.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
-        "actors": seqs.actors().iter().map(|(a, s)| (a.clone(), serde_json::json!({"batches": s.written, "transitions": s.transitions, "missing": s.missing}))).collect::<serde_json::Map<_, _>>(),
+        "actors": seqs.actors().iter().map(|(a, s)| (a.clone(), serde_json::json!({"batches": s.written, "transitions": s.transitions, "missing": s.missing, "shared_id": s.shared}))).collect::<serde_json::Map<_, _>>(),
     });
     println!("{summary}");
     let _ = session.close().wait();

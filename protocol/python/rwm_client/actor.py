@@ -65,7 +65,8 @@ class Actor:
                 raise TimeoutError(f"no recorder in cluster {cluster.name!r} after {wait_recorder_s} s")
             time.sleep(0.2)
         session.put(keys.actor_spec(actor_id), spec_bytes, congestion_control=zenoh.CongestionControl.BLOCK)
-        self.seq, self.transitions_sent = 0, 0
+        # This process's epoch: a restart under the same id numbers from 0 again.
+        self.epoch, self.seq, self.transitions_sent = time.time_ns(), 0, 0
 
     def _on_weights(self, sample):
         try:
@@ -110,6 +111,7 @@ class Actor:
             "protocol_version": wire.PROTOCOL_VERSION,
             "actor_id": self.id,
             "seq": self.seq,
+            "epoch": self.epoch,
             "spec_digest": self.digest,
             "policy_version": self.policy_version,
             "count": count,

@@ -58,6 +58,7 @@ _FIELD = {
         (16, "terminated", BOOL, True),
         (17, "truncated", BOOL, True),
         (18, "command", FLOAT, True),
+        (19, "epoch", U64),
     ],
     "Weights": [
         (1, "protocol_version", U32),

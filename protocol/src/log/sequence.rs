@@ -1,6 +1,10 @@
 //! Per-actor sequence tracking: every batch exactly once, gaps visible.
 //!
-//! Actors number their batches 0, 1, 2, ... A batch whose number was already seen
+//! A batch is identified by (actor, epoch, seq): an actor process numbers its batches
+//! 0, 1, 2, ... within its epoch (its start time), so a restarted actor with the same id
+//! is a new sequence, not a stream of duplicates. Two epochs of one actor that interleave
+//! are two processes using one id: both are kept, and the actor is flagged
+//! ([`ActorSequence::shared`]). Within an epoch, actors number their batches 0, 1, 2, ... A batch whose number was already seen
 //! is a duplicate (dropped, counted); a jump forward is a gap of that many missing
 //! batches (counted; the batch itself is kept). A jump beyond [`MAX_SEQ_JUMP`] is not
 //! believed: one forged batch numbered 10^12 would otherwise make every later batch of that
@@ -45,20 +49,29 @@ pub struct ActorSequence {
     pub missing: u64,
     /// Duplicates dropped.
     pub duplicates: u64,
+    /// Two epochs of this actor interleaved: two processes send under one id.
+    pub shared: bool,
 }
 
 /// Sequence state of every actor.
 #[derive(Debug, Clone, Default)]
 pub struct Sequences {
+    /// (actor, epoch) -> its sequence.
+    epochs: BTreeMap<(String, u64), ActorSequence>,
+    /// Actor -> the sums over its epochs; `next` is its newest epoch's.
     actors: BTreeMap<String, ActorSequence>,
+    /// Actor -> its newest epoch.
+    newest: BTreeMap<String, u64>,
 }
 
 impl Sequences {
-    /// Classifies batch `seq` of `actor` carrying `count` transitions, and updates the counts.
-    pub fn observe(&mut self, actor: &str, seq: u64, count: u64) -> Verdict {
-        let s = self.actors.entry(actor.to_owned()).or_default();
+    /// Classifies batch `seq` of `actor`'s `epoch` carrying `count` transitions, and
+    /// updates the counts.
+    pub fn observe(&mut self, actor: &str, epoch: u64, seq: u64, count: u64) -> Verdict {
+        let s = self.epochs.entry((actor.to_owned(), epoch)).or_default();
         if seq < s.next {
             s.duplicates += 1;
+            self.actors.entry(actor.to_owned()).or_default().duplicates += 1;
             return Verdict::Duplicate;
         }
         let missing = seq - s.next;
@@ -69,25 +82,44 @@ impl Sequences {
         s.written += 1;
         s.transitions += count;
         s.missing += missing;
+        let next = s.next;
+        let newest = self.newest.entry(actor.to_owned()).or_insert(epoch);
+        let a = self.actors.entry(actor.to_owned()).or_default();
+        if epoch > *newest {
+            *newest = epoch;
+        } else if epoch < *newest {
+            // An older epoch still sending after a newer one started: two processes, one id.
+            a.shared = true;
+        }
+        if epoch == *newest {
+            a.next = next;
+        }
+        a.written += 1;
+        a.transitions += count;
+        a.missing += missing;
         if missing == 0 {
             Verdict::InOrder
         } else {
             Verdict::Gap { missing }
         }
     }
+
     /// Total missing batches over all actors.
     pub fn missing(&self) -> u64 {
         self.actors.values().map(|s| s.missing).sum()
     }
+
     /// Total duplicates over all actors.
     pub fn duplicates(&self) -> u64 {
         self.actors.values().map(|s| s.duplicates).sum()
     }
+
     /// Total transitions written.
     pub fn transitions(&self) -> u64 {
         self.actors.values().map(|s| s.transitions).sum()
     }
-    /// Per-actor state.
+
+    /// Per-actor state, summed over its epochs (`next`: its newest epoch's).
     pub fn actors(&self) -> &BTreeMap<String, ActorSequence> {
         &self.actors
     }
@@ -100,12 +132,12 @@ mod tests {
     #[test]
     fn in_order_gap_and_duplicate_are_told_apart() {
         let mut s = Sequences::default();
-        assert_eq!(s.observe("a", 0, 10), Verdict::InOrder);
-        assert_eq!(s.observe("a", 1, 10), Verdict::InOrder);
-        assert_eq!(s.observe("b", 0, 5), Verdict::InOrder);
-        assert_eq!(s.observe("a", 1, 10), Verdict::Duplicate);
-        assert_eq!(s.observe("a", 4, 10), Verdict::Gap { missing: 2 });
-        assert_eq!(s.observe("a", 3, 10), Verdict::Duplicate);
+        assert_eq!(s.observe("a", 0, 0, 10), Verdict::InOrder);
+        assert_eq!(s.observe("a", 0, 1, 10), Verdict::InOrder);
+        assert_eq!(s.observe("b", 0, 0, 5), Verdict::InOrder);
+        assert_eq!(s.observe("a", 0, 1, 10), Verdict::Duplicate);
+        assert_eq!(s.observe("a", 0, 4, 10), Verdict::Gap { missing: 2 });
+        assert_eq!(s.observe("a", 0, 3, 10), Verdict::Duplicate);
         assert_eq!(s.missing(), 2);
         assert_eq!(s.duplicates(), 2);
         assert_eq!(s.transitions(), 35);
@@ -117,15 +149,32 @@ mod tests {
     #[test]
     fn an_implausible_jump_does_not_swallow_the_batches_after_it() {
         let mut s = Sequences::default();
-        assert_eq!(s.observe("a", 0, 1), Verdict::InOrder);
-        assert_eq!(s.observe("a", 1_000_000_000_000, 1), Verdict::Implausible { jump: 1_000_000_000_000 - 1 });
-        assert_eq!(s.observe("a", 1, 1), Verdict::InOrder);
-        assert!(matches!(s.observe("b", u64::MAX, 1), Verdict::Implausible { .. }), "nor as an actor's first batch");
-        assert_eq!(s.observe("b", 0, 1), Verdict::InOrder);
+        assert_eq!(s.observe("a", 0, 0, 1), Verdict::InOrder);
+        assert_eq!(s.observe("a", 0, 1_000_000_000_000, 1), Verdict::Implausible { jump: 1_000_000_000_000 - 1 });
+        assert_eq!(s.observe("a", 0, 1, 1), Verdict::InOrder);
+        assert!(matches!(s.observe("b", 0, u64::MAX, 1), Verdict::Implausible { .. }), "nor as an actor's first batch");
+        assert_eq!(s.observe("b", 0, 0, 1), Verdict::InOrder);
         assert_eq!(
-            s.observe("c", MAX_SEQ_JUMP, 1),
+            s.observe("c", 0, MAX_SEQ_JUMP, 1),
             Verdict::Gap { missing: MAX_SEQ_JUMP },
             "a late joiner's first batch"
         );
+    }
+
+    /// A restarted actor (a new epoch) numbers from 0 again and is kept; an old epoch that
+    /// goes on sending after it flags the id as shared.
+    #[test]
+    fn a_new_epoch_starts_a_new_sequence() {
+        let mut s = Sequences::default();
+        for seq in 0..3 {
+            assert_eq!(s.observe("a", 100, seq, 1), Verdict::InOrder);
+        }
+        assert_eq!(s.observe("a", 200, 0, 1), Verdict::InOrder, "the restart's first batch is no duplicate");
+        assert_eq!(s.observe("a", 200, 1, 1), Verdict::InOrder);
+        assert_eq!((s.actors()["a"].next, s.actors()["a"].written, s.actors()["a"].shared), (2, 5, false));
+        assert_eq!(s.observe("a", 100, 3, 1), Verdict::InOrder, "both processes are kept");
+        assert!(s.actors()["a"].shared);
+        assert_eq!(s.actors()["a"].next, 2, "progress follows the newest epoch");
+        assert_eq!(s.observe("a", 200, 1, 1), Verdict::Duplicate);
     }
 }

@@ -1,4 +1,4 @@
-//! Hostile and malformed messages against a real recorder (issue 14's poisoning rows): a
+//! Faults and hostile input against real processes (issue 14). Hostile: a
 //! forged client on the cluster's zenoh network puts batches and specs in a real actor's
 //! name and in names nobody uses. Each is dropped and counted under its reason; the real
 //! actor's batches are still recorded, every one, and nothing forged reaches the file.
@@ -142,4 +142,53 @@ fn a_recorder_started_after_its_actor_still_logs_the_spec() {
     let data = rwm_protocol::log::read_dataset(&[second.path().to_owned()]).unwrap();
     assert!(!data.batches.is_empty());
     assert_eq!(data.specs.get("a0").map(|s| s.robot.as_str()), Some("pendulum"), "the second file holds the spec");
+}
+
+/// An actor restarted under its id is a new epoch, numbered from 0 again: every batch of
+/// both processes is recorded (before epochs, the restart's first batches were dropped as
+/// duplicates). Two processes sending under one id at once are both recorded, and the
+/// recorder says that the id is shared.
+#[test]
+fn a_restarted_actor_and_a_shared_id_lose_nothing() {
+    let hub = Hub::new("epochs");
+    let dir = tempfile::tempdir().unwrap();
+    let dir_s = dir.path().display().to_string();
+    let rec = hub.spawn(&["record", "--id", "rec", "--dir", &dir_s, "--flush-ms", "100"]);
+    hub.wait_alive(Role::Recorder, "rec", Duration::from_secs(30));
+    let args = ["actor", "--robot", "pendulum", "--id", "a0", "--envs", "2", "--steps-per-batch", "2"];
+    let mut sent = Vec::new();
+    let first = hub.spawn(&[&args[..], &["--max-steps", "40"]].concat());
+    let (ok, out, err) = finish(first, Duration::from_secs(60));
+    assert!(ok, "{err}");
+    sent.push(last_json(&out)["batches_sent"].as_u64().unwrap());
+    // The same id again, twice at once.
+    let (b, c) = (
+        hub.spawn(&[&args[..], &["--max-steps", "400"]].concat()),
+        hub.spawn(&[&args[..], &["--max-steps", "400"]].concat()),
+    );
+    for p in [b, c] {
+        let (ok, out, err) = finish(p, Duration::from_secs(60));
+        assert!(ok, "{err}");
+        sent.push(last_json(&out)["batches_sent"].as_u64().unwrap());
+    }
+    interrupt(&rec);
+    let (ok, out, err) = finish(rec, Duration::from_secs(30));
+    assert!(ok, "{err}");
+    let summary = last_json(&out);
+    assert_eq!(summary["duplicates"], 0, "{summary}");
+    assert_eq!(summary["actors"]["a0"]["shared_id"], true, "{summary}");
+
+    let data = rwm_protocol::log::read_dataset(&[dir.path().to_owned()]).unwrap();
+    let mut epochs: std::collections::BTreeMap<u64, Vec<u64>> = Default::default();
+    for b in data.batches.iter().filter(|b| b.actor_id == "a0") {
+        epochs.entry(b.epoch).or_default().push(b.seq);
+    }
+    assert_eq!(epochs.len(), 3, "three processes, three epochs");
+    let mut got: Vec<u64> = epochs.values().map(|seqs| seqs.len() as u64).collect();
+    for seqs in epochs.values() {
+        assert_eq!(seqs, &(0..seqs.len() as u64).collect::<Vec<_>>(), "each epoch contiguous from 0");
+    }
+    got.sort_unstable();
+    sent.sort_unstable();
+    assert_eq!(got, sent, "every batch of every process");
 }
