@@ -192,3 +192,76 @@ fn a_restarted_actor_and_a_shared_id_lose_nothing() {
     sent.sort_unstable();
     assert_eq!(got, sent, "every batch of every process");
 }
+
+/// The pid of the `rwm` child started as `rwm <role> --id <id> ... --cluster <cluster>`.
+fn child_pid(role: &str, id: &str, cluster: &str) -> Option<i32> {
+    for entry in std::fs::read_dir("/proc").ok()?.flatten() {
+        let Ok(pid) = entry.file_name().to_string_lossy().parse::<i32>() else { continue };
+        let Ok(cmd) = std::fs::read(entry.path().join("cmdline")) else { continue };
+        let args: Vec<String> = cmd.split(|b| *b == 0).map(|a| String::from_utf8_lossy(a).into_owned()).collect();
+        let has = |w: &[&str]| args.windows(w.len()).any(|x| x.iter().zip(w).all(|(a, b)| a == b));
+        if has(&[role, "--id", id]) && has(&["--cluster", cluster]) {
+            return Some(pid);
+        }
+    }
+    None
+}
+
+#[allow(unsafe_code)]
+fn kill_hard(pid: i32) {
+    // SAFETY: kill(2) on a child process of the launcher this test started.
+    unsafe {
+        libc::kill(pid, libc::SIGKILL);
+    }
+}
+
+/// Under `rwm launch`, a SIGKILLed recorder and a SIGKILLed learner are restarted (after
+/// a backoff) and the cluster goes on: the run ends by its time budget, not by the crash,
+/// the new recorder's file holds the actor's spec, and the summary counts the restarts.
+#[test]
+fn the_launcher_restarts_a_killed_recorder_and_learner() {
+    let port = rwm_protocol::session::free_local_port().unwrap();
+    let cluster = format!("supervise-{port}");
+    let dir = tempfile::tempdir().unwrap();
+    let launch = std::process::Command::new(RWM)
+        .args(["launch", "--listen", &format!("tcp/127.0.0.1:{port}"), "--cluster", &cluster])
+        .args(["--actors", "1", "--ingest-only", "--imaginers", "0", "--duration", "25"])
+        .args(["--run-dir", dir.path().to_str().unwrap()])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let found = |role: &str, id: &str, old: Option<i32>| {
+        let end = std::time::Instant::now() + Duration::from_secs(30);
+        loop {
+            if let Some(pid) = child_pid(role, id, &cluster).filter(|p| Some(*p) != old) {
+                return pid;
+            }
+            assert!(std::time::Instant::now() < end, "no {role} {id} process");
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    };
+    // Once the actor runs, the cluster is up.
+    found("actor", "actor-0", None);
+    std::thread::sleep(Duration::from_secs(3));
+    let recorder = found("record", "recorder", None);
+    kill_hard(recorder);
+    let again = found("record", "recorder", Some(recorder));
+    assert_ne!(again, recorder);
+    let learner = found("learner", "learner", None);
+    kill_hard(learner);
+    found("learner", "learner", Some(learner));
+    let (ok, out, err) = finish(launch, Duration::from_secs(120));
+    assert!(ok, "{err}");
+    let summary = last_json(&out);
+    assert_eq!(summary["outcome"]["reason"], "time budget reached", "{summary}");
+    assert_eq!(summary["outcome"]["restarts"]["recorder"], 1, "{summary}");
+    assert_eq!(summary["outcome"]["restarts"]["learner"], 1, "{summary}");
+    assert!(err.contains("restarting it in"), "{err}");
+    let data = rwm_protocol::log::read_dataset(&[dir.path().join("mcap")]).unwrap();
+    assert!(data.files.len() >= 2, "the new recorder wrote its own file: {:?}", data.files);
+    for f in &data.files {
+        let one = rwm_protocol::log::read_dataset(&[f.path.clone()]).unwrap();
+        assert!(one.specs.contains_key("actor-0"), "{} lacks the actor's spec", f.path.display());
+    }
+}

@@ -371,7 +371,12 @@ struct ClusterState {
 fn spawn(exe: &Path, role: Role, id: &str, args: &[String], logs: &Path) -> anyhow::Result<ChildProc> {
     use std::os::unix::process::CommandExt;
     let log = logs.join(format!("{id}.log"));
-    let out = std::fs::File::create(&log).with_context(|| format!("cannot create {}", log.display()))?;
+    // Appended to: a restarted child's log follows its crash.
+    let out = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&log)
+        .with_context(|| format!("cannot create {}", log.display()))?;
     let err = out.try_clone()?;
     let child = Command::new(exe)
         .args(args)
@@ -428,6 +433,31 @@ struct Outcome {
     real_transitions_at_success: Option<f64>,
     /// Policy version evaluated then.
     policy_version_at_success: Option<f64>,
+    /// Restarts of crashed children, by id.
+    restarts: BTreeMap<String, usize>,
+}
+
+/// First wait before restarting a crashed child; it doubles per restart up to [`MAX_BACKOFF`].
+const FIRST_BACKOFF: Duration = Duration::from_secs(1);
+/// Longest wait before a restart.
+const MAX_BACKOFF: Duration = Duration::from_secs(30);
+/// A child that crashes this many times within [`CRASH_WINDOW`] is not restarted again:
+/// the launcher stops the cluster, naming its log.
+const MAX_CRASHES: usize = 5;
+/// See [`MAX_CRASHES`].
+const CRASH_WINDOW: Duration = Duration::from_secs(120);
+
+/// A crashed child waiting for its restart.
+struct PendingRestart {
+    due: Instant,
+    role: Role,
+    id: String,
+    args: Vec<String>,
+}
+
+/// The wait before restart number `n` (1 for the first): 1, 2, 4, ... s, at most 30 s.
+fn backoff(n: usize) -> Duration {
+    FIRST_BACKOFF.saturating_mul(1u32 << n.saturating_sub(1).min(16)).min(MAX_BACKOFF)
 }
 
 fn supervise(
@@ -443,6 +473,8 @@ fn supervise(
     let mut last_line = Instant::now();
     let mut outcome = Outcome::default();
     let (mut streak, mut last_evaluated) = (0usize, None::<f64>);
+    let mut pending: Vec<PendingRestart> = Vec::new();
+    let mut crashes: BTreeMap<String, Vec<Instant>> = BTreeMap::new();
     loop {
         if stop.sleep(Duration::from_millis(200)) {
             outcome.reason = "interrupted".into();
@@ -478,27 +510,50 @@ fn supervise(
                 }
             }
         }
+        // A child that exits while the cluster runs crashed: it is restarted after a
+        // backoff (the learner resumes from its checkpoint and refills its replay from the
+        // run's MCAP files; a new recorder starts a new file), unless it crash-loops.
         let mut i = 0;
         while i < children.len() {
             if let Ok(Some(status)) = children[i].child.try_wait() {
                 let c = children.remove(i);
-                match c.role {
-                    Role::Actor => eprintln!("\nrwm: actor {} exited ({status}); the cluster goes on", c.id),
-                    Role::Imaginer => {
-                        eprintln!("\nrwm: imaginer {} exited ({status}); starting a replacement", c.id);
-                        children.push(spawn(exe, c.role, &c.id, &c.args, logs)?);
-                    }
-                    _ => bail!(
-                        "the {} {} exited ({status}); its log {}:\n{}",
+                let times = crashes.entry(c.id.clone()).or_default();
+                times.retain(|t| t.elapsed() < CRASH_WINDOW);
+                times.push(Instant::now());
+                if times.len() >= MAX_CRASHES {
+                    bail!(
+                        "the {} {} exited {} times within {} s ({status}), so it is not restarted again; its log {}:\n{}",
                         c.role,
                         c.id,
+                        times.len(),
+                        CRASH_WINDOW.as_secs(),
                         c.log.display(),
                         tail(&c.log, 15)
-                    ),
+                    );
                 }
+                let n = outcome.restarts.entry(c.id.clone()).or_default();
+                *n += 1;
+                let wait = backoff(*n);
+                eprintln!(
+                    "\nrwm: the {} {} exited ({status}); restarting it in {:.0} s (restart {n}; log {})",
+                    c.role,
+                    c.id,
+                    wait.as_secs_f64(),
+                    c.log.display()
+                );
+                pending.push(PendingRestart { due: Instant::now() + wait, role: c.role, id: c.id, args: c.args });
                 continue;
             }
             i += 1;
+        }
+        let mut j = 0;
+        while j < pending.len() {
+            if Instant::now() >= pending[j].due {
+                let p = pending.remove(j);
+                children.push(spawn(exe, p.role, &p.id, &p.args, logs)?);
+                continue;
+            }
+            j += 1;
         }
         if last_line.elapsed() >= Duration::from_secs(if tty { 1 } else { 10 }) {
             let line = progress_line(&state.lock().unwrap_or_else(|p| p.into_inner()), started.elapsed());
@@ -620,6 +675,13 @@ mod tests {
 
     fn report(steps_per_s: f64) -> MetricsMessage {
         MetricsMessage::now("actor", "a", 0, [(names::STEPS_PER_SECOND.to_owned(), steps_per_s)].into())
+    }
+
+    #[test]
+    fn restarts_back_off_to_a_ceiling() {
+        let waits: Vec<u64> = (1..=8).map(|n| backoff(n).as_secs()).collect();
+        assert_eq!(waits, [1, 2, 4, 8, 16, 30, 30, 30]);
+        assert_eq!(backoff(usize::MAX), MAX_BACKOFF);
     }
 
     #[test]
