@@ -261,7 +261,7 @@ fn the_launcher_restarts_a_killed_recorder_and_learner() {
     let data = rwm_protocol::log::read_dataset(&[dir.path().join("mcap")]).unwrap();
     assert!(data.files.len() >= 2, "the new recorder wrote its own file: {:?}", data.files);
     for f in &data.files {
-        let one = rwm_protocol::log::read_dataset(&[f.path.clone()]).unwrap();
+        let one = rwm_protocol::log::read_dataset(std::slice::from_ref(&f.path)).unwrap();
         assert!(one.specs.contains_key("actor-0"), "{} lacks the actor's spec", f.path.display());
     }
 }
