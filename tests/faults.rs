@@ -265,3 +265,53 @@ fn the_launcher_restarts_a_killed_recorder_and_learner() {
         assert!(one.specs.contains_key("actor-0"), "{} lacks the actor's spec", f.path.display());
     }
 }
+
+/// At-least-once delivery: the recorder is SIGKILLed mid-run and another starts 3 s later.
+/// The actor keeps what no recorder confirmed, resends it, and its exit confirmation holds:
+/// every batch it sent is in the recording (the killed recorder's file up to its last
+/// chunk, the new one's after), none lost (before: 16 % were missing after such a restart).
+#[test]
+fn a_killed_recorder_loses_no_batch() {
+    let hub = Hub::new("resend");
+    let dir = tempfile::tempdir().unwrap();
+    let dir_s = dir.path().display().to_string();
+    let rec_args = ["record", "--dir", &dir_s, "--flush-ms", "200"];
+    let mut r1 = hub.spawn(&[&rec_args[..], &["--id", "r1"]].concat());
+    hub.wait_alive(Role::Recorder, "r1", Duration::from_secs(30));
+    let a0 = hub.spawn(&[
+        "actor",
+        "--robot",
+        "pendulum",
+        "--id",
+        "a0",
+        "--envs",
+        "2",
+        "--steps-per-batch",
+        "2",
+        "--realtime",
+    ]);
+    hub.wait_metric(Role::Actor, "a0", names::BATCHES_SENT, |v| v >= 20.0, Duration::from_secs(30));
+    r1.kill().unwrap();
+    r1.wait().unwrap();
+    std::thread::sleep(Duration::from_secs(3));
+    let r2 = hub.spawn(&[&rec_args[..], &["--id", "r2"]].concat());
+    hub.wait_alive(Role::Recorder, "r2", Duration::from_secs(30));
+    let sent = hub.last_metric(Role::Actor, "a0", names::BATCHES_SENT).unwrap();
+    hub.wait_metric(Role::Actor, "a0", names::BATCHES_SENT, |v| v >= sent + 40.0, Duration::from_secs(30));
+    interrupt(&a0);
+    let (ok, out, err) = finish(a0, Duration::from_secs(30));
+    assert!(ok, "{err}");
+    interrupt(&r2);
+    let (okr, outr, errr) = finish(r2, Duration::from_secs(30));
+    assert!(okr, "{errr}");
+    let report = last_json(&out);
+    assert_eq!(report["recorder_confirmed"], true, "{report}");
+    assert_eq!(last_json(&outr)["gaps"], 0, "the new recorder has no hole left: {outr}");
+
+    let data = rwm_protocol::log::read_dataset(&[dir.path().to_owned()]).unwrap();
+    let mut seqs: Vec<u64> = data.batches.iter().filter(|b| b.actor_id == "a0").map(|b| b.seq).collect();
+    seqs.sort_unstable();
+    seqs.dedup();
+    let batches = report["batches_sent"].as_u64().unwrap();
+    assert_eq!(seqs, (0..batches).collect::<Vec<_>>(), "every batch sent is in the recording");
+}

@@ -375,6 +375,9 @@ impl Runner {
     /// fit the cluster's spec or hold non-finite values are counted and dropped.
     pub fn on_transitions(&mut self, key: &str, bytes: &[u8], now: f64) -> Vec<Out> {
         match TransitionBatch::from_bytes(bytes) {
+            // A resend is for recorders that missed it; this learner trained on it live or
+            // gets it from the recording when it restarts.
+            Ok(batch) if batch.resent => Vec::new(),
             Ok(batch) => self.admit(key, &batch, now),
             Err(e) => {
                 self.count_bad(key, &e, now);

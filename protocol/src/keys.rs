@@ -126,9 +126,9 @@ impl Keys {
     pub fn all_imaginer_rollouts(&self) -> String {
         format!("{}/imaginer/*/rollouts", self.prefix)
     }
-    /// `recorder/<id>/progress`: queryable; JSON map actor id -> batches written
-    /// (the next expected sequence number), so an actor can confirm before it exits
-    /// that everything it sent is on disk.
+    /// `recorder/<id>/progress`: queryable; JSON map actor id -> the prefix of its newest
+    /// epoch's batches that is written and fsynced (every seq below it is on disk), so an
+    /// actor can forget what is safe, resend what is not, and confirm before it exits.
     pub fn recorder_progress(&self, recorder: &str) -> String {
         format!("{}/recorder/{recorder}/progress", self.prefix)
     }

@@ -12,6 +12,7 @@
 //! - [`log`]: MCAP files: the recorder's rotating writer and the dataset reader.
 #![warn(missing_docs)]
 
+pub mod delivery;
 pub mod error;
 pub mod keys;
 pub mod log;

@@ -13,6 +13,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
 use rwm_actors::{Robot, StepBatch};
+use rwm_protocol::delivery::Unconfirmed;
 use rwm_protocol::metrics::{names, unix_ns};
 use rwm_protocol::spec::{mismatch, spec_digest};
 use rwm_protocol::{session, Keys, RobotSpec, Role, TransitionBatch, Weights, Wire};
@@ -78,6 +79,11 @@ pub struct ActorArgs {
     /// at the default pose, contact links with colliders)
     #[arg(long)]
     pub skip_check: bool,
+    /// Most MiB of sent batches kept until a recorder confirms them on disk (resent after a
+    /// recorder restart or a link cut); when reached, the robot stops stepping until
+    /// confirmations free space. 0 keeps nothing (no resend)
+    #[arg(long, default_value_t = 256)]
+    pub unconfirmed_mb: usize,
     /// Fill batches with synthetic values instead of stepping physics (for
     /// benchmarking the data plane alone; never for training).
     #[arg(long, hide = true)]
@@ -206,6 +212,12 @@ pub fn run_until(mut args: ActorArgs, stop: StopFlag) -> anyhow::Result<()> {
     // This process's epoch: a restart under the same id numbers its batches from 0 again.
     let epoch = unix_ns();
     let mut batch = TransitionBatch::default();
+    // At-least-once delivery: batches are kept until a recorder has them on disk (logged
+    // runs only: an unlogged actor has nobody to confirm).
+    let delivery = args.wait_recorder_s > 0.0 && args.unconfirmed_mb > 0;
+    let mut unconfirmed = Unconfirmed::new(args.unconfirmed_mb << 20);
+    let watch = ProgressWatch::start(&session, &keys, &id);
+    let mut paced_from = started;
 
     while !stop.is_set() && args.max_steps.is_none_or(|m| steps < m) {
         // Weights never taken up: the data-collection policy acts throughout. New weights
@@ -240,14 +252,42 @@ pub fn run_until(mut args: ActorArgs, stop: StopFlag) -> anyhow::Result<()> {
             batch.spec_digest.clone_from(&digest);
             batch.policy_version = policy.version();
             batch.sent_unix_ns = unix_ns();
+            batch.acked = unconfirmed.confirmed();
             let n = batch.count as u64;
-            publisher.put(batch.to_bytes()).wait().map_err(|e| anyhow::anyhow!("publishing batch {seq}: {e}"))?;
+            let bytes = batch.to_bytes();
+            if delivery {
+                unconfirmed.push(seq, bytes.clone(), Instant::now());
+            }
+            publisher.put(bytes).wait().map_err(|e| anyhow::anyhow!("publishing batch {seq}: {e}"))?;
             seq += 1;
             transitions_sent += n;
             batch = TransitionBatch::default();
+            if delivery {
+                keep_delivering(&mut unconfirmed, &watch, &publisher)?;
+                // The bound is reached: hold the robot (no more steps) until a recorder
+                // confirms; batches are never dropped.
+                if unconfirmed.is_full() {
+                    let paused = Instant::now();
+                    tracing::warn!(
+                        id,
+                        mb = unconfirmed.bytes() >> 20,
+                        "no recorder confirms the batches sent: the robot stops until one does (--unconfirmed-mb)"
+                    );
+                    while unconfirmed.is_full() && !stop.is_set() {
+                        keep_delivering(&mut unconfirmed, &watch, &publisher)?;
+                        std::thread::sleep(Duration::from_millis(20));
+                    }
+                    tracing::info!(
+                        id,
+                        seconds = paused.elapsed().as_secs_f64(),
+                        "confirmations came back: the robot goes on"
+                    );
+                    paced_from += paused.elapsed();
+                }
+            }
         }
         if args.realtime {
-            let due = started + Duration::from_secs_f64(steps as f64 * spec.dt);
+            let due = paced_from + Duration::from_secs_f64(steps as f64 * spec.dt);
             if let Some(wait) = due.checked_duration_since(Instant::now()) {
                 std::thread::sleep(wait);
             }
@@ -273,7 +313,17 @@ pub fn run_until(mut args: ActorArgs, stop: StopFlag) -> anyhow::Result<()> {
     spec.num_envs = args.envs as u32;
 
     // Clean stop: make sure a recorder has everything before leaving.
-    let confirmed = confirm_recorded(&session, &keys, &id, seq, Duration::from_secs(10));
+    let confirmed = if delivery {
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while watch.confirmed() < seq && Instant::now() < deadline {
+            keep_delivering(&mut unconfirmed, &watch, &publisher)?;
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        watch.confirmed() >= seq
+    } else {
+        confirm_recorded(&session, &keys, &id, seq, Duration::from_secs(10))
+    };
+    drop(watch);
     metrics.publish(
         steps * args.envs as u64,
         &[
@@ -292,6 +342,69 @@ pub fn run_until(mut args: ActorArgs, stop: StopFlag) -> anyhow::Result<()> {
     drop(_alive);
     let _ = session.close().wait();
     Ok(())
+}
+
+/// After this long without a confirmation the unconfirmed batches are sent again.
+const RESEND_AFTER: Duration = Duration::from_secs(3);
+
+/// Takes up the latest confirmation and resends what stalled.
+fn keep_delivering(
+    unconfirmed: &mut Unconfirmed,
+    watch: &ProgressWatch,
+    publisher: &zenoh::pubsub::Publisher<'_>,
+) -> anyhow::Result<()> {
+    unconfirmed.confirm(watch.confirmed());
+    for bytes in unconfirmed.due_for_resend(Instant::now(), RESEND_AFTER) {
+        publisher.put(bytes).wait().map_err(|e| anyhow::anyhow!("resending a batch: {e}"))?;
+    }
+    Ok(())
+}
+
+/// The highest progress any recorder reports for this actor (the prefix of its batches on
+/// disk), polled in the background so that the control loop never waits on a query.
+struct ProgressWatch {
+    confirmed: Arc<std::sync::atomic::AtomicU64>,
+    stop: Arc<std::sync::atomic::AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl ProgressWatch {
+    fn start(session: &zenoh::Session, keys: &Keys, id: &str) -> Self {
+        use std::sync::atomic::Ordering;
+        let confirmed = Arc::new(std::sync::atomic::AtomicU64::new(0));
+        let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let (session, key, id) = (session.clone(), keys.all_recorder_progress(), id.to_owned());
+        let (c, s) = (confirmed.clone(), stop.clone());
+        let thread = std::thread::spawn(move || {
+            while !s.load(Ordering::Relaxed) {
+                if let Ok(replies) = session.get(&key).timeout(Duration::from_millis(500)).wait() {
+                    while let Ok(reply) = replies.recv() {
+                        let Ok(sample) = reply.result() else { continue };
+                        let progress: std::collections::BTreeMap<String, u64> =
+                            serde_json::from_slice(&sample.payload().to_bytes()).unwrap_or_default();
+                        if let Some(&p) = progress.get(&id) {
+                            c.fetch_max(p, Ordering::Relaxed);
+                        }
+                    }
+                }
+                std::thread::sleep(Duration::from_millis(200));
+            }
+        });
+        Self { confirmed, stop, thread: Some(thread) }
+    }
+
+    fn confirmed(&self) -> u64 {
+        self.confirmed.load(std::sync::atomic::Ordering::Relaxed)
+    }
+}
+
+impl Drop for ProgressWatch {
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
 }
 
 /// Waits until some recorder reports having batches `0..sent` of actor `id`.

@@ -111,7 +111,12 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
     match cmd {
         BenchCommand::Sim(args) => sim::run(args),
         BenchCommand::DataPlane { actors, envs, steps_per_batch, seconds } => {
-            data_plane(actors, envs, steps_per_batch, seconds)
+            // Side by side: fire and forget, then with every batch kept until a recorder
+            // confirms it on disk (the default).
+            for unconfirmed_mb in [0, 256] {
+                data_plane(actors, envs, steps_per_batch, seconds, unconfirmed_mb)?;
+            }
+            Ok(())
         }
         BenchCommand::Imagination { envs, steps, gru_hidden, gru_layers, rollouts, device } => {
             imagination(envs, steps, gru_hidden, gru_layers, rollouts, device.resolve()?)
@@ -144,7 +149,13 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
     }
 }
 
-fn data_plane(actors: usize, envs: usize, steps_per_batch: usize, seconds: f64) -> anyhow::Result<()> {
+fn data_plane(
+    actors: usize,
+    envs: usize,
+    steps_per_batch: usize,
+    seconds: f64,
+    unconfirmed_mb: usize,
+) -> anyhow::Result<()> {
     let port = free_local_port()?;
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let cluster = format!("bench-{port}");
@@ -154,8 +165,9 @@ fn data_plane(actors: usize, envs: usize, steps_per_batch: usize, seconds: f64) 
     let exe = std::env::current_exe()?;
     let net = ["--connect", &endpoint, "--cluster", &cluster];
     println!(
-        "rwm bench data-plane: {actors} synthetic actor process(es) x {envs} envs, {} transitions per batch, {seconds} s, recorder -> {}",
+        "rwm bench data-plane: {actors} synthetic actor process(es) x {envs} envs flat out, {} transitions per batch, {seconds} s, {}, recorder -> {}",
         envs * steps_per_batch,
+        if unconfirmed_mb == 0 { "no resend buffer".to_owned() } else { format!("batches kept until confirmed on disk (--unconfirmed-mb {unconfirmed_mb})") },
         dir.display()
     );
     let spawn = |args: &[&str]| -> anyhow::Result<Child> {
@@ -172,7 +184,7 @@ fn data_plane(actors: usize, envs: usize, steps_per_batch: usize, seconds: f64) 
     wait_for(&session, &keys, Role::Recorder)?;
     let max_steps = "1000000000".to_owned();
     let mut children = Vec::new();
-    let (envs_s, spb_s) = (envs.to_string(), steps_per_batch.to_string());
+    let (envs_s, spb_s, mb_s) = (envs.to_string(), steps_per_batch.to_string(), unconfirmed_mb.to_string());
     for i in 0..actors {
         let id = format!("bench-{i}");
         children.push(spawn(&[
@@ -186,6 +198,10 @@ fn data_plane(actors: usize, envs: usize, steps_per_batch: usize, seconds: f64) 
             &spb_s,
             "--max-steps",
             &max_steps,
+            "--realtime",
+            "false",
+            "--unconfirmed-mb",
+            &mb_s,
         ])?);
     }
     let started = Instant::now();

@@ -134,6 +134,7 @@ pub fn run_until(mut args: RecordArgs, stop: StopFlag) -> anyhow::Result<()> {
     let mut specs: std::collections::BTreeMap<String, RobotSpec> = Default::default();
     let mut bad = BadMessages::new();
     let mut refused = 0u64;
+    let mut unsynced: std::collections::BTreeSet<String> = Default::default();
     let mut asked: std::collections::HashMap<String, Instant> = Default::default();
     let flush_every = Duration::from_millis(args.flush_ms.max(10));
     let (mut last_flush, mut last_report, started) = (Instant::now(), Instant::now(), Instant::now());
@@ -204,7 +205,7 @@ pub fn run_until(mut args: RecordArgs, stop: StopFlag) -> anyhow::Result<()> {
                     continue;
                 }
                 let was_shared = seqs.actors().get(&batch.actor_id).is_some_and(|s| s.shared);
-                let verdict = seqs.observe(&batch.actor_id, batch.epoch, batch.seq, batch.count as u64);
+                let verdict = seqs.observe(&batch.actor_id, batch.epoch, batch.seq, batch.count as u64, batch.acked);
                 if !was_shared && seqs.actors().get(&batch.actor_id).is_some_and(|s| s.shared) {
                     tracing::warn!(
                         actor = batch.actor_id,
@@ -221,14 +222,11 @@ pub fn run_until(mut args: RecordArgs, stop: StopFlag) -> anyhow::Result<()> {
                     Verdict::Gap { missing } => {
                         tracing::warn!(actor = batch.actor_id, seq = batch.seq, missing, "gap in the actor's sequence")
                     }
-                    Verdict::InOrder => {}
+                    Verdict::InOrder | Verdict::Filled => {}
                 }
                 writer.write_batch(&key, &batch, &bytes, at_ns)?;
                 window_transitions += batch.count as u64;
-                progress
-                    .lock()
-                    .unwrap_or_else(|p| p.into_inner())
-                    .insert(batch.actor_id.clone(), seqs.actors()[&batch.actor_id].next);
+                unsynced.insert(batch.actor_id.clone());
             }
             Err(RecvTimeoutError::Timeout) => {
                 // Stop once the queue has been quiet for a moment after the signal.
@@ -241,6 +239,11 @@ pub fn run_until(mut args: RecordArgs, stop: StopFlag) -> anyhow::Result<()> {
         if last_flush.elapsed() >= flush_every {
             writer.flush()?;
             last_flush = Instant::now();
+            // Progress counts only what is on disk: an actor may forget batches below it.
+            let mut p = progress.lock().unwrap_or_else(|p| p.into_inner());
+            for actor in std::mem::take(&mut unsynced) {
+                p.insert(actor.clone(), seqs.actors()[&actor].prefix);
+            }
         }
         if last_report.elapsed() >= Duration::from_secs(1) {
             let rate = window_transitions as f64 / window_start.elapsed().as_secs_f64();

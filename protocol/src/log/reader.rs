@@ -29,6 +29,8 @@ pub struct Dataset {
     pub files: Vec<FileReport>,
     /// Messages that did not decode (counted, skipped).
     pub bad_messages: usize,
+    /// Batches found in more than one file, kept once.
+    pub repeated: usize,
 }
 
 impl Dataset {
@@ -55,7 +57,9 @@ pub fn mcap_files(path: &Path) -> anyhow::Result<Vec<PathBuf>> {
     }
 }
 
-/// Reads every file (or folder of files) in `paths`.
+/// Reads every file (or folder of files) in `paths`. A batch is identified by (actor,
+/// epoch, seq): one that is in two files (written by a recorder that was killed before it
+/// could confirm it, then resent to the next) is kept once.
 pub fn read_dataset(paths: &[PathBuf]) -> anyhow::Result<Dataset> {
     let mut data = Dataset::default();
     for p in paths {
@@ -63,6 +67,10 @@ pub fn read_dataset(paths: &[PathBuf]) -> anyhow::Result<Dataset> {
             read_file(&file, &mut data)?;
         }
     }
+    let mut seen = std::collections::HashSet::new();
+    let before = data.batches.len();
+    data.batches.retain(|b| seen.insert((b.actor_id.clone(), b.epoch, b.seq)));
+    data.repeated = before - data.batches.len();
     Ok(data)
 }
 

@@ -110,11 +110,15 @@ impl LogWriter {
         Ok(())
     }
 
-    /// Ends the current chunk and flushes it to disk, so that a crash after this
-    /// loses nothing written before it.
+    /// Ends the current chunk, flushes it and fsyncs the file, so that a crash (of the
+    /// process or of the machine) after this loses nothing written before it.
     pub fn flush(&mut self) -> anyhow::Result<()> {
         if let Some(f) = self.current.as_mut() {
             f.writer.flush().with_context(|| format!("flushing {}", f.path.display()))?;
+            // fsync applies to the file, whichever descriptor asks.
+            File::open(&f.path)
+                .and_then(|file| file.sync_data())
+                .with_context(|| format!("syncing {} to disk", f.path.display()))?;
         }
         Ok(())
     }
