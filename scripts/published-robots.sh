@@ -32,7 +32,7 @@ run "ANYmal C (anymal_c_simple_description)" --robot "$R/anymal_c_simple_descrip
 run "ANYmal C without a binding" --robot "$R/anymal_c_simple_description/urdf/anymal.urdf"
 run "Unitree Go2 (go2_description)" --robot "$R/go2_description/urdf/go2.urdf" --binding $B/go2.toml
 run "built-in g1" --robot g1
-run "Unitree G1 29 dof (g1_description)" --robot "$R/g1_description/urdf/g1_29dof_rev_1_0.urdf" --task g1_velocity
+run "Unitree G1 29 dof (g1_description)" --robot "$R/g1_description/urdf/g1_29dof_rev_1_0.urdf" --binding $B/g1.toml
 run "built-in arm7" --robot arm7
 run "Franka Panda (panda_description)" --robot "$R/panda_description/urdf/panda.urdf" --binding $B/panda.toml
 run "Universal Robots UR5, 6 joints (ur_description)" --robot "$R/ur_description/urdf/ur5_robot.urdf" --binding $B/ur5.toml

@@ -9,7 +9,7 @@ use serde::Serialize;
 use crate::binding::RobotBinding;
 use crate::error::ActorError;
 use crate::task::anymal::{privileged, AnymalConfig, AnymalVelocity};
-use crate::task::g1::{privileged as g1_privileged, G1Config, G1Velocity, G1_FEET};
+use crate::task::g1::{privileged as g1_privileged, G1Config, G1Velocity};
 use crate::task::SimTask;
 use crate::urdf::LoadOptions;
 use crate::{robot_model_by_name, Robot, StepBatch, VecEnv};
@@ -88,15 +88,19 @@ pub fn check_standing(
             let (feet, thighs) = (config.foot_links.clone(), config.thigh_links.clone());
             (Box::new(AnymalVelocity::new(config)), feet, thighs, Contact::Flags)
         }
-        "g1_velocity" if binding.is_none() => {
-            let config = G1Config { randomize: false, ..G1Config::default() };
+        "g1_velocity" => {
+            let mut config = G1Config::default();
+            if let Some(b) = binding {
+                config = config.with_binding(b)?;
+            }
+            config.randomize = false;
             let down = config.foot_down_height;
-            let feet = G1_FEET.iter().map(|f| (*f).to_owned()).collect();
+            let feet = config.feet.clone();
             (Box::new(G1Velocity::new(config)), feet, Vec::new(), Contact::SoleBelow(down))
         }
         other => {
             return Err(ActorError::Config(format!(
-                "the standing check is for legged robots (anymal_velocity with or without a binding, g1_velocity without); {other} has no feet to check"
+                "the standing check is for legged robots (anymal_velocity, g1_velocity); {other} has no feet to check"
             )))
         }
     };

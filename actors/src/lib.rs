@@ -93,8 +93,9 @@ pub fn sim_task_by_name(name: &str) -> Result<Box<dyn SimTask>, ActorError> {
 }
 
 /// The simulator task a binding names, with the binding's names and numbers. Tasks that
-/// take a binding: `anymal_velocity` (any 12-joint quadruped), `arm_reach` (any 7-joint
-/// arm), `pendulum_swingup`.
+/// take a binding: `anymal_velocity` (any 12-joint quadruped), `g1_velocity` (29-joint
+/// humanoids in the G1's joint order), `arm_reach` (any serial arm of 6 or more joints),
+/// `pendulum_swingup`.
 pub fn sim_task_with_binding(binding: &RobotBinding) -> Result<Box<dyn SimTask>, ActorError> {
     match binding.task.as_str() {
         "anymal_velocity" => Ok(Box::new(task::AnymalVelocity::new(task::anymal::AnymalConfig::default().with_binding(binding)?))),
@@ -102,9 +103,10 @@ pub fn sim_task_with_binding(binding: &RobotBinding) -> Result<Box<dyn SimTask>,
             Ok(Box::new(task::PendulumSwingup::new(task::pendulum::PendulumConfig::default().with_binding(binding)?)))
         }
         "arm_reach" => Ok(Box::new(task::ArmReach::new(task::ArmReachConfig::default().with_binding(binding)?))),
+        "g1_velocity" => Ok(Box::new(task::G1Velocity::new(task::G1Config::default().with_binding(binding)?))),
         other if TASKS.contains(&other) => Err(binding.error(
             "task",
-            format!("{other} does not take a binding yet (anymal_velocity, arm_reach and pendulum_swingup do); name the robot's parts as the built-in robot's"),
+            format!("{other} does not take a binding yet (anymal_velocity, g1_velocity, arm_reach and pendulum_swingup do); name the robot's parts as the built-in robot's"),
         )),
         other => Err(ActorError::UnknownTask { name: other.to_string(), known: TASKS.to_vec() }),
     }
@@ -242,11 +244,11 @@ mod tests {
         assert!(err.contains("\"slider\"") && err.contains("[\"hinge\"]"), "{err}");
     }
 
-    /// The built-in quadruped's and arm's binding files spell out their tasks' defaults:
+    /// The built-in quadruped's, arm's and humanoid's binding files spell out their tasks' defaults:
     /// with them, the robots step exactly as without.
     #[test]
     fn the_builtin_binding_files_are_the_task_defaults() {
-        for (robot, act_dim) in [("anymal", 12), ("arm7", 7)] {
+        for (robot, act_dim) in [("anymal", 12), ("arm7", 7), ("g1", 29)] {
             let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("robots/bindings/{robot}.toml"));
             let binding = RobotBinding::load(&path).unwrap();
             let mut plain = robot_by_name(robot, None, 2, 5).unwrap();

@@ -344,6 +344,18 @@ impl G1Gains {
 pub struct G1Config {
     /// Base link (default: `pelvis`).
     pub base_link: String,
+    /// The 29 actuated joints in the task's order (default: [`G1_JOINTS`]).
+    pub joints: Vec<String>,
+    /// q0 in the order of `joints` (default: [`G1_DEFAULT_POSE`]).
+    pub default_pose: Vec<f32>,
+    /// The two feet (left, right) whose soles are tracked (default: [`G1_FEET`]).
+    pub feet: Vec<String>,
+    /// The sole centre in each foot link's frame (default: [`G1_SOLE`]).
+    pub sole: [f32; 3],
+    /// The 26 links whose ground contact is a body contact (default: [`G1_CONTACT_LINKS`]).
+    pub contact_links: Vec<String>,
+    /// Effort limits per joint in place of the URDF's (default: the URDF's).
+    pub effort_limits: Option<Vec<f32>>,
     /// PD gains per joint group.
     pub gains: G1Gains,
     /// Target change per unit action (default: 0.5 rad).
@@ -398,6 +410,12 @@ impl Default for G1Config {
     fn default() -> Self {
         Self {
             base_link: "pelvis".into(),
+            joints: G1_JOINTS.iter().map(|j| (*j).to_owned()).collect(),
+            default_pose: G1_DEFAULT_POSE.to_vec(),
+            feet: G1_FEET.iter().map(|f| (*f).to_owned()).collect(),
+            sole: G1_SOLE,
+            contact_links: G1_CONTACT_LINKS.iter().map(|l| (*l).to_owned()).collect(),
+            effort_limits: None,
             gains: G1Gains::default(),
             action_scale: 0.5,
             substeps: 1,
@@ -473,17 +491,61 @@ impl Default for G1Velocity {
     }
 }
 
+impl G1Config {
+    /// These settings with a binding's names and numbers: a 29-joint humanoid in the G1's
+    /// joint order (legs, waist, arms), its two feet, its 26 body-contact links
+    /// (`undesired_contacts`). The sole point and the per-group gains stay the G1's.
+    pub fn with_binding(mut self, b: &crate::binding::RobotBinding) -> Result<Self, crate::ActorError> {
+        if !b.joints.is_empty() {
+            b.check_len("joints", Some(&b.joints), G1_NUM_JOINTS)?;
+            self.joints.clone_from(&b.joints);
+        }
+        b.check_len("default_pose", b.default_pose.as_deref(), G1_NUM_JOINTS)?;
+        b.check_len("effort_limits", b.effort_limits.as_deref(), G1_NUM_JOINTS)?;
+        b.check_len("feet", b.feet.as_deref(), 2)?;
+        b.check_len("undesired_contacts", b.undesired_contacts.as_deref(), G1_CONTACT_LINKS.len())?;
+        if let Some(v) = &b.default_pose {
+            self.default_pose.clone_from(v);
+        }
+        if let Some(v) = &b.feet {
+            self.feet.clone_from(v);
+        }
+        if let Some(v) = &b.undesired_contacts {
+            self.contact_links.clone_from(v);
+        }
+        if let Some(v) = &b.base_link {
+            self.base_link.clone_from(v);
+        }
+        self.effort_limits = b.effort_limits.clone().or(self.effort_limits);
+        self.action_scale = b.action_scale.unwrap_or(self.action_scale);
+        if let Some(n) = b.substeps {
+            if n == 0 {
+                return Err(b.error("substeps", "must be at least 1"));
+            }
+            self.substeps = n;
+        }
+        if b.kp.is_some() || b.kd.is_some() {
+            return Err(
+                b.error("kp", "g1_velocity has gains per joint group; they are the task's own (no binding key yet)")
+            );
+        }
+        Ok(self)
+    }
+}
+
 impl G1Velocity {
     /// The task with the given settings.
     pub fn new(config: G1Config) -> Self {
-        let joints = G1_JOINTS
+        let joints = config
+            .joints
             .iter()
-            .zip(G1_DEFAULT_POSE)
+            .zip(config.default_pose.iter().copied())
             .zip(G1_JOINT_GROUPS)
-            .map(|((name, q0), group)| {
+            .enumerate()
+            .map(|(j, ((name, q0), group))| {
                 let gains = config.gains.of(group);
                 JointRole {
-                    joint: (*name).to_string(),
+                    joint: name.clone(),
                     actuator: Some(ActuatorRole {
                         kp: gains.kp,
                         kd: gains.kd,
@@ -491,16 +553,14 @@ impl G1Velocity {
                         action_scale: config.action_scale,
                         wrap_error: false,
                         armature: 0.0,
-                        effort_limit: None,
+                        effort_limit: config.effort_limits.as_ref().and_then(|e| e.get(j).copied()),
                     }),
                 }
             })
             .collect();
-        let floating = FloatingBaseRole {
-            base_link: config.base_link.clone(),
-            contact_links: G1_CONTACT_LINKS.iter().map(|l| (*l).to_string()).collect(),
-        };
-        let soles = G1_FEET.iter().map(|foot| TrackedPoint { link: (*foot).to_string(), local: G1_SOLE }).collect();
+        let floating =
+            FloatingBaseRole { base_link: config.base_link.clone(), contact_links: config.contact_links.clone() };
+        let soles = config.feet.iter().map(|foot| TrackedPoint { link: foot.clone(), local: config.sole }).collect();
         Self { layouts: g1_layouts(), config, joints, floating, soles }
     }
 
@@ -657,7 +717,7 @@ impl SimTask for G1Velocity {
 
     fn reset_state(&self, rng: &mut dyn RngCore, q: &mut [f32], qdot: &mut [f32]) {
         let c = &self.config;
-        for ((q, qd), q0) in q.iter_mut().zip(qdot.iter_mut()).zip(G1_DEFAULT_POSE) {
+        for ((q, qd), &q0) in q.iter_mut().zip(qdot.iter_mut()).zip(&self.config.default_pose) {
             *q = if c.randomize {
                 q0 * rng.random_range(c.reset_joint_scale[0]..=c.reset_joint_scale[1])
                     + rng.random_range(-c.reset_joint_offset..=c.reset_joint_offset)
@@ -685,7 +745,7 @@ impl SimTask for G1Velocity {
         obs[obs::LIN_VEL].copy_from_slice(&base.to_base_frame(base.linear_velocity));
         obs[obs::ANG_VEL].copy_from_slice(&base.to_base_frame(base.angular_velocity));
         obs[obs::GRAVITY].copy_from_slice(&base.to_base_frame([0.0, 0.0, -1.0]));
-        for (j, q0) in G1_DEFAULT_POSE.iter().enumerate() {
+        for (j, q0) in self.config.default_pose.iter().enumerate() {
             obs[obs::JOINT_POS.start + j] = sensors.q[j] - q0;
             obs[obs::JOINT_VEL.start + j] = sensors.qdot[j];
             obs[obs::JOINT_TORQUE.start + j] = sensors.effort[j];
