@@ -39,6 +39,11 @@ fn batch(spec: &RobotSpec, actor: &str, seq: u64, count: usize, fill: f32) -> Ve
     b.to_bytes()
 }
 
+/// A pendulum actor paced at real time, 2 environments, 4 steps per batch.
+fn pendulum_actor(hub: &Hub, id: &str) -> std::process::Child {
+    hub.spawn(&["actor", "--robot", "pendulum", "--id", id, "--envs", "2", "--steps-per-batch", "4", "--realtime"])
+}
+
 #[test]
 fn forged_batches_and_specs_never_reach_the_recording() {
     let hub = Hub::new("hostile");
@@ -46,18 +51,7 @@ fn forged_batches_and_specs_never_reach_the_recording() {
     let dir_s = dir.path().display().to_string();
     let recorder = hub.spawn(&["record", "--id", "rec", "--dir", &dir_s, "--flush-ms", "100"]);
     hub.wait_alive(Role::Recorder, "rec", Duration::from_secs(30));
-    let a0 = hub.spawn(&[
-        "actor",
-        "--robot",
-        "pendulum",
-        "--id",
-        "a0",
-        "--envs",
-        "2",
-        "--steps-per-batch",
-        "4",
-        "--realtime",
-    ]);
+    let a0 = pendulum_actor(&hub, "a0");
     hub.wait_alive(Role::Actor, "a0", Duration::from_secs(30));
     hub.wait_metric(Role::Actor, "a0", names::BATCHES_SENT, |v| v >= 3.0, Duration::from_secs(30));
 
@@ -114,18 +108,7 @@ fn a_recorder_started_after_its_actor_still_logs_the_spec() {
     let dir_s = first.path().display().to_string();
     let r1 = hub.spawn(&["record", "--id", "r1", "--dir", &dir_s, "--flush-ms", "100"]);
     hub.wait_alive(Role::Recorder, "r1", Duration::from_secs(30));
-    let a0 = hub.spawn(&[
-        "actor",
-        "--robot",
-        "pendulum",
-        "--id",
-        "a0",
-        "--envs",
-        "2",
-        "--steps-per-batch",
-        "4",
-        "--realtime",
-    ]);
+    let a0 = pendulum_actor(&hub, "a0");
     hub.wait_metric(Role::Actor, "a0", names::BATCHES_SENT, |v| v >= 2.0, Duration::from_secs(30));
     interrupt(&r1);
     assert!(finish(r1, Duration::from_secs(30)).0);

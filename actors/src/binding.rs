@@ -87,6 +87,11 @@ impl RobotBinding {
         self.package_paths.iter().map(|p| base.join(p)).collect()
     }
 
+    /// How the robot description is loaded under `binding` (its package search paths).
+    pub fn load_options(binding: Option<&RobotBinding>) -> crate::LoadOptions {
+        crate::LoadOptions { package_paths: binding.map(Self::package_paths).unwrap_or_default(), ..Default::default() }
+    }
+
     /// An error about this binding's key `key`.
     pub fn error(&self, key: &str, message: impl std::fmt::Display) -> ActorError {
         ActorError::Binding {

@@ -11,7 +11,6 @@ use crate::error::ActorError;
 use crate::task::anymal::{privileged, AnymalConfig, AnymalVelocity};
 use crate::task::g1::{privileged as g1_privileged, G1Config, G1Velocity};
 use crate::task::SimTask;
-use crate::urdf::LoadOptions;
 use crate::{robot_model_by_name, Robot, StepBatch, VecEnv};
 
 /// A foot that touches the ground less than this share of the standing time is named.
@@ -72,10 +71,7 @@ pub fn check_standing(
         (None, Some(t), _) | (None, None, Some(t)) => t.to_owned(),
         (None, None, None) => "anymal_velocity".to_owned(),
     };
-    let options = LoadOptions {
-        package_paths: binding.map(RobotBinding::package_paths).unwrap_or_default(),
-        ..LoadOptions::default()
-    };
+    let options = RobotBinding::load_options(binding);
     let (model, _) = robot_model_by_name(name_or_path, options)?;
     let mut warnings = Vec::new();
     let (sim_task, feet, thighs, contact): (Box<dyn SimTask>, Vec<String>, Vec<String>, Contact) = match task.as_str() {
@@ -239,10 +235,7 @@ pub fn check_holding(
     seconds: f64,
 ) -> Result<HoldingCheck, ActorError> {
     use crate::task::arm_reach::{ArmIndex, ArmReach, ArmReachConfig};
-    let options = LoadOptions {
-        package_paths: binding.map(RobotBinding::package_paths).unwrap_or_default(),
-        ..LoadOptions::default()
-    };
+    let options = RobotBinding::load_options(binding);
     let (model, _) = robot_model_by_name(name_or_path, options)?;
     let mut config = ArmReachConfig::default();
     if let Some(b) = binding {

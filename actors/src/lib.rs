@@ -186,10 +186,7 @@ pub fn robot_with_binding(
     num_envs: usize,
     seed: u64,
 ) -> Result<VecEnv, ActorError> {
-    let options = LoadOptions {
-        package_paths: binding.map(RobotBinding::package_paths).unwrap_or_default(),
-        ..LoadOptions::default()
-    };
+    let options = RobotBinding::load_options(binding);
     let (model, default_task) = robot_model_by_name(name_or_path, options)?;
     if let Some(b) = binding {
         if let Some(t) = task.filter(|t| *t != b.task) {
