@@ -313,16 +313,14 @@ pub fn run_until(mut args: ActorArgs, stop: StopFlag) -> anyhow::Result<()> {
     spec.num_envs = args.envs as u32;
 
     // Clean stop: make sure a recorder has everything before leaving.
-    let confirmed = if delivery {
-        let deadline = Instant::now() + Duration::from_secs(10);
-        while watch.confirmed() < seq && Instant::now() < deadline {
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while watch.confirmed() < seq && Instant::now() < deadline {
+        if delivery {
             keep_delivering(&mut unconfirmed, &watch, &publisher)?;
-            std::thread::sleep(Duration::from_millis(20));
         }
-        watch.confirmed() >= seq
-    } else {
-        confirm_recorded(&session, &keys, &id, seq, Duration::from_secs(10))
-    };
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let confirmed = watch.confirmed() >= seq;
     drop(watch);
     metrics.publish(
         steps * args.envs as u64,
@@ -405,31 +403,6 @@ impl Drop for ProgressWatch {
             let _ = t.join();
         }
     }
-}
-
-/// Waits until some recorder reports having batches `0..sent` of actor `id`.
-fn confirm_recorded(
-    session: &zenoh::Session,
-    keys: &rwm_protocol::Keys,
-    id: &str,
-    sent: u64,
-    timeout: Duration,
-) -> bool {
-    let deadline = Instant::now() + timeout;
-    while Instant::now() < deadline {
-        if let Ok(replies) = session.get(keys.all_recorder_progress()).timeout(Duration::from_millis(500)).wait() {
-            while let Ok(reply) = replies.recv() {
-                let Ok(sample) = reply.result() else { continue };
-                let progress: std::collections::BTreeMap<String, u64> =
-                    serde_json::from_slice(&sample.payload().to_bytes()).unwrap_or_default();
-                if progress.get(id).copied().unwrap_or(0) >= sent {
-                    return true;
-                }
-            }
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    false
 }
 
 /// Synthetic transitions of the spec's shape (data-plane benchmark only).

@@ -92,7 +92,7 @@ pub fn run(args: ExportArgs) -> anyhow::Result<()> {
             _ => 3.0,
         };
         for (m, v) in mean.iter().zip(var) {
-            let z = if row < 2 { 1.0 } else { standard_normal(&mut rng) };
+            let z: f32 = if row < 2 { 1.0 } else { rng.sample(rand_distr::StandardNormal) };
             obs.push(m + scale * z * v.max(1e-8).sqrt());
         }
     }
@@ -146,12 +146,6 @@ pub fn run(args: ExportArgs) -> anyhow::Result<()> {
         })
     );
     Ok(())
-}
-
-/// A standard normal sample (Box-Muller; the workspace has no rand_distr).
-fn standard_normal(rng: &mut impl Rng) -> f32 {
-    let (u, v): (f32, f32) = (rng.random(), rng.random());
-    (-2.0 * (1.0 - u).ln()).sqrt() * (2.0 * std::f32::consts::PI * v).cos()
 }
 
 /// The folder holding policy.json + policy.safetensors for a policy, checkpoint or run folder.
