@@ -125,6 +125,9 @@ pub struct ImaginersConfig {
     /// Where the world model and the policy run (default: auto, CUDA when libtorch sees a
     /// GPU; `rwm imaginer --device`).
     pub device: DeviceChoice,
+    /// RWM-U's lambda: an imagined step's reward loses lambda times the world model's
+    /// ensemble disagreement (default: 0, off; needs `learner.mbpo.ensemble` > 1).
+    pub uncertainty_penalty: f64,
 }
 
 impl Default for ClusterConfig {
@@ -171,6 +174,7 @@ impl Default for ImaginersConfig {
             horizon: 0,
             observation_noise: true,
             device: DeviceChoice::Auto,
+            uncertainty_penalty: 0.0,
         }
     }
 }
@@ -189,6 +193,7 @@ impl ImaginersConfig {
             deterministic_model: self.deterministic_model,
             horizon: self.horizon,
             observation_noise: self.observation_noise,
+            uncertainty_penalty: self.uncertainty_penalty,
         }
     }
 }

@@ -22,3 +22,42 @@ fn train_model_free_on_anymal_prints_a_finite_summary() {
     let track = summary["final_tracking"].as_f64().unwrap();
     assert!(step.is_finite() && track > 0.0 && track <= 1.0, "{summary}");
 }
+
+/// `--record`: every transition PPO collected is in the MCAP files, in order, one batch per
+/// iteration, with the robot's spec; `rwm pretrain` takes them as a recording of the
+/// task (the spec digest matches the cluster's).
+#[test]
+fn a_recorded_model_free_run_is_a_dataset_rwm_pretrain_trains_on() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("rec");
+    let out = Command::new(env!("CARGO_BIN_EXE_rwm"))
+        .args(["train-model-free", "--robot", "anymal", "--envs", "4", "--steps-per-iteration", "8"])
+        .args(["--iterations", "40", "--print-every-s", "60", "--seed", "5", "--init-std", "0.1", "--record"])
+        .arg(&rec)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let data = rwm_protocol::log::read_dataset(&[rec.join("mcap")]).unwrap();
+    assert_eq!(data.specs.len(), 1, "{:?}", data.specs.keys());
+    let seqs: Vec<u64> = data.batches.iter().map(|b| b.seq).collect();
+    assert_eq!(seqs, (0..40).collect::<Vec<_>>());
+    assert_eq!(data.transitions(), 40 * 8 * 4);
+    assert!(data.batches.iter().all(|b| b.count == 32 && b.obs.iter().all(|x| x.is_finite())));
+    // Each environment's steps run on within an episode, as an actor's do.
+    let first = &data.batches[0];
+    assert_eq!(&first.env[..8], &[0, 1, 2, 3, 0, 1, 2, 3]);
+
+    let pre = dir.path().join("pre");
+    let out = Command::new(env!("CARGO_BIN_EXE_rwm"))
+        .args(["pretrain", "--robot", "anymal", "--steps", "20", "--report-every", "10", "--dataset"])
+        .arg(rec.join("mcap"))
+        .arg("--out")
+        .arg(&pre)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+    let summary: serde_json::Value = serde_json::from_str(stdout.lines().last().unwrap()).unwrap();
+    assert_eq!(summary["steps"], 20, "{summary}");
+    assert!(summary["training_transitions"].as_u64().unwrap() > 1000, "{summary}");
+}

@@ -37,11 +37,21 @@ pub struct ImaginationConfig {
     /// Add the task's uniform noise ([`Task::policy_observation_noise`]) to the policy's
     /// imagined inputs (default: true).
     pub observation_noise: bool,
+    /// lambda of RWM-U's penalty: each imagined step's reward loses lambda * u, u the
+    /// world model's ensemble disagreement (`StepPrediction::epistemic` in rwm-nets); 0 (the
+    /// default) or a model without an ensemble: no penalty.
+    pub uncertainty_penalty: f64,
 }
 
 impl Default for ImaginationConfig {
     fn default() -> Self {
-        ImaginationConfig { steps: 100, deterministic_model: false, horizon: 0, observation_noise: true }
+        ImaginationConfig {
+            steps: 100,
+            deterministic_model: false,
+            horizon: 0,
+            observation_noise: true,
+            uncertainty_penalty: 0.0,
+        }
     }
 }
 
@@ -69,6 +79,9 @@ pub struct ImaginationStats {
     /// Mean per step of each reward term (weighted, times dt), in the order of
     /// [`Task::reward_terms`].
     pub terms: Vec<f64>,
+    /// Mean per step of the ensemble's disagreement u (0 without an ensemble); the
+    /// reward above already lost `uncertainty_penalty * u`.
+    pub mean_uncertainty: f64,
 }
 
 /// Per-environment imagination state.
@@ -215,6 +228,7 @@ impl Imagination {
             let next_obs = to_vec(&model.sample(&pred, cfg.deterministic_model));
             let next_priv = to_vec(&pred.privileged());
             let term_prob = to_vec(&pred.termination_probability());
+            let uncertainty = pred.epistemic().map(|u| to_vec(&u));
             let applied = to_vec(&applied);
 
             out.policy_obs.extend_from_slice(&pobs);
@@ -235,13 +249,16 @@ impl Imagination {
                     command,
                 );
                 *age += 1;
+                let u = uncertainty.as_ref().map_or(0.0, |u| f64::from(u[e]));
+                stats.mean_uncertainty += u;
+                let reward = r.reward - (cfg.uncertainty_penalty * u) as f32;
                 let terminated = r.terminated || term_prob[e] > 0.5;
                 let truncated = !terminated && *age >= horizon;
-                out.reward.push(r.reward);
+                out.reward.push(reward);
                 out.terminated.push(terminated);
                 out.truncated.push(truncated);
                 out.timeout_value.push(0.0);
-                stats.mean_reward += r.reward as f64;
+                stats.mean_reward += f64::from(reward);
                 for (sum, &term) in stats.terms.iter_mut().zip(&r.terms) {
                     *sum += f64::from(term);
                 }
@@ -297,6 +314,7 @@ impl Imagination {
         self.hidden = Some(hidden);
         stats.steps = t_steps * envs;
         stats.mean_reward /= stats.steps.max(1) as f64;
+        stats.mean_uncertainty /= stats.steps.max(1) as f64;
         for sum in &mut stats.terms {
             *sum /= stats.steps.max(1) as f64;
         }

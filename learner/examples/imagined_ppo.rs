@@ -9,7 +9,9 @@
 //! ROBOT (anymal), ENVS (256), STEPS (32), PERSISTENT (1), HORIZON (100), NOISE (1),
 //! EVAL_EVERY (25 iterations), HIDDEN, GAIN, INIT_STD (a fresh policy with these sizes, actor
 //! output gain and initial std instead of the checkpoint's), DETERMINISTIC (0: sample
-//! o_{t+1}; 1: the predicted mean).
+//! o_{t+1}; 1: the predicted mean), SKIP (0: the share of the recording's first batches
+//! left out of the replay), PENALTY (0: RWM-U's lambda on the ensemble's disagreement),
+//! the ensemble is the checkpoint's.
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -37,6 +39,7 @@ fn main() -> anyhow::Result<()> {
         horizon: env_or("HORIZON", 100usize),
         observation_noise: env_or("NOISE", 1u8) == 1,
         deterministic_model: env_or("DETERMINISTIC", 0u8) == 1,
+        uncertainty_penalty: env_or("PENALTY", 0.0f64),
     };
     let eval_every = env_or("EVAL_EVERY", 25usize);
     tch::set_num_threads(1);
@@ -63,7 +66,10 @@ fn main() -> anyhow::Result<()> {
     let dataset = rwm_protocol::log::read_dataset(std::slice::from_ref(&data))?;
     let digest = spec_digest(&spec);
     let mut added = 0;
-    for b in dataset.batches.iter().filter(|b| b.spec_digest == digest) {
+    // SKIP: the share of the recording's first batches left out of the replay (e.g. the
+    // early, falling policies of a model-free run).
+    let skip = (env_or("SKIP", 0.0f64) * dataset.batches.len() as f64) as usize;
+    for b in dataset.batches.iter().skip(skip).filter(|b| b.spec_digest == digest) {
         added += mbpo.add_transitions(b)?;
     }
     let history = mbpo.config().world_model.history;
@@ -96,9 +102,10 @@ fn main() -> anyhow::Result<()> {
         let _ = mbpo.publish_policy()?;
         let terms: Vec<String> = stats.terms.iter().map(|t| format!("{t:.4}")).collect();
         let mut line = format!(
-            "it {it:4} {:6.0}s imagined/step {:.4} term {} timeout {} std {:.3} vloss {:.4} kl {:.4} | {}",
+            "it {it:4} {:6.0}s imagined/step {:.4} u {:.4} term {} timeout {} std {:.3} vloss {:.4} kl {:.4} | {}",
             started.elapsed().as_secs_f64(),
             stats.mean_reward,
+            stats.mean_uncertainty,
             stats.terminations,
             stats.time_outs,
             update.action_std,

@@ -306,6 +306,7 @@ fn collect_rollout(
     tracker: &mut EpisodeTracker,
     mirror: &mut RewardMirror,
     scratch: &mut StepBatch,
+    on_steps: &mut dyn FnMut(&StepBatch),
 ) -> Result<RolloutBatch, ModelFreeError> {
     let info = env.info().clone();
     let (e, o, a) = (info.num_envs, info.layouts.policy_observation.dim, info.layouts.action.dim);
@@ -336,6 +337,7 @@ fn collect_rollout(
         // The environment clips a_t to [-1, 1]; PPO keeps the sample it was drawn as.
         scratch.clear();
         env.step(&actions, scratch)?;
+        on_steps(scratch);
         batch.actions.extend_from_slice(&actions);
 
         let mut timed_out = Vec::new();
@@ -367,9 +369,17 @@ fn collect_rollout(
 }
 
 /// Trains a policy with PPO on the simulator; `on_iteration` sees every iteration's report.
-pub fn train(
+pub fn train(cfg: &ModelFreeConfig, on_iteration: impl FnMut(&IterationReport)) -> Result<TrainedPolicy, ModelFreeError> {
+    train_recording(cfg, on_iteration, |_| {})
+}
+
+/// [`train`], and `on_steps` sees every simulator step's transitions (one row per
+/// environment, as an actor would publish them): the data of a sequence of suboptimal
+/// policies, which is what the paper pretrains RWM on (section A.4.3).
+pub fn train_recording(
     cfg: &ModelFreeConfig,
     mut on_iteration: impl FnMut(&IterationReport),
+    mut on_steps: impl FnMut(&StepBatch),
 ) -> Result<TrainedPolicy, ModelFreeError> {
     if cfg.envs == 0 || cfg.steps_per_iteration == 0 {
         return Err(ModelFreeError::Config(format!(
@@ -401,7 +411,15 @@ pub fn train(
     for iteration in 0..cfg.iterations {
         mirror.clear();
         let t0 = Instant::now();
-        let batch = collect_rollout(&mut env, &ppo, cfg.steps_per_iteration, &mut tracker, &mut mirror, &mut scratch)?;
+        let batch = collect_rollout(
+            &mut env,
+            &ppo,
+            cfg.steps_per_iteration,
+            &mut tracker,
+            &mut mirror,
+            &mut scratch,
+            &mut on_steps,
+        )?;
         let t1 = Instant::now();
         let sampling_threads = tch::get_num_threads();
         tch::set_num_threads(match cfg.update_threads {

@@ -737,6 +737,10 @@ pub struct MbpoConfig {
     pub gru_layers: usize,
     /// Head hidden units (paper: 128; default: 64).
     pub head_hidden: usize,
+    /// Observation mean heads on the shared GRU (default: 1; more: RWM-U's bootstrap
+    /// ensemble, whose disagreement the imaginers can charge to the reward,
+    /// `imaginers.uncertainty_penalty`).
+    pub ensemble: usize,
     /// Policy and value hidden layers (paper: 128, 128, 128; default: 64, 64, which
     /// learned the swing-up in 286 s where 128 x 3 needed 329-482 s, PPO being most of
     /// the learner's time on one core).
@@ -777,6 +781,7 @@ impl Default for MbpoConfig {
             gru_hidden: 64,
             gru_layers: 1,
             head_hidden: 64,
+            ensemble: 1,
             policy_hidden: vec![64, 64],
             policy_init_std: 1.0,
             policy_output_gain: 1.0,
@@ -857,6 +862,7 @@ impl Mbpo {
         model.gru_hidden = cfg.gru_hidden;
         model.gru_layers = cfg.gru_layers;
         model.head_hidden = cfg.head_hidden;
+        model.ensemble = cfg.ensemble;
         let trainer = WorldModelTrainer::new(cfg.world_model.clone(), model, device)?;
         let mut policy = PolicyConfig::new(spec.policy_obs_dim(), spec.act_dim());
         policy.hidden.clone_from(&cfg.policy_hidden);

@@ -327,6 +327,15 @@ impl WorldModelTrainer {
             (zero(), zero(), zero(), zero());
         let (mut within_1, mut within_2, mut std_sum) = (zero(), zero(), zero());
         let mut errors = Vec::with_capacity(n as usize);
+        // RWM-U's bootstrap: each extra mean head of an ensemble sees each window with
+        // weight 0 or 2 (a resample of the batch, in expectation), so the heads disagree
+        // where the data is thin.
+        let members = self.model.config().ensemble.saturating_sub(1);
+        let masks: Vec<Tensor> = (0..members)
+            .map(|_| {
+                Tensor::rand([batch as i64], (Kind::Float, self.device)).lt(0.5).to_kind(Kind::Float) * 2.0
+            })
+            .collect();
 
         // 1. Inner autoregression over the ground-truth history j = 0 .. M-1.
         let (mut pred, mut hidden) = self.model.warm_up_normalized(&w.obs_n.narrow(1, 0, m), &w.act_n.narrow(1, 0, m));
@@ -349,6 +358,15 @@ impl WorldModelTrainer {
                 // L_o = sum_d (o' - o)^2
                 ObsLoss::SampledMse => (&drawn - &target).square().sum(Kind::Float) / batch,
             };
+            // The extra heads: the NLL's mean term under the main head's sigma (held fixed).
+            let precision = (&pred.log_std_normalized * -2.0).exp().detach();
+            let mut l_members = zero();
+            for (mean_k, mask) in pred.member_means_normalized.iter().zip(&masks) {
+                let per_window =
+                    ((&target - mean_k).square() * &precision * 0.5).sum_dim_intlist(1, false, Kind::Float);
+                l_members = l_members + (per_window * mask).sum(Kind::Float) / batch;
+            }
+            let l_o = l_o + l_members;
             let (l_contact, l_regression) = self.privileged_loss(&pred, &priv_target, batch);
             // L_term = BCE(termination logit, d)
             let l_term = pred.termination_logit.binary_cross_entropy_with_logits::<Tensor>(

@@ -11,6 +11,8 @@
 //!                     log sigma softly bounded between learnable min and max (PETS)
 //!        privileged:  contact logits (for `contact_indices`), regression for the rest
 //!        termination: one logit
+//!        ensemble (optional, RWM-U, arXiv 2504.16680): K - 1 more mean heads; the
+//!                     spread of the K means is the epistemic uncertainty
 //! ```
 //!
 //! The GRU weights are named and laid out as PyTorch's `nn.GRU` (`gru.weight_ih_l0`,
@@ -59,7 +61,16 @@ pub struct WorldModelConfig {
     /// divide by zero (default: 1e-3 in the element's units).
     #[serde(default = "defaults::min_normalizer_std")]
     pub min_normalizer_std: f64,
+    /// Observation mean heads K on the shared GRU (default: 1, plain RWM). With K > 1 the
+    /// first head is the model's prediction and the variance of the K means is an
+    /// estimate of epistemic uncertainty (RWM-U's bootstrap ensemble of heads).
+    #[serde(default = "defaults::ensemble")]
+    pub ensemble: usize,
 }
+
+/// Most observation heads an ensemble may have (an architecture arrives over the network
+/// with the weights; RWM-U uses 5).
+pub const MAX_ENSEMBLE: usize = 32;
 
 mod defaults {
     pub fn gru_hidden() -> usize {
@@ -80,6 +91,9 @@ mod defaults {
     pub fn min_normalizer_std() -> f64 {
         1e-3
     }
+    pub fn ensemble() -> usize {
+        1
+    }
 }
 
 impl WorldModelConfig {
@@ -96,6 +110,7 @@ impl WorldModelConfig {
             min_log_std_init: defaults::min_log_std_init(),
             max_log_std_init: defaults::max_log_std_init(),
             min_normalizer_std: defaults::min_normalizer_std(),
+            ensemble: defaults::ensemble(),
         }
     }
 
@@ -107,10 +122,17 @@ impl WorldModelConfig {
             ("gru_hidden", self.gru_hidden),
             ("gru_layers", self.gru_layers),
             ("head_hidden", self.head_hidden),
+            ("ensemble", self.ensemble),
         ] {
             if value == 0 {
                 return Err(WorldModelError::Config(format!("{what} must be at least 1, got 0")));
             }
+        }
+        if self.ensemble > MAX_ENSEMBLE {
+            return Err(WorldModelError::Config(format!(
+                "ensemble {} exceeds {MAX_ENSEMBLE} heads (RWM-U uses 5)",
+                self.ensemble
+            )));
         }
         let mut seen = vec![false; self.priv_dim];
         for &i in &self.contact_indices {
@@ -205,6 +227,9 @@ pub struct StepPrediction {
     pub priv_regression: Tensor,
     /// Termination logit at t+1. Shape: `[B]`.
     pub termination_logit: Tensor,
+    /// Means of the ensemble's other heads, normalized space (empty for K = 1).
+    /// Each of shape `[B, obs]`.
+    pub member_means_normalized: Vec<Tensor>,
     /// Maps `cat(contacts, regression)` back to the privileged layout order. Shape: `[c]`.
     layout_order: Tensor,
 }
@@ -226,6 +251,19 @@ impl StepPrediction {
     /// Predicted probability that the episode terminates at t+1. Shape: `[B]`.
     pub fn termination_probability(&self) -> Tensor {
         self.termination_logit.sigmoid()
+    }
+
+    /// Epistemic uncertainty u: the variance of the K heads' means about their average,
+    /// averaged over the observation (normalized space); `None` without an ensemble.
+    /// Shape: `[B]`.
+    pub fn epistemic(&self) -> Option<Tensor> {
+        if self.member_means_normalized.is_empty() {
+            return None;
+        }
+        let mut members = vec![self.mean_normalized.shallow_clone()];
+        members.extend(self.member_means_normalized.iter().map(Tensor::shallow_clone));
+        let stacked = Tensor::stack(&members, 0);
+        Some(stacked.var_dim(0, false, false).mean_dim(1, false, Kind::Float))
     }
 }
 
@@ -258,6 +296,8 @@ pub struct WorldModel {
     /// Per layer: w_ih `[3H, in]`, w_hh `[3H, H]`, b_ih `[3H]`, b_hh `[3H]` (PyTorch order).
     gru: Vec<Tensor>,
     obs_head: Head,
+    /// The ensemble's other mean heads (K - 1 of them). Each outputs a delta `[B, obs]`.
+    member_heads: Vec<Head>,
     priv_head: Head,
     termination_head: Head,
     /// Learnable lower bound of log sigma (normalized). Shape: `[obs]`.
@@ -295,6 +335,7 @@ impl WorldModel {
 
         let hh = cfg.head_hidden as i64;
         let obs_head = Head::new(vs / "obs_head", h, hh, 2 * o);
+        let member_heads = (1..cfg.ensemble).map(|k| Head::new(vs / format!("member_head_{k}"), h, hh, o)).collect();
         let priv_head = Head::new(vs / "priv_head", h, hh, cfg.priv_dim as i64);
         let termination_head = Head::new(vs / "termination_head", h, hh, 1);
 
@@ -322,6 +363,7 @@ impl WorldModel {
             device: vs.device(),
             gru,
             obs_head,
+            member_heads,
             priv_head,
             termination_head,
             min_log_std,
@@ -493,6 +535,7 @@ impl WorldModel {
         let contact_logits = privileged.narrow(1, 0, nc);
         let priv_regression = privileged.narrow(1, nc, nr);
         let termination_logit = self.termination_head.forward(features).squeeze_dim(1);
+        let member_means_normalized = self.member_heads.iter().map(|head| obs_n + head.forward(features)).collect();
 
         StepPrediction {
             mean,
@@ -502,6 +545,7 @@ impl WorldModel {
             contact_logits,
             priv_regression,
             termination_logit,
+            member_means_normalized,
             layout_order: self.layout_order.shallow_clone(),
         }
     }
@@ -638,6 +682,36 @@ mod tests {
         let (p2, _) = model2.warm_up(&obs, &act);
         assert!(p1.mean.allclose(&p2.mean, 0.0, 0.0, false));
         assert!(p1.std.allclose(&p2.std, 0.0, 0.0, false));
+    }
+
+    /// The ensemble's disagreement is the variance of the K means (about their average,
+    /// averaged over dimensions), checked by hand; a plain model has none, and an older
+    /// architecture JSON without the field reads as K = 1.
+    #[test]
+    fn ensemble_disagreement_is_the_variance_of_the_member_means() {
+        let cfg = WorldModelConfig { ensemble: 3, ..tiny() };
+        let vs = nn::VarStore::new(Device::Cpu);
+        let model = WorldModel::new(&vs.root(), &cfg).unwrap();
+        let obs = Tensor::randn([5, 3], (Kind::Float, Device::Cpu));
+        let act = Tensor::randn([5, 2], (Kind::Float, Device::Cpu));
+        let (pred, _) = model.step(&obs, &act, &model.init_hidden(5));
+        assert_eq!(pred.member_means_normalized.len(), 2);
+        let u = pred.epistemic().unwrap();
+        assert_eq!(u.size(), vec![5]);
+        let means = [&pred.mean_normalized, &pred.member_means_normalized[0], &pred.member_means_normalized[1]];
+        let average = (means[0] + means[1] + means[2]) / 3.0;
+        let by_hand = means.iter().map(|m| (*m - &average).square()).fold(average.zeros_like(), |acc, x| acc + x) / 3.0;
+        assert!(u.allclose(&by_hand.mean_dim(1, false, Kind::Float), 1e-6, 1e-6, false));
+        assert!(u.min().double_value(&[]) > 0.0, "independently initialized heads disagree");
+
+        let vs1 = nn::VarStore::new(Device::Cpu);
+        let plain = WorldModel::new(&vs1.root(), &tiny()).unwrap();
+        let (pred1, _) = plain.step(&obs, &act, &plain.init_hidden(5));
+        assert!(pred1.epistemic().is_none());
+        let old = WorldModelConfig::from_json(r#"{"obs_dim":4,"act_dim":1,"priv_dim":1}"#).unwrap();
+        assert_eq!(old.ensemble, 1);
+        assert!(WorldModelConfig { ensemble: 0, ..tiny() }.validate().is_err());
+        assert!(WorldModelConfig { ensemble: MAX_ENSEMBLE + 1, ..tiny() }.validate().is_err());
     }
 
     #[test]

@@ -139,6 +139,9 @@ pub mod names {
     pub const IMAGINER_ROLLOUTS: &str = "imaginer/rollouts";
     /// Imagined episodes ended by predicted termination in the last rollout.
     pub const IMAGINER_TERMINATIONS: &str = "imaginer/terminations";
+    /// Mean world-model ensemble disagreement u per imagined step of the last rollout
+    /// (RWM-U; 0 without an ensemble).
+    pub const IMAGINER_UNCERTAINTY: &str = "imaginer/uncertainty";
     /// Policy version the imaginer rolls out.
     pub const IMAGINER_POLICY_VERSION: &str = "imaginer/policy_version";
     /// World-model version the imaginer imagines in.
@@ -205,6 +208,7 @@ pub mod names {
                 IMAGINER_ROLLOUTS,
                 IMAGINED_REWARD_PER_STEP,
                 IMAGINER_TERMINATIONS,
+                IMAGINER_UNCERTAINTY,
                 IMAGINER_POLICY_VERSION,
                 IMAGINER_MODEL_VERSION,
             ],

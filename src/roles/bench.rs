@@ -87,9 +87,16 @@ pub enum BenchCommand {
         /// anymal_velocity: keep the recording, checkpoints and logs in this folder.
         #[arg(long)]
         keep: Option<std::path::PathBuf>,
-        /// anymal_velocity: `rwm collect --action-noise` for the pretraining recording.
+        /// anymal_velocity: `rwm collect --action-noise` for the pretraining recording
+        /// (with `--collect-with scripted`).
         #[arg(long)]
         action_noise: Option<f32>,
+        /// anymal_velocity: what records the pretraining data: `model-free` (model-free PPO
+        /// on the simulator from scratch, every transition it collects recorded: a sequence
+        /// of suboptimal policies, as the paper pretrains on, A.4.3) or `scripted` (`rwm
+        /// collect`, the task's data-collection policy).
+        #[arg(long, value_enum, default_value_t = table1::CollectWith::ModelFree)]
+        collect_with: table1::CollectWith,
         /// Wall-time budget of the MBPO run (the main job's), seconds.
         #[arg(long, default_value_t = 600.0)]
         budget_s: f64,
@@ -132,6 +139,7 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
             config,
             keep,
             action_noise,
+            collect_with,
         } => match task.as_str() {
             "anymal_velocity" => table1::run(&table1::Table1 {
                 task,
@@ -143,6 +151,7 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
                 seed,
                 keep,
                 action_noise,
+                collect_with,
             }),
             _ => compare(&task, budget_s, model_free_budget_s, seed, skip_mbpo),
         },

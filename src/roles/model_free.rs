@@ -15,7 +15,7 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::Context;
-use rwm_learner::model_free::{train, IterationReport, ModelFreeConfig};
+use rwm_learner::model_free::{train_recording, IterationReport, ModelFreeConfig};
 use rwm_learner::policy_eval::{evaluate_policy, PolicyEvaluation};
 use serde::Serialize;
 
@@ -74,6 +74,11 @@ pub struct ModelFreeArgs {
     /// Where the actor-critic computes: cpu, cuda or auto (CUDA when libtorch sees a GPU).
     #[arg(long, default_value_t = rwm_nets::device::DeviceChoice::Auto)]
     pub device: rwm_nets::device::DeviceChoice,
+    /// Also record every transition PPO collects to MCAP files in this folder (one batch
+    /// per PPO iteration, read back like a recorder's): the data of a sequence of
+    /// suboptimal policies, for `rwm pretrain` (paper A.4.3).
+    #[arg(long)]
+    pub record: Option<PathBuf>,
 }
 
 /// The final JSON line.
@@ -173,16 +178,40 @@ pub fn run(args: ModelFreeArgs) -> anyhow::Result<()> {
     drop(probe);
     println!("config: {}", serde_json::to_string(&cfg)?);
 
+    // Both hooks write to it, one after the other, never at once.
+    let recording =
+        std::cell::RefCell::new(args.record.as_deref().map(|dir| Recording::new(dir, &cfg, args.seed)).transpose()?);
     let mut reports: Vec<IterationReport> = Vec::new();
     let mut last_print: Option<Instant> = None;
-    let trained = train(&cfg, |r| {
-        if last_print.is_none_or(|t| t.elapsed().as_secs_f64() >= args.print_every_s) {
-            println!("{}", progress_line(r));
-            last_print = Some(Instant::now());
-        }
-        reports.push(r.clone());
-    })
+    let mut record_error: Option<anyhow::Error> = None;
+    let trained = train_recording(
+        &cfg,
+        |r| {
+            if last_print.is_none_or(|t| t.elapsed().as_secs_f64() >= args.print_every_s) {
+                println!("{}", progress_line(r));
+                last_print = Some(Instant::now());
+            }
+            reports.push(r.clone());
+            if let Some(rec) = recording.borrow_mut().as_mut() {
+                if let Err(e) = rec.flush_iteration() {
+                    record_error.get_or_insert(e);
+                }
+            }
+        },
+        |steps| {
+            if let Some(rec) = recording.borrow_mut().as_mut() {
+                rec.push(steps);
+            }
+        },
+    )
     .with_context(|| format!("model-free PPO on {} / {task}", cfg.robot))?;
+    if let Some(e) = record_error {
+        return Err(e.context("recording the transitions"));
+    }
+    if let Some(rec) = recording.into_inner() {
+        let (files, transitions) = rec.finish()?;
+        eprintln!("recorded {transitions} transitions to {} MCAP file(s) in {}", files, args.record.as_ref().unwrap().join("mcap").display());
+    }
     let last = reports.last().context("no PPO iteration ran (--iterations 0?)")?;
     if last_print.is_some() {
         println!("{}", progress_line(last));
@@ -246,4 +275,66 @@ pub fn run(args: ModelFreeArgs) -> anyhow::Result<()> {
     };
     println!("{}", serde_json::to_string(&summary)?);
     Ok(())
+}
+
+/// `--record`: PPO's transitions as an actor would publish them, written straight to MCAP
+/// (no zenoh: the trainer is its own recorder), one batch per iteration.
+struct Recording {
+    writer: rwm_protocol::log::LogWriter,
+    keys: rwm_protocol::Keys,
+    actor_id: String,
+    batch: rwm_protocol::TransitionBatch,
+    spec_digest: String,
+    seq: u64,
+    transitions: u64,
+}
+
+impl Recording {
+    fn new(dir: &std::path::Path, cfg: &ModelFreeConfig, seed: u64) -> anyhow::Result<Self> {
+        let config = rwm_protocol::log::LogWriterConfig::new(dir.join("mcap"));
+        let mut writer = rwm_protocol::log::LogWriter::new(config)?;
+        let keys = rwm_protocol::Keys::new("model-free")?;
+        let actor_id = format!("model-free-{seed}");
+        let robot = rwm_actors::robot_with_binding(&cfg.robot, cfg.task.as_deref(), cfg.binding.as_ref(), cfg.envs, seed)?;
+        let spec = rwm_actors::spec_of(&robot, &actor_id);
+        writer.write_spec(&keys.actor_spec(&actor_id), &spec, rwm_protocol::metrics::unix_ms() * 1_000_000)?;
+        let spec_digest = rwm_protocol::spec::spec_digest(&spec);
+        let batch = Self::empty_batch(&actor_id, &spec_digest);
+        Ok(Self { writer, keys, actor_id, batch, spec_digest, seq: 0, transitions: 0 })
+    }
+
+    fn empty_batch(actor_id: &str, spec_digest: &str) -> rwm_protocol::TransitionBatch {
+        rwm_protocol::TransitionBatch {
+            actor_id: actor_id.to_owned(),
+            spec_digest: spec_digest.to_owned(),
+            ..Default::default()
+        }
+    }
+
+    fn push(&mut self, steps: &rwm_actors::StepBatch) {
+        steps.append_to(&mut self.batch);
+    }
+
+    fn flush_iteration(&mut self) -> anyhow::Result<()> {
+        use rwm_protocol::Wire;
+        if self.batch.count == 0 {
+            return Ok(());
+        }
+        let now_ns = rwm_protocol::metrics::unix_ms() * 1_000_000;
+        self.batch.seq = self.seq;
+        self.batch.sent_unix_ns = now_ns;
+        let bytes = self.batch.to_bytes();
+        self.writer.write_batch(&self.keys.actor_transitions(&self.actor_id), &self.batch, &bytes, now_ns)?;
+        self.writer.flush()?;
+        self.transitions += u64::from(self.batch.count);
+        self.seq += 1;
+        self.batch = Self::empty_batch(&self.actor_id, &self.spec_digest);
+        Ok(())
+    }
+
+    fn finish(mut self) -> anyhow::Result<(usize, u64)> {
+        self.flush_iteration()?;
+        let files = self.writer.finish()?;
+        Ok((files.len(), self.transitions))
+    }
 }

@@ -145,3 +145,40 @@ fn observation_noise_perturbs_only_the_measured_inputs_within_its_widths() {
     assert!(widths[9..12].iter().chain(&widths[36..48]).all(|&w| w == 0.0));
     assert!(moved > 8 * 30, "{moved} entries moved");
 }
+
+/// RWM-U's penalty: with an ensemble world model each imagined step's reward loses
+/// lambda * u (so what is left is the task's own, small, reward), and a model without an
+/// ensemble reports no disagreement and charges nothing.
+#[test]
+fn the_uncertainty_penalty_charges_lambda_times_the_ensembles_disagreement() {
+    let s = setup("pendulum_swingup");
+    let l = s.task.layouts().clone();
+    let cfg = WorldModelConfig {
+        gru_hidden: 16,
+        gru_layers: 1,
+        head_hidden: 16,
+        ensemble: 3,
+        ..WorldModelConfig::new(l.observation.dim, l.action.dim, l.privileged.dim, l.contact_indices.clone())
+    };
+    let vs = tch::nn::VarStore::new(tch::Device::Cpu);
+    let ensemble = WorldModel::new(&vs.root(), &cfg).unwrap();
+    let ctx = contexts(s.task.as_ref(), 10, 4, 7);
+    let lambda = 1e4;
+    let run = |model: &WorldModel| {
+        let cfg = ImaginationConfig {
+            steps: 6,
+            deterministic_model: true,
+            uncertainty_penalty: lambda,
+            ..ImaginationConfig::default()
+        };
+        imagine(model, &s.policy, s.task.as_ref(), &ctx, 8, &cfg, &mut StdRng::seed_from_u64(8)).unwrap().1
+    };
+    let charged = run(&ensemble);
+    assert!(charged.mean_uncertainty > 0.0, "untrained heads disagree: {charged:?}");
+    assert!(charged.mean_reward < -1.0, "the penalty dominates: {charged:?}");
+    let task_reward = charged.mean_reward + lambda * charged.mean_uncertainty;
+    assert!(task_reward.abs() < 0.1, "reward + lambda u is the pendulum's own per-step reward: {task_reward}");
+    let plain = run(&s.model);
+    assert_eq!(plain.mean_uncertainty, 0.0);
+    assert!(plain.mean_reward.abs() < 0.1, "{plain:?}");
+}

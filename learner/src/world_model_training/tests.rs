@@ -171,3 +171,39 @@ fn teacher_forcing_and_shape_errors() {
     )
     .is_err());
 }
+
+/// RWM-U's bootstrap ensemble of heads: after training, the heads agree on held-out
+/// pendulum histories far more than on histories with actions far outside the data
+/// (the disagreement is what the imaginers charge as epistemic uncertainty), and
+/// training made them agree more on the data than at initialization.
+#[test]
+fn ensemble_heads_agree_on_the_data_and_disagree_off_it() {
+    tch::set_num_threads(1);
+    let data = pendulum_replay(16, 300, 3);
+    let held_out = pendulum_replay(8, 200, 4);
+    let model_cfg = WorldModelConfig { ensemble: 4, ..tiny_model(&data) };
+    tch::manual_seed(5);
+    let mut trainer = WorldModelTrainer::new(tiny_training(ObsLoss::GaussianNll), model_cfg, Device::Cpu).unwrap();
+    trainer.set_normalization_from(&data).unwrap();
+    let len = trainer.config().window_len();
+    let mut rng = StdRng::seed_from_u64(6);
+    let probe = held_out.sample_windows(128, len, &mut rng).unwrap();
+    let (o, a) = (probe.obs_dim as i64, probe.act_dim as i64);
+    let disagreement = |trainer: &WorldModelTrainer, action_scale: f32| {
+        let obs = Tensor::from_slice(&probe.obs).view([128, len as i64, o]);
+        let act: Vec<f32> = probe.action.iter().map(|x| x * action_scale).collect();
+        let act = Tensor::from_slice(&act).view([128, len as i64, a]);
+        tch::no_grad(|| {
+            let (pred, _) = trainer.model().warm_up(&obs, &act);
+            pred.epistemic().unwrap().mean(Kind::Float).double_value(&[])
+        })
+    };
+    let at_init = disagreement(&trainer, 1.0);
+    for _ in 0..600 {
+        let w = data.sample_windows(64, len, &mut rng).unwrap();
+        assert!(trainer.train_step(&w).unwrap().loss.is_finite());
+    }
+    let (on_data, off_data) = (disagreement(&trainer, 1.0), disagreement(&trainer, 30.0));
+    assert!(on_data < at_init, "training should make the heads agree on the data: {at_init} -> {on_data}");
+    assert!(off_data > 3.0 * on_data, "heads should disagree off the data: on {on_data}, off {off_data}");
+}

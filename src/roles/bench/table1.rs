@@ -45,7 +45,23 @@ pub struct Table1 {
     pub keep: Option<PathBuf>,
     /// `rwm collect --action-noise` for the pretraining recording.
     pub action_noise: Option<f32>,
+    /// What records the pretraining data.
+    pub collect_with: CollectWith,
 }
+
+/// What records the pretraining data.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum CollectWith {
+    /// `rwm train-model-free --record`: PPO from scratch on the simulator, every transition
+    /// it collects recorded (the data of a sequence of suboptimal policies).
+    ModelFree,
+    /// `rwm collect`: the task's data-collection policy (the scripted trot).
+    Scripted,
+}
+
+/// Model-free PPO's rollout size, in the comparison and in its data collection.
+const MODEL_FREE_ENVS: usize = 128;
+const MODEL_FREE_STEPS: usize = 24;
 
 /// One row of the table.
 struct Row {
@@ -84,9 +100,10 @@ pub fn run(t: &Table1) -> anyhow::Result<()> {
     }
     let robot = config.robot.name.clone();
     println!(
-        "rwm bench compare (Table 1): {} on {robot}; MBPO-PPO = collect {} + pretrain {} s + fine-tune {} s ({}), model-free PPO up to {} s; runs in {}",
+        "rwm bench compare (Table 1): {} on {robot}; MBPO-PPO = collect {} ({:?}) + pretrain {} s + fine-tune {} s ({}), model-free PPO up to {} s; runs in {}",
         t.task,
         t.collect_transitions,
+        t.collect_with,
         t.pretrain_budget_s,
         t.budget_s,
         config_path.display(),
@@ -112,9 +129,30 @@ pub fn run(t: &Table1) -> anyhow::Result<()> {
 
     // MBPO-PPO: collect, pretrain, fine-tune.
     let collect_dir = dir.join("collect");
-    let (collect_s, _) = stage(
-        "collect",
-        &[
+    let per_iteration = (MODEL_FREE_ENVS * MODEL_FREE_STEPS) as u64;
+    let collect_args: Vec<String> = match t.collect_with {
+        CollectWith::ModelFree => vec![
+            s("train-model-free"),
+            s("--robot"),
+            robot.clone(),
+            s("--task"),
+            t.task.clone(),
+            s("--envs"),
+            MODEL_FREE_ENVS.to_string(),
+            s("--steps-per-iteration"),
+            MODEL_FREE_STEPS.to_string(),
+            s("--iterations"),
+            t.collect_transitions.div_ceil(per_iteration).to_string(),
+            s("--budget-s"),
+            s("1000000"),
+            s("--init-std"),
+            s("0.5"),
+            s("--seed"),
+            (t.seed + 1).to_string(),
+            s("--record"),
+            path(&collect_dir),
+        ],
+        CollectWith::Scripted => [
             s("collect"),
             s("--robot"),
             robot.clone(),
@@ -131,8 +169,15 @@ pub fn run(t: &Table1) -> anyhow::Result<()> {
         ]
         .into_iter()
         .chain(t.action_noise.iter().flat_map(|n| [s("--action-noise"), n.to_string()]))
-        .collect::<Vec<_>>(),
-    )?;
+        .collect(),
+    };
+    let (collect_s, collect_out) = stage("collect", &collect_args)?;
+    let collected = match t.collect_with {
+        CollectWith::ModelFree => last_json(&collect_out)
+            .and_then(|j| j["transitions"].as_u64())
+            .context("rwm train-model-free printed no summary")?,
+        CollectWith::Scripted => t.collect_transitions,
+    };
     let pretrained = dir.join("pretrained");
     let (pretrain_s, pretrain_out) = stage(
         "pretrain",
@@ -182,7 +227,7 @@ pub fn run(t: &Table1) -> anyhow::Result<()> {
     let policy_dir = PathBuf::from(summary["final_evaluation"]["policy"].as_str().unwrap_or_default());
     let mbpo = Row {
         method: "MBPO-PPO (rwm)",
-        real_transitions: t.collect_transitions + online,
+        real_transitions: collected + online,
         stages: vec![("collect", collect_s), ("pretrain", pretrain_s), ("fine-tune", launch_s)],
         policy_step_ms: policy_step_ms(
             &Ppo::load(&policy_dir, tch::Device::Cpu)
@@ -197,8 +242,8 @@ pub fn run(t: &Table1) -> anyhow::Result<()> {
     let cfg = ModelFreeConfig {
         robot: robot.clone(),
         task: Some(t.task.clone()),
-        envs: 128,
-        steps_per_iteration: 24,
+        envs: MODEL_FREE_ENVS,
+        steps_per_iteration: MODEL_FREE_STEPS,
         iterations: usize::MAX,
         budget_seconds: Some(t.model_free_budget_s),
         hidden: config.learner.mbpo.policy_hidden.clone(),
