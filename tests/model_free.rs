@@ -31,8 +31,8 @@ fn a_recorded_model_free_run_is_a_dataset_rwm_pretrain_trains_on() {
     let dir = tempfile::tempdir().unwrap();
     let rec = dir.path().join("rec");
     let out = Command::new(env!("CARGO_BIN_EXE_rwm"))
-        .args(["train-model-free", "--robot", "anymal", "--envs", "4", "--steps-per-iteration", "8"])
-        .args(["--iterations", "40", "--print-every-s", "60", "--seed", "5", "--init-std", "0.1", "--record"])
+        .args(["train-model-free", "--robot", "anymal", "--envs", "16", "--steps-per-iteration", "24"])
+        .args(["--iterations", "30", "--print-every-s", "60", "--seed", "5", "--init-std", "0.1", "--record"])
         .arg(&rec)
         .output()
         .unwrap();
@@ -40,16 +40,18 @@ fn a_recorded_model_free_run_is_a_dataset_rwm_pretrain_trains_on() {
     let data = rwm_protocol::log::read_dataset(&[rec.join("mcap")]).unwrap();
     assert_eq!(data.specs.len(), 1, "{:?}", data.specs.keys());
     let seqs: Vec<u64> = data.batches.iter().map(|b| b.seq).collect();
-    assert_eq!(seqs, (0..40).collect::<Vec<_>>());
-    assert_eq!(data.transitions(), 40 * 8 * 4);
-    assert!(data.batches.iter().all(|b| b.count == 32 && b.obs.iter().all(|x| x.is_finite())));
+    assert_eq!(seqs, (0..30).collect::<Vec<_>>());
+    // Enough for the learner's 10,000 transitions before world-model training.
+    assert_eq!(data.transitions(), 30 * 24 * 16);
+    assert!(data.batches.iter().all(|b| b.count == 24 * 16 && b.obs.iter().all(|x| x.is_finite())));
     // Each environment's steps run on within an episode, as an actor's do.
     let first = &data.batches[0];
-    assert_eq!(&first.env[..8], &[0, 1, 2, 3, 0, 1, 2, 3]);
+    assert_eq!(first.env[..17], (0..16).chain([0]).collect::<Vec<u32>>()[..]);
+    assert_eq!((first.step[0], first.step[16]), (0, 1));
 
     let pre = dir.path().join("pre");
     let out = Command::new(env!("CARGO_BIN_EXE_rwm"))
-        .args(["pretrain", "--robot", "anymal", "--steps", "20", "--report-every", "10", "--dataset"])
+        .args(["pretrain", "--robot", "anymal", "--steps", "20", "--report-every", "10", "--holdout", "0.1", "--dataset"])
         .arg(rec.join("mcap"))
         .arg("--out")
         .arg(&pre)
