@@ -51,7 +51,18 @@ fn a_recorded_model_free_run_is_a_dataset_rwm_pretrain_trains_on() {
 
     let pre = dir.path().join("pre");
     let out = Command::new(env!("CARGO_BIN_EXE_rwm"))
-        .args(["pretrain", "--robot", "anymal", "--steps", "20", "--report-every", "10", "--holdout", "0.1", "--dataset"])
+        .args([
+            "pretrain",
+            "--robot",
+            "anymal",
+            "--steps",
+            "20",
+            "--report-every",
+            "10",
+            "--holdout",
+            "0.1",
+            "--dataset",
+        ])
         .arg(rec.join("mcap"))
         .arg("--out")
         .arg(&pre)

@@ -369,7 +369,10 @@ fn collect_rollout(
 }
 
 /// Trains a policy with PPO on the simulator; `on_iteration` sees every iteration's report.
-pub fn train(cfg: &ModelFreeConfig, on_iteration: impl FnMut(&IterationReport)) -> Result<TrainedPolicy, ModelFreeError> {
+pub fn train(
+    cfg: &ModelFreeConfig,
+    on_iteration: impl FnMut(&IterationReport),
+) -> Result<TrainedPolicy, ModelFreeError> {
     train_recording(cfg, on_iteration, |_| {})
 }
 

@@ -332,9 +332,7 @@ impl WorldModelTrainer {
         // where the data is thin.
         let members = self.model.config().ensemble.saturating_sub(1);
         let masks: Vec<Tensor> = (0..members)
-            .map(|_| {
-                Tensor::rand([batch as i64], (Kind::Float, self.device)).lt(0.5).to_kind(Kind::Float) * 2.0
-            })
+            .map(|_| Tensor::rand([batch as i64], (Kind::Float, self.device)).lt(0.5).to_kind(Kind::Float) * 2.0)
             .collect();
 
         // 1. Inner autoregression over the ground-truth history j = 0 .. M-1.

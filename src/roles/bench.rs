@@ -74,8 +74,9 @@ pub enum BenchCommand {
         /// Task (default: the main job's, pendulum_swingup); its built-in robot is used.
         #[arg(long, default_value = "pendulum_swingup")]
         task: String,
-        /// anymal_velocity: real transitions `rwm collect` records for pretraining.
-        #[arg(long, default_value_t = 200_000)]
+        /// anymal_velocity: real transitions recorded for pretraining (see --collect-with;
+        /// model-free PPO rounds up to whole iterations of 128 x 24).
+        #[arg(long, default_value_t = 1_000_000)]
         collect_transitions: u64,
         /// anymal_velocity: wall-time budget of `rwm pretrain`, seconds.
         #[arg(long, default_value_t = 300.0)]

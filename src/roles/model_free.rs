@@ -208,9 +208,9 @@ pub fn run(args: ModelFreeArgs) -> anyhow::Result<()> {
     if let Some(e) = record_error {
         return Err(e.context("recording the transitions"));
     }
-    if let Some(rec) = recording.into_inner() {
+    if let (Some(rec), Some(dir)) = (recording.into_inner(), &args.record) {
         let (files, transitions) = rec.finish()?;
-        eprintln!("recorded {transitions} transitions to {} MCAP file(s) in {}", files, args.record.as_ref().unwrap().join("mcap").display());
+        eprintln!("recorded {transitions} transitions to {files} MCAP file(s) in {}", dir.join("mcap").display());
     }
     let last = reports.last().context("no PPO iteration ran (--iterations 0?)")?;
     if last_print.is_some() {
@@ -295,7 +295,8 @@ impl Recording {
         let mut writer = rwm_protocol::log::LogWriter::new(config)?;
         let keys = rwm_protocol::Keys::new("model-free")?;
         let actor_id = format!("model-free-{seed}");
-        let robot = rwm_actors::robot_with_binding(&cfg.robot, cfg.task.as_deref(), cfg.binding.as_ref(), cfg.envs, seed)?;
+        let robot =
+            rwm_actors::robot_with_binding(&cfg.robot, cfg.task.as_deref(), cfg.binding.as_ref(), cfg.envs, seed)?;
         let spec = rwm_actors::spec_of(&robot, &actor_id);
         writer.write_spec(&keys.actor_spec(&actor_id), &spec, rwm_protocol::metrics::unix_ms() * 1_000_000)?;
         let spec_digest = rwm_protocol::spec::spec_digest(&spec);

@@ -261,12 +261,18 @@ pub fn run(t: &Table1) -> anyhow::Result<()> {
     // Its evaluation once it has used as many real transitions as MBPO-PPO did.
     let mut at_same_budget: Option<(u64, PolicyEvaluation)> = None;
     let mut reached_at: Option<u64> = None;
+    // Its best evaluation up to MBPO-PPO's transitions: MBPO-PPO's learner keeps its best
+    // evaluated policy too, so this is the like-for-like figure.
+    let mut best_within: Option<(u64, PolicyEvaluation)> = None;
     let mut last_print = Instant::now();
     let started = Instant::now();
     let trained = train(&cfg, |r| {
         if let Some(e) = &r.eval {
             if at_same_budget.is_none() && r.transitions >= mbpo.real_transitions {
                 at_same_budget = Some((r.transitions, e.clone()));
+            }
+            if r.transitions <= mbpo.real_transitions && best_within.as_ref().is_none_or(|(_, b)| e.score > b.score) {
+                best_within = Some((r.transitions, e.clone()));
             }
             if reached_at.is_none() && e.score >= target {
                 reached_at = Some(r.transitions);
@@ -331,6 +337,15 @@ pub fn run(t: &Table1) -> anyhow::Result<()> {
         ),
         None => println!("  model-free PPO never evaluated past MBPO-PPO's {} real transitions", mbpo.real_transitions),
     }
+    if let Some((n, e)) = &best_within {
+        println!(
+            "  model-free PPO's best evaluation within MBPO-PPO's real transitions (at {n}): tracking {:.3}, falls {}/{}",
+            e.score,
+            e.falls,
+            e.episodes()
+        );
+    }
+    println!("  (both methods keep or are judged by evaluations in the true simulator; their episodes are not counted as real transitions)");
     match reached_at {
         Some(n) => println!(
             "  real transitions model-free PPO needed for MBPO-PPO's tracking {target:.3}: {n} ({:.2}x MBPO-PPO's)",
