@@ -298,6 +298,10 @@ impl ClusterConfig {
         if !(share > 0.0 && share <= 1.0) {
             bail!("setting `evaluation.max_share` is {share}: it must be in (0, 1], e.g. 0.2");
         }
+        let lambda = self.imaginers.uncertainty_penalty;
+        if !(lambda.is_finite() && lambda >= 0.0) {
+            bail!("setting `imaginers.uncertainty_penalty` is {lambda}: it must be 0 (off) or more, e.g. 1.0 (RWM-U)");
+        }
         for (name, value) in [
             ("duration_s", self.duration_s),
             ("evaluation.every_s", self.evaluation.every_s),

@@ -175,12 +175,12 @@ pub fn run(args: ModelFreeArgs) -> anyhow::Result<()> {
     let probe = rwm_actors::robot_with_binding(&cfg.robot, cfg.task.as_deref(), cfg.binding.as_ref(), 1, 0)
         .with_context(|| format!("building robot {:?}", cfg.robot))?;
     let task = rwm_actors::Robot::info(&probe).task.clone();
+    // Both hooks write to it, one after the other, never at once.
+    let recording = std::cell::RefCell::new(
+        args.record.as_deref().map(|dir| Recording::new(dir, &probe, cfg.envs, args.seed)).transpose()?,
+    );
     drop(probe);
     println!("config: {}", serde_json::to_string(&cfg)?);
-
-    // Both hooks write to it, one after the other, never at once.
-    let recording =
-        std::cell::RefCell::new(args.record.as_deref().map(|dir| Recording::new(dir, &cfg, args.seed)).transpose()?);
     let mut reports: Vec<IterationReport> = Vec::new();
     let mut last_print: Option<Instant> = None;
     let mut record_error: Option<anyhow::Error> = None;
@@ -281,7 +281,8 @@ pub fn run(args: ModelFreeArgs) -> anyhow::Result<()> {
 /// (no zenoh: the trainer is its own recorder), one batch per iteration.
 struct Recording {
     writer: rwm_protocol::log::LogWriter,
-    keys: rwm_protocol::Keys,
+    /// The transitions key the batches are logged under.
+    topic: String,
     actor_id: String,
     batch: rwm_protocol::TransitionBatch,
     spec_digest: String,
@@ -290,18 +291,27 @@ struct Recording {
 }
 
 impl Recording {
-    fn new(dir: &std::path::Path, cfg: &ModelFreeConfig, seed: u64) -> anyhow::Result<Self> {
+    /// A writer for `envs` environments of `robot` (the spec is the robot's, whose own
+    /// environment count does not matter).
+    fn new(dir: &std::path::Path, robot: &rwm_actors::VecEnv, envs: usize, seed: u64) -> anyhow::Result<Self> {
         let config = rwm_protocol::log::LogWriterConfig::new(dir.join("mcap"));
         let mut writer = rwm_protocol::log::LogWriter::new(config)?;
         let keys = rwm_protocol::Keys::new("model-free")?;
         let actor_id = format!("model-free-{seed}");
-        let robot =
-            rwm_actors::robot_with_binding(&cfg.robot, cfg.task.as_deref(), cfg.binding.as_ref(), cfg.envs, seed)?;
-        let spec = rwm_actors::spec_of(&robot, &actor_id);
+        let mut spec = rwm_actors::spec_of(robot, &actor_id);
+        spec.num_envs = envs as u32;
         writer.write_spec(&keys.actor_spec(&actor_id), &spec, rwm_protocol::metrics::unix_ms() * 1_000_000)?;
         let spec_digest = rwm_protocol::spec::spec_digest(&spec);
         let batch = Self::empty_batch(&actor_id, &spec_digest);
-        Ok(Self { writer, keys, actor_id, batch, spec_digest, seq: 0, transitions: 0 })
+        Ok(Self {
+            writer,
+            topic: keys.actor_transitions(&actor_id),
+            actor_id,
+            batch,
+            spec_digest,
+            seq: 0,
+            transitions: 0,
+        })
     }
 
     fn empty_batch(actor_id: &str, spec_digest: &str) -> rwm_protocol::TransitionBatch {
@@ -325,7 +335,7 @@ impl Recording {
         self.batch.seq = self.seq;
         self.batch.sent_unix_ns = now_ns;
         let bytes = self.batch.to_bytes();
-        self.writer.write_batch(&self.keys.actor_transitions(&self.actor_id), &self.batch, &bytes, now_ns)?;
+        self.writer.write_batch(&self.topic, &self.batch, &bytes, now_ns)?;
         self.writer.flush()?;
         self.transitions += u64::from(self.batch.count);
         self.seq += 1;
