@@ -17,14 +17,8 @@ fn setup(task: &str) -> Setup {
     tch::manual_seed(0);
     let task = rwm_actors::task_by_name(task).unwrap();
     let l = task.layouts().clone();
-    let cfg = WorldModelConfig {
-        gru_hidden: 16,
-        gru_layers: 1,
-        head_hidden: 16,
-        ..WorldModelConfig::new(l.observation.dim, l.action.dim, l.privileged.dim, l.contact_indices.clone())
-    };
     let vs = tch::nn::VarStore::new(tch::Device::Cpu);
-    let model = WorldModel::new(&vs.root(), &cfg).unwrap();
+    let model = WorldModel::new(&vs.root(), &tiny_model(task.as_ref(), 1)).unwrap();
     // An untrained termination head ends about half the episodes at every step; these
     // tests are about the episodes' bookkeeping, so it predicts "goes on".
     tch::no_grad(|| {
@@ -33,6 +27,18 @@ fn setup(task: &str) -> Setup {
     let pvs = tch::nn::VarStore::new(tch::Device::Cpu);
     let policy = ActorCritic::new(&pvs.root(), &PolicyConfig::new(l.policy_observation.dim, l.action.dim));
     Setup { _vs: vs, model, _pvs: pvs, policy, task }
+}
+
+/// A tiny world model (GRU 1 x 16) for `task` with `ensemble` mean heads.
+fn tiny_model(task: &dyn Task, ensemble: usize) -> WorldModelConfig {
+    let l = task.layouts();
+    WorldModelConfig {
+        gru_hidden: 16,
+        gru_layers: 1,
+        head_hidden: 16,
+        ensemble,
+        ..WorldModelConfig::new(l.observation.dim, l.action.dim, l.privileged.dim, l.contact_indices.clone())
+    }
 }
 
 fn contexts(task: &dyn Task, count: usize, history: usize, seed: u64) -> Contexts {
@@ -152,16 +158,8 @@ fn observation_noise_perturbs_only_the_measured_inputs_within_its_widths() {
 #[test]
 fn the_uncertainty_penalty_charges_lambda_times_the_ensembles_disagreement() {
     let s = setup("pendulum_swingup");
-    let l = s.task.layouts().clone();
-    let cfg = WorldModelConfig {
-        gru_hidden: 16,
-        gru_layers: 1,
-        head_hidden: 16,
-        ensemble: 3,
-        ..WorldModelConfig::new(l.observation.dim, l.action.dim, l.privileged.dim, l.contact_indices.clone())
-    };
     let vs = tch::nn::VarStore::new(tch::Device::Cpu);
-    let ensemble = WorldModel::new(&vs.root(), &cfg).unwrap();
+    let ensemble = WorldModel::new(&vs.root(), &tiny_model(s.task.as_ref(), 3)).unwrap();
     let ctx = contexts(s.task.as_ref(), 10, 4, 7);
     let lambda = 1e4;
     let run = |model: &WorldModel| {
