@@ -252,7 +252,8 @@ impl ClusterConfig {
     /// configuration; an error names the setting, its value and what would work.
     pub fn checked(mut self) -> anyhow::Result<ClusterConfig> {
         Keys::new(&self.cluster).context("setting `cluster`")?;
-        NetConfig::listen(&self.endpoint).validate().context("setting `endpoint`")?;
+        // Its form only: TLS and loopback are the launcher's to check, with its flags.
+        NetConfig::listen(&self.endpoint).validate_endpoints().context("setting `endpoint`")?;
         // Children may run elsewhere in the tree: the binding travels as an absolute path.
         if !self.robot.binding.is_empty() {
             let p = std::path::Path::new(&self.robot.binding);

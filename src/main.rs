@@ -4,6 +4,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 mod config;
+mod inbox;
 mod roles;
 mod shell;
 
@@ -50,6 +51,9 @@ enum Command {
     /// Evaluations on recorded data (world models against baselines).
     #[command(subcommand)]
     Eval(roles::eval::EvalCommand),
+    /// The cluster's TLS certificate authority and each process's certificate.
+    #[command(subcommand)]
+    Credentials(roles::credentials::CredentialsCommand),
 }
 
 fn main() -> ExitCode {
@@ -69,6 +73,7 @@ fn main() -> ExitCode {
         Command::Pretrain(a) => roles::pretrain::run(a),
         Command::Export(a) => roles::export::run(a),
         Command::CheckRobot(a) => roles::check_robot::run(a),
+        Command::Credentials(c) => roles::credentials::run(c),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -27,6 +27,10 @@ pub struct NetArgs {
     /// Also find peers by multicast scouting (off by default: explicit endpoints only).
     #[arg(long)]
     pub multicast: bool,
+    /// This process's TLS credentials (a folder with ca.pem, cert.pem and key.pem, from
+    /// `rwm credentials issue` or `rwm launch --tls`), for a quic/HOST:PORT endpoint.
+    #[arg(long)]
+    pub credentials: Option<std::path::PathBuf>,
 }
 
 impl NetArgs {
@@ -35,6 +39,7 @@ impl NetArgs {
         let keys = Keys::new(&self.cluster)?;
         let mut net = NetConfig::connect(&self.connect);
         net.multicast = self.multicast;
+        net.tls = self.credentials.as_deref().map(rwm_protocol::session::Credentials::in_dir);
         net.validate()?;
         Ok((keys, net))
     }

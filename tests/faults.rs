@@ -298,3 +298,291 @@ fn a_killed_recorder_loses_no_batch() {
     let batches = report["batches_sent"].as_u64().unwrap();
     assert_eq!(seqs, (0..batches).collect::<Vec<_>>(), "every batch sent is in the recording");
 }
+
+/// A small tmpfs mounted for one test (needs root), unmounted when dropped.
+struct Tmpfs(tempfile::TempDir);
+
+impl Tmpfs {
+    /// `None` when this process may not mount (not root).
+    fn mount(kib: u64) -> Option<Tmpfs> {
+        // SAFETY: geteuid(2) has no preconditions.
+        #[allow(unsafe_code)]
+        if unsafe { libc::geteuid() } != 0 {
+            return None;
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let status = std::process::Command::new("mount")
+            .args(["-t", "tmpfs", "-o", &format!("size={kib}k"), "tmpfs"])
+            .arg(dir.path())
+            .status()
+            .unwrap();
+        assert!(status.success(), "mount -t tmpfs failed as root");
+        Some(Tmpfs(dir))
+    }
+
+    fn free_bytes(&self) -> u64 {
+        let path = std::ffi::CString::new(self.0.path().as_os_str().as_encoded_bytes()).unwrap();
+        // SAFETY: statvfs(3) on a NUL-terminated path into a zeroed struct it fills.
+        #[allow(unsafe_code)]
+        unsafe {
+            let mut s: libc::statvfs = std::mem::zeroed();
+            assert_eq!(libc::statvfs(path.as_ptr(), &mut s), 0);
+            s.f_bavail as u64 * s.f_frsize as u64
+        }
+    }
+}
+
+impl Drop for Tmpfs {
+    fn drop(&mut self) {
+        let _ = std::process::Command::new("umount").arg("-l").arg(self.0.path()).status();
+    }
+}
+
+/// Disk full under the recorder: it says so and holds instead of exiting, confirms nothing
+/// it could not sync, and writes again once space is back; the actor keeps and resends
+/// what was not confirmed, so the folder holds every batch the actor sent (before: the
+/// recorder exited and 64 % of the batches were lost). Needs root for the tmpfs.
+#[test]
+fn a_full_disk_holds_the_batches_until_space_is_back() {
+    let Some(disk) = Tmpfs::mount(1024) else {
+        eprintln!("skipped: mounting a tmpfs needs root");
+        return;
+    };
+    // Leave about 48 KiB: a few seconds of the actor's batches.
+    let filler = disk.0.path().join("filler");
+    std::fs::write(&filler, vec![0u8; (disk.free_bytes() - 48 * 1024) as usize]).unwrap();
+    let hub = Hub::new("diskfull");
+    let dir = disk.0.path().join("mcap");
+    let dir_s = dir.display().to_string();
+    let mut rec = hub.spawn(&["record", "--id", "r1", "--dir", &dir_s, "--flush-ms", "200"]);
+    hub.wait_alive(Role::Recorder, "r1", Duration::from_secs(30));
+    let a0 = hub.spawn(&[
+        "actor",
+        "--robot",
+        "pendulum",
+        "--id",
+        "a0",
+        "--envs",
+        "16",
+        "--steps-per-batch",
+        "4",
+        "--realtime",
+    ]);
+    hub.wait_metric(Role::Recorder, "r1", names::HOLDING, |v| v == 1.0, Duration::from_secs(60));
+    // The actor goes on while the recorder holds; then space comes back.
+    let sent = hub.last_metric(Role::Actor, "a0", names::BATCHES_SENT).unwrap();
+    hub.wait_metric(Role::Actor, "a0", names::BATCHES_SENT, |v| v >= sent + 20.0, Duration::from_secs(30));
+    assert!(rec.try_wait().unwrap().is_none(), "the recorder holds, it does not exit");
+    std::fs::remove_file(&filler).unwrap();
+    hub.wait_metric(Role::Recorder, "r1", names::HOLDING, |v| v == 0.0, Duration::from_secs(30));
+    let sent = hub.last_metric(Role::Actor, "a0", names::BATCHES_SENT).unwrap();
+    hub.wait_metric(Role::Actor, "a0", names::BATCHES_SENT, |v| v >= sent + 20.0, Duration::from_secs(30));
+    let seen = assert_every_batch_recorded(a0, rec, &dir);
+    let (outr, errr) = (&seen.recorder_out, &seen.recorder_err);
+    assert!(errr.contains("cannot write the recording") && errr.contains("holding"), "it says so: {errr}");
+    assert!(last_json(outr)["write_failures"].as_u64().unwrap() >= 1, "{outr}");
+    let data = rwm_protocol::log::read_dataset(&[dir]).unwrap();
+    assert!(data.files.len() >= 2, "the held file and the one after: {:?}", data.files);
+}
+
+#[allow(unsafe_code)]
+fn signal(child: &std::process::Child, sig: i32) {
+    // SAFETY: kill(2) on a child this test spawned.
+    unsafe {
+        libc::kill(child.id() as i32, sig);
+    }
+}
+
+/// What [`assert_every_batch_recorded`] saw.
+struct Stopped {
+    /// The actor's exit report.
+    report: serde_json::Value,
+    actor_err: String,
+    recorder_out: String,
+    recorder_err: String,
+}
+
+/// Stops both: the actor's exit report says every batch is on disk, and the folder holds
+/// each of them once.
+fn assert_every_batch_recorded(
+    actor: std::process::Child,
+    recorder: std::process::Child,
+    dir: &std::path::Path,
+) -> Stopped {
+    interrupt(&actor);
+    let (ok, out, err) = finish(actor, Duration::from_secs(30));
+    assert!(ok, "{err}");
+    interrupt(&recorder);
+    let (okr, outr, errr) = finish(recorder, Duration::from_secs(30));
+    assert!(okr, "{errr}");
+    let report = last_json(&out);
+    assert_eq!(report["recorder_confirmed"], true, "{report}");
+    let data = rwm_protocol::log::read_dataset(&[dir.to_owned()]).unwrap();
+    let mut seqs: Vec<u64> = data.batches.iter().filter(|b| b.actor_id == "a0").map(|b| b.seq).collect();
+    seqs.sort_unstable();
+    let batches = report["batches_sent"].as_u64().unwrap();
+    assert_eq!(seqs, (0..batches).collect::<Vec<_>>(), "every batch sent is in the recording, once");
+    assert!(data.specs.contains_key("a0"), "the recording holds the actor's spec");
+    Stopped { report, actor_err: err, recorder_out: outr, recorder_err: errr }
+}
+
+/// A recorder stopped (SIGSTOP) for 12 s, longer than zenoh's 5 s wait on a blocked link
+/// and its 10 s lease, while the actor sends 3,200 transitions/s: the router closes the
+/// stopped recorder's session and the batches of those seconds reach nobody; once it runs
+/// again it reconnects, the actor resends what it never confirmed, and nothing is missing
+/// (before: 37.6 % of the batches were lost).
+#[test]
+fn a_stopped_recorder_loses_no_batch() {
+    let hub = Hub::new("sigstop");
+    let dir = tempfile::tempdir().unwrap();
+    let dir_s = dir.path().display().to_string();
+    let rec = hub.spawn(&["record", "--id", "r1", "--dir", &dir_s, "--flush-ms", "200"]);
+    hub.wait_alive(Role::Recorder, "r1", Duration::from_secs(30));
+    let a0 = hub.spawn(&[
+        "actor",
+        "--robot",
+        "pendulum",
+        "--id",
+        "a0",
+        "--envs",
+        "64",
+        "--steps-per-batch",
+        "1",
+        "--realtime",
+    ]);
+    hub.wait_metric(Role::Actor, "a0", names::BATCHES_SENT, |v| v >= 50.0, Duration::from_secs(30));
+    signal(&rec, libc::SIGSTOP);
+    std::thread::sleep(Duration::from_secs(12));
+    signal(&rec, libc::SIGCONT);
+    hub.wait_alive(Role::Recorder, "r1", Duration::from_secs(30));
+    let sent = hub.last_metric(Role::Actor, "a0", names::BATCHES_SENT).unwrap();
+    hub.wait_metric(Role::Actor, "a0", names::BATCHES_SENT, |v| v >= sent + 200.0, Duration::from_secs(30));
+    assert_every_batch_recorded(a0, rec, dir.path());
+}
+
+/// A TCP relay between a process and the hub that the test can cut: every connection
+/// through it is shut down and new ones are refused until it is restored.
+struct Relay {
+    endpoint: String,
+    cut: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    open: std::sync::Arc<std::sync::Mutex<Vec<std::net::TcpStream>>>,
+}
+
+impl Relay {
+    fn to(upstream: &str) -> Relay {
+        use std::sync::atomic::Ordering;
+        let upstream = upstream.trim_start_matches("tcp/").to_owned();
+        let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        let endpoint = format!("tcp/{}", listener.local_addr().unwrap());
+        let cut = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let open: std::sync::Arc<std::sync::Mutex<Vec<std::net::TcpStream>>> = Default::default();
+        let (c, o) = (cut.clone(), open.clone());
+        std::thread::spawn(move || {
+            for down in listener.incoming() {
+                let Ok(down) = down else { continue };
+                if c.load(Ordering::SeqCst) {
+                    let _ = down.shutdown(std::net::Shutdown::Both);
+                    continue;
+                }
+                let Ok(up) = std::net::TcpStream::connect(&upstream) else { continue };
+                let pipe = |mut from: std::net::TcpStream, mut to: std::net::TcpStream| {
+                    std::thread::spawn(move || {
+                        let _ = std::io::copy(&mut from, &mut to);
+                        let _ = to.shutdown(std::net::Shutdown::Both);
+                    });
+                };
+                {
+                    let mut o = o.lock().unwrap();
+                    o.push(down.try_clone().unwrap());
+                    o.push(up.try_clone().unwrap());
+                }
+                pipe(down.try_clone().unwrap(), up.try_clone().unwrap());
+                pipe(up, down);
+            }
+        });
+        Relay { endpoint, cut, open }
+    }
+
+    fn cut(&self) {
+        self.cut.store(true, std::sync::atomic::Ordering::SeqCst);
+        for s in self.open.lock().unwrap().drain(..) {
+            let _ = s.shutdown(std::net::Shutdown::Both);
+        }
+    }
+
+    fn restore(&self) {
+        self.cut.store(false, std::sync::atomic::Ordering::SeqCst);
+    }
+}
+
+/// The link between the actor and the cluster cut for 8 s: the actor's batches of those
+/// seconds reach nobody; it reconnects, resends what no recorder confirmed, and the
+/// recording holds every batch once (before: 37.6 % lost after a 15 s cut, no resend).
+#[test]
+fn a_cut_link_loses_no_batch() {
+    let hub = Hub::new("linkcut");
+    let relay = Relay::to(&hub.endpoint);
+    let dir = tempfile::tempdir().unwrap();
+    let dir_s = dir.path().display().to_string();
+    let rec = hub.spawn(&["record", "--id", "r1", "--dir", &dir_s, "--flush-ms", "200"]);
+    hub.wait_alive(Role::Recorder, "r1", Duration::from_secs(30));
+    let a0 = hub.spawn_via(
+        &relay.endpoint,
+        &["actor", "--robot", "pendulum", "--id", "a0", "--envs", "2", "--steps-per-batch", "2", "--realtime"],
+    );
+    hub.wait_metric(Role::Actor, "a0", names::BATCHES_SENT, |v| v >= 20.0, Duration::from_secs(30));
+    relay.cut();
+    std::thread::sleep(Duration::from_secs(2));
+    assert!(!hub.is_alive(Role::Actor, "a0"), "the cut separates the actor from the cluster");
+    std::thread::sleep(Duration::from_secs(6));
+    relay.restore();
+    hub.wait_alive(Role::Actor, "a0", Duration::from_secs(30));
+    let sent = hub.last_metric(Role::Actor, "a0", names::BATCHES_SENT).unwrap();
+    hub.wait_metric(Role::Actor, "a0", names::BATCHES_SENT, |v| v >= sent + 40.0, Duration::from_secs(30));
+    assert_every_batch_recorded(a0, rec, dir.path());
+}
+
+/// An actor whose memory bound (1 MiB) is smaller than what piles up while no recorder
+/// runs (10 s at 3,200 transitions/s): the rest goes to its spill file, is resent from
+/// there to the next recorder, and every batch is in the recording; the robot never
+/// stopped for want of room, and the file is gone when the actor exits.
+#[test]
+fn batches_beyond_the_memory_bound_spill_to_disk_and_are_recorded() {
+    let hub = Hub::new("spill");
+    let dir = tempfile::tempdir().unwrap();
+    let spill = tempfile::tempdir().unwrap();
+    let dir_s = dir.path().display().to_string();
+    let mut r1 = hub.spawn(&["record", "--id", "r1", "--dir", &dir_s, "--flush-ms", "200"]);
+    hub.wait_alive(Role::Recorder, "r1", Duration::from_secs(30));
+    let spill_s = spill.path().display().to_string();
+    let a0 = hub.spawn(&[
+        "actor",
+        "--robot",
+        "pendulum",
+        "--id",
+        "a0",
+        "--envs",
+        "64",
+        "--steps-per-batch",
+        "1",
+        "--realtime",
+        "--unconfirmed-mb",
+        "1",
+        "--spill-mb",
+        "64",
+        "--spill-dir",
+        &spill_s,
+    ]);
+    hub.wait_metric(Role::Actor, "a0", names::BATCHES_SENT, |v| v >= 20.0, Duration::from_secs(30));
+    r1.kill().unwrap();
+    r1.wait().unwrap();
+    std::thread::sleep(Duration::from_secs(10));
+    let r2 = hub.spawn(&["record", "--id", "r2", "--dir", &dir_s, "--flush-ms", "200"]);
+    hub.wait_alive(Role::Recorder, "r2", Duration::from_secs(30));
+    let sent = hub.last_metric(Role::Actor, "a0", names::BATCHES_SENT).unwrap();
+    hub.wait_metric(Role::Actor, "a0", names::BATCHES_SENT, |v| v >= sent + 100.0, Duration::from_secs(30));
+    let seen = assert_every_batch_recorded(a0, r2, dir.path());
+    assert!(seen.report["spilled_batches"].as_u64().unwrap() > 0, "{}", seen.report);
+    assert!(!seen.actor_err.contains("the robot stops"), "the spill file had room: {}", seen.actor_err);
+    assert_eq!(std::fs::read_dir(spill.path()).unwrap().count(), 0, "the spill file is removed at exit");
+}

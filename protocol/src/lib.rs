@@ -8,10 +8,12 @@
 //!   versioned encoding ([`Wire`]) and the schema that MCAP files embed.
 //! - [`spec`]: the robot/task spec digest and the check that an actor fits a cluster.
 //! - [`metrics`]: the JSON metrics every process publishes, with fixed names.
-//! - [`session`]: opening a zenoh session on explicit endpoints (multicast off by default).
+//! - [`session`]: opening a zenoh session on explicit endpoints (multicast off by default),
+//!   mutual TLS off loopback; [`access`]: who may publish and answer on which key.
 //! - [`log`]: MCAP files: the recorder's rotating writer and the dataset reader.
 #![warn(missing_docs)]
 
+pub mod access;
 pub mod delivery;
 pub mod error;
 pub mod keys;

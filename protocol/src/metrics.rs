@@ -44,6 +44,11 @@ pub mod names {
     pub const BYTES_WRITTEN: &str = "recorder/bytes_written";
     /// MCAP files finished so far.
     pub const FILES: &str = "recorder/files";
+    /// 1 while the recorder's folder takes no writes (disk full or gone) and it holds off:
+    /// actors keep what it has not confirmed; 0 when it writes.
+    pub const HOLDING: &str = "recorder/holding";
+    /// Writes or flushes that failed (each starts a holding period).
+    pub const WRITE_FAILURES: &str = "recorder/write_failures";
 
     // Learner: data.
     /// Transitions the learner has ingested.

@@ -5,10 +5,46 @@
 //! do not route multicast. The process that listens runs as a zenoh *router*, so
 //! that clients which only connect to it still reach each other through it; the
 //! others run as *clients*. `--multicast` turns scouting back on for a LAN.
+//!
+//! Off loopback every link is mutual TLS (`quic/HOST:PORT` endpoints): each process holds a
+//! certificate signed by the cluster's CA ([`Credentials`], made by `rwm credentials`), the
+//! router takes only peers with such a certificate, and clients check the router's. A
+//! router listening on another address than loopback without TLS is refused unless
+//! [`NetConfig::insecure`] says so.
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use anyhow::{bail, Context};
 use zenoh::Wait;
+
+/// One process's TLS credentials: its certificate and key, and the cluster CA's
+/// certificate that every peer's must be signed by.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Credentials {
+    /// The cluster CA's certificate (PEM).
+    pub ca: PathBuf,
+    /// This process's certificate (PEM), signed by the CA.
+    pub cert: PathBuf,
+    /// This process's private key (PEM).
+    pub key: PathBuf,
+}
+
+impl Credentials {
+    /// The files `ca.pem`, `cert.pem` and `key.pem` of a folder `rwm credentials` wrote.
+    pub fn in_dir(dir: &Path) -> Self {
+        Credentials { ca: dir.join("ca.pem"), cert: dir.join("cert.pem"), key: dir.join("key.pem") }
+    }
+
+    /// Checks that every file is there, naming the missing one.
+    pub fn check(&self) -> anyhow::Result<()> {
+        for (what, p) in [("CA certificate", &self.ca), ("certificate", &self.cert), ("private key", &self.key)] {
+            if !p.is_file() {
+                bail!("the TLS {what} {} is missing (`rwm credentials issue` writes it)", p.display());
+            }
+        }
+        Ok(())
+    }
+}
 
 /// How a process joins the zenoh network.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
@@ -19,7 +55,27 @@ pub struct NetConfig {
     pub connect: Vec<String>,
     /// Turn multicast scouting on (off by default).
     pub multicast: bool,
+    /// Mutual TLS with these credentials (needed by `quic/` endpoints).
+    pub tls: Option<Credentials>,
+    /// Listen without TLS on an address other than loopback (refused otherwise).
+    pub insecure: bool,
+    /// A router's access control ([`crate::access::access_control`]), applied to its TLS
+    /// peers by their certificates.
+    pub access_control: Option<serde_json::Value>,
 }
+
+/// Whether endpoint `e` (`proto/host:port`) is on a loopback address.
+fn is_loopback(e: &str) -> bool {
+    let Some((_, addr)) = e.split_once('/') else { return false };
+    let host = addr.rsplit_once(':').map_or(addr, |(h, _)| h).trim_start_matches('[').trim_end_matches(']');
+    host == "localhost" || host.parse::<std::net::IpAddr>().is_ok_and(|ip| ip.is_loopback())
+}
+
+/// The largest message a process takes from zenoh (zenoh's own default is 1 GiB): the
+/// largest real ones are transition batches at the recorder's limit of 262,144
+/// transitions and the paper configuration's rollouts (4,096 x 100 steps), each about
+/// 100-150 MiB. Every queue behind it is bounded in bytes too.
+pub const MAX_MESSAGE_BYTES: usize = 256 << 20;
 
 /// The endpoint `rwm launch` listens on when none is given.
 pub const DEFAULT_ENDPOINT: &str = "tcp/127.0.0.1:7447";
@@ -34,8 +90,36 @@ impl NetConfig {
         NetConfig { connect: vec![endpoint.to_owned()], ..Default::default() }
     }
 
-    /// Checks the endpoints' form (`proto/host:port`), naming the bad one.
+    /// Checks the endpoints' form, that TLS endpoints have credentials (and only they), and
+    /// that nothing listens off loopback without TLS unless [`Self::insecure`]; names the
+    /// bad endpoint or file.
     pub fn validate(&self) -> anyhow::Result<()> {
+        self.validate_endpoints()?;
+        for e in self.listen.iter().chain(&self.connect) {
+            let tls = e.starts_with("quic/");
+            if tls && self.tls.is_none() {
+                bail!("endpoint {e:?} is TLS but no credentials were given: pass --credentials DIR (`rwm credentials issue` writes one)");
+            }
+            if !tls && self.tls.is_some() {
+                bail!("endpoint {e:?} is not TLS but credentials were given: use quic/HOST:PORT");
+            }
+        }
+        if let Some(e) = self.listen.iter().find(|e| !e.starts_with("quic/") && !is_loopback(e)) {
+            if !self.insecure {
+                bail!(
+                    "listening on {e:?} without TLS would let anyone on that network read and write the cluster: \
+                     use quic/HOST:PORT with credentials (`rwm launch --tls`), or pass --insecure to do it anyway"
+                );
+            }
+        }
+        if let Some(c) = &self.tls {
+            c.check()?;
+        }
+        Ok(())
+    }
+
+    /// Checks the endpoints' form (`proto/host:port`), naming the bad one.
+    pub fn validate_endpoints(&self) -> anyhow::Result<()> {
         for e in self.listen.iter().chain(&self.connect) {
             let ok = e.split_once('/').is_some_and(|(proto, addr)| {
                 !proto.is_empty() && addr.rsplit_once(':').is_some_and(|(_, p)| p.parse::<u16>().is_ok())
@@ -65,6 +149,20 @@ impl NetConfig {
         // Clients: keep retrying the router for a while instead of failing at once.
         set(&mut c, "connect/timeout_ms", "{ client: 30000, peer: -1, router: -1 }".to_owned())?;
         set(&mut c, "connect/exit_on_failure", "{ client: true, peer: false, router: false }".to_owned())?;
+        if let Some(t) = &self.tls {
+            let path = |p: &Path| serde_json::to_string(&p.display().to_string());
+            set(&mut c, "transport/link/tls/root_ca_certificate", path(&t.ca)?)?;
+            // Mutual: the router takes only peers whose certificate the cluster CA signed.
+            set(&mut c, "transport/link/tls/enable_mtls", "true".to_owned())?;
+            set(&mut c, "transport/link/tls/listen_certificate", path(&t.cert)?)?;
+            set(&mut c, "transport/link/tls/listen_private_key", path(&t.key)?)?;
+            set(&mut c, "transport/link/tls/connect_certificate", path(&t.cert)?)?;
+            set(&mut c, "transport/link/tls/connect_private_key", path(&t.key)?)?;
+        }
+        set(&mut c, "transport/link/rx/max_message_size", MAX_MESSAGE_BYTES.to_string())?;
+        if let Some(acl) = &self.access_control {
+            set(&mut c, "access_control", acl.to_string())?;
+        }
         // No admin space, no timestamping: rwm needs neither.
         set(&mut c, "adminspace/enabled", "false".to_owned())?;
         Ok(c)
@@ -114,5 +212,23 @@ mod tests {
         assert!(err.to_string().contains("\"127.0.0.1:7447\""), "{err}");
         assert!(NetConfig::default().validate().is_err());
         NetConfig::connect("tcp/127.0.0.1:7447").to_zenoh().unwrap();
+    }
+
+    #[test]
+    fn listening_off_loopback_needs_tls_or_insecure() {
+        for e in ["tcp/127.0.0.1:7447", "tcp/[::1]:7447", "tcp/localhost:7447"] {
+            NetConfig::listen(e).validate().unwrap();
+        }
+        let err = NetConfig::listen("tcp/0.0.0.0:7447").validate().unwrap_err();
+        assert!(err.to_string().contains("--insecure") && err.to_string().contains("quic/"), "{err}");
+        NetConfig { insecure: true, ..NetConfig::listen("tcp/0.0.0.0:7447") }.validate().unwrap();
+        let err = NetConfig::connect("quic/10.0.0.2:7447").validate().unwrap_err();
+        assert!(err.to_string().contains("--credentials"), "{err}");
+        let dir = tempfile::tempdir().unwrap();
+        let tls = Some(Credentials::in_dir(dir.path()));
+        let err = NetConfig { tls: tls.clone(), ..NetConfig::connect("tcp/10.0.0.2:7447") }.validate().unwrap_err();
+        assert!(err.to_string().contains("use quic/"), "{err}");
+        let err = NetConfig { tls, ..NetConfig::listen("quic/0.0.0.0:7447") }.validate().unwrap_err();
+        assert!(err.to_string().contains("ca.pem"), "a missing file is named: {err}");
     }
 }

@@ -84,6 +84,14 @@ pub struct ActorArgs {
     /// confirmations free space. 0 keeps nothing (no resend)
     #[arg(long, default_value_t = 256)]
     pub unconfirmed_mb: usize,
+    /// Beyond --unconfirmed-mb, keep up to this many MiB more of unconfirmed batches in a
+    /// file in --spill-dir before the robot stops (0: no spill file). It bounds memory; it
+    /// does not survive a crash of the actor
+    #[arg(long, default_value_t = 0)]
+    pub spill_mb: usize,
+    /// Folder of the spill file (default: the system's temporary folder)
+    #[arg(long)]
+    pub spill_dir: Option<PathBuf>,
     /// Fill batches with synthetic values instead of stepping physics (for
     /// benchmarking the data plane alone; never for training).
     #[arg(long, hide = true)]
@@ -215,7 +223,12 @@ pub fn run_until(mut args: ActorArgs, stop: StopFlag) -> anyhow::Result<()> {
     // At-least-once delivery: batches are kept until a recorder has them on disk (logged
     // runs only: an unlogged actor has nobody to confirm).
     let delivery = args.wait_recorder_s > 0.0 && args.unconfirmed_mb > 0;
-    let mut unconfirmed = Unconfirmed::new(args.unconfirmed_mb << 20);
+    let mut unconfirmed = if delivery && args.spill_mb > 0 {
+        let dir = args.spill_dir.clone().unwrap_or_else(std::env::temp_dir);
+        Unconfirmed::with_spill(args.unconfirmed_mb << 20, &dir, &format!("{id}-{epoch}"), args.spill_mb << 20)?
+    } else {
+        Unconfirmed::new(args.unconfirmed_mb << 20)
+    };
     let watch = ProgressWatch::start(&session, &keys, &id);
     let mut paced_from = started;
 
@@ -271,7 +284,8 @@ pub fn run_until(mut args: ActorArgs, stop: StopFlag) -> anyhow::Result<()> {
                     tracing::warn!(
                         id,
                         mb = unconfirmed.bytes() >> 20,
-                        "no recorder confirms the batches sent: the robot stops until one does (--unconfirmed-mb)"
+                        spilled_mb = unconfirmed.spilled_bytes() >> 20,
+                        "no recorder confirms the batches sent: the robot stops until one does (--unconfirmed-mb, --spill-mb)"
                     );
                     while unconfirmed.is_full() && !stop.is_set() {
                         keep_delivering(&mut unconfirmed, &watch, &publisher)?;
@@ -335,7 +349,7 @@ pub fn run_until(mut args: ActorArgs, stop: StopFlag) -> anyhow::Result<()> {
     }
     println!(
         "{}",
-        serde_json::json!({"actor": id, "batches_sent": seq, "transitions_sent": transitions_sent, "recorder_confirmed": confirmed, "policy_safe_holds": policy.safe_holds(), "seconds": started.elapsed().as_secs_f64()})
+        serde_json::json!({"actor": id, "batches_sent": seq, "transitions_sent": transitions_sent, "recorder_confirmed": confirmed, "spilled_batches": unconfirmed.spilled(), "resent_batches": unconfirmed.resent(), "policy_safe_holds": policy.safe_holds(), "seconds": started.elapsed().as_secs_f64()})
     );
     drop(_alive);
     let _ = session.close().wait();
@@ -352,9 +366,9 @@ fn keep_delivering(
     publisher: &zenoh::pubsub::Publisher<'_>,
 ) -> anyhow::Result<()> {
     unconfirmed.confirm(watch.confirmed());
-    for bytes in unconfirmed.due_for_resend(Instant::now(), RESEND_AFTER) {
-        publisher.put(bytes).wait().map_err(|e| anyhow::anyhow!("resending a batch: {e}"))?;
-    }
+    unconfirmed.resend_due(Instant::now(), RESEND_AFTER, |bytes| {
+        publisher.put(bytes).wait().map_err(|e| anyhow::anyhow!("resending a batch: {e}"))
+    })?;
     Ok(())
 }
 

@@ -22,6 +22,7 @@ use rwm_protocol::{Keys, Role};
 use zenoh::Wait;
 
 mod sim;
+mod soak;
 mod table1;
 
 /// `rwm bench` subcommands.
@@ -30,6 +31,9 @@ pub enum BenchCommand {
     /// Sim control steps/s per core and per thread count for each built-in robot, with
     /// MuJoCo beside it (`--mujoco`).
     Sim(sim::SimArgs),
+    /// Resident memory of every process of a cluster left running with many actors, over
+    /// minutes: growth shows as a slope.
+    Soak(soak::SoakArgs),
     /// Transitions/s from actors through zenoh into MCAP, zero loss checked.
     DataPlane {
         /// Actor processes.
@@ -118,11 +122,13 @@ pub enum BenchCommand {
 pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
     match cmd {
         BenchCommand::Sim(args) => sim::run(args),
+        BenchCommand::Soak(args) => soak::run(&args),
         BenchCommand::DataPlane { actors, envs, steps_per_batch, seconds } => {
             // Side by side: fire and forget, then with every batch kept until a recorder
-            // confirms it on disk (the default).
-            for unconfirmed_mb in [0, 256] {
-                data_plane(actors, envs, steps_per_batch, seconds, unconfirmed_mb)?;
+            // confirms it on disk (the default), then the same over mutual TLS with access
+            // control (`rwm launch --tls`).
+            for (unconfirmed_mb, tls) in [(0, false), (256, false), (256, true)] {
+                data_plane(actors, envs, steps_per_batch, seconds, unconfirmed_mb, tls)?;
             }
             Ok(())
         }
@@ -165,54 +171,79 @@ fn data_plane(
     steps_per_batch: usize,
     seconds: f64,
     unconfirmed_mb: usize,
+    tls: bool,
 ) -> anyhow::Result<()> {
     let port = free_local_port()?;
-    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let scheme = if tls { "quic" } else { "tcp" };
+    let endpoint = format!("{scheme}/127.0.0.1:{port}");
     let cluster = format!("bench-{port}");
     let keys = Keys::new(&cluster)?;
-    let session = open(&NetConfig::listen(&endpoint))?;
     let dir = std::env::temp_dir().join(format!("rwm-bench-{port}"));
+    let creds = std::env::temp_dir().join(format!("rwm-bench-{port}-credentials"));
+    let mut net = NetConfig::listen(&endpoint);
+    let ids: Vec<String> = (0..actors).map(|i| format!("bench-{i}")).collect();
+    if tls {
+        use super::credentials::{init_ca, issue, members};
+        init_ca(&creds, &cluster)?;
+        net.tls = Some(rwm_protocol::session::Credentials::in_dir(&issue(&creds, "launcher", "bench", &[])?));
+        issue(&creds, "recorder", "bench-rec", &[])?;
+        for id in &ids {
+            issue(&creds, "actor", id, &[])?;
+        }
+        net.access_control = Some(rwm_protocol::access::access_control(&keys, &members(&creds)?));
+    }
+    let session = open(&net)?;
     let exe = std::env::current_exe()?;
-    let net = ["--connect", &endpoint, "--cluster", &cluster];
     println!(
-        "rwm bench data-plane: {actors} synthetic actor process(es) x {envs} envs flat out, {} transitions per batch, {seconds} s, {}, recorder -> {}",
+        "rwm bench data-plane: {actors} synthetic actor process(es) x {envs} envs flat out, {} transitions per batch, {seconds} s, {}, {}, recorder -> {}",
         envs * steps_per_batch,
         if unconfirmed_mb == 0 { "no resend buffer".to_owned() } else { format!("batches kept until confirmed on disk (--unconfirmed-mb {unconfirmed_mb})") },
+        if tls { "mutual TLS over QUIC with access control" } else { "plain TCP on loopback" },
         dir.display()
     );
-    let spawn = |args: &[&str]| -> anyhow::Result<Child> {
+    let spawn = |args: &[&str], role_id: (&str, &str)| -> anyhow::Result<Child> {
+        let mut net = vec!["--connect".to_owned(), endpoint.clone(), "--cluster".to_owned(), cluster.clone()];
+        if tls {
+            net.extend([
+                "--credentials".to_owned(),
+                creds.join(format!("{}-{}", role_id.0, role_id.1)).display().to_string(),
+            ]);
+        }
         Command::new(&exe)
             .args(args)
-            .args(net)
+            .args(&net)
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit())
             .spawn()
             .context("starting a child process")
     };
-    let recorder = spawn(&["record", "--id", "bench-rec", "--dir", &dir.display().to_string()])?;
+    let recorder =
+        spawn(&["record", "--id", "bench-rec", "--dir", &dir.display().to_string()], ("recorder", "bench-rec"))?;
     wait_for(&session, &keys, Role::Recorder)?;
     let max_steps = "1000000000".to_owned();
     let mut children = Vec::new();
     let (envs_s, spb_s, mb_s) = (envs.to_string(), steps_per_batch.to_string(), unconfirmed_mb.to_string());
-    for i in 0..actors {
-        let id = format!("bench-{i}");
-        children.push(spawn(&[
-            "actor",
-            "--synthetic",
-            "--id",
-            &id,
-            "--envs",
-            &envs_s,
-            "--steps-per-batch",
-            &spb_s,
-            "--max-steps",
-            &max_steps,
-            "--realtime",
-            "false",
-            "--unconfirmed-mb",
-            &mb_s,
-        ])?);
+    for id in &ids {
+        children.push(spawn(
+            &[
+                "actor",
+                "--synthetic",
+                "--id",
+                id.as_str(),
+                "--envs",
+                &envs_s,
+                "--steps-per-batch",
+                &spb_s,
+                "--max-steps",
+                &max_steps,
+                "--realtime",
+                "false",
+                "--unconfirmed-mb",
+                &mb_s,
+            ],
+            ("actor", id),
+        )?);
     }
     let started = Instant::now();
     std::thread::sleep(Duration::from_secs_f64(seconds));
@@ -242,6 +273,7 @@ fn data_plane(
     );
     println!("  end to end          {:.0} transitions/s over {elapsed:.1} s", recorded as f64 / elapsed);
     let _ = std::fs::remove_dir_all(&dir);
+    let _ = std::fs::remove_dir_all(&creds);
     if recorded != sent || data.transitions() as u64 != sent {
         bail!("loss: actors sent {sent}, recorder wrote {recorded}, files hold {}", data.transitions());
     }

@@ -85,6 +85,54 @@ pub struct LaunchArgs {
     /// `learner.device` and `imaginers.device`).
     #[arg(long)]
     pub device: Option<rwm_nets::device::DeviceChoice>,
+    /// Mutual TLS on every link: make a cluster CA and a certificate for the launcher and
+    /// for each child in the run folder's `credentials/`, and listen on quic/HOST:PORT (a
+    /// tcp/ endpoint becomes quic/ on the same address). Needed to listen off loopback;
+    /// attach a machine with `rwm credentials issue --dir <run>/credentials ...`
+    #[arg(long)]
+    pub tls: bool,
+    /// Names or addresses other machines reach this launcher at, put into its TLS
+    /// certificate (repeatable; loopback and the listen address are always in it)
+    #[arg(long)]
+    pub tls_host: Vec<String>,
+    /// With --tls: the CA folder to use (`rwm credentials init --dir`) instead of a new one
+    /// in the run folder. Every process issued from it before the launch may join, with the
+    /// rights of its role (`rwm credentials issue --dir` it first: the access control is
+    /// set at start)
+    #[arg(long, requires = "tls")]
+    pub tls_dir: Option<PathBuf>,
+    /// Listen off loopback without TLS anyway: anyone on that network can then read and
+    /// write every key of the cluster
+    #[arg(long)]
+    pub insecure: bool,
+}
+
+/// The role and id of every child the launcher starts.
+fn children_ids(actors: usize, imaginers: usize) -> Vec<(&'static str, String)> {
+    let mut ids = vec![("recorder", "recorder".to_owned()), ("learner", "learner".to_owned())];
+    ids.extend((0..actors).map(|i| ("actor", format!("actor-{i}"))));
+    ids.extend((0..imaginers).map(|i| ("imaginer", format!("imaginer-{i}"))));
+    ids
+}
+
+/// `tcp/HOST:PORT` as `quic/HOST:PORT` (other endpoints as they are).
+fn tls_endpoint(endpoint: &str) -> String {
+    endpoint.strip_prefix("tcp/").map_or_else(|| endpoint.to_owned(), |rest| format!("quic/{rest}"))
+}
+
+/// The hosts in the launcher's certificate: loopback, the listen address unless it is a
+/// wildcard, and the ones asked for.
+fn launcher_hosts(endpoint: &str, extra: &[String]) -> Vec<String> {
+    let mut hosts: Vec<String> = ["127.0.0.1", "::1", "localhost"].map(String::from).to_vec();
+    let addr = endpoint.split_once('/').map_or(endpoint, |(_, a)| a);
+    let host = addr.rsplit_once(':').map_or(addr, |(h, _)| h).trim_start_matches('[').trim_end_matches(']');
+    if !["0.0.0.0", "::"].contains(&host) {
+        hosts.push(host.to_owned());
+    }
+    hosts.extend(extra.iter().cloned());
+    hosts.sort();
+    hosts.dedup();
+    hosts
 }
 
 /// The configuration file and the flags, checked: the effective configuration.
@@ -167,7 +215,27 @@ pub fn run(args: LaunchArgs) -> anyhow::Result<()> {
     std::fs::write(&config_file, config.to_toml()?)
         .with_context(|| format!("cannot write {}", config_file.display()))?;
 
-    let session = session::open(&NetConfig::listen(&config.endpoint))?;
+    let endpoint = if args.tls { tls_endpoint(&config.endpoint) } else { config.endpoint.clone() };
+    let credentials_dir = args.tls_dir.clone().unwrap_or_else(|| run_dir.join("credentials"));
+    let mut net = NetConfig::listen(&endpoint);
+    net.insecure = args.insecure;
+    let imaginer_count = if config.learner.ingest_only { 0 } else { config.imaginers.count };
+    if args.tls {
+        use super::credentials::{init_ca, issue, members};
+        if !credentials_dir.join("ca.pem").exists() {
+            init_ca(&credentials_dir, &config.cluster)?;
+        }
+        let hosts = launcher_hosts(&endpoint, &args.tls_host);
+        let own = issue(&credentials_dir, "launcher", "launcher", &hosts)?;
+        net.tls = Some(session::Credentials::in_dir(&own));
+        // Every child's certificate before the router starts: its access control lists them.
+        for (role, id) in children_ids(config.actors.count, imaginer_count) {
+            issue(&credentials_dir, role, &id, &[])?;
+        }
+        net.access_control = Some(rwm_protocol::access::access_control(&keys, &members(&credentials_dir)?));
+    }
+    net.validate()?;
+    let session = session::open(&net)?;
     let state = Arc::new(Mutex::new(ClusterState::default()));
     let st = state.clone();
     let keys_m = keys.clone();
@@ -206,13 +274,19 @@ pub fn run(args: LaunchArgs) -> anyhow::Result<()> {
     let common = |role: &str, id: &str| -> Vec<String> {
         let mut a = vec![role.to_owned(), "--id".into(), id.to_owned(), "--config".into()];
         a.push(config_file.display().to_string());
-        a.extend(["--connect".to_owned(), config.endpoint.clone(), "--cluster".to_owned(), config.cluster.clone()]);
+        a.extend(["--connect".to_owned(), endpoint.clone(), "--cluster".to_owned(), config.cluster.clone()]);
+        if args.tls {
+            // The certificate names the role as access control knows it.
+            let cert_role = if role == "record" { "recorder" } else { role };
+            let own = credentials_dir.join(format!("{cert_role}-{id}"));
+            a.extend(["--credentials".to_owned(), own.display().to_string()]);
+        }
         a
     };
     eprintln!(
         "rwm: cluster {:?} on {}, {} / {} (run folder {}, configuration {})",
         config.cluster,
-        config.endpoint,
+        endpoint,
         config.robot.name,
         config.robot.task,
         run_dir.display(),
@@ -241,7 +315,7 @@ pub fn run(args: LaunchArgs) -> anyhow::Result<()> {
             a.extend(["--seed".into(), i.to_string()]);
             children.push(spawn(&exe, Role::Actor, &id, &a, &logs)?);
         }
-        let imaginers = if config.learner.ingest_only { 0 } else { config.imaginers.count };
+        let imaginers = imaginer_count;
         for i in 0..imaginers {
             let id = format!("imaginer-{i}");
             let mut a = common("imaginer", &id);
@@ -256,8 +330,14 @@ pub fn run(args: LaunchArgs) -> anyhow::Result<()> {
         }
         eprintln!(
             "rwm: {} actor(s) running; attach more with `rwm actor --connect {} --cluster {} --robot {} --task {}`; watch with `rwm metrics --connect {}`; Ctrl-C stops",
-            config.actors.count, config.endpoint, config.cluster, config.robot.name, config.robot.task, config.endpoint
+            config.actors.count, endpoint, config.cluster, config.robot.name, config.robot.task, endpoint
         );
+        if args.tls {
+            eprintln!(
+                "rwm: TLS on: processes with a certificate from {0} issued before this launch may join, with `--credentials {0}/<role>-<id>`; to admit new ones, `rwm credentials issue --dir {0}` and launch again with --tls-dir {0}",
+                credentials_dir.display()
+            );
+        }
         supervise(&state, &mut children, &stop, &config, &exe, &logs)
     })();
 

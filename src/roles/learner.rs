@@ -1,14 +1,13 @@
 //! `rwm learner`: the MBPO-PPO learner process, a pump between zenoh and
 //! `rwm_learner::runner::Runner` (which holds Algorithm 1 and its schedule).
 //!
-//! In (zenoh callbacks -> bounded channels -> this loop -> the runner): transition batches
+//! In (zenoh callbacks -> queues bounded in bytes -> this loop -> the runner): transition batches
 //! from every actor, rollouts from every imaginer, `replay/contexts` queries, imaginer
 //! liveliness. Out (what the runner returns -> zenoh): `weights/world_model` and
 //! `weights/policy` (versioned, Block congestion control), metrics, and the
 //! `cluster/spec` queryable so that mismatching actors are refused at start.
 use std::collections::BTreeSet;
 use std::path::PathBuf;
-use std::sync::mpsc::{sync_channel, Receiver};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -21,7 +20,13 @@ use zenoh::sample::SampleKind;
 use zenoh::Wait;
 
 use crate::config::ClusterConfig;
+use crate::inbox::{inbox, InboxReceiver};
 use crate::shell::{declare_alive, default_id, query_spec, ClusterRobotArgs, Metrics, NetArgs, StopFlag};
+
+/// The most bytes of transition batches, and of rollouts, queued between zenoh and the loop.
+const QUEUE_BYTES: usize = 512 << 20;
+/// The most bytes of context requests queued (each is a few bytes; a flood is refused).
+const QUERY_QUEUE_BYTES: usize = 1 << 20;
 
 /// `rwm learner` flags. With `--config` every setting comes from that file (what `rwm
 /// launch` does); without it, from the flags below and the defaults of the typed
@@ -130,27 +135,33 @@ pub fn run(args: LearnerArgs) -> anyhow::Result<()> {
         })
         .wait()
         .map_err(|e| anyhow::anyhow!("declaring the cluster spec queryable: {e}"))?;
-    let (tx_t, rx_t) = sync_channel::<(String, Vec<u8>)>(1024);
+    let (tx_t, rx_t) = inbox::<(String, Vec<u8>)>(QUEUE_BYTES);
     let _transitions = session
         .declare_subscriber(keys.all_actor_transitions())
         .callback(move |s| {
-            let _ = tx_t.send((s.key_expr().as_str().to_owned(), s.payload().to_bytes().into_owned()));
+            let bytes = s.payload().to_bytes().into_owned();
+            let n = bytes.len();
+            let _ = tx_t.send((s.key_expr().as_str().to_owned(), bytes), n);
         })
         .wait()
         .map_err(|e| anyhow::anyhow!("subscribing to transitions: {e}"))?;
-    let (tx_r, rx_r) = sync_channel::<(String, Vec<u8>)>(64);
+    let (tx_r, rx_r) = inbox::<(String, Vec<u8>)>(QUEUE_BYTES);
     let _rollouts = session
         .declare_subscriber(keys.all_imaginer_rollouts())
         .callback(move |s| {
-            let _ = tx_r.send((s.key_expr().as_str().to_owned(), s.payload().to_bytes().into_owned()));
+            let bytes = s.payload().to_bytes().into_owned();
+            let n = bytes.len();
+            let _ = tx_r.send((s.key_expr().as_str().to_owned(), bytes), n);
         })
         .wait()
         .map_err(|e| anyhow::anyhow!("subscribing to rollouts: {e}"))?;
-    let (tx_q, rx_q) = sync_channel::<zenoh::query::Query>(64);
+    let (tx_q, rx_q) = inbox::<zenoh::query::Query>(QUERY_QUEUE_BYTES);
     let _contexts = session
         .declare_queryable(keys.replay_contexts())
         .callback(move |q| {
-            let _ = tx_q.try_send(q);
+            // Refused, not waited on, when the queue is full: the imaginer asks again.
+            let n = q.payload().map_or(0, |p| p.len());
+            let _ = tx_q.try_send(q, n);
         })
         .wait()
         .map_err(|e| anyhow::anyhow!("declaring the contexts queryable: {e}"))?;
@@ -243,20 +254,20 @@ pub fn run(args: LearnerArgs) -> anyhow::Result<()> {
 
 /// Hands every queued message to `take`; returns whether any came and what must go out.
 fn pump_messages(
-    rx: &Receiver<(String, Vec<u8>)>,
+    rx: &InboxReceiver<(String, Vec<u8>)>,
     runner: &mut Runner,
     mut take: impl FnMut(&mut Runner, &str, &[u8]) -> Vec<Out>,
 ) -> (bool, Vec<Out>) {
     let (mut got, mut out) = (false, Vec::new());
-    while let Ok((key, bytes)) = rx.try_recv() {
+    while let Some((key, bytes)) = rx.try_recv() {
         got = true;
         out.extend(take(runner, &key, &bytes));
     }
     (got, out)
 }
 
-fn answer_contexts(rx: &Receiver<zenoh::query::Query>, runner: &mut Runner) {
-    while let Ok(q) = rx.try_recv() {
+fn answer_contexts(rx: &InboxReceiver<zenoh::query::Query>, runner: &mut Runner) {
+    while let Some(q) = rx.try_recv() {
         let payload = q.payload().map(|p| p.to_bytes().into_owned());
         let reply = runner.on_context_request(payload.as_deref());
         let sent = match reply {

@@ -5,6 +5,7 @@ pub mod actor;
 pub mod bench;
 pub mod check_robot;
 pub mod collect;
+pub mod credentials;
 pub mod eval;
 pub mod export;
 pub mod imaginer;

@@ -1,13 +1,13 @@
 //! `rwm record`: writes every transition of every actor to MCAP, exactly once.
 //!
-//! Data flow: zenoh callbacks push `(key, bytes)` into a bounded channel (a full
-//! channel blocks the callback, which backs pressure up to the actors' Block
+//! Data flow: zenoh callbacks push `(key, bytes)` into a queue bounded in bytes (a full
+//! queue blocks the callback, which backs pressure up to the actors' Block
 //! publishers instead of dropping); one writer thread decodes, checks sequence
 //! numbers, and appends the *received bytes* to the current MCAP file. Chunks are
 //! flushed every `--flush-ms`, so a killed recorder loses at most that much and
 //! leaves a file that `mcap recover` (or rwm's reader) can read up to its last chunk.
 use std::path::PathBuf;
-use std::sync::mpsc::{sync_channel, RecvTimeoutError};
+use std::sync::mpsc::RecvTimeoutError;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -18,6 +18,7 @@ use rwm_protocol::{session, RobotSpec, Role, TransitionBatch, Wire};
 use zenoh::Wait;
 
 use crate::config::{ClusterConfig, RecorderConfig};
+use crate::inbox::inbox;
 use crate::shell::{declare_alive, default_id, BadMessages, Metrics, NetArgs, StopFlag};
 
 /// `rwm record` flags.
@@ -65,6 +66,70 @@ fn ask_spec(
     crate::shell::query_spec(session, keys.actor_spec(id), Duration::from_millis(500)).filter(|s| s.actor_id == id)
 }
 
+/// The most bytes of messages queued between zenoh and the writer.
+const QUEUE_BYTES: usize = 512 << 20;
+
+/// How often a holding recorder tries its folder again.
+const RESUME_EVERY: Duration = Duration::from_secs(1);
+
+/// The MCAP writer and what it has made durable. A write or flush that fails (a full or
+/// lost disk) does not end the recorder: it holds, leaving its file unfinished (readable up
+/// to its last flushed chunk) and confirming nothing more, so that actors keep every batch
+/// it did not sync and resend it; every [`RESUME_EVERY`] it tries a new file, and writes
+/// again once one syncs (issue 14: disk full).
+struct Store {
+    writer: LogWriter,
+    seqs: Sequences,
+    /// Actors with batches written since the last flush.
+    unsynced: std::collections::BTreeSet<String>,
+    /// Since when the folder takes no writes, and when it was last tried.
+    holding: Option<(Instant, Instant)>,
+    failures: u64,
+    dir: PathBuf,
+}
+
+impl Store {
+    /// A write or flush failed: hold.
+    fn fail(&mut self, e: &anyhow::Error) {
+        self.failures += 1;
+        tracing::error!(
+            dir = %self.dir.display(),
+            "cannot write the recording ({e:#}); holding: nothing more is confirmed, actors keep \
+             what this recorder has not synced and resend it once it writes again (or to another \
+             recorder); trying again every {} s",
+            RESUME_EVERY.as_secs()
+        );
+        self.writer.abandon_current();
+        // What this recorder saw but did not sync must be taken again when it is resent;
+        // what it did sync the actors' `acked` forgives, and a batch in both files is
+        // read once (by actor, epoch and seq).
+        self.seqs = Sequences::default();
+        self.unsynced.clear();
+        self.holding = Some((Instant::now(), Instant::now()));
+    }
+
+    /// While holding, tries a new file at most every [`RESUME_EVERY`], and writes again once one syncs.
+    fn try_resume(&mut self, keys: &rwm_protocol::Keys, specs: &std::collections::BTreeMap<String, RobotSpec>) {
+        let Some((since, tried)) = self.holding else { return };
+        if tried.elapsed() < RESUME_EVERY {
+            return;
+        }
+        let resumed = self.writer.resume(unix_ns()).and_then(|()| {
+            specs.iter().try_for_each(|(id, spec)| self.writer.write_spec(&keys.actor_spec(id), spec, unix_ns()))
+        });
+        match resumed {
+            Ok(()) => {
+                tracing::info!(dir = %self.dir.display(), "writing again after holding {:.1} s", since.elapsed().as_secs_f64());
+                self.holding = None;
+            }
+            Err(_) => {
+                self.writer.abandon_current();
+                self.holding = Some((since, Instant::now()));
+            }
+        }
+    }
+}
+
 enum Inbox {
     Transitions { key: String, bytes: Vec<u8>, at_ns: u64 },
     Spec { key: String, bytes: Vec<u8> },
@@ -87,29 +152,26 @@ pub fn run_until(mut args: RecordArgs, stop: StopFlag) -> anyhow::Result<()> {
     rwm_protocol::keys::check_chunk("recorder id", &id)?;
     let mut config = LogWriterConfig::new(&args.dir);
     config.max_file_bytes = args.max_file_mb.max(1) << 20;
-    let mut writer = LogWriter::new(config)?;
+    let writer = LogWriter::new(config)?;
     let session = session::open(&net)?;
 
-    let (tx, rx) = sync_channel::<Inbox>(1024);
+    let (tx, rx) = inbox::<Inbox>(QUEUE_BYTES);
     let tx_t = tx.clone();
     let _transitions = session
         .declare_subscriber(keys.all_actor_transitions())
         .callback(move |s| {
-            let _ = tx_t.send(Inbox::Transitions {
-                key: s.key_expr().as_str().to_owned(),
-                bytes: s.payload().to_bytes().into_owned(),
-                at_ns: unix_ns(),
-            });
+            let bytes = s.payload().to_bytes().into_owned();
+            let n = bytes.len();
+            let _ = tx_t.send(Inbox::Transitions { key: s.key_expr().as_str().to_owned(), bytes, at_ns: unix_ns() }, n);
         })
         .wait()
         .map_err(|e| anyhow::anyhow!("subscribing to transitions: {e}"))?;
     let _specs = session
         .declare_subscriber(keys.all_actor_specs())
         .callback(move |s| {
-            let _ = tx.send(Inbox::Spec {
-                key: s.key_expr().as_str().to_owned(),
-                bytes: s.payload().to_bytes().into_owned(),
-            });
+            let bytes = s.payload().to_bytes().into_owned();
+            let n = bytes.len();
+            let _ = tx.send(Inbox::Spec { key: s.key_expr().as_str().to_owned(), bytes }, n);
         })
         .wait()
         .map_err(|e| anyhow::anyhow!("subscribing to specs: {e}"))?;
@@ -117,11 +179,15 @@ pub fn run_until(mut args: RecordArgs, stop: StopFlag) -> anyhow::Result<()> {
     // Progress, for actors that confirm before they exit: actor -> next expected seq.
     let progress: Arc<Mutex<std::collections::BTreeMap<String, u64>>> = Arc::default();
     let progress_q = progress.clone();
+    let progress_key = keys.recorder_progress(&id);
+    let reply_key = progress_key.clone();
     let _progress = session
-        .declare_queryable(keys.recorder_progress(&id))
+        .declare_queryable(&progress_key)
         .callback(move |q| {
             let json = serde_json::to_vec(&*progress_q.lock().unwrap_or_else(|p| p.into_inner())).unwrap_or_default();
-            let _ = q.reply(q.key_expr().clone(), json).wait();
+            // Under its own key, not the query's `recorder/*/progress`: access control lets a
+            // recorder answer only as itself.
+            let _ = q.reply(reply_key.as_str(), json).wait();
         })
         .wait()
         .map_err(|e| anyhow::anyhow!("declaring the progress queryable: {e}"))?;
@@ -130,11 +196,17 @@ pub fn run_until(mut args: RecordArgs, stop: StopFlag) -> anyhow::Result<()> {
     let metrics = Metrics::new(&session, &keys, Role::Recorder, &id)?;
     tracing::info!(id, dir = %args.dir.display(), "recording {}", keys.all_actor_transitions());
 
-    let mut seqs = Sequences::default();
+    let mut store = Store {
+        writer,
+        seqs: Sequences::default(),
+        unsynced: Default::default(),
+        holding: None,
+        failures: 0,
+        dir: args.dir.clone(),
+    };
     let mut specs: std::collections::BTreeMap<String, RobotSpec> = Default::default();
     let mut bad = BadMessages::new();
     let mut refused = 0u64;
-    let mut unsynced: std::collections::BTreeSet<String> = Default::default();
     let mut asked: std::collections::HashMap<String, Instant> = Default::default();
     let flush_every = Duration::from_millis(args.flush_ms.max(10));
     let (mut last_flush, mut last_report, started) = (Instant::now(), Instant::now(), Instant::now());
@@ -145,6 +217,7 @@ pub fn run_until(mut args: RecordArgs, stop: StopFlag) -> anyhow::Result<()> {
         if stop.is_set() && draining_since.is_none() {
             draining_since = Some(Instant::now());
         }
+        store.try_resume(&keys, &specs);
         match rx.recv_timeout(Duration::from_millis(50)) {
             Ok(Inbox::Spec { key, bytes }) => match RobotSpec::from_bytes(&bytes) {
                 // A spec put under another actor's key would make the recorder judge that
@@ -153,11 +226,17 @@ pub fn run_until(mut args: RecordArgs, stop: StopFlag) -> anyhow::Result<()> {
                     bad.record(&key, &format!("spec names actor {:?}, key names another", spec.actor_id))
                 }
                 Ok(spec) => {
-                    writer.write_spec(&key, &spec, unix_ns())?;
+                    if store.holding.is_none() {
+                        if let Err(e) = store.writer.write_spec(&key, &spec, unix_ns()) {
+                            store.fail(&e);
+                        }
+                    }
                     specs.insert(spec.actor_id.clone(), spec);
                 }
                 Err(e) => bad.record(&key, &e),
             },
+            // Dropped unconfirmed while holding: its actor resends it.
+            Ok(Inbox::Transitions { .. }) if store.holding.is_some() => continue,
             Ok(Inbox::Transitions { key, bytes, at_ns }) => {
                 let batch = match TransitionBatch::from_bytes(&bytes) {
                     Ok(b) => b,
@@ -175,8 +254,12 @@ pub fn run_until(mut args: RecordArgs, stop: StopFlag) -> anyhow::Result<()> {
                 if !specs.contains_key(&batch.actor_id) {
                     match ask_spec(&session, &keys, &batch.actor_id, &mut asked) {
                         Some(spec) => {
-                            writer.write_spec(&keys.actor_spec(&batch.actor_id), &spec, unix_ns())?;
+                            let written = store.writer.write_spec(&keys.actor_spec(&batch.actor_id), &spec, unix_ns());
                             specs.insert(spec.actor_id.clone(), spec);
+                            if let Err(e) = written {
+                                store.fail(&e);
+                                continue;
+                            }
                         }
                         None => {
                             refused += 1;
@@ -204,6 +287,7 @@ pub fn run_until(mut args: RecordArgs, stop: StopFlag) -> anyhow::Result<()> {
                     );
                     continue;
                 }
+                let seqs = &mut store.seqs;
                 let was_shared = seqs.actors().get(&batch.actor_id).is_some_and(|s| s.shared);
                 let verdict = seqs.observe(&batch.actor_id, batch.epoch, batch.seq, batch.count as u64, batch.acked);
                 if !was_shared && seqs.actors().get(&batch.actor_id).is_some_and(|s| s.shared) {
@@ -224,9 +308,12 @@ pub fn run_until(mut args: RecordArgs, stop: StopFlag) -> anyhow::Result<()> {
                     }
                     Verdict::InOrder | Verdict::Filled => {}
                 }
-                writer.write_batch(&key, &batch, &bytes, at_ns)?;
+                if let Err(e) = store.writer.write_batch(&key, &batch, &bytes, at_ns) {
+                    store.fail(&e);
+                    continue;
+                }
                 window_transitions += batch.count as u64;
-                unsynced.insert(batch.actor_id.clone());
+                store.unsynced.insert(batch.actor_id.clone());
             }
             Err(RecvTimeoutError::Timeout) => {
                 // Stop once the queue has been quiet for a moment after the signal.
@@ -236,18 +323,23 @@ pub fn run_until(mut args: RecordArgs, stop: StopFlag) -> anyhow::Result<()> {
             }
             Err(RecvTimeoutError::Disconnected) => break,
         }
-        if last_flush.elapsed() >= flush_every {
-            writer.flush()?;
+        if last_flush.elapsed() >= flush_every && store.holding.is_none() {
             last_flush = Instant::now();
-            // Progress counts only what is on disk: an actor may forget batches below it.
-            let mut p = progress.lock().unwrap_or_else(|p| p.into_inner());
-            for actor in std::mem::take(&mut unsynced) {
-                p.insert(actor.clone(), seqs.actors()[&actor].prefix);
+            match store.writer.flush() {
+                Err(e) => store.fail(&e),
+                Ok(()) => {
+                    // Progress counts only what is on disk: an actor may forget batches below it.
+                    let mut p = progress.lock().unwrap_or_else(|p| p.into_inner());
+                    for actor in std::mem::take(&mut store.unsynced) {
+                        p.insert(actor.clone(), store.seqs.actors()[&actor].prefix);
+                    }
+                }
             }
         }
         if last_report.elapsed() >= Duration::from_secs(1) {
             let rate = window_transitions as f64 / window_start.elapsed().as_secs_f64();
             (window_start, window_transitions) = (Instant::now(), 0);
+            let (seqs, writer) = (&store.seqs, &store.writer);
             metrics.publish(
                 seqs.transitions(),
                 &[
@@ -259,12 +351,18 @@ pub fn run_until(mut args: RecordArgs, stop: StopFlag) -> anyhow::Result<()> {
                     (names::FILES, writer.finished_files().len() as f64),
                     (names::BAD_MESSAGES, bad.count() as f64),
                     (names::REFUSED, refused as f64),
+                    (names::HOLDING, f64::from(u8::from(store.holding.is_some()))),
+                    (names::WRITE_FAILURES, store.failures as f64),
                 ],
             );
             last_report = Instant::now();
         }
     }
     drop(_alive);
+    let Store { writer, seqs, failures, holding, .. } = store;
+    if holding.is_some() {
+        tracing::error!(dir = %args.dir.display(), "stopped while holding: the actors' unconfirmed batches are not in this recording");
+    }
     let files = writer.finish().context("finishing the MCAP file")?;
     metrics.publish(
         seqs.transitions(),
@@ -281,6 +379,7 @@ pub fn run_until(mut args: RecordArgs, stop: StopFlag) -> anyhow::Result<()> {
         "gaps": seqs.missing(),
         "duplicates": seqs.duplicates(),
         "bad_messages": bad.count(),
+        "write_failures": failures,
         "seconds": started.elapsed().as_secs_f64(),
         "files": files.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
         "actors": seqs.actors().iter().map(|(a, s)| (a.clone(), serde_json::json!({"batches": s.written, "transitions": s.transitions, "missing": s.missing, "shared_id": s.shared}))).collect::<serde_json::Map<_, _>>(),

@@ -84,6 +84,21 @@ impl Hub {
         child
     }
 
+    /// Starts `rwm <args> --connect <endpoint> --cluster ...`: a process that reaches the
+    /// hub another way (through a relay the test can cut).
+    pub fn spawn_via(&self, endpoint: &str, args: &[&str]) -> Child {
+        let child = Command::new(RWM)
+            .args(args)
+            .args(["--connect", endpoint, "--cluster", &self.cluster])
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        self.spawned.lock().unwrap().push(child.id());
+        child
+    }
+
     pub fn is_alive(&self, role: Role, id: &str) -> bool {
         let replies = self
             .session

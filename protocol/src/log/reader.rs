@@ -212,6 +212,38 @@ mod tests {
         assert_eq!(data.specs.len(), 1);
     }
 
+    /// After a failed write the recorder abandons its file: the flushed part stays
+    /// readable, the unflushed tail is not written after it, and `resume` opens a new file
+    /// that starts with the specs, so the two files read as one dataset.
+    #[test]
+    fn an_abandoned_file_keeps_its_flushed_part_and_the_next_file_its_specs() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut w = LogWriter::new(LogWriterConfig::new(dir.path())).unwrap();
+        w.write_spec("rwm/t/actor/a/spec", &spec("a"), 1).unwrap();
+        let put = |w: &mut LogWriter, seq: u64| {
+            let mut b = batch("a", seq, 8);
+            let bytes = b.to_bytes();
+            w.write_batch("rwm/t/actor/a/transitions", &b, &bytes, 10 + seq).unwrap();
+        };
+        (0..5).for_each(|seq| put(&mut w, seq));
+        w.flush().unwrap();
+        (5..8).for_each(|seq| put(&mut w, seq));
+        let first = w.current_file().unwrap().to_owned();
+        w.abandon_current();
+        assert!(w.current_file().is_none());
+        let one = read_dataset(std::slice::from_ref(&first)).unwrap();
+        let seqs: Vec<u64> = one.batches.iter().map(|b| b.seq).collect();
+        assert_eq!(seqs, (0..5).collect::<Vec<_>>(), "the flushed batches, not the unflushed tail");
+        w.resume(20).unwrap();
+        (5..10).for_each(|seq| put(&mut w, seq));
+        let files = w.finish().unwrap();
+        assert_eq!(files.len(), 2, "{files:?}");
+        let second = read_dataset(&files[1..]).unwrap();
+        assert_eq!(second.specs.len(), 1, "the new file starts with the spec");
+        let all = read_dataset(&[dir.path().to_owned()]).unwrap();
+        assert_eq!(all.batches.iter().map(|b| b.seq).collect::<Vec<_>>(), (0..10).collect::<Vec<_>>());
+    }
+
     #[test]
     fn a_missing_path_is_named() {
         let err = read_dataset(&[PathBuf::from("/nonexistent/x.mcap")]).unwrap_err();

@@ -123,6 +123,32 @@ impl LogWriter {
         Ok(())
     }
 
+    /// Leaves the current file unfinished after a failed write or flush (a full or lost
+    /// disk): nothing more is written to it, what was flushed before stays readable up to
+    /// its last whole chunk, and the next message opens a new file.
+    pub fn abandon_current(&mut self) {
+        if let Some(f) = self.current.take() {
+            // The unwritten tail of the buffer is dropped, not written after a broken chunk.
+            let (_file, _unwritten) = f.writer.into_inner().into_parts();
+            self.finished.push(f.path);
+        }
+    }
+
+    /// Opens a new file with every spec seen so far and syncs it: whether the folder takes
+    /// writes again (after [`Self::abandon_current`]). A file that cannot be synced is
+    /// removed, so that retrying on a full disk leaves no empty files behind.
+    pub fn resume(&mut self, log_time_ns: u64) -> anyhow::Result<()> {
+        anyhow::ensure!(self.current.is_none(), "resume after abandon_current, not over an open file");
+        let synced = self.file(log_time_ns).map(|_| ()).and_then(|()| self.flush());
+        if synced.is_err() {
+            if let Some(f) = self.current.take() {
+                let (_file, _unwritten) = f.writer.into_inner().into_parts();
+                let _ = std::fs::remove_file(&f.path);
+            }
+        }
+        synced
+    }
+
     /// Finishes the current file (summary, footer) and returns every finished file.
     pub fn finish(mut self) -> anyhow::Result<Vec<PathBuf>> {
         self.close_current()?;

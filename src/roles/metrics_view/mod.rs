@@ -60,6 +60,10 @@ pub struct MetricsArgs {
     /// Seconds to keep trying to reach the cluster before giving up
     #[arg(long, default_value_t = 10.0, value_name = "SECONDS")]
     pub connect_timeout: f64,
+    /// TLS credentials for a quic/HOST:PORT cluster (an observer's: `rwm credentials issue
+    /// --role observer`)
+    #[arg(long)]
+    pub credentials: Option<std::path::PathBuf>,
 }
 
 impl MetricsArgs {
@@ -86,7 +90,7 @@ pub fn run(args: MetricsArgs) -> anyhow::Result<()> {
     let keys = Keys::new(&args.cluster).with_context(|| format!("bad --cluster {:?}", args.cluster))?;
     let stop = StopFlag::install()?;
     eprintln!("rwm metrics: connecting to {} (cluster {:?}) …", args.connect, args.cluster);
-    let session = connect(&args.connect, Duration::from_secs_f64(args.connect_timeout))?;
+    let session = connect(&args.connect, args.credentials.as_deref(), Duration::from_secs_f64(args.connect_timeout))?;
     let (tx, rx) = mpsc::channel();
     let subscriptions = subscribe(&session, &keys, tx)?;
     let start = Instant::now();
@@ -112,8 +116,9 @@ pub fn run(args: MetricsArgs) -> anyhow::Result<()> {
 
 /// Opens a client session on `endpoint`, trying for at most `timeout`; the error names
 /// the endpoint and what to do.
-fn connect(endpoint: &str, timeout: Duration) -> anyhow::Result<zenoh::Session> {
-    let net = NetConfig::connect(endpoint);
+fn connect(endpoint: &str, credentials: Option<&std::path::Path>, timeout: Duration) -> anyhow::Result<zenoh::Session> {
+    let mut net = NetConfig::connect(endpoint);
+    net.tls = credentials.map(rwm_protocol::session::Credentials::in_dir);
     let mut config = net.to_zenoh().with_context(|| format!("bad --connect {endpoint:?}"))?;
     let ms = timeout.as_millis().max(1);
     config
@@ -400,10 +405,10 @@ mod tests {
     fn an_unreachable_cluster_is_named_with_what_to_do() {
         let port = free_local_port().unwrap();
         let endpoint = format!("tcp/127.0.0.1:{port}");
-        let err = connect(&endpoint, Duration::from_millis(500)).unwrap_err();
+        let err = connect(&endpoint, None, Duration::from_millis(500)).unwrap_err();
         let msg = format!("{err:#}");
         assert!(msg.contains(&endpoint) && msg.contains("rwm launch"), "{msg}");
-        let err = connect("127.0.0.1:7447", Duration::from_millis(500)).unwrap_err();
+        let err = connect("127.0.0.1:7447", None, Duration::from_millis(500)).unwrap_err();
         assert!(format!("{err:#}").contains("--connect \"127.0.0.1:7447\""), "{err:#}");
     }
 
@@ -414,7 +419,7 @@ mod tests {
         let endpoint = format!("tcp/127.0.0.1:{}", free_local_port().unwrap());
         let router = open(&NetConfig::listen(&endpoint)).unwrap();
         let keys = Keys::new("live").unwrap();
-        let client = connect(&endpoint, Duration::from_secs(5)).unwrap();
+        let client = connect(&endpoint, None, Duration::from_secs(5)).unwrap();
         let (tx, rx) = mpsc::channel();
         let _subs = subscribe(&client, &keys, tx).unwrap();
         let token = router.liveliness().declare_token(keys.alive(Role::Actor, "a0")).wait().unwrap();
