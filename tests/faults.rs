@@ -58,7 +58,11 @@ fn forged_batches_and_specs_never_reach_the_recording() {
     // The victim's spec, as any client on the network can ask for it.
     let replies = hub.session.get(hub.keys.actor_spec("a0")).timeout(Duration::from_secs(2)).wait().unwrap();
     let spec = RobotSpec::from_bytes(&replies.recv().unwrap().result().unwrap().payload().to_bytes()).unwrap();
-    let put = |key: String, bytes: Vec<u8>| hub.session.put(key, bytes).wait().unwrap();
+    // Blocking, so that what is tested is the recorder's verdict, not a loaded machine's
+    // transport dropping a 15 MB put (put's default congestion control is Drop).
+    let put = |key: String, bytes: Vec<u8>| {
+        hub.session.put(key, bytes).congestion_control(zenoh::qos::CongestionControl::Block).wait().unwrap()
+    };
     let victim = hub.keys.actor_transitions("a0");
     // NaN values in the victim's name.
     put(victim.clone(), batch(&spec, "a0", 1_000, 4, f32::NAN));
@@ -198,6 +202,20 @@ fn kill_hard(pid: i32) {
     }
 }
 
+/// Actor `a0`: a pendulum of `envs` environments at real time, `steps` steps per batch,
+/// with `extra` flags.
+fn actor_a0(hub: &Hub, envs: &str, steps: &str, extra: &[&str]) -> std::process::Child {
+    let base = ["actor", "--robot", "pendulum", "--id", "a0", "--envs", envs, "--steps-per-batch", steps, "--realtime"];
+    hub.spawn(&[&base[..], extra].concat())
+}
+
+/// Recorder `id` writing into `dir`, flushing every 200 ms, once it is alive.
+fn recorder(hub: &Hub, id: &str, dir: &str) -> std::process::Child {
+    let child = hub.spawn(&["record", "--id", id, "--dir", dir, "--flush-ms", "200"]);
+    hub.wait_alive(Role::Recorder, id, Duration::from_secs(30));
+    child
+}
+
 /// Under `rwm launch`, a SIGKILLed recorder and a SIGKILLed learner are restarted (after
 /// a backoff) and the cluster goes on: the run ends by its time budget, not by the crash,
 /// the new recorder's file holds the actor's spec, and the summary counts the restarts.
@@ -258,27 +276,13 @@ fn a_killed_recorder_loses_no_batch() {
     let hub = Hub::new("resend");
     let dir = tempfile::tempdir().unwrap();
     let dir_s = dir.path().display().to_string();
-    let rec_args = ["record", "--dir", &dir_s, "--flush-ms", "200"];
-    let mut r1 = hub.spawn(&[&rec_args[..], &["--id", "r1"]].concat());
-    hub.wait_alive(Role::Recorder, "r1", Duration::from_secs(30));
-    let a0 = hub.spawn(&[
-        "actor",
-        "--robot",
-        "pendulum",
-        "--id",
-        "a0",
-        "--envs",
-        "2",
-        "--steps-per-batch",
-        "2",
-        "--realtime",
-    ]);
+    let mut r1 = recorder(&hub, "r1", &dir_s);
+    let a0 = actor_a0(&hub, "2", "2", &[]);
     hub.wait_metric(Role::Actor, "a0", names::BATCHES_SENT, |v| v >= 20.0, Duration::from_secs(30));
     r1.kill().unwrap();
     r1.wait().unwrap();
     std::thread::sleep(Duration::from_secs(3));
-    let r2 = hub.spawn(&[&rec_args[..], &["--id", "r2"]].concat());
-    hub.wait_alive(Role::Recorder, "r2", Duration::from_secs(30));
+    let r2 = recorder(&hub, "r2", &dir_s);
     let sent = hub.last_metric(Role::Actor, "a0", names::BATCHES_SENT).unwrap();
     hub.wait_metric(Role::Actor, "a0", names::BATCHES_SENT, |v| v >= sent + 40.0, Duration::from_secs(30));
     interrupt(&a0);
@@ -354,20 +358,8 @@ fn a_full_disk_holds_the_batches_until_space_is_back() {
     let hub = Hub::new("diskfull");
     let dir = disk.0.path().join("mcap");
     let dir_s = dir.display().to_string();
-    let mut rec = hub.spawn(&["record", "--id", "r1", "--dir", &dir_s, "--flush-ms", "200"]);
-    hub.wait_alive(Role::Recorder, "r1", Duration::from_secs(30));
-    let a0 = hub.spawn(&[
-        "actor",
-        "--robot",
-        "pendulum",
-        "--id",
-        "a0",
-        "--envs",
-        "16",
-        "--steps-per-batch",
-        "4",
-        "--realtime",
-    ]);
+    let mut rec = recorder(&hub, "r1", &dir_s);
+    let a0 = actor_a0(&hub, "16", "4", &[]);
     hub.wait_metric(Role::Recorder, "r1", names::HOLDING, |v| v == 1.0, Duration::from_secs(60));
     // The actor goes on while the recorder holds; then space comes back.
     let sent = hub.last_metric(Role::Actor, "a0", names::BATCHES_SENT).unwrap();
@@ -436,20 +428,8 @@ fn a_stopped_recorder_loses_no_batch() {
     let hub = Hub::new("sigstop");
     let dir = tempfile::tempdir().unwrap();
     let dir_s = dir.path().display().to_string();
-    let rec = hub.spawn(&["record", "--id", "r1", "--dir", &dir_s, "--flush-ms", "200"]);
-    hub.wait_alive(Role::Recorder, "r1", Duration::from_secs(30));
-    let a0 = hub.spawn(&[
-        "actor",
-        "--robot",
-        "pendulum",
-        "--id",
-        "a0",
-        "--envs",
-        "64",
-        "--steps-per-batch",
-        "1",
-        "--realtime",
-    ]);
+    let rec = recorder(&hub, "r1", &dir_s);
+    let a0 = actor_a0(&hub, "64", "1", &[]);
     hub.wait_metric(Role::Actor, "a0", names::BATCHES_SENT, |v| v >= 50.0, Duration::from_secs(30));
     signal(&rec, libc::SIGSTOP);
     std::thread::sleep(Duration::from_secs(12));
@@ -524,8 +504,7 @@ fn a_cut_link_loses_no_batch() {
     let relay = Relay::to(&hub.endpoint);
     let dir = tempfile::tempdir().unwrap();
     let dir_s = dir.path().display().to_string();
-    let rec = hub.spawn(&["record", "--id", "r1", "--dir", &dir_s, "--flush-ms", "200"]);
-    hub.wait_alive(Role::Recorder, "r1", Duration::from_secs(30));
+    let rec = recorder(&hub, "r1", &dir_s);
     let a0 = hub.spawn_via(
         &relay.endpoint,
         &["actor", "--robot", "pendulum", "--id", "a0", "--envs", "2", "--steps-per-batch", "2", "--realtime"],
@@ -552,33 +531,14 @@ fn batches_beyond_the_memory_bound_spill_to_disk_and_are_recorded() {
     let dir = tempfile::tempdir().unwrap();
     let spill = tempfile::tempdir().unwrap();
     let dir_s = dir.path().display().to_string();
-    let mut r1 = hub.spawn(&["record", "--id", "r1", "--dir", &dir_s, "--flush-ms", "200"]);
-    hub.wait_alive(Role::Recorder, "r1", Duration::from_secs(30));
+    let mut r1 = recorder(&hub, "r1", &dir_s);
     let spill_s = spill.path().display().to_string();
-    let a0 = hub.spawn(&[
-        "actor",
-        "--robot",
-        "pendulum",
-        "--id",
-        "a0",
-        "--envs",
-        "64",
-        "--steps-per-batch",
-        "1",
-        "--realtime",
-        "--unconfirmed-mb",
-        "1",
-        "--spill-mb",
-        "64",
-        "--spill-dir",
-        &spill_s,
-    ]);
+    let a0 = actor_a0(&hub, "64", "1", &["--unconfirmed-mb", "1", "--spill-mb", "64", "--spill-dir", &spill_s]);
     hub.wait_metric(Role::Actor, "a0", names::BATCHES_SENT, |v| v >= 20.0, Duration::from_secs(30));
     r1.kill().unwrap();
     r1.wait().unwrap();
     std::thread::sleep(Duration::from_secs(10));
-    let r2 = hub.spawn(&["record", "--id", "r2", "--dir", &dir_s, "--flush-ms", "200"]);
-    hub.wait_alive(Role::Recorder, "r2", Duration::from_secs(30));
+    let r2 = recorder(&hub, "r2", &dir_s);
     let sent = hub.last_metric(Role::Actor, "a0", names::BATCHES_SENT).unwrap();
     hub.wait_metric(Role::Actor, "a0", names::BATCHES_SENT, |v| v >= sent + 100.0, Duration::from_secs(30));
     let seen = assert_every_batch_recorded(a0, r2, dir.path());

@@ -63,17 +63,7 @@ fn a_tls_cluster_runs_and_keeps_strangers_and_impostors_out() {
             }
         }
     };
-    let metrics: Arc<Mutex<Vec<(String, MetricsMessage)>>> = Arc::default();
-    let sink = metrics.clone();
-    let _m = observer
-        .declare_subscriber(keys.all_metrics())
-        .callback(move |s| {
-            if let Ok(m) = MetricsMessage::from_bytes(&s.payload().to_bytes()) {
-                sink.lock().unwrap().push((s.key_expr().as_str().to_owned(), m));
-            }
-        })
-        .wait()
-        .unwrap();
+    let (metrics, _m) = collect_metrics(&observer, &keys);
     let weights_seen = Arc::new(Mutex::new(0usize));
     let w = weights_seen.clone();
     let _w = observer

@@ -23,7 +23,7 @@ pub struct Hub {
     pub cluster: String,
     pub keys: Keys,
     pub session: zenoh::Session,
-    pub metrics: Arc<Mutex<Vec<(String, MetricsMessage)>>>,
+    pub metrics: MetricsLog,
     spawned: Mutex<Vec<u32>>,
     _sub: zenoh::pubsub::Subscriber<()>,
 }
@@ -52,36 +52,13 @@ impl Hub {
         let cluster = format!("{name}-{port}");
         let keys = Keys::new(&cluster).unwrap();
         let session = open(&NetConfig::listen(&endpoint)).unwrap();
-        let metrics: Arc<Mutex<Vec<(String, MetricsMessage)>>> = Arc::default();
-        let sink = metrics.clone();
-        let sub = session
-            .declare_subscriber(keys.all_metrics())
-            .callback(move |s| {
-                if let Ok(m) = MetricsMessage::from_bytes(&s.payload().to_bytes()) {
-                    sink.lock().unwrap().push((s.key_expr().as_str().to_owned(), m));
-                }
-            })
-            .wait()
-            .unwrap();
+        let (metrics, sub) = collect_metrics(&session, &keys);
         Hub { endpoint, cluster, keys, session, metrics, spawned: Mutex::new(Vec::new()), _sub: sub }
-    }
-
-    pub fn net_args(&self) -> Vec<String> {
-        vec!["--connect".into(), self.endpoint.clone(), "--cluster".into(), self.cluster.clone()]
     }
 
     /// Starts `rwm <args> --connect ... --cluster ...`, stdout and stderr piped.
     pub fn spawn(&self, args: &[&str]) -> Child {
-        let child = Command::new(RWM)
-            .args(args)
-            .args(self.net_args())
-            .stdin(Stdio::null())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap();
-        self.spawned.lock().unwrap().push(child.id());
-        child
+        self.spawn_via(&self.endpoint, args)
     }
 
     /// Starts `rwm <args> --connect <endpoint> --cluster ...`: a process that reaches the
@@ -163,6 +140,25 @@ impl Hub {
             std::thread::sleep(Duration::from_millis(50));
         }
     }
+}
+
+/// Every metrics message `session` receives from the cluster of `keys`, with its key, for
+/// as long as the subscriber lives.
+pub type MetricsLog = Arc<Mutex<Vec<(String, MetricsMessage)>>>;
+
+pub fn collect_metrics(session: &zenoh::Session, keys: &Keys) -> (MetricsLog, zenoh::pubsub::Subscriber<()>) {
+    let metrics: MetricsLog = Arc::default();
+    let sink = metrics.clone();
+    let sub = session
+        .declare_subscriber(keys.all_metrics())
+        .callback(move |s| {
+            if let Ok(m) = MetricsMessage::from_bytes(&s.payload().to_bytes()) {
+                sink.lock().unwrap().push((s.key_expr().as_str().to_owned(), m));
+            }
+        })
+        .wait()
+        .unwrap();
+    (metrics, sub)
 }
 
 #[allow(unsafe_code)]
