@@ -64,10 +64,15 @@ pub struct NetConfig {
     pub access_control: Option<serde_json::Value>,
 }
 
-/// Whether endpoint `e` (`proto/host:port`) is on a loopback address.
+/// The host of endpoint `e` (`proto/host:port`, IPv6 hosts in brackets), brackets removed.
+pub fn endpoint_host(e: &str) -> &str {
+    let addr = e.split_once('/').map_or(e, |(_, a)| a);
+    addr.rsplit_once(':').map_or(addr, |(h, _)| h).trim_start_matches('[').trim_end_matches(']')
+}
+
+/// Whether endpoint `e` is on a loopback address.
 fn is_loopback(e: &str) -> bool {
-    let Some((_, addr)) = e.split_once('/') else { return false };
-    let host = addr.rsplit_once(':').map_or(addr, |(h, _)| h).trim_start_matches('[').trim_end_matches(']');
+    let host = endpoint_host(e);
     host == "localhost" || host.parse::<std::net::IpAddr>().is_ok_and(|ip| ip.is_loopback())
 }
 

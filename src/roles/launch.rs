@@ -87,8 +87,8 @@ pub struct LaunchArgs {
     pub device: Option<rwm_nets::device::DeviceChoice>,
     /// Mutual TLS on every link: make a cluster CA and a certificate for the launcher and
     /// for each child in the run folder's `credentials/`, and listen on quic/HOST:PORT (a
-    /// tcp/ endpoint becomes quic/ on the same address). Needed to listen off loopback;
-    /// attach a machine with `rwm credentials issue --dir <run>/credentials ...`
+    /// tcp/ endpoint becomes quic/ on the same address). Needed to listen off loopback; for
+    /// processes on other machines, issue their certificates first and pass --tls-dir
     #[arg(long)]
     pub tls: bool,
     /// Names or addresses other machines reach this launcher at, put into its TLS
@@ -124,8 +124,7 @@ fn tls_endpoint(endpoint: &str) -> String {
 /// wildcard, and the ones asked for.
 fn launcher_hosts(endpoint: &str, extra: &[String]) -> Vec<String> {
     let mut hosts: Vec<String> = ["127.0.0.1", "::1", "localhost"].map(String::from).to_vec();
-    let addr = endpoint.split_once('/').map_or(endpoint, |(_, a)| a);
-    let host = addr.rsplit_once(':').map_or(addr, |(h, _)| h).trim_start_matches('[').trim_end_matches(']');
+    let host = session::endpoint_host(endpoint);
     if !["0.0.0.0", "::"].contains(&host) {
         hosts.push(host.to_owned());
     }
@@ -315,8 +314,7 @@ pub fn run(args: LaunchArgs) -> anyhow::Result<()> {
             a.extend(["--seed".into(), i.to_string()]);
             children.push(spawn(&exe, Role::Actor, &id, &a, &logs)?);
         }
-        let imaginers = imaginer_count;
-        for i in 0..imaginers {
+        for i in 0..imaginer_count {
             let id = format!("imaginer-{i}");
             let mut a = common("imaginer", &id);
             a.extend(["--seed".into(), (100 + i).to_string()]);
@@ -325,7 +323,7 @@ pub fn run(args: LaunchArgs) -> anyhow::Result<()> {
         for i in 0..config.actors.count {
             wait_alive(&state, &mut children, &stop, Role::Actor, &format!("actor-{i}"))?;
         }
-        for i in 0..imaginers {
+        for i in 0..imaginer_count {
             wait_alive(&state, &mut children, &stop, Role::Imaginer, &format!("imaginer-{i}"))?;
         }
         eprintln!(
