@@ -150,6 +150,32 @@ impl Default for ModelSizes {
     }
 }
 
+/// How RWM (both variants) trains and forecasts in the suite, beyond the optimizer: the
+/// knobs behind issue 15's leads on long-horizon drift (defaults: the learner's).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RwmTraining {
+    /// Initial learnable upper log-sigma bound, normalized space (default: 0.5).
+    pub max_log_std: f64,
+    /// What training feeds back over the N forecast steps (default: the draw).
+    pub feedback: rwm_learner::world_model_training::Feedback,
+    /// Observation loss (default: Gaussian NLL).
+    pub loss: rwm_learner::world_model_training::ObsLoss,
+    /// Keep every forecast mean within this many data standard deviations of the data
+    /// mean, per dimension (normalized space), in training and forecasting (default: none).
+    pub clamp_std: Option<f64>,
+}
+
+impl Default for RwmTraining {
+    fn default() -> Self {
+        Self {
+            max_log_std: 0.5,
+            feedback: rwm_learner::world_model_training::Feedback::Sample,
+            loss: rwm_learner::world_model_training::ObsLoss::GaussianNll,
+            clamp_std: None,
+        }
+    }
+}
+
 /// Settings of one evaluation run.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct EvalConfig {
@@ -190,6 +216,8 @@ pub struct EvalConfig {
     pub grid_iterations: usize,
     /// Network sizes.
     pub sizes: ModelSizes,
+    /// RWM's training and forecast options.
+    pub rwm: RwmTraining,
     /// Folder of trained models ([`super::model_store`]): a model found there is loaded
     /// instead of trained, a trained one is saved there (default: none, train everything).
     pub models_dir: Option<std::path::PathBuf>,
@@ -229,6 +257,7 @@ impl Default for EvalConfig {
             grid_forecast: vec![1, 2, 4, 8],
             grid_iterations: 500,
             sizes: ModelSizes::default(),
+            rwm: RwmTraining::default(),
             models_dir: None,
             learner_checkpoint: None,
             device: rwm_nets::device::DeviceChoice::Auto,
@@ -259,6 +288,14 @@ impl EvalConfig {
             "grid horizons must be at least 1"
         );
         anyhow::ensure!(self.noise_levels.iter().all(|s| *s >= 0.0 && s.is_finite()), "noise levels must be >= 0");
+        anyhow::ensure!(
+            self.rwm.max_log_std.is_finite() && self.rwm.max_log_std > -5.0,
+            "the RWM upper log-sigma bound must exceed the lower one (-5), got {}",
+            self.rwm.max_log_std
+        );
+        if let Some(c) = self.rwm.clamp_std {
+            anyhow::ensure!(c.is_finite() && c > 0.0, "the RWM clamp must be a positive number of standard deviations, got {c}");
+        }
         Ok(())
     }
 

@@ -6,6 +6,13 @@
 //! training statistics of [`rwm_learner::world_model_training`]): a per-window ratio explodes
 //! on a window whose normalized state is near zero at step k.
 //!
+//! The release's measure (its `evaluate_system_dynamics`) is a mean of per-window ratios:
+//!   r_k = (1/B) sum_b [ sum_d |o'_{b,k,d} - o_{b,k,d}| / sum_d |o_{b,k,d}| ]
+//! so a window whose state is near zero weighs as much as any other, and more when it
+//! explodes; both are reported, beside the spread of the per-window error
+//!   w_b = sum_{k,d} |o'_{b,k,d} - o_{b,k,d}| / sum_{k,d} |o_{b,k,d}|
+//! (median, 90th percentile, largest), which shows whether a few windows carry the mean.
+//!
 //! Calibration at step k: the fraction of true values within mu +- sigma and mu +- 2 sigma
 //! (0.68 and 0.95 for a calibrated Gaussian), over windows and dimensions.
 
@@ -21,6 +28,35 @@ pub struct ForecastScores {
     pub coverage_1sigma: Option<Vec<f64>>,
     /// Fraction within 2 sigma. Shape: `[H]`.
     pub coverage_2sigma: Option<Vec<f64>>,
+    /// r_k, the release's mean of per-window ratios. Shape: `[H]`.
+    pub release_error: Vec<f64>,
+    /// The spread of w_b over the windows.
+    pub windows: WindowSpread,
+}
+
+/// Median, 90th percentile and largest of the per-window errors w_b.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct WindowSpread {
+    /// The median w_b.
+    pub median: f64,
+    /// The 90th percentile (nearest rank).
+    pub p90: f64,
+    /// The largest w_b.
+    pub max: f64,
+}
+
+impl WindowSpread {
+    /// The spread of `values` (NaN for none).
+    pub fn of(values: &[f64]) -> Self {
+        let mut v: Vec<f64> = values.iter().copied().filter(|x| !x.is_nan()).collect();
+        if v.is_empty() {
+            return Self { median: f64::NAN, p90: f64::NAN, max: f64::NAN };
+        }
+        v.sort_by(f64::total_cmp);
+        let rank = |q: f64| v[((q * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1];
+        let median = if v.len() % 2 == 1 { v[v.len() / 2] } else { (v[v.len() / 2 - 1] + v[v.len() / 2]) / 2.0 };
+        Self { median, p90: rank(0.9), max: v[v.len() - 1] }
+    }
 }
 
 impl ForecastScores {
@@ -36,8 +72,30 @@ impl ForecastScores {
                     to_vec(&within.mean_dim(over_windows_and_dims.as_slice(), false, Kind::Float))
                 })
             };
-            Self { relative_error: to_vec(&error), coverage_1sigma: coverage(1.0), coverage_2sigma: coverage(2.0) }
+            let abs_error = (mean - targets).abs();
+            let per_window_step = abs_error.sum_dim_intlist(2, false, Kind::Float)
+                / (targets.abs().sum_dim_intlist(2, false, Kind::Float) + 1e-8);
+            let release = per_window_step.mean_dim(0, false, Kind::Float);
+            let per_window = abs_error.sum_dim_intlist([1i64, 2].as_slice(), false, Kind::Float)
+                / (targets.abs().sum_dim_intlist([1i64, 2].as_slice(), false, Kind::Float) + 1e-8);
+            Self {
+                relative_error: to_vec(&error),
+                coverage_1sigma: coverage(1.0),
+                coverage_2sigma: coverage(2.0),
+                release_error: to_vec(&release),
+                windows: WindowSpread::of(&to_vec(&per_window)),
+            }
         })
+    }
+
+    /// r averaged over the forecast steps 1 .. H.
+    pub fn mean_release_error(&self) -> f64 {
+        mean(&self.release_error)
+    }
+
+    /// r_k at step k (1-based), if forecast that far.
+    pub fn release_error_at(&self, k: usize) -> Option<f64> {
+        k.checked_sub(1).and_then(|i| self.release_error.get(i).copied())
     }
 
     /// e averaged over the forecast steps 1 .. H.
@@ -81,6 +139,20 @@ mod tests {
     use tch::Device;
 
     #[test]
+    fn the_release_ratio_weighs_every_window_alike() {
+        // B 2, H 1, obs 1: window 0 is large and exact, window 1 is small and off by 100 %.
+        let targets = Tensor::from_slice(&[10.0f32, 0.1]).view([2, 1, 1]);
+        let mean = Tensor::from_slice(&[10.0f32, 0.2]).view([2, 1, 1]);
+        let s = ForecastScores::new(&mean, None, &targets);
+        // Ours: 0.1 / 10.1; the release's: (0 + 1) / 2.
+        assert!((s.relative_error[0] - 0.1 / 10.1).abs() < 1e-5, "{:?}", s.relative_error);
+        assert!((s.release_error[0] - 0.5).abs() < 1e-5, "{:?}", s.release_error);
+        assert!((s.windows.max - 1.0).abs() < 1e-5 && s.windows.median > 0.49, "{:?}", s.windows);
+        let w = WindowSpread::of(&[5.0, 1.0, 3.0, 2.0, 4.0, 6.0, 7.0, 8.0, 9.0, 100.0]);
+        assert_eq!((w.median, w.p90, w.max), (5.5, 9.0, 100.0));
+    }
+
+    #[test]
     fn relative_error_and_coverage_by_hand() {
         // B 1, H 2, obs 2: targets [1, -1], [2, 2]; predictions off by 0.5 and 1 per element.
         let targets = Tensor::from_slice(&[1.0f32, -1.0, 2.0, 2.0]).view([1, 2, 2]);
@@ -93,6 +165,8 @@ mod tests {
         assert_eq!(s.coverage_2sigma.as_ref().unwrap(), &vec![1.0, 1.0]);
         assert_eq!(s.error_at(3), None);
         assert!(ForecastScores::new(&mean, None, &targets).coverage_1sigma.is_none());
+        // One window: the release's ratio equals ours, and the window spread is that window.
+        assert!((s.release_error[1] - 0.5).abs() < 1e-6 && (s.windows.median - 0.5).abs() < 1e-6);
         let (m, sd) = mean_std(&[1.0, 3.0]);
         assert!((m - 2.0).abs() < 1e-12 && (sd - 2f64.sqrt()).abs() < 1e-12);
     }

@@ -146,6 +146,7 @@ fn manifest(job: &Job, cfg: &EvalConfig, data: &DataSummary, train_seconds: f64,
             "weight_decay": cfg.weight_decay,
             "max_grad_norm": cfg.max_grad_norm,
             "sizes": cfg.sizes,
+            "rwm": cfg.rwm,
         }),
         data: serde_json::json!({
             "robot": data.robot,

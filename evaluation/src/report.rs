@@ -13,6 +13,8 @@ use super::results::{EvalResults, Spread};
 
 /// Name of the "no change" reference in tables, CSV and plots.
 pub const NO_CHANGE: &str = "no-change";
+/// Name of the "predict the data mean" reference.
+pub const DATA_MEAN: &str = "data-mean";
 
 /// Writes every output file into `dir` (created); returns their paths. `command` is the
 /// command line that produced the results, quoted in `results.md`.
@@ -63,11 +65,22 @@ pub fn csv(r: &EvalResults) -> String {
         for (k, s) in r.error_curve(kind).into_iter().enumerate() {
             row("error", name, cfg.history, n, Some(0.0), Some(k + 1), seeds, s);
         }
+        let release = r.per_step_release(kind);
+        for (k, s) in release.into_iter().enumerate() {
+            row("release_error", name, cfg.history, n, Some(0.0), Some(k + 1), seeds, s);
+        }
         for level in r.noise_levels().into_iter().skip(1) {
             let curve = r.noise_curve(kind, level);
             for (k, s) in curve.iter().enumerate() {
                 row("noise", name, cfg.history, n, Some(level), Some(k + 1), seeds, *s);
             }
+            for (k, s) in r.release_noise_curve(kind, level).iter().enumerate() {
+                row("release_noise", name, cfg.history, n, Some(level), Some(k + 1), seeds, *s);
+            }
+        }
+        let w = r.window_spread(kind);
+        for (section, v) in [("window_median", w.median), ("window_p90", w.p90), ("window_max", w.max)] {
+            row(section, name, cfg.history, n, Some(0.0), None, seeds, Spread { mean: v, std: 0.0 });
         }
         if let Some((one, two)) = r.coverage_curves(kind) {
             for (k, s) in one.into_iter().enumerate() {
@@ -81,8 +94,13 @@ pub fn csv(r: &EvalResults) -> String {
             row("train_seconds", name, cfg.history, n, None, None, seeds, r.train_seconds(kind));
         }
     }
-    for (k, e) in r.no_change.relative_error.iter().enumerate() {
-        row("error", NO_CHANGE, cfg.history, 0, Some(0.0), Some(k + 1), 1, Spread { mean: *e, std: 0.0 });
+    for (name, scores) in [(NO_CHANGE, &r.no_change), (DATA_MEAN, &r.data_mean)] {
+        for (k, e) in scores.relative_error.iter().enumerate() {
+            row("error", name, cfg.history, 0, Some(0.0), Some(k + 1), 1, Spread { mean: *e, std: 0.0 });
+        }
+        for (k, e) in scores.release_error.iter().enumerate() {
+            row("release_error", name, cfg.history, 0, Some(0.0), Some(k + 1), 1, Spread { mean: *e, std: 0.0 });
+        }
     }
     for c in &r.grid {
         let one = |v: f64| Spread { mean: v, std: 0.0 };
@@ -149,7 +167,47 @@ pub fn markdown(r: &EvalResults, command: &str) -> String {
     }
     let cells: Vec<String> =
         steps.iter().map(|&k| r.no_change.error_at(k).map_or("-".into(), |e| format!("{e:.4}"))).collect();
-    let _ = writeln!(md, "| {NO_CHANGE} | {} | {:.4} | - |\n", cells.join(" | "), r.no_change.mean_error());
+    let _ = writeln!(md, "| {NO_CHANGE} | {} | {:.4} | - |", cells.join(" | "), r.no_change.mean_error());
+    let cells: Vec<String> =
+        steps.iter().map(|&k| r.data_mean.error_at(k).map_or("-".into(), |e| format!("{e:.4}"))).collect();
+    let _ = writeln!(md, "| {DATA_MEAN} | {} | {:.4} | - |\n", cells.join(" | "), r.data_mean.mean_error());
+
+    let _ = writeln!(
+        md,
+        "## The release's measure, and the spread over windows\n\nr_k = the mean over windows of each window's ratio sum_d|o' - o| / sum_d|o| (the release's `evaluate_system_dynamics` averages per trajectory and step like this), beside the spread of the per-window error w = sum_(k,d)|o' - o| / sum_(k,d)|o| over the {} windows (each statistic averaged over seeds): a mean far above the median is carried by a few windows.\n",
+        d.eval_windows
+    );
+    let header: Vec<String> = steps.iter().map(|k| format!("r at k={k}")).collect();
+    let _ = writeln!(md, "| model | {} | mean r, k=1..{} | median w | 90th pct w | max w |", header.join(" | "), cfg.horizon);
+    let _ = writeln!(md, "|---|{}---|---|---|---|", "---|".repeat(steps.len()));
+    for kind in r.models() {
+        let cells: Vec<String> = steps.iter().map(|&k| r.release_error_at(kind, k).map_or("-".into(), pm)).collect();
+        let w = r.window_spread(kind);
+        let _ = writeln!(
+            md,
+            "| {} | {} | {} | {:.4} | {:.4} | {:.4} |",
+            kind.name(),
+            cells.join(" | "),
+            pm(r.mean_release_error(kind)),
+            w.median,
+            w.p90,
+            w.max
+        );
+    }
+    for (name, scores) in [(NO_CHANGE, &r.no_change), (DATA_MEAN, &r.data_mean)] {
+        let cells: Vec<String> =
+            steps.iter().map(|&k| scores.release_error_at(k).map_or("-".into(), |e| format!("{e:.4}"))).collect();
+        let _ = writeln!(
+            md,
+            "| {name} | {} | {:.4} | {:.4} | {:.4} | {:.4} |",
+            cells.join(" | "),
+            scores.mean_release_error(),
+            scores.windows.median,
+            scores.windows.p90,
+            scores.windows.max
+        );
+    }
+    md.push('\n');
 
     let levels = r.noise_levels();
     let _ = writeln!(
@@ -251,20 +309,28 @@ pub fn claims(r: &EvalResults) -> Vec<String> {
     let models = r.models();
     let has = |k: ModelKind| models.contains(&k);
     if has(ModelKind::RwmAr) {
-        for k in [50usize, 100] {
-            let Some(ar) = r.error_at(ModelKind::RwmAr, k) else { continue };
-            let best_other = models
-                .iter()
-                .filter(|&&m| m != ModelKind::RwmAr && m != ModelKind::Cluster)
-                .filter_map(|&m| r.error_at(m, k).map(|s| (m.name(), s.mean)))
-                .chain(r.no_change.error_at(k).map(|e| (NO_CHANGE, e)))
-                .min_by(|a, b| a.1.total_cmp(&b.1));
-            if let Some((name, e)) = best_other {
-                lines.push(format!(
-                    "RWM-AR has the lowest mean error at step {k}: {} (rwm-ar {:.4}, best other {name} {e:.4})",
-                    verdict(ar.mean < e),
-                    ar.mean
-                ));
+        type At = fn(&EvalResults, ModelKind, usize) -> Option<Spread>;
+        type Ref = fn(&super::metrics::ForecastScores, usize) -> Option<f64>;
+        let measures: [(&str, At, Ref); 2] = [
+            ("mean error", EvalResults::error_at, super::metrics::ForecastScores::error_at),
+            ("release's error", EvalResults::release_error_at, super::metrics::ForecastScores::release_error_at),
+        ];
+        for (measure, at, reference) in measures {
+            for k in [50usize, 100] {
+                let Some(ar) = at(r, ModelKind::RwmAr, k) else { continue };
+                let best_other = models
+                    .iter()
+                    .filter(|&&m| m != ModelKind::RwmAr && m != ModelKind::Cluster)
+                    .filter_map(|&m| at(r, m, k).map(|s| (m.name(), s.mean)))
+                    .chain(reference(&r.no_change, k).map(|e| (NO_CHANGE, e)))
+                    .min_by(|a, b| a.1.total_cmp(&b.1));
+                if let Some((name, e)) = best_other {
+                    lines.push(format!(
+                        "RWM-AR has the lowest {measure} at step {k}: {} (rwm-ar {:.4}, best other {name} {e:.4})",
+                        verdict(ar.mean < e),
+                        ar.mean
+                    ));
+                }
             }
         }
         if has(ModelKind::RwmTf) {
@@ -292,6 +358,60 @@ pub fn claims(r: &EvalResults) -> Vec<String> {
         ));
     } else {
         lines.push("rwm-ar was not among the models: no claim checked".into());
+    }
+    lines.extend(grid_claims(r));
+    lines
+}
+
+/// Fig. S8's trends on the M x N grid: the error falls with N (about 10x from 1 to 8 in
+/// the paper) and with M (flattening beyond about 16), and training time grows with N.
+pub fn grid_claims(r: &EvalResults) -> Vec<String> {
+    let verdict = |ok: bool| if ok { "**holds**" } else { "**does not hold**" };
+    let cell = |m: usize, n: usize| r.grid.iter().find(|c| c.history == m && c.forecast == n);
+    let cfg = &r.config;
+    let (Some(&m_lo), Some(&m_hi), Some(&n_lo), Some(&n_hi)) = (
+        cfg.grid_history.iter().min(),
+        cfg.grid_history.iter().max(),
+        cfg.grid_forecast.iter().min(),
+        cfg.grid_forecast.iter().max(),
+    ) else {
+        return Vec::new();
+    };
+    let mut lines = Vec::new();
+    if n_lo < n_hi {
+        if let (Some(a), Some(b)) = (cell(m_hi, n_lo), cell(m_hi, n_hi)) {
+            lines.push(format!(
+                "Fig. S8: the error falls with the forecast horizon N (M {m_hi}, N {n_lo} → {n_hi}): {} ({:.4} → {:.4}, {:.1}x; paper: about 10x from N 1 to 8)",
+                verdict(b.mean_error < a.mean_error),
+                a.mean_error,
+                b.mean_error,
+                a.mean_error / b.mean_error.max(1e-12)
+            ));
+            lines.push(format!(
+                "Fig. S8: training time grows with N (M {m_hi}, N {n_lo} → {n_hi}): {} ({:.1} s → {:.1} s)",
+                verdict(b.train_seconds > a.train_seconds),
+                a.train_seconds,
+                b.train_seconds
+            ));
+        }
+    }
+    if m_lo < m_hi {
+        if let (Some(a), Some(b)) = (cell(m_lo, n_hi), cell(m_hi, n_hi)) {
+            let mid = cfg.grid_history.iter().copied().filter(|&m| m >= 16 && m < m_hi).min().and_then(|m| cell(m, n_hi));
+            let flat = mid.map_or(String::new(), |c| {
+                format!(
+                    "; from M {} to {m_hi} it changes by {:+.0} %",
+                    c.history,
+                    100.0 * (b.mean_error - c.mean_error) / c.mean_error.max(1e-12)
+                )
+            });
+            lines.push(format!(
+                "Fig. S8: the error falls with the history horizon M (N {n_hi}, M {m_lo} → {m_hi}): {} ({:.4} → {:.4}{flat})",
+                verdict(b.mean_error < a.mean_error),
+                a.mean_error,
+                b.mean_error
+            ));
+        }
     }
     lines
 }

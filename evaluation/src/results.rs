@@ -44,6 +44,8 @@ pub struct NoiseCurve {
     pub level: f64,
     /// e_k, k = 1 .. H.
     pub relative_error: Vec<f64>,
+    /// r_k, the release's way: noise on the targets too (a fresh draw of the same scale).
+    pub release_error: Vec<f64>,
 }
 
 /// One model trained with one seed, scored on the held-out windows.
@@ -108,6 +110,9 @@ pub struct EvalResults {
     pub runs: Vec<ModelRun>,
     /// The "no change" predictor o'_{s+k-1} = o_{s-1} (deterministic, one run).
     pub no_change: ForecastScores,
+    /// "Predict the data mean": o' = the training split's mean for every k (normalized 0,
+    /// so e and r are 1 by construction: a model above 1 is worse than knowing nothing).
+    pub data_mean: ForecastScores,
     /// The ablation grid (first seed).
     pub grid: Vec<GridCell>,
     /// A forecast to draw.
@@ -160,6 +165,35 @@ impl EvalResults {
     /// The error curve under noise `level`, over seeds.
     pub fn noise_curve(&self, kind: ModelKind, level: f64) -> Vec<Spread> {
         self.per_step(kind, |r| r.noisy.iter().find(|c| c.level == level).map(|c| &c.relative_error))
+    }
+
+    /// r_k over seeds, k = 1 .. H.
+    pub fn per_step_release(&self, kind: ModelKind) -> Vec<Spread> {
+        self.per_step(kind, |r| Some(&r.clean.release_error))
+    }
+
+    /// r_k under noise `level` (targets noised too), over seeds.
+    pub fn release_noise_curve(&self, kind: ModelKind, level: f64) -> Vec<Spread> {
+        self.per_step(kind, |r| r.noisy.iter().find(|c| c.level == level).map(|c| &c.release_error))
+    }
+
+    /// r at step k (1-based), over seeds.
+    pub fn release_error_at(&self, kind: ModelKind, k: usize) -> Option<Spread> {
+        let v: Vec<f64> = self.runs_of(kind).filter_map(|r| r.clean.release_error_at(k)).collect();
+        (!v.is_empty()).then(|| Spread::of(&v))
+    }
+
+    /// r averaged over steps 1 .. H, over seeds.
+    pub fn mean_release_error(&self, kind: ModelKind) -> Spread {
+        Spread::of(&self.runs_of(kind).map(|r| r.clean.mean_release_error()).collect::<Vec<_>>())
+    }
+
+    /// The per-window spread, each statistic averaged over seeds.
+    pub fn window_spread(&self, kind: ModelKind) -> super::metrics::WindowSpread {
+        let pick = |f: fn(&super::metrics::WindowSpread) -> f64| {
+            super::metrics::mean(&self.runs_of(kind).map(|r| f(&r.clean.windows)).collect::<Vec<_>>())
+        };
+        super::metrics::WindowSpread { median: pick(|w| w.median), p90: pick(|w| w.p90), max: pick(|w| w.max) }
     }
 
     /// e at step k (1-based), over seeds.

@@ -103,6 +103,7 @@ pub fn run_suite(
     // "No change": o'_{s+k-1} = o_{s-1} for every k.
     let last = problem.history.select(1, -1).unsqueeze(1);
     let no_change = ForecastScores::new(&last.expand_as(&problem.targets), None, &problem.targets);
+    let data_mean = ForecastScores::new(&problem.targets.zeros_like(), None, &problem.targets);
 
     // Unit Gaussian draws for the inputs, scaled by each noise level.
     let mut noise_rng = StdRng::seed_from_u64(NOISE_SEED);
@@ -113,6 +114,7 @@ pub fn run_suite(
     };
     let history_noise = unit_noise(problem.history.size(), &mut noise_rng);
     let action_noise = unit_noise(problem.actions.size(), &mut noise_rng);
+    let target_noise = unit_noise(problem.targets.size(), &mut noise_rng);
     let levels: Vec<f64> = cfg.noise_levels.iter().copied().filter(|l| *l > 0.0).collect();
 
     let mut jobs: Vec<(String, Job)> = Vec::new();
@@ -154,7 +156,9 @@ pub fn run_suite(
                 let actions = &problem.actions + &action_noise * level;
                 let (mean, _) = forecast(model, &history, &actions, cfg.horizon);
                 let scores = ForecastScores::new(&mean, None, &problem.targets);
-                NoiseCurve { level, relative_error: scores.relative_error }
+                let noisy_targets = &problem.targets + &target_noise * level;
+                let release = ForecastScores::new(&mean, None, &noisy_targets).release_error;
+                NoiseCurve { level, relative_error: scores.relative_error, release_error: release }
             })
             .collect();
         (clean, noisy, mean, log_std)
@@ -242,6 +246,7 @@ pub fn run_suite(
         obs_fields,
         runs,
         no_change,
+        data_mean,
         grid,
         trajectory,
         wall_seconds: started.elapsed().as_secs_f64(),

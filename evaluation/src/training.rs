@@ -145,6 +145,8 @@ fn build(job: &Job, cfg: &EvalConfig, dims: &Dims, contact_indices: &[usize]) ->
                 gru_hidden: s.rwm_gru_hidden,
                 gru_layers: s.rwm_gru_layers,
                 head_hidden: s.rwm_head_hidden,
+                max_log_std_init: cfg.rwm.max_log_std,
+                mean_bound_std: cfg.rwm.clamp_std,
                 // The comparison is on o only; the privileged heads train on c as in the learner.
                 ..WorldModelConfig::new(o, a, dims.privileged, contact_indices.to_vec())
             };
@@ -155,6 +157,8 @@ fn build(job: &Job, cfg: &EvalConfig, dims: &Dims, contact_indices: &[usize]) ->
                 weight_decay: cfg.weight_decay,
                 batch: cfg.batch,
                 max_grad_norm: cfg.max_grad_norm,
+                loss: cfg.rwm.loss,
+                feedback: cfg.rwm.feedback,
                 ..TrainConfig::default()
             };
             Trained::Rwm(Box::new(WorldModelTrainer::new(train_cfg, model, cfg.device.resolve()?)?))

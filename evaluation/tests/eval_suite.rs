@@ -142,8 +142,26 @@ fn whole_suite_on_a_tiny_pendulum_dataset() {
     assert!(rows.iter().all(|r| r.len() == 9 && r[7].parse::<f64>().is_ok() && r[8].parse::<f64>().is_ok()));
     let error_rows = rows.iter().filter(|r| r[0] == "error" && r[1] == "rwm-ar").count();
     assert_eq!(error_rows, 24, "one error row per forecast step");
-    for section in ["noise", "coverage_1sigma", "coverage_2sigma", "grid_error", "grid_train_seconds", "train_seconds"]
-    {
+    let release_rows = rows.iter().filter(|r| r[0] == "release_error" && r[1] == "rwm-ar").count();
+    assert_eq!(release_rows, 24, "one release-measure row per forecast step");
+    // Predicting the data mean (0 in normalized space) scores exactly 1 on both measures.
+    assert!(results.data_mean.relative_error.iter().chain(&results.data_mean.release_error).all(|e| (e - 1.0).abs() < 1e-4));
+    for run in &results.runs {
+        let w = run.clean.windows;
+        assert!(w.median <= w.p90 && w.p90 <= w.max && w.median > 0.0, "{:?} window spread {w:?}", run.kind);
+        assert_eq!(run.clean.release_error.len(), 24);
+        assert!(run.noisy.iter().all(|c| c.release_error.len() == 24));
+    }
+    for section in [
+        "noise",
+        "release_noise",
+        "window_p90",
+        "coverage_1sigma",
+        "coverage_2sigma",
+        "grid_error",
+        "grid_train_seconds",
+        "train_seconds",
+    ] {
         assert!(rows.iter().any(|r| r[0] == section), "no {section} rows");
     }
     let json: serde_json::Value =
@@ -151,6 +169,7 @@ fn whole_suite_on_a_tiny_pendulum_dataset() {
     assert_eq!(json["runs"].as_array().unwrap().len(), 16);
     let md = std::fs::read_to_string(out.path().join("results.md")).unwrap();
     assert!(md.contains("| rwm-ar |") && md.contains("| no-change |") && md.contains("M \\ N"), "{md}");
+    assert!(md.contains("| data-mean |") && md.contains("The release's measure") && md.contains("Fig. S8"), "{md}");
 
     // A trained RWM beats "no change" on held-out trajectories, for every seed.
     let none = results.no_change.mean_error();

@@ -52,7 +52,8 @@ pub enum ObsLoss {
 }
 
 /// What the forecast feeds back into the GRU.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum Feedback {
     /// The draw o' = mu + sigma * eps (training, and [`WorldModelTrainer::evaluate`]).
     Sample,
@@ -86,6 +87,10 @@ pub struct TrainConfig {
     /// written 0 in configuration files).
     #[serde(with = "zero_is_none")]
     pub max_grad_norm: Option<f64>,
+    /// What training feeds back over the N forecast steps (default: `sample`, the
+    /// reparameterized draw of eq. 2; `mean` trains the deterministic rollout that
+    /// imagination with `deterministic_model` and the evaluation suite run).
+    pub feedback: Feedback,
 }
 
 impl Default for TrainConfig {
@@ -100,6 +105,7 @@ impl Default for TrainConfig {
             loss: ObsLoss::GaussianNll,
             log_std_bound_weight: 0.01,
             max_grad_norm: None,
+            feedback: Feedback::Sample,
         }
     }
 }
@@ -271,7 +277,7 @@ impl WorldModelTrainer {
     pub fn train_step(&mut self, windows: &Windows) -> anyhow::Result<TrainStats> {
         let start = Instant::now();
         let w = self.to_tensors(windows)?;
-        let rollout = self.rollout(&w, Feedback::Sample);
+        let rollout = self.rollout(&w, self.cfg.feedback);
         self.opt.zero_grad();
         rollout.loss.backward();
         if let Some(max) = self.cfg.max_grad_norm {

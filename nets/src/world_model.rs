@@ -66,6 +66,11 @@ pub struct WorldModelConfig {
     /// estimate of epistemic uncertainty (RWM-U's bootstrap ensemble of heads).
     #[serde(default = "defaults::ensemble")]
     pub ensemble: usize,
+    /// Keep the predicted mean within this many data standard deviations of the data mean,
+    /// per element (default: none). A residual rollout has nothing else that keeps it
+    /// inside the data once it leaves it (issue 15's first lead on long-horizon drift).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mean_bound_std: Option<f64>,
 }
 
 /// Most observation heads an ensemble may have (an architecture arrives over the network
@@ -111,6 +116,7 @@ impl WorldModelConfig {
             max_log_std_init: defaults::max_log_std_init(),
             min_normalizer_std: defaults::min_normalizer_std(),
             ensemble: defaults::ensemble(),
+            mean_bound_std: None,
         }
     }
 
@@ -151,6 +157,11 @@ impl WorldModelConfig {
             return Err(WorldModelError::Config(format!(
                 "max_log_std_init {} must exceed min_log_std_init {}",
                 self.max_log_std_init, self.min_log_std_init
+            )));
+        }
+        if let Some(b) = self.mean_bound_std.filter(|b| !(b.is_finite() && *b > 0.0)) {
+            return Err(WorldModelError::Config(format!(
+                "mean_bound_std must be a positive number of standard deviations, got {b}"
             )));
         }
         if self.min_normalizer_std.is_nan() || self.min_normalizer_std <= 0.0 {
@@ -523,6 +534,10 @@ impl WorldModel {
         let (delta, raw_log_std) = (&parts[0], &parts[1]);
         // mu_{t+1} = o_t + delta (residual, normalized space)
         let mean_normalized = obs_n + delta;
+        let mean_normalized = match self.cfg.mean_bound_std {
+            Some(b) => mean_normalized.clamp(-b, b),
+            None => mean_normalized,
+        };
         // PETS soft bounds: l = max - softplus(max - x); l = min + softplus(l - min)
         let (min, max) = self.log_std_bounds();
         let log_std = &max - (&max - raw_log_std).softplus();
@@ -615,6 +630,19 @@ mod tests {
         assert!(model.obs_std.double_value(&[1]) >= 1e-3);
         assert!(model.set_normalization(&[0.0], &[1.0], &[0.0, 0.0], &[1.0, 1.0]).is_err());
         assert!(model.set_normalization(&[0.0, f32::NAN, 0.0], &[1.0; 3], &[0.0, 0.0], &[1.0, 1.0]).is_err());
+    }
+
+    #[test]
+    fn a_mean_bound_keeps_a_far_state_within_its_standard_deviations() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let model = WorldModel::new(&vs.root(), &WorldModelConfig { mean_bound_std: Some(3.0), ..tiny() }).unwrap();
+        // 50 standard deviations out: a residual mean stays out there unless bounded.
+        let obs_n = Tensor::full([2, 3], 50.0, (Kind::Float, Device::Cpu));
+        let act = Tensor::zeros([2, 2], (Kind::Float, Device::Cpu));
+        let (pred, _) = model.step_normalized(&obs_n, &act, &model.init_hidden(2));
+        assert!(pred.mean_normalized.abs().max().double_value(&[]) <= 3.0 + 1e-6);
+        assert!(!WorldModelConfig::new(3, 2, 0, vec![]).to_json().contains("mean_bound_std"), "unbounded models keep their JSON");
+        assert!(WorldModelConfig { mean_bound_std: Some(0.0), ..tiny() }.validate().is_err());
     }
 
     #[test]

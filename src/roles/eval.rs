@@ -6,7 +6,8 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use anyhow::Context;
-use rwm_eval::config::ModelSizes;
+use rwm_eval::config::{ModelSizes, RwmTraining};
+use rwm_learner::world_model_training::{Feedback, ObsLoss};
 use rwm_eval::report::write_all;
 use rwm_eval::{run_suite, EvalConfig, ModelKind, Progress};
 
@@ -109,6 +110,22 @@ pub struct WorldModelArgs {
     /// RWM head hidden units.
     #[arg(long, default_value_t = 128)]
     pub rwm_head: usize,
+    /// RWM: initial learnable upper bound of log sigma, normalized space (issue 15's lead
+    /// on sigma: sigma up to e^0.5 = 1.65 data standard deviations by default).
+    #[arg(long, default_value_t = 0.5, allow_negative_numbers = true)]
+    pub rwm_max_log_std: f64,
+    /// RWM: what training feeds back over the N forecast steps: `sample` (the
+    /// reparameterized draw, eq. 2) or `mean` (what the suite's forecasts feed back).
+    #[arg(long, default_value = "sample", value_parser = ["sample", "mean"])]
+    pub rwm_train_feedback: String,
+    /// RWM: observation loss, `nll` (Gaussian NLL) or `mse` (the release's squared error
+    /// of the sampled prediction, every dimension weighted alike).
+    #[arg(long, default_value = "nll", value_parser = ["nll", "mse"])]
+    pub rwm_loss: String,
+    /// RWM: keep every predicted mean within this many data standard deviations of the
+    /// data mean, per dimension, in training and forecasting (0: no bound).
+    #[arg(long, default_value_t = 0.0)]
+    pub rwm_clamp_std: f64,
     /// MLP hidden layers.
     #[arg(long, value_delimiter = ',', default_value = "256,256")]
     pub mlp_hidden: Vec<usize>,
@@ -177,6 +194,12 @@ impl WorldModelArgs {
                 transformer_heads: self.transformer_heads,
                 transformer_layers: self.transformer_layers,
                 transformer_context: self.transformer_context,
+            },
+            rwm: RwmTraining {
+                max_log_std: self.rwm_max_log_std,
+                feedback: if self.rwm_train_feedback == "mean" { Feedback::Mean } else { Feedback::Sample },
+                loss: if self.rwm_loss == "mse" { ObsLoss::SampledMse } else { ObsLoss::GaussianNll },
+                clamp_std: (self.rwm_clamp_std > 0.0).then_some(self.rwm_clamp_std),
             },
             models_dir: self.models_dir.clone(),
             learner_checkpoint: self.learner_checkpoint.clone(),
