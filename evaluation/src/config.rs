@@ -154,7 +154,9 @@ impl Default for ModelSizes {
 /// knobs behind issue 15's leads on long-horizon drift (defaults: the learner's).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct RwmTraining {
-    /// Initial learnable upper log-sigma bound, normalized space (default: 0.5).
+    /// Initial learnable upper log-sigma bound, normalized space (default: -2, sigma up to
+    /// 0.14 data standard deviations; at the learner's 0.5 the humanoid's 100-step
+    /// forecasts diverged, README "Long-horizon drift").
     pub max_log_std: f64,
     /// What training feeds back over the N forecast steps (default: the draw).
     pub feedback: rwm_learner::world_model_training::Feedback,
@@ -168,7 +170,7 @@ pub struct RwmTraining {
 impl Default for RwmTraining {
     fn default() -> Self {
         Self {
-            max_log_std: 0.5,
+            max_log_std: -2.0,
             feedback: rwm_learner::world_model_training::Feedback::Sample,
             loss: rwm_learner::world_model_training::ObsLoss::GaussianNll,
             clamp_std: None,

@@ -32,6 +32,10 @@ pub struct ForecastScores {
     pub release_error: Vec<f64>,
     /// The spread of w_b over the windows.
     pub windows: WindowSpread,
+    /// Per observation element: the mean of |o' - o| over windows and steps. Shape: `[obs]`.
+    pub dim_abs_error: Vec<f64>,
+    /// Per observation element: the mean of |o| over windows and steps. Shape: `[obs]`.
+    pub dim_abs_target: Vec<f64>,
 }
 
 /// Median, 90th percentile and largest of the per-window errors w_b.
@@ -84,8 +88,19 @@ impl ForecastScores {
                 coverage_2sigma: coverage(2.0),
                 release_error: to_vec(&release),
                 windows: WindowSpread::of(&to_vec(&per_window)),
+                dim_abs_error: to_vec(&abs_error.mean_dim([0i64, 1].as_slice(), false, Kind::Float)),
+                dim_abs_target: to_vec(&targets.abs().mean_dim([0i64, 1].as_slice(), false, Kind::Float)),
             }
         })
+    }
+
+    /// Over the elements `offset .. offset + size` (one observation field), all steps:
+    /// (relative error sum|o' - o| / sum|o|, the field's share of the whole error sum).
+    pub fn field_error(&self, offset: usize, size: usize) -> (f64, f64) {
+        let part = |v: &[f64]| v.iter().skip(offset).take(size).sum::<f64>();
+        let (err, scale) = (part(&self.dim_abs_error), part(&self.dim_abs_target));
+        let total: f64 = self.dim_abs_error.iter().sum();
+        (err / scale.max(1e-12), err / total.max(1e-12))
     }
 
     /// r averaged over the forecast steps 1 .. H.
@@ -148,6 +163,9 @@ mod tests {
         assert!((s.relative_error[0] - 0.1 / 10.1).abs() < 1e-5, "{:?}", s.relative_error);
         assert!((s.release_error[0] - 0.5).abs() < 1e-5, "{:?}", s.release_error);
         assert!((s.windows.max - 1.0).abs() < 1e-5 && s.windows.median > 0.49, "{:?}", s.windows);
+        // One element: all the error is there, and its ratio is ours.
+        let (rel, share) = s.field_error(0, 1);
+        assert!((rel - 0.1 / 10.1).abs() < 1e-5 && (share - 1.0).abs() < 1e-9);
         let w = WindowSpread::of(&[5.0, 1.0, 3.0, 2.0, 4.0, 6.0, 7.0, 8.0, 9.0, 100.0]);
         assert_eq!((w.median, w.p90, w.max), (5.5, 9.0, 100.0));
     }

@@ -209,6 +209,8 @@ pub fn markdown(r: &EvalResults, command: &str) -> String {
     }
     md.push('\n');
 
+    md.push_str(&field_table(r));
+
     let levels = r.noise_levels();
     let _ = writeln!(
         md,
@@ -284,6 +286,43 @@ pub fn markdown(r: &EvalResults, command: &str) -> String {
     for line in claims(r) {
         let _ = writeln!(md, "- {line}");
     }
+    md
+}
+
+/// Where the error is: per observation field, sum|o' - o| / sum|o| over its elements,
+/// the windows and the H steps, for each model (first seed) and no-change, with RWM-AR's
+/// share of the whole error sum.
+fn field_table(r: &EvalResults) -> String {
+    let mut md = String::new();
+    if r.obs_fields.is_empty() {
+        return md;
+    }
+    let models = r.models();
+    let first = |k: ModelKind| r.runs_of(k).next().map(|run| &run.clean);
+    let _ = writeln!(
+        md,
+        "## Where the error is: per observation field, sum|o' - o| / sum|o| over the field, the windows and k=1..{} (first seed)\n",
+        r.config.horizon
+    );
+    let names: Vec<&str> = models.iter().map(|k| k.name()).collect();
+    let _ = writeln!(md, "| field | dims | {} | {NO_CHANGE} | rwm-ar share of the error |", names.join(" | "));
+    let _ = writeln!(md, "|---|---|{}---|---|", "---|".repeat(names.len()));
+    for f in &r.obs_fields {
+        let cells: Vec<String> = models
+            .iter()
+            .map(|&k| first(k).map_or("-".into(), |s| format!("{:.3}", s.field_error(f.offset, f.size).0)))
+            .collect();
+        let share = first(ModelKind::RwmAr).map_or("-".into(), |s| format!("{:.0} %", 100.0 * s.field_error(f.offset, f.size).1));
+        let _ = writeln!(
+            md,
+            "| {} | {} | {} | {:.3} | {share} |",
+            f.name,
+            f.size,
+            cells.join(" | "),
+            r.no_change.field_error(f.offset, f.size).0
+        );
+    }
+    md.push('\n');
     md
 }
 

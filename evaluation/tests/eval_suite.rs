@@ -170,6 +170,11 @@ fn whole_suite_on_a_tiny_pendulum_dataset() {
     let md = std::fs::read_to_string(out.path().join("results.md")).unwrap();
     assert!(md.contains("| rwm-ar |") && md.contains("| no-change |") && md.contains("M \\ N"), "{md}");
     assert!(md.contains("| data-mean |") && md.contains("The release's measure") && md.contains("Fig. S8"), "{md}");
+    assert!(md.contains("Where the error is"), "{md}");
+    for run in &results.runs {
+        let (rel, share) = run.clean.field_error(0, run.clean.dim_abs_error.len());
+        assert!((share - 1.0).abs() < 1e-6 && rel.is_finite() && rel > 0.0, "{:?}: {rel} {share}", run.kind);
+    }
 
     // A trained RWM beats "no change" on held-out trajectories, for every seed.
     let none = results.no_change.mean_error();

@@ -741,6 +741,10 @@ pub struct MbpoConfig {
     /// ensemble, whose disagreement the imaginers can charge to the reward,
     /// `imaginers.uncertainty_penalty`).
     pub ensemble: usize,
+    /// Initial learnable upper bound of the world model's log sigma, normalized space
+    /// (default: 0.5, sigma up to 1.65 data standard deviations). At -2 the suite's
+    /// 100-step forecasts stopped drifting on the humanoid (README, issue 15).
+    pub max_log_std: f64,
     /// Policy and value hidden layers (paper: 128, 128, 128; default: 64, 64, which
     /// learned the swing-up in 286 s where 128 x 3 needed 329-482 s, PPO being most of
     /// the learner's time on one core).
@@ -782,6 +786,7 @@ impl Default for MbpoConfig {
             gru_layers: 1,
             head_hidden: 64,
             ensemble: 1,
+            max_log_std: 0.5,
             policy_hidden: vec![64, 64],
             policy_init_std: 1.0,
             policy_output_gain: 1.0,
@@ -863,6 +868,7 @@ impl Mbpo {
         model.gru_layers = cfg.gru_layers;
         model.head_hidden = cfg.head_hidden;
         model.ensemble = cfg.ensemble;
+        model.max_log_std_init = cfg.max_log_std;
         let trainer = WorldModelTrainer::new(cfg.world_model.clone(), model, device)?;
         let mut policy = PolicyConfig::new(spec.policy_obs_dim(), spec.act_dim());
         policy.hidden.clone_from(&cfg.policy_hidden);

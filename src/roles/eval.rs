@@ -110,9 +110,10 @@ pub struct WorldModelArgs {
     /// RWM head hidden units.
     #[arg(long, default_value_t = 128)]
     pub rwm_head: usize,
-    /// RWM: initial learnable upper bound of log sigma, normalized space (issue 15's lead
-    /// on sigma: sigma up to e^0.5 = 1.65 data standard deviations by default).
-    #[arg(long, default_value_t = 0.5, allow_negative_numbers = true)]
+    /// RWM: initial learnable upper bound of log sigma, normalized space: sigma up to
+    /// e^-2 = 0.14 data standard deviations. The learner's 0.5 (1.65) let the humanoid's
+    /// 100-step forecasts diverge (README, "Long-horizon drift"); pass 0.5 to compare.
+    #[arg(long, default_value_t = -2.0, allow_negative_numbers = true)]
     pub rwm_max_log_std: f64,
     /// RWM: what training feeds back over the N forecast steps: `sample` (the
     /// reparameterized draw, eq. 2) or `mean` (what the suite's forecasts feed back).
