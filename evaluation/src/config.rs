@@ -296,7 +296,10 @@ impl EvalConfig {
             self.rwm.max_log_std
         );
         if let Some(c) = self.rwm.clamp_std {
-            anyhow::ensure!(c.is_finite() && c > 0.0, "the RWM clamp must be a positive number of standard deviations, got {c}");
+            anyhow::ensure!(
+                c.is_finite() && c > 0.0,
+                "the RWM clamp must be a positive number of standard deviations, got {c}"
+            );
         }
         Ok(())
     }

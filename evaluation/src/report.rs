@@ -178,7 +178,12 @@ pub fn markdown(r: &EvalResults, command: &str) -> String {
         d.eval_windows
     );
     let header: Vec<String> = steps.iter().map(|k| format!("r at k={k}")).collect();
-    let _ = writeln!(md, "| model | {} | mean r, k=1..{} | median w | 90th pct w | max w |", header.join(" | "), cfg.horizon);
+    let _ = writeln!(
+        md,
+        "| model | {} | mean r, k=1..{} | median w | 90th pct w | max w |",
+        header.join(" | "),
+        cfg.horizon
+    );
     let _ = writeln!(md, "|---|{}---|---|---|---|", "---|".repeat(steps.len()));
     for kind in r.models() {
         let cells: Vec<String> = steps.iter().map(|&k| r.release_error_at(kind, k).map_or("-".into(), pm)).collect();
@@ -312,7 +317,8 @@ fn field_table(r: &EvalResults) -> String {
             .iter()
             .map(|&k| first(k).map_or("-".into(), |s| format!("{:.3}", s.field_error(f.offset, f.size).0)))
             .collect();
-        let share = first(ModelKind::RwmAr).map_or("-".into(), |s| format!("{:.0} %", 100.0 * s.field_error(f.offset, f.size).1));
+        let share = first(ModelKind::RwmAr)
+            .map_or("-".into(), |s| format!("{:.0} %", 100.0 * s.field_error(f.offset, f.size).1));
         let _ = writeln!(
             md,
             "| {} | {} | {} | {:.3} | {share} |",
@@ -436,7 +442,8 @@ pub fn grid_claims(r: &EvalResults) -> Vec<String> {
     }
     if m_lo < m_hi {
         if let (Some(a), Some(b)) = (cell(m_lo, n_hi), cell(m_hi, n_hi)) {
-            let mid = cfg.grid_history.iter().copied().filter(|&m| m >= 16 && m < m_hi).min().and_then(|m| cell(m, n_hi));
+            let mid =
+                cfg.grid_history.iter().copied().filter(|&m| m >= 16 && m < m_hi).min().and_then(|m| cell(m, n_hi));
             let flat = mid.map_or(String::new(), |c| {
                 format!(
                     "; from M {} to {m_hi} it changes by {:+.0} %",

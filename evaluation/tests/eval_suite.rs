@@ -145,7 +145,12 @@ fn whole_suite_on_a_tiny_pendulum_dataset() {
     let release_rows = rows.iter().filter(|r| r[0] == "release_error" && r[1] == "rwm-ar").count();
     assert_eq!(release_rows, 24, "one release-measure row per forecast step");
     // Predicting the data mean (0 in normalized space) scores exactly 1 on both measures.
-    assert!(results.data_mean.relative_error.iter().chain(&results.data_mean.release_error).all(|e| (e - 1.0).abs() < 1e-4));
+    assert!(results
+        .data_mean
+        .relative_error
+        .iter()
+        .chain(&results.data_mean.release_error)
+        .all(|e| (e - 1.0).abs() < 1e-4));
     for run in &results.runs {
         let w = run.clean.windows;
         assert!(w.median <= w.p90 && w.p90 <= w.max && w.median > 0.0, "{:?} window spread {w:?}", run.kind);

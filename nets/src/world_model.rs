@@ -641,7 +641,10 @@ mod tests {
         let act = Tensor::zeros([2, 2], (Kind::Float, Device::Cpu));
         let (pred, _) = model.step_normalized(&obs_n, &act, &model.init_hidden(2));
         assert!(pred.mean_normalized.abs().max().double_value(&[]) <= 3.0 + 1e-6);
-        assert!(!WorldModelConfig::new(3, 2, 0, vec![]).to_json().contains("mean_bound_std"), "unbounded models keep their JSON");
+        assert!(
+            !WorldModelConfig::new(3, 2, 0, vec![]).to_json().contains("mean_bound_std"),
+            "unbounded models keep their JSON"
+        );
         assert!(WorldModelConfig { mean_bound_std: Some(0.0), ..tiny() }.validate().is_err());
     }
 

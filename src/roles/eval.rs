@@ -7,9 +7,9 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use anyhow::Context;
 use rwm_eval::config::{ModelSizes, RwmTraining};
-use rwm_learner::world_model_training::{Feedback, ObsLoss};
 use rwm_eval::report::write_all;
 use rwm_eval::{run_suite, EvalConfig, ModelKind, Progress};
+use rwm_learner::world_model_training::{Feedback, ObsLoss};
 
 /// `rwm eval` subcommands.
 #[derive(clap::Subcommand, Debug, Clone)]
