@@ -446,6 +446,20 @@ mod mbpo_core {
         }
     }
 
+    /// `max_log_std` reaches the world model: its learnable upper log-sigma bound starts there.
+    #[test]
+    fn the_configured_sigma_bound_starts_the_model_there() {
+        for bound in [0.5, -2.0] {
+            let cfg = MbpoConfig { max_log_std: bound, gru_hidden: 8, head_hidden: 8, ..MbpoConfig::default() };
+            let m = Mbpo::new(cfg, &spec(), tch::Device::Cpu).unwrap();
+            let (_, max) = m.trainer().model().log_std_bounds();
+            let got = Vec::<f64>::try_from(max.to_kind(tch::Kind::Double)).unwrap();
+            assert!(got.iter().all(|v| (v - bound).abs() < 1e-5), "bound {bound}: {got:?}");
+        }
+        let too_low = MbpoConfig { max_log_std: -6.0, ..MbpoConfig::default() };
+        assert!(Mbpo::new(too_low, &spec(), tch::Device::Cpu).is_err(), "a bound below the lower one (-5) is refused");
+    }
+
     /// The PPO update beside model training counts and publishes like the sequential
     /// one, trains the world model meanwhile, and waits for the update to finish.
     #[test]
