@@ -69,19 +69,19 @@ impl ForecastScores {
         tch::no_grad(|| {
             let over_windows_and_dims = [0i64, 2];
             let sum = |t: Tensor| t.sum_dim_intlist(over_windows_and_dims.as_slice(), false, Kind::Float);
-            let error = sum((mean - targets).abs()) / (sum(targets.abs()) + 1e-8);
+            let (abs_error, abs_target) = ((mean - targets).abs(), targets.abs());
+            let error = sum(abs_error.shallow_clone()) / (sum(abs_target.shallow_clone()) + 1e-8);
             let coverage = |k: f64| {
                 log_std.map(|l| {
                     let within = (targets - mean).abs().le_tensor(&(l.exp() * k)).to_kind(Kind::Float);
                     to_vec(&within.mean_dim(over_windows_and_dims.as_slice(), false, Kind::Float))
                 })
             };
-            let abs_error = (mean - targets).abs();
             let per_window_step = abs_error.sum_dim_intlist(2, false, Kind::Float)
-                / (targets.abs().sum_dim_intlist(2, false, Kind::Float) + 1e-8);
+                / (abs_target.sum_dim_intlist(2, false, Kind::Float) + 1e-8);
             let release = per_window_step.mean_dim(0, false, Kind::Float);
             let per_window = abs_error.sum_dim_intlist([1i64, 2].as_slice(), false, Kind::Float)
-                / (targets.abs().sum_dim_intlist([1i64, 2].as_slice(), false, Kind::Float) + 1e-8);
+                / (abs_target.sum_dim_intlist([1i64, 2].as_slice(), false, Kind::Float) + 1e-8);
             Self {
                 relative_error: to_vec(&error),
                 coverage_1sigma: coverage(1.0),
@@ -89,7 +89,7 @@ impl ForecastScores {
                 release_error: to_vec(&release),
                 windows: WindowSpread::of(&to_vec(&per_window)),
                 dim_abs_error: to_vec(&abs_error.mean_dim([0i64, 1].as_slice(), false, Kind::Float)),
-                dim_abs_target: to_vec(&targets.abs().mean_dim([0i64, 1].as_slice(), false, Kind::Float)),
+                dim_abs_target: to_vec(&abs_target.mean_dim([0i64, 1].as_slice(), false, Kind::Float)),
             }
         })
     }
