@@ -162,6 +162,13 @@ fn record_pretrain_and_fine_tune_beats_the_untrained_policy() {
         .output()
         .unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    // `rwm eval dataset` reads the same files back: every transition, 16 robots' episodes.
+    let out =
+        std::process::Command::new(RWM).args(["eval", "dataset", "--dataset"]).arg(data.join("mcap")).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let described = last_json(&String::from_utf8_lossy(&out.stdout));
+    assert_eq!(described["transitions"], 12000, "{described}");
+    assert!(described["episodes"].as_u64().unwrap() >= 16, "{described}");
     let config = dir.path().join("cluster.toml");
     std::fs::write(&config, CONFIG).unwrap();
     let pretrained = dir.path().join("pretrained");

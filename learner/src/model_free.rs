@@ -390,6 +390,13 @@ pub fn train_recording(
             cfg.envs, cfg.steps_per_iteration
         )));
     }
+    for (name, value) in [("init_std", cfg.init_std), ("actor_output_gain", cfg.actor_output_gain)] {
+        if !(value.is_finite() && value > 0.0) {
+            return Err(ModelFreeError::Config(format!(
+                "{name} {value} must be a positive finite number (rsl_rl's default is 1.0)"
+            )));
+        }
+    }
     tch::manual_seed(cfg.seed as i64);
     let mut env = robot_with_binding(&cfg.robot, cfg.task.as_deref(), cfg.binding.as_ref(), cfg.envs, cfg.seed)?;
     env.set_threads(cfg.sim_threads);
@@ -508,6 +515,19 @@ mod tests {
             assert!(track > 0.0 && track <= 1.0, "tracking value {track}");
         }
         assert_eq!(reports[2].transitions, 3 * 16 * 4);
+    }
+
+    /// A zero or non-finite initial std or output gain is refused by name before any
+    /// robot is built.
+    #[test]
+    fn refuses_a_policy_that_cannot_start() {
+        for (init_std, actor_output_gain, name) in [(0.0, 1.0, "init_std"), (1.0, f64::NAN, "actor_output_gain")] {
+            let cfg = ModelFreeConfig { init_std, actor_output_gain, ..ModelFreeConfig::default() };
+            match train(&cfg, |_| {}) {
+                Err(ModelFreeError::Config(message)) => assert!(message.starts_with(name), "{message}"),
+                other => panic!("{name}: expected a config error, got {:?}", other.map(|_| ())),
+            }
+        }
     }
 
     /// CleanRL-style smoke run: a small budget of PPO on the pendulum lifts the mean episode

@@ -4,11 +4,8 @@
 //! `rwm actor` as child processes connected to it, lets the actor run the task's
 //! data-collection policy (`rwm actor --data-policy`, [`rwm_actors::DataPolicy`]) for
 //! ceil(N / envs) control steps, stops the recorder once the actor has confirmed that
-//! every batch is on disk, reads the MCAP files back and prints a summary as one JSON line:
-//! transitions, episodes, falls (terminations) per episode and per minute of robot time, the
-//! mean length (control steps) of the episodes that ended,
-//! the mean forward speed (base-frame v_x, when the observation has `base_lin_vel`) and,
-//! per foot contact flag, the fraction of steps in contact and the number of touch-downs.
+//! every batch is on disk, reads the MCAP files back and prints a summary as one JSON line
+//! ([`super::dataset_summary`]: episodes, falls, speed, foot contacts).
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -18,6 +15,10 @@ use rwm_protocol::session::{free_local_port, open, NetConfig};
 use rwm_protocol::{Keys, Role};
 
 use crate::shell::RobotArgs;
+
+/// The episode length the summary counts episodes against: the suite's default M 32 +
+/// H 100 (`rwm eval world-model --history --steps`).
+pub const WINDOW_STEPS: u64 = 132;
 
 /// `rwm collect` flags.
 #[derive(clap::Args, Debug, Clone)]
@@ -143,7 +144,7 @@ pub fn run(args: CollectArgs) -> anyhow::Result<()> {
     }
     let seconds = started.elapsed().as_secs_f64();
     let data = rwm_protocol::log::read_dataset(std::slice::from_ref(&mcap_dir))?;
-    let summary = summarize(&data, seconds);
+    let summary = super::dataset_summary::summarize(&data, Some(seconds), WINDOW_STEPS);
     println!("{}", out.display());
     println!("{summary}");
     if !recorder.status.success() {
@@ -153,62 +154,4 @@ pub fn run(args: CollectArgs) -> anyhow::Result<()> {
         bail!("only {} of {} transitions reached the files", data.transitions(), args.transitions);
     }
     Ok(())
-}
-
-/// Falls, speed and contact statistics of a dataset, as JSON.
-fn summarize(data: &rwm_protocol::log::Dataset, seconds: f64) -> serde_json::Value {
-    let Some(spec) = data.specs.values().next() else {
-        return serde_json::json!({"transitions": data.transitions()});
-    };
-    let (o, c) = (spec.obs_dim(), spec.priv_dim());
-    let field = |layout: &Option<rwm_protocol::VectorLayout>, name: &str| {
-        layout.as_ref().and_then(|l| l.fields.iter().find(|f| f.name == name)).map(|f| f.offset as usize)
-    };
-    let vx = field(&spec.observation, "base_lin_vel");
-    let feet = spec.privileged.as_ref().and_then(|l| l.fields.iter().find(|f| f.name == "foot_contact"));
-    let n_feet = feet.map_or(0, |f| f.size as usize);
-    let foot0 = feet.map_or(0, |f| f.offset as usize);
-    let (mut rows, mut terminated, mut ended, mut vx_sum) = (0u64, 0u64, 0u64, 0f64);
-    let mut ended_steps = 0u64;
-    let mut in_contact = vec![0u64; n_feet];
-    let mut touch_downs = vec![0u64; n_feet];
-    // Last contact flags per (env, foot), to count touch-downs within an episode.
-    let mut last: std::collections::HashMap<(u32, u64), Vec<f32>> = std::collections::HashMap::new();
-    for b in &data.batches {
-        for i in 0..b.count as usize {
-            rows += 1;
-            terminated += b.terminated[i] as u64;
-            if b.terminated[i] || b.truncated[i] {
-                ended += 1;
-                ended_steps += b.step[i] as u64 + 1;
-            }
-            if let Some(v) = vx {
-                vx_sum += b.next_obs[i * o + v] as f64;
-            }
-            let flags = &b.next_privileged[i * c + foot0..i * c + foot0 + n_feet];
-            let key = (b.env[i], b.episode[i]);
-            let previous = last.entry(key).or_insert_with(|| vec![1.0; n_feet]);
-            for f in 0..n_feet {
-                in_contact[f] += (flags[f] > 0.5) as u64;
-                touch_downs[f] += (flags[f] > 0.5 && previous[f] <= 0.5) as u64;
-            }
-            previous.copy_from_slice(flags);
-        }
-    }
-    let robot_minutes = rows as f64 * spec.dt / 60.0;
-    serde_json::json!({
-        "robot": spec.robot,
-        "task": spec.task,
-        "transitions": rows,
-        "files": data.files.len(),
-        "seconds": seconds,
-        "episodes_ended": ended,
-        "falls": terminated,
-        "falls_per_ended_episode": terminated as f64 / ended.max(1) as f64,
-        "mean_ended_episode_steps": ended_steps as f64 / ended.max(1) as f64,
-        "falls_per_robot_minute": terminated as f64 / robot_minutes.max(1e-9),
-        "mean_forward_speed_m_s": vx.map(|_| vx_sum / rows.max(1) as f64),
-        "foot_contact_fraction": in_contact.iter().map(|&k| k as f64 / rows.max(1) as f64).collect::<Vec<_>>(),
-        "foot_touch_downs": touch_downs,
-    })
 }

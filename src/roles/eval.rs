@@ -17,6 +17,22 @@ pub enum EvalCommand {
     /// Train RWM-AR, RWM-TF and the MLP, RSSM and transformer baselines on a recorded
     /// dataset and compare their autoregressive error on held-out episodes (paper Fig. 3, 4, S8).
     WorldModel(Box<WorldModelArgs>),
+    /// Summarize a recorded dataset as one JSON line: episodes and their lengths, falls,
+    /// speed, foot contacts and touch-downs, and how many episodes are long enough for the
+    /// world-model suite's forecast windows.
+    Dataset(DatasetArgs),
+}
+
+/// Settings of `rwm eval dataset`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct DatasetArgs {
+    /// MCAP files or folders of them (a recorder's `--dir`, e.g. runs/<t>/mcap).
+    #[arg(long, required = true, num_args = 1..)]
+    pub dataset: Vec<PathBuf>,
+    /// Episode length (control steps) a forecast window needs: the suite's --history +
+    /// --steps (32 + 100 by default).
+    #[arg(long, default_value_t = super::collect::WINDOW_STEPS)]
+    pub window_steps: u64,
 }
 
 /// Settings of `rwm eval world-model` (defaults: the paper's architectures, a CPU-sized budget).
@@ -215,6 +231,14 @@ impl WorldModelArgs {
 pub fn run(cmd: EvalCommand) -> anyhow::Result<()> {
     match cmd {
         EvalCommand::WorldModel(args) => world_model(*args),
+        EvalCommand::Dataset(args) => {
+            let data = rwm_protocol::log::read_dataset(&args.dataset)?;
+            if data.transitions() == 0 {
+                anyhow::bail!("no transitions in {:?}: expected MCAP files a recorder wrote", args.dataset);
+            }
+            println!("{}", super::dataset_summary::summarize(&data, None, args.window_steps));
+            Ok(())
+        }
     }
 }
 

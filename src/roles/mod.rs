@@ -6,6 +6,7 @@ pub mod bench;
 pub mod check_robot;
 pub mod collect;
 pub mod credentials;
+pub mod dataset_summary;
 pub mod eval;
 pub mod export;
 pub mod imaginer;

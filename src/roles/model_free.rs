@@ -61,6 +61,11 @@ pub struct ModelFreeArgs {
     /// Initial standard deviation of the Gaussian policy (rsl_rl: 1.0).
     #[arg(long, default_value_t = 1.0)]
     pub init_std: f64,
+    /// Factor on the actor's initial output layer (1.0: libtorch's init, as rsl_rl; 0.01,
+    /// as CleanRL, starts the policy's mean at about zero action, which a robot that stands
+    /// under PD at its default pose, like g1, survives while it explores).
+    #[arg(long, default_value_t = 1.0)]
+    pub actor_output_gain: f64,
     /// Seconds between progress lines (0: every iteration).
     #[arg(long, default_value_t = 10.0)]
     pub print_every_s: f64,
@@ -165,6 +170,7 @@ pub fn run(args: ModelFreeArgs) -> anyhow::Result<()> {
         iterations: args.iterations,
         budget_seconds: Some(args.budget_s),
         init_std: args.init_std,
+        actor_output_gain: args.actor_output_gain,
         seed: args.seed,
         sim_threads: threads,
         update_threads: args.update_threads,

@@ -88,12 +88,20 @@
 //!   | `flat_orientation` | g_x^2 + g_y^2 | -5.0 |
 //!   | `foot_clearance` | exp(-sum_f (h_f - 0.08)^2 tanh(2 s_f) / 0.05) | 1.0 |
 //!   | `joint_deviation` | sum \|q - q0\| over hip roll, hip yaw, waist and arm joints | -1.0 |
+//!   | `termination` | 1 on the step a body contact ends the episode | -200 |
 //!
 //!   The foot clearance is Isaac Lab's `foot_clearance_reward` (h_f: foot height, s_f: foot
 //!   horizontal speed; target 0.08 m, std 0.05, tanh factor 2): a swinging foot is rewarded
 //!   for being near the target height; a standing foot (s = 0) costs nothing. The joint
 //!   deviation leaves out the joints a gait must move (hip pitch, knee, ankles), as Isaac
 //!   Lab's G1 deviation terms do; over all 29 joints a weight of -1 would forbid walking.
+//!   The termination penalty is not in Table S6; it is Isaac Lab's G1 velocity task's
+//!   (`termination_penalty`, weight -200). Without it every Table S6 term but the two
+//!   tracking terms is a cost, a step of exploration costs more than it earns, and PPO
+//!   learns to fall at once: measured with `rwm train-model-free --robot g1 --budget-s 240
+//!   --init-std 0.5`, episodes shortened from 35 to 23 steps and 8 of 8 evaluations fell.
+//!   Its value is read from the same contact flags that end the episode, so the world
+//!   model's privileged head prices a fall in imagination as the simulator does.
 //!   For the (zero-weight) feet air time a foot counts as in contact when its height is
 //!   below 1 cm, since the G1 privileged vector has no foot contact flags.
 //! - Reward state (per environment): `[a_{t-1} (29), air time of each foot (2, s)]`.
@@ -238,7 +246,7 @@ pub const G1_FEET: [&str; 2] = ["left_ankle_roll_link", "right_ankle_roll_link"]
 pub const G1_SOLE: [f32; 3] = [0.035, 0.0, -0.04];
 
 /// Reward terms of `g1_velocity`, in [`RewardOutput::terms`] order (Table S6, G1).
-pub const G1_REWARD_TERMS: [RewardTerm; 12] = [
+pub const G1_REWARD_TERMS: [RewardTerm; 13] = [
     RewardTerm { name: "track_lin_vel_xy", weight: 1.0 },
     RewardTerm { name: "track_ang_vel_z", weight: 0.5 },
     RewardTerm { name: "lin_vel_z", weight: -2.0 },
@@ -251,6 +259,7 @@ pub const G1_REWARD_TERMS: [RewardTerm; 12] = [
     RewardTerm { name: "flat_orientation", weight: -5.0 },
     RewardTerm { name: "foot_clearance", weight: 1.0 },
     RewardTerm { name: "joint_deviation", weight: -1.0 },
+    RewardTerm { name: "termination", weight: -200.0 },
 ];
 
 /// Index ranges of the world-model state.
@@ -661,6 +670,7 @@ impl Task for G1Velocity {
             g[0] * g[0] + g[1] * g[1],
             (-clearance_error / c.clearance_std).exp(),
             deviation,
+            (body_contacts > 0.0) as u8 as f32,
         ];
         state.values[PREV_ACTION].copy_from_slice(&action[..G1_NUM_JOINTS]);
         let terminated = next_obs.iter().any(|x| !x.is_finite());
@@ -933,10 +943,18 @@ mod tests {
         // Left: (0.05 - 0.08)^2 tanh(2); right: still, so nothing.
         close("foot_clearance", dt * (-(0.03f32 * 0.03) * 2.0f32.tanh() / 0.05).exp());
         close("joint_deviation", -dt * 0.35); // weight -1.0: hip roll 0.1 + elbow 0.25
+        close("termination", -dt * 200.0); // a body contact ends the episode
         let sum: f32 = out.terms.iter().sum();
         assert!((sum - out.reward).abs() < 1e-6 && !out.terminated);
         assert_eq!(&state.values[PREV_ACTION], &action);
         assert_eq!(&state.values[AIR_TIME], &[dt, 0.0]);
+
+        // Without a body contact the robot is still up: no termination penalty.
+        let mut up = p;
+        up[privileged::BODY_CONTACT].fill(0.0);
+        let out = t.reward(&mut state, &o, &action, &next, &up, &command);
+        assert_eq!(term(&out, "termination"), 0.0);
+        assert_eq!(term(&out, "undesired_contacts"), 0.0);
     }
 
     #[test]

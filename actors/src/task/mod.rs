@@ -40,7 +40,7 @@ pub use sim_task::{
 use rand::RngCore;
 
 /// The most reward terms a task may have (the length of [`RewardOutput::terms`]).
-pub const MAX_REWARD_TERMS: usize = 12;
+pub const MAX_REWARD_TERMS: usize = 13;
 
 /// Per-environment memory of a reward (previous action for the action rate, previous
 /// joint velocity for the joint acceleration, contact timers for feet air time).
