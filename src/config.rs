@@ -339,6 +339,24 @@ mod tests {
         }
     }
 
+    /// Every configuration the repository ships loads and passes the checks; the two
+    /// quadruped ones differ where their comments say.
+    #[test]
+    fn shipped_configs_load() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs");
+        let mut loaded = std::collections::BTreeMap::new();
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.extension().is_some_and(|e| e == "toml") {
+                let config = ClusterConfig::load(&path).unwrap_or_else(|e| panic!("{}: {e:#}", path.display()));
+                loaded.insert(path.file_name().unwrap().to_string_lossy().into_owned(), config);
+            }
+        }
+        let (base, h100) = (&loaded["anymal-2core.toml"], &loaded["anymal-2core-h100.toml"]);
+        assert_eq!((base.imaginers.horizon, h100.imaginers.horizon), (24, 100));
+        assert_eq!((base.learner.mbpo.max_log_std, h100.learner.mbpo.max_log_std), (0.5, -2.0));
+    }
+
     /// Print, load, print again: the same text; and the text holds every setting (every
     /// field the JSON form has, where a `None` would show as null but TOML would drop it).
     #[test]
