@@ -16,10 +16,6 @@ use rwm_protocol::{Keys, Role};
 
 use crate::shell::RobotArgs;
 
-/// The episode length the summary counts episodes against: the suite's default M 32 +
-/// H 100 (`rwm eval world-model --history --steps`).
-pub const WINDOW_STEPS: u64 = 132;
-
 /// `rwm collect` flags.
 #[derive(clap::Args, Debug, Clone)]
 pub struct CollectArgs {
@@ -144,7 +140,7 @@ pub fn run(args: CollectArgs) -> anyhow::Result<()> {
     }
     let seconds = started.elapsed().as_secs_f64();
     let data = rwm_protocol::log::read_dataset(std::slice::from_ref(&mcap_dir))?;
-    let summary = super::dataset_summary::summarize(&data, Some(seconds), WINDOW_STEPS);
+    let summary = super::dataset_summary::summarize(&data, Some(seconds), super::dataset_summary::WINDOW_STEPS);
     println!("{}", out.display());
     println!("{summary}");
     if !recorder.status.success() {

@@ -13,6 +13,10 @@ use std::collections::HashMap;
 use rwm_protocol::log::Dataset;
 use rwm_protocol::VectorLayout;
 
+/// The episode length the summary counts episodes against by default: the suite's
+/// default M 32 + H 100 (`rwm eval world-model --history --steps`).
+pub const WINDOW_STEPS: u64 = 132;
+
 /// Foot height below which a foot counts as down (m), as g1's `foot_down_height`.
 const FOOT_DOWN_HEIGHT: f32 = 0.01;
 
@@ -62,9 +66,8 @@ pub fn summarize(data: &Dataset, seconds: Option<f64>, window_steps: u64) -> ser
     let (mut vx_sum, mut vxy_sum) = (0f64, 0f64);
     let mut in_contact = vec![0u64; n_feet];
     let mut touch_downs = vec![0u64; n_feet];
-    // Per (actor, env, episode): the last contact of each foot and the episode's length.
-    let mut last: HashMap<(&str, u32, u64), Vec<bool>> = HashMap::new();
-    let mut lengths: HashMap<(&str, u32, u64), u64> = HashMap::new();
+    // Per (actor, env, episode): its rows and the last contact of each foot.
+    let mut episodes: HashMap<(&str, u32, u64), (u64, Vec<bool>)> = HashMap::new();
     for b in &data.batches {
         for i in 0..b.count as usize {
             rows += 1;
@@ -73,10 +76,12 @@ pub fn summarize(data: &Dataset, seconds: Option<f64>, window_steps: u64) -> ser
                 ended += 1;
                 ended_steps += b.step[i] as u64 + 1;
             }
-            let key = (b.actor_id.as_str(), b.env[i], b.episode[i]);
             // Rows, not the last step + 1: a dataset cut from a longer recording holds
             // only part of the episodes at its edges, and a window needs the rows.
-            *lengths.entry(key).or_default() += 1;
+            let (length, previous) = episodes
+                .entry((b.actor_id.as_str(), b.env[i], b.episode[i]))
+                .or_insert_with(|| (0, vec![true; n_feet]));
+            *length += 1;
             if let Some(v) = lin_vel {
                 let (vx, vy) = (b.next_obs[i * o + v] as f64, b.next_obs[i * o + v + 1] as f64);
                 vx_sum += vx;
@@ -84,7 +89,6 @@ pub fn summarize(data: &Dataset, seconds: Option<f64>, window_steps: u64) -> ser
             }
             if let Some((signal, _)) = feet {
                 let privileged = &b.next_privileged[i * c..(i + 1) * c];
-                let previous = last.entry(key).or_insert_with(|| vec![true; n_feet]);
                 for f in 0..n_feet {
                     let down = signal.down(privileged, f);
                     in_contact[f] += down as u64;
@@ -94,7 +98,7 @@ pub fn summarize(data: &Dataset, seconds: Option<f64>, window_steps: u64) -> ser
             }
         }
     }
-    let mut sorted: Vec<u64> = lengths.values().copied().collect();
+    let mut sorted: Vec<u64> = episodes.values().map(|(length, _)| *length).collect();
     sorted.sort_unstable();
     let long_enough: Vec<u64> = sorted.iter().copied().filter(|&l| l >= window_steps).collect();
     let robot_minutes = rows as f64 * spec.dt / 60.0;

@@ -31,7 +31,7 @@ pub struct DatasetArgs {
     pub dataset: Vec<PathBuf>,
     /// Episode length (control steps) a forecast window needs: the suite's --history +
     /// --steps (32 + 100 by default).
-    #[arg(long, default_value_t = super::collect::WINDOW_STEPS)]
+    #[arg(long, default_value_t = super::dataset_summary::WINDOW_STEPS)]
     pub window_steps: u64,
 }
 
