@@ -413,6 +413,31 @@ mod tests {
         assert_eq!((c.learner.mbpo.world_model.history, c.learner.mbpo.world_model.forecast), (12, 8));
     }
 
+    /// A configuration file printed and loaded again carries the very same floats.
+    #[test]
+    fn config_floats_read_back_bit_for_bit() {
+        let mut c = ClusterConfig::default();
+        let ppo = &mut c.learner.mbpo.ppo;
+        (ppo.learning_rate, ppo.gamma, ppo.clip) = (0.0009856906946328695, 0.9856906946328695, 0.21291890726713458);
+        c.learner.mbpo.world_model.lr = 2.2855587005615234e-4;
+        c.learner.mbpo.world_model.weight_decay = 5e-324;
+        c.learner.mbpo.policy_init_std = 1.2345678901234568e-300;
+        c.learner.mbpo.policy_output_gain = f64::MAX;
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join(CONFIG_FILE);
+        std::fs::write(&path, c.to_toml().unwrap()).unwrap();
+        let back = ClusterConfig::load(&path).unwrap();
+        let floats = |c: &ClusterConfig| {
+            let m = &c.learner.mbpo;
+            [m.ppo.learning_rate, m.ppo.gamma, m.ppo.clip, m.world_model.lr, m.world_model.weight_decay]
+                .into_iter()
+                .chain([m.policy_init_std, m.policy_output_gain])
+                .map(f64::to_bits)
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(floats(&back), floats(&c));
+    }
+
     #[test]
     fn a_task_alone_picks_its_robot() {
         assert_eq!(RobotConfig::for_task("anymal_velocity").unwrap().name, "anymal");

@@ -1,4 +1,4 @@
-//! The queues between zenoh callbacks and a process's loop, bounded in bytes (issue 14).
+//! The queues between zenoh callbacks and a process's loop, bounded in bytes.
 //!
 //! A bound in messages bounds nothing when one message may be up to
 //! [`rwm_protocol::session::MAX_MESSAGE_BYTES`]: these queues hold at most `limit` bytes

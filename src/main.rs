@@ -3,6 +3,7 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+mod actor_policy;
 mod config;
 mod inbox;
 mod roles;

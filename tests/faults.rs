@@ -1,6 +1,6 @@
-//! Faults and hostile input against real processes (issue 14). Hostile: a
-//! forged client on the cluster's zenoh network puts batches and specs in a real actor's
-//! name and in names nobody uses. Each is dropped and counted under its reason; the real
+//! Faults and hostile input against real processes. Hostile: a forged client on the
+//! cluster's zenoh network puts batches and specs in a real actor's name and in names
+//! nobody uses. Each is dropped and counted under its reason; the real
 //! actor's batches are still recorded, every one, and nothing forged reaches the file.
 #![allow(clippy::unwrap_used, missing_docs)]
 
@@ -103,8 +103,8 @@ fn forged_batches_and_specs_never_reach_the_recording() {
 }
 
 /// A recorder that starts after the actor missed the spec it put: it asks the actor's
-/// queryable on the first batch, so its file can be read alone (issue 14: "a file written
-/// by a restarted recorder holds no robot specs").
+/// queryable on the first batch, so its file can be read alone. Regression: a file
+/// written by a restarted recorder held no robot specs.
 #[test]
 fn a_recorder_started_after_its_actor_still_logs_the_spec() {
     let hub = Hub::new("late");

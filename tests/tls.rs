@@ -1,4 +1,4 @@
-//! TLS and access control against real processes (issue 14): a cluster started with
+//! TLS and access control against real processes: a cluster started with
 //! `rwm launch --tls` records and trains over mutual TLS (QUIC); a client without a certificate,
 //! or with one from another CA, cannot join; a client with a valid certificate of another
 //! role cannot publish weights, another process's metrics or another actor's transitions.

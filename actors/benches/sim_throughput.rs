@@ -2,8 +2,9 @@
 //!
 //! Configuration: 64 environments x 2000 control steps (after 50 warm-up steps), actions
 //! from the scripted gait where the task has one (the quadruped, with its default domain
-//! randomization on), else from the exploration policy, 50 Hz control with 4 physics substeps (200 Hz), then the
-//! same with 2 threads. Override with RWM_BENCH_ENVS and RWM_BENCH_STEPS.
+//! randomization on), else from the exploration policy, 50 Hz control with each task's
+//! physics substeps (4, 200 Hz, by default; 1, 50 Hz, for the quadruped and the humanoid),
+//! then the same with 2 threads. Override with RWM_BENCH_ENVS and RWM_BENCH_STEPS.
 //!
 //! Run: `cargo bench -p rwm-actors --bench sim_throughput`
 

@@ -1,8 +1,10 @@
 //! Diagnostic: runs the scripted trot on N randomized `anymal_velocity` environments and
 //! prints falls, ended episodes, mean forward speed and per-foot contact statistics.
-//! Gait settings from the environment: K_ROLL, K_PITCH, HZ, LIFT, STRIDE, NOISE, KNEE;
+//! Gait settings from the environment: K_ROLL (`k_roll_rate`), K_VY (`k_lateral_velocity`),
+//! K_GY (`k_roll`), HZ, LIFT, STRIDE (ranges as `low,high`), NOISE, KNEE (`knee_stance`);
 //! SOLVER_ITERATIONS sets rapier's solver iterations per physics step, SUBSTEPS the physics
-//! steps per control step, PGS rapier's PGS sweeps, FRICBIAS=0|1 friction in its bias pass, ARMATURE the actuators' armature.
+//! steps per control step, PGS rapier's PGS sweeps, FRICBIAS=0|1 friction in its bias pass,
+//! ARMATURE the actuators' armature; SHOW prints each fall.
 //!
 //! `cargo run --release -p rwm-actors --example anymal_gait -- [envs] [seconds] [seed]`
 

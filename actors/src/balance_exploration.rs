@@ -1,5 +1,6 @@
 //! Balance-keeping exploration: the humanoid's data-collection policy, suboptimal on purpose
-//! (SPEC section 1: the world model is pretrained on data from suboptimal policies).
+//! (paper Sec. 5, Algorithm 1: the world model is pretrained on data from suboptimal
+//! policies).
 //!
 //! The robot stands on PD alone (`task::g1`) and this policy moves its joint targets
 //! around the default pose q0 so that it sways, shifts its weight, bends its waist and
@@ -24,37 +25,19 @@
 //!
 //! g_x > 0 when the pelvis leans forward, w_y > 0 while it pitches forward (nose down).
 //! The reflexes stiffen the ankles against tilt and damp the slow rocking of the body on its
-//! feet (the joints' own explicit PD damping is small, see `task::g1`).
+//! feet (the joints' own PD damping is small, see `task::g1`).
 //!
 //! The action is offset / action_scale, clipped to [-1, 1]. Each environment redraws its
 //! activity level m uniformly from `activity` every `redraw_s` seconds (staggered), so the
 //! data holds calm stretches and busy ones.
 //!
-//! How the settings were found (8 randomized robots, `cargo run --release -p rwm-actors
-//! --example g1_falls -- 8 STEPS all` with `G1_POLICY=k_pitch=...`, which counts the falls;
-//! "all" is the task's default randomization, without pushes unless said):
-//! - first draft (sway std 0.04 rad both ways, arms 0.35, k_pitch 0.3, k_pitch_rate 0.05),
-//!   with pushes: 13 falls in 8 x 10 s; 21 without the reflexes, 37 with their signs
-//!   reversed, 12 at k_pitch 0.6, k_pitch_rate 0.1;
-//! - without pushes, arms and waist still: the 0.04 rad sway alone felled 2 of 8 within
-//!   6 s, the leg noise alone none; hence a smaller sway, smallest fore-aft;
-//! - these defaults without the bias: 5 falls in 8 x 10 s, the 3 within 6 s all backwards
-//!   (g_x about -0.95 at the end): the heel is the short side of the foot (`task::g1`);
-//!   adding a hip pitch reflex of 0.5: 4 in 8 x 6 s; with the bias of -0.04 rad: none in
-//!   8 x 6 s and 1 in 8 x 20 s (-0.06 rad: also 1 in 8 x 20 s);
-//! - with these defaults, k_roll or k_hip_roll at +-0.3, or the lateral sway at 0.015: no
-//!   fall in 8 x 10 s for any of them, too rare to tell them apart, so the roll and hip
-//!   reflexes stay at 0 (the one fall of the 4-robot test below is sideways, to the left).
-//!
-//! Measured with these defaults: `rwm collect --robot g1 --transitions 30000 --envs 16`
-//! (domain randomization on, no pushes) ended 23 episodes, 9 by a fall
-//! (falls_per_ended_episode 0.39, 0.9 falls per robot minute), the ended episodes lasting
-//! 801 control steps on average (the time-out is 1000); 944 s and, run again with the same
-//! result (seeded), 436 s on a shared 2-core machine. What moves (8 robots x 10 s,
-//! `g1_falls -- 8 500 all`, root mean square over all steps; zero action in brackets): base
-//! angular velocity 0.33 (0.05) rad/s, joint offsets from q0 of the legs 0.030 (0.017),
-//! waist 0.080 (0.006), arms and wrists 0.196 (0.012) rad. The feet stay down (soles at
-//! most 9 mm up): it sways and shifts its weight but does not step.
+//! The settings were found on 8 randomized robots with the example `g1_falls`, which counts
+//! the falls (`cargo run --release -p rwm-actors --example g1_falls -- 8 STEPS all` with
+//! `G1_POLICY=k_pitch=...`). The fore-aft sway is the smallest and the ankle pitch bias
+//! leans the body forward because the robot falls backwards most easily: the heel is the
+//! short side of the foot (`task::g1`). The roll and hip reflexes stay at 0: at +-0.3 the
+//! falls were too rare to tell them from 0. The robot sways and shifts its weight but
+//! does not step: its feet stay down.
 
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
@@ -333,11 +316,9 @@ mod tests {
         assert!((a[4] - want).abs() < 1e-6 && (a[10] - want).abs() < 1e-6, "{} {} != {want}", a[4], a[10]);
     }
 
-    /// With the reflexes off (k_pitch = k_pitch_rate = 0, with or without the bias) all 4
-    /// robots fell, 9 and 10 times in all in 10 s; with them, once. Since the drives are
-    /// implicit at 50 Hz, 2 of these 4 fall once each; over 32 robots the rate is what it was
-    /// (`G1_POLICY= g1_falls -- 32 500 all`: 1 of 32 first episodes fell, before and after),
-    /// so the test takes 8 robots and a quarter of them, as it allowed of 4.
+    /// Without the pitch reflexes (k_pitch = k_pitch_rate = 0, with or without the bias)
+    /// every robot of 4 fell within 10 s, 9 or 10 falls in all. With them at most a
+    /// quarter of 8 randomized robots fall in 10 s while the arms swing and the body sways.
     #[test]
     fn keeps_most_randomized_g1_robots_up_for_10_s_while_moving() {
         let n = 8;

@@ -1,5 +1,6 @@
 //! What an actor runs before it has a policy: smooth random actions that visit varied
-//! states (the world model's pretraining data, SPEC section 1: "suboptimal policies").
+//! states (the world model's pretraining data: paper Sec. 5, Algorithm 1, "suboptimal
+//! policies").
 //!
 //! Per environment and action element:
 //!   a(t) = clip(g * (sum_k A_k sin(2 pi f_k t + phi_k) + x(t)), -1, 1)

@@ -1,5 +1,6 @@
 //! A scripted trot: the data-collection policy for legged robots, suboptimal on purpose
-//! (SPEC section 1: the world model is pretrained on data from suboptimal policies).
+//! (paper Sec. 5, Algorithm 1: the world model is pretrained on data from suboptimal
+//! policies).
 //!
 //! Per environment a phase phi advances at the gait frequency f; legs on one diagonal
 //! (left-front and right-hind) run at phi, the other diagonal at phi + pi. Per leg, with
@@ -12,9 +13,8 @@
 //! knees point inwards); the knee flexes to lift the foot, and the hip turns with it so the
 //! foot rises below the hip. The sign of the stride term is the measured one: with
 //! `+stride * cos psi` (the foot swinging forward while the knee lifts it, on paper) the
-//! robot went backwards for a positive stride (mean v_x -0.11 m/s for strides in [0, 0.3]
-//! rad, +0.11 m/s in [-0.3, 0]; the PD's lag under load shifts the contact timing), so the
-//! term is negated and a positive stride walks forwards.
+//! robot went backwards for a positive stride (the PD's lag under load shifts the contact
+//! timing), so the term is negated and a positive stride walks forwards.
 //!
 //! Open loop, this trot tips over sideways within seconds: on two diagonal feet the robot is
 //! an inverted pendulum that the joints' PD alone does not hold (see `task::anymal`). So
@@ -25,31 +25,13 @@
 //! its right: the feet move under the side it falls to; w_x: roll rate, rad/s). The action
 //! is (offset + reflex) / action_scale plus Ornstein-Uhlenbeck noise, clipped to [-1, 1].
 //!
-//! Gains and lift were picked by sweeps with domain randomization on and noise 0.05
-//! (`cargo run --release -p rwm-actors --example anymal_gait -- 16 <seconds>`, gains from
-//! environment variables; falls / episodes ended by a fall or a time-out): over 10 s,
-//! lift 0.15-0.3 rad: 34 falls with no reflex, 64 with k_roll_rate 0.3 (the earlier
-//! setting, tuned before the armature of `task::anymal` removed a knee chatter), 20 with
-//! k_roll 0.5, 10 with k_roll 1, 84 with k_roll 2, 0 with k_roll 1 and k_lateral_velocity
-//! 0.3 (but feet in contact 90% of the time; these 10 s runs still had the old stride
-//! sign); over 60 s, k_roll 1: lift 0.3-0.5 and
-//! k_lateral_velocity 0.3: 29 falls / 56 ended; lift 0.25-0.4, k_lateral_velocity 0.5: 20 /
-//! 50; 0.8: 16 / 50; k_roll 1.5 instead: 170 / 178. With lift 0.25-0.4 a hind foot of
-//! one robot stayed down for 3 s (test `every_foot_has_contact_and_air_phases`), so the
-//! default lift is 0.3-0.45 rad: 18 falls / 54 ended, mean v_x 0.029 m/s, feet in contact
-//! 72% (front) and 81% (hind) of the time. Through the recorder,
-//! `rwm collect --robot anymal --transitions 48000 --envs 16` gave the same: 18 falls / 54
-//! ended episodes (0.33; 1.1 falls per robot minute), mean v_x 0.029 m/s, feet in contact
-//! 72 / 71 / 81 / 80% (LF RF LH RH), 1311-1625 touch-downs per foot (before the armature
-//! and these reflexes: 72 falls / 101 ended, 0.021 m/s).
-//!
-//! The lift is 0.4-0.55 rad since the drives became implicit and the quadruped's physics
-//! 50 Hz (`task::anymal`): the implicit drive lags a fast knee target by a step or two, and
-//! with the old 0.3-0.45 the hind feet stayed down 85 % of the time and the trot barely
-//! moved (0.005 m/s). With 0.4-0.55 (`anymal_gait -- 32 60 SEED`, seeds 0 and 1): falls per
-//! ended episode 0.28 and 0.30, mean v_x 0.035 and 0.040 m/s, feet in contact 66-75 % of the
-//! steps; the explicit 200 Hz drive with 0.3-0.45 gave 0.39 and 0.45, 0.032 and 0.043 m/s,
-//! 72-80 %.
+//! The gains and the lift were picked by sweeps with domain randomization on, counting falls
+//! per ended episode (`cargo run --release -p rwm-actors --example anymal_gait -- <envs>
+//! <seconds> [seed]`, gains from environment variables): the roll reflex together with the
+//! foot placement on v_y fell least, and the roll-rate term did not help, so it is 0. The
+//! lift is 0.4-0.55 rad because the implicit drive at the quadruped's 50 Hz physics
+//! (`task::anymal`) lags a fast knee target by a step or two: with a lower lift the hind
+//! feet stay down most of the time and the trot barely moves.
 //!
 //! Each environment draws its frequency, stride (negative walks backwards), lift, lateral
 //! and turning amplitudes uniformly from the configured ranges, and redraws them every
@@ -338,9 +320,10 @@ mod tests {
         }
     }
 
-    /// Regression (issue 4): the trot fell in 72 of 101 ended episodes. 16 randomized robots
-    /// trot for 15 s (pushes included); the default gait measured 2 falls (mean v_x 0.04
-    /// m/s); the earlier settings (k_roll_rate 0.3, lift 0.15-0.3) fell 64 times in 10 s.
+    /// Regression: the trot fell in 72 of 101 ended episodes before the armature of
+    /// `task::anymal` and the roll and foot-placement reflexes; the earlier settings
+    /// (k_roll_rate 0.3, lift 0.15-0.3) fell 64 times in 10 s. 16 randomized robots trot for
+    /// 15 s (pushes included), at most 8 of them fall, and they move forwards on average.
     #[test]
     fn the_trot_rarely_falls() {
         let n = 16;

@@ -15,7 +15,6 @@ use std::path::{Path, PathBuf};
 
 use rapier3d::prelude::{MeshConverter, RigidBodyBuilder};
 use rapier3d_urdf::{UrdfLoaderOptions, UrdfRobot};
-use sha2::{Digest, Sha256};
 
 use crate::error::UrdfError;
 
@@ -163,8 +162,7 @@ pub fn resolve_mesh(filename: &str, mesh_dir: &Path, package_paths: &[PathBuf]) 
 
 /// SHA-256 of a URDF text as 64 lower-case hex characters.
 pub fn urdf_digest(urdf_text: &str) -> String {
-    let hash = Sha256::digest(urdf_text.as_bytes());
-    hash.iter().map(|b| format!("{b:02x}")).collect()
+    rwm_protocol::spec::sha256_hex(urdf_text.as_bytes())
 }
 
 impl RobotModel {

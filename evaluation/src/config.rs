@@ -1,5 +1,5 @@
 //! What the evaluation suite trains and measures (defaults: the paper's architectures,
-//! SPEC section 4; training budget sized for a CPU).
+//! Tables S7 and S8; a training budget sized for a CPU).
 
 use serde::Serialize;
 
@@ -151,12 +151,12 @@ impl Default for ModelSizes {
 }
 
 /// How RWM (both variants) trains and forecasts in the suite, beyond the optimizer: the
-/// knobs behind issue 15's leads on long-horizon drift (defaults: the learner's).
+/// knobs that bear on long-horizon drift (defaults: the learner's, but for the sigma bound).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct RwmTraining {
     /// Initial learnable upper log-sigma bound, normalized space (default: -2, sigma up to
     /// 0.14 data standard deviations; at the learner's 0.5 the humanoid's 100-step
-    /// forecasts diverged, README "Long-horizon drift").
+    /// forecasts diverged).
     pub max_log_std: f64,
     /// What training feeds back over the N forecast steps (default: the draw).
     pub feedback: rwm_learner::world_model_training::Feedback,
@@ -316,6 +316,11 @@ impl EvalConfig {
     /// The seeds, in order.
     pub fn seed_list(&self) -> Vec<u64> {
         (0..self.seeds as u64).map(|i| self.first_seed + i).collect()
+    }
+
+    /// Control steps a held-out forecast window spans: M warm-up steps, then H forecast.
+    pub fn window_steps(&self) -> u64 {
+        (self.history + self.horizon) as u64
     }
 
     /// The longest history any evaluation needs (main runs and grid).

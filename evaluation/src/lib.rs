@@ -1,6 +1,6 @@
 //! # rwm-eval
 //!
-//! The world-model evaluation suite (paper sec. 4, Fig. 3, 4 and S8; SPEC sections 4, 5),
+//! The world-model evaluation suite (paper Sec. 4, Fig. 3, 4 and S8, Table S8),
 //! its SVG plots and the baseline networks it compares RWM against ([`baselines`]).
 //! It builds on the learner's cores (`rwm-learner`) and networks (`rwm-nets`); neither
 //! of them depends on it, so the learner process links neither plotters nor the baselines.

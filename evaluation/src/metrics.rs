@@ -1,4 +1,4 @@
-//! What the suite measures on a forecast (SPEC section 5).
+//! What the suite measures on a forecast (paper Sec. 4: relative autoregressive error).
 //!
 //! Relative autoregressive error at forecast step k, normalized space:
 //!   e_k = sum_{b,d} |o'_{b,k,d} - o_{b,k,d}| / sum_{b,d} |o_{b,k,d}|

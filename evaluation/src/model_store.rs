@@ -187,4 +187,29 @@ mod tests {
         let c = serde_json::json!({"lr": 0.003, "sizes": {"rwm_gru_hidden": 64, "mlp": [256, 256]}});
         assert_eq!(first_difference(&a, &c).as_deref(), Some("lr: 0.001 there, 0.003 now"));
     }
+
+    /// A stored loss or learning rate that reads back one unit in the last place off would
+    /// make a reloaded model report another loss, or refuse its own settings.
+    #[test]
+    fn a_manifest_reads_back_bit_for_bit() {
+        let awkward = [2.2855587005615234, 0.0009856906946328695, 1.2345678901234568e-300];
+        let extremes = [5e-324, f64::MIN_POSITIVE, f64::MAX, f64::MIN, -0.0];
+        for (i, x) in awkward.into_iter().chain(extremes).enumerate() {
+            let m = Manifest {
+                model: "rwm-ar".into(),
+                seed: i as u64,
+                history: 32,
+                forecast: 8,
+                iterations: 500,
+                settings: serde_json::json!({ "lr": x, "weight_decay": x / 3.0 }),
+                data: serde_json::json!({ "robot": "pendulum", "train_transitions": 12_000 }),
+                train_seconds: x,
+                final_loss: x,
+            };
+            let back: Manifest = serde_json::from_str(&serde_json::to_string_pretty(&m).unwrap()).unwrap();
+            assert_eq!(back.final_loss.to_bits(), x.to_bits(), "final_loss {x:e} came back as {:e}", back.final_loss);
+            assert_eq!(back.train_seconds.to_bits(), x.to_bits());
+            assert_eq!(first_difference(&back.settings, &m.settings), None, "settings with lr {x:e}");
+        }
+    }
 }

@@ -15,8 +15,7 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 
 use super::config::ModelKind;
-use super::report::NO_CHANGE;
-use super::results::{EvalResults, TrajectorySample};
+use super::results::{EvalResults, TrajectorySample, NO_CHANGE};
 
 /// Writes every plot that has data; returns the paths.
 pub fn write_all(r: &EvalResults, dir: &Path) -> anyhow::Result<Vec<PathBuf>> {

@@ -9,12 +9,7 @@ use anyhow::Context as _;
 
 use super::config::ModelKind;
 use super::plots;
-use super::results::{EvalResults, Spread};
-
-/// Name of the "no change" reference in tables, CSV and plots.
-pub const NO_CHANGE: &str = "no-change";
-/// Name of the "predict the data mean" reference.
-pub const DATA_MEAN: &str = "data-mean";
+use super::results::{EvalResults, Spread, DATA_MEAN, NO_CHANGE};
 
 /// Writes every output file into `dir` (created); returns their paths. `command` is the
 /// command line that produced the results, quoted in `results.md`.
@@ -123,7 +118,7 @@ pub fn markdown(r: &EvalResults, command: &str) -> String {
     let _ = writeln!(md, "Command: `{command}`\n");
     let _ = writeln!(
         md,
-        "Data: {} training episodes ({} transitions), {} held-out episodes ({} transitions); {} held-out windows, each warmed up on M = {} true steps and forecast H = {} steps autoregressively (means fed back). Relative error e_k = sum|o' - o| / sum|o| in normalized space, sums over windows and dimensions (SPEC section 5).\n",
+        "Data: {} training episodes ({} transitions), {} held-out episodes ({} transitions); {} held-out windows, each warmed up on M = {} true steps and forecast H = {} steps autoregressively (means fed back). Relative error e_k = sum|o' - o| / sum|o| in normalized space, sums over windows and dimensions (paper Sec. 4).\n",
         d.train_episodes, d.train_transitions, d.held_out_episodes, d.held_out_transitions, d.eval_windows, cfg.history, cfg.horizon
     );
     let _ = writeln!(

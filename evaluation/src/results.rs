@@ -5,6 +5,11 @@ use serde::Serialize;
 use super::config::{EvalConfig, ModelKind};
 use super::metrics::{mean_std, ForecastScores};
 
+/// Name of the "no change" reference in tables, CSV and plots.
+pub const NO_CHANGE: &str = "no-change";
+/// Name of the "predict the data mean" reference.
+pub const DATA_MEAN: &str = "data-mean";
+
 /// What the data held and how it was split.
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
 pub struct DataSummary {

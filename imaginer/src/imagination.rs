@@ -1,5 +1,5 @@
 //! Imagination: the policy acting on *predicted* observations (paper Algorithm 1,
-//! steps 3-4; SPEC section 6).
+//! steps 3-4; eq. 3, Tables S9, S11).
 //!
 //! 1. Warm the GRU up on M real steps of history from replay (inner autoregression);
 //!    its prediction after the last history step is the first imagined o_0.

@@ -1,7 +1,7 @@
 //! # rwm-imaginer
 //!
-//! Rolling a policy out inside a learned world model (SPEC section 6, paper
-//! Algorithm 1 steps 3-4). The process shell in the `rwm` binary fetches start
+//! Rolling a policy out inside a learned world model (paper Algorithm 1 steps 3-4, eq. 3,
+//! Tables S9, S11). The process shell in the `rwm` binary fetches start
 //! histories from the learner, calls [`Imagination::rollout`] (persistent imagined
 //! episodes) or [`imagine`] (fresh ones) and publishes the rollout.
 //!

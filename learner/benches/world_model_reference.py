@@ -4,9 +4,9 @@
     PYTHONPATH=$HOME/.cache/rwm/torch-2.13.0 python3 learner/benches/world_model_reference.py \
         [--threads 2] [--batch 1024] [--history 32] [--forecast 8] [--steps 5] [--loss nll|mse] [--device cpu|cuda]
 
-Architecture (SPEC section 2): inputs normalized [o_t, a_t] -> GRU 2 x 256 -> heads with one
+Architecture (paper Tables S7, S8): inputs normalized [o_t, a_t] -> GRU 2 x 256 -> heads with one
 hidden layer of 128 (ReLU): observation (residual mean, PETS-bounded log std), privileged
-(contact logits), termination logit. Training (SPEC section 3): GRU over M ground-truth
+(contact logits), termination logit. Training (paper eq. 1-2, Table S10): GRU over M ground-truth
 steps, then N autoregressive steps feeding back o' = mu + sigma * eps with the true action;
 L = (1/N) sum_k alpha^k [Gaussian NLL + contact BCE + termination BCE] + 0.01 sum(max - min);
 AdamW lr 1e-4, weight decay 1e-5.

@@ -4,8 +4,9 @@
 //! feeds them transitions and rollouts and publishes what they produce.
 //!
 //! - [`replay`]: per-environment trajectories, windows of M + N steps that never cross a reset.
-//! - [`world_model_training`]: dual-autoregressive training of RWM (SPEC sections 2, 3).
-//! - [`ppo`]: PPO on rollouts (SPEC section 6).
+//! - [`world_model_training`]: dual-autoregressive training of RWM (paper eq. 1-2, Tables
+//!   S7, S8, S10).
+//! - [`ppo`]: PPO on rollouts (paper Tables S9, S11).
 //! - [`runner`]: MBPO-PPO (Algorithm 1): the runner with its schedule (what arrives in, what
 //!   must go out back) and the core holding D, p, pi and their versions.
 //! - [`model_free`]: the baseline: PPO directly on the simulator.

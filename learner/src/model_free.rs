@@ -1,5 +1,5 @@
-//! The model-free baseline: PPO directly on the simulator (SPEC section 8, "PPO
-//! (high-fidelity sim)", paper Table 1 right column), for any built-in robot and task, and
+//! The model-free baseline: PPO directly on the simulator ("PPO (high-fidelity
+//! sim)", paper Table 1 right column), for any built-in robot and task, and
 //! its periodic evaluation in the true simulator ([`crate::policy_eval`]).
 //!
 //! Data flow per iteration: E simulated environments ([`rwm_actors::robot_by_name`]) ->
@@ -69,13 +69,13 @@ pub struct ModelFreeConfig {
     /// The task's roles on the robot's own names (default: none: the task's names).
     #[serde(skip)]
     pub binding: Option<rwm_actors::RobotBinding>,
-    /// Parallel environments E (default: 64).
+    /// Parallel environments E (default: 128).
     pub envs: usize,
-    /// Steps per environment per iteration T (default: 32).
+    /// Steps per environment per iteration T (default: 24, rsl_rl's legged default).
     pub steps_per_iteration: usize,
-    /// Stop after this many iterations (default: 1000).
+    /// Stop after this many iterations (default: no limit but the budget).
     pub iterations: usize,
-    /// Stop once this much wall time has passed, in seconds (default: none).
+    /// Stop once this much wall time has passed, in seconds (default: 900).
     pub budget_seconds: Option<f64>,
     /// Hidden sizes of actor and critic (default: 128, 128, 128).
     pub hidden: Vec<usize>,
@@ -88,7 +88,7 @@ pub struct ModelFreeConfig {
     pub ppo: PpoConfig,
     /// Seed of the simulator and of libtorch (default: 0).
     pub seed: u64,
-    /// Simulator threads (default: 1).
+    /// Simulator threads (default: 0, every core this process may use).
     pub sim_threads: usize,
     /// libtorch threads for the PPO update, during which the simulator threads are idle
     /// (default: 0, as many as `sim_threads`); sampling actions keeps the caller's setting.
@@ -110,16 +110,16 @@ impl Default for ModelFreeConfig {
             robot: "pendulum".into(),
             task: None,
             binding: None,
-            envs: 64,
-            steps_per_iteration: 32,
-            iterations: 1000,
-            budget_seconds: None,
+            envs: 128,
+            steps_per_iteration: 24,
+            iterations: usize::MAX,
+            budget_seconds: Some(900.0),
             hidden: vec![128, 128, 128],
             init_std: 1.0,
             actor_output_gain: 1.0,
             ppo: PpoConfig::default(),
             seed: 0,
-            sim_threads: 1,
+            sim_threads: 0,
             update_threads: 0,
             eval_every: 0,
             eval: PolicyEvalConfig::default(),

@@ -1,6 +1,6 @@
 //! Proximal Policy Optimization (Schulman et al. 2017, arXiv 1707.06347) with generalized
 //! advantage estimation (Schulman et al. 2016, arXiv 1506.02438), as MBPO-PPO uses it
-//! (SPEC section 6; rsl_rl's `PPO`, CleanRL's `ppo_continuous_action`).
+//! (paper Tables S9, S11; rsl_rl's `PPO`, CleanRL's `ppo_continuous_action`).
 //!
 //! Data flow: a [`RolloutBatch`] of T steps x E environments (from the simulator, see
 //! [`crate::model_free`], or from an imaginer's protobuf `Rollout`) -> [`compute_returns`]

@@ -1,4 +1,4 @@
-//! The replay buffer D of RWM (SPEC sections 1 and 3): per-environment trajectories,
+//! The replay buffer D of RWM (paper Algorithm 1, eq. 1-2): per-environment trajectories,
 //! sampled as windows of consecutive steps that never cross a reset.
 //!
 //! Data flow: actors' `TransitionBatch`es (or a recorded dataset) ->
@@ -20,7 +20,6 @@
 use std::collections::{HashMap, VecDeque};
 
 use rand::Rng;
-use rwm_protocol::log::Dataset;
 use rwm_protocol::{Contexts, TransitionBatch, PROTOCOL_VERSION};
 
 /// What can go wrong when filling or sampling the buffer.
@@ -61,14 +60,6 @@ pub enum ReplayError {
         episodes: usize,
         /// Length of the longest episode.
         longest: usize,
-    },
-    /// A dataset batch has no robot spec.
-    #[error("dataset batch from actor {actor:?} has no robot spec in the dataset (specs for {known:?})")]
-    MissingSpec {
-        /// Actor of the batch.
-        actor: String,
-        /// Actors with a spec.
-        known: Vec<String>,
     },
 }
 
@@ -312,20 +303,6 @@ impl ReplayBuffer {
         self.added_total += n as u64;
         self.evict();
         Ok(n)
-    }
-
-    /// Adds every batch of a recorded dataset (widths from each actor's spec); returns the
-    /// number of transitions added.
-    pub fn fill_from_dataset(&mut self, dataset: &Dataset) -> Result<usize, ReplayError> {
-        let mut added = 0;
-        for batch in &dataset.batches {
-            let spec = dataset.specs.get(&batch.actor_id).ok_or_else(|| ReplayError::MissingSpec {
-                actor: batch.actor_id.clone(),
-                known: dataset.specs.keys().cloned().collect(),
-            })?;
-            added += self.add_batch(batch, spec.obs_dim(), spec.act_dim(), spec.priv_dim())?;
-        }
-        Ok(added)
     }
 
     /// `batch` windows of `len` consecutive transitions, each from one episode, drawn

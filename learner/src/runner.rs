@@ -1,4 +1,4 @@
-//! MBPO-PPO, paper Algorithm 1 (SPEC sections 1, 6), in one file: the [`Runner`] owns the
+//! MBPO-PPO, paper Algorithm 1 (Tables S9, S11), in one file: the [`Runner`] owns the
 //! loop, the schedule, the timing and the logging (rsl_rl's `OnPolicyRunner`); below it,
 //! the [`Mbpo`] core holds D, p, pi and their versions and makes each step of the
 //! algorithm. Pure: no zenoh. The
@@ -743,7 +743,7 @@ pub struct MbpoConfig {
     pub ensemble: usize,
     /// Initial learnable upper bound of the world model's log sigma, normalized space
     /// (default: 0.5, sigma up to 1.65 data standard deviations). At -2 the suite's
-    /// 100-step forecasts stopped drifting on the humanoid (README, issue 15).
+    /// 100-step forecasts stopped drifting on the humanoid (docs/results.md).
     pub max_log_std: f64,
     /// Policy and value hidden layers (paper: 128, 128, 128; default: 64, 64, which
     /// learned the swing-up in 286 s where 128 x 3 needed 329-482 s, PPO being most of
@@ -954,16 +954,6 @@ impl Mbpo {
             self.counters.normalized_at = size;
         }
         Ok(true)
-    }
-
-    /// Held-out-style check of p on fresh windows from D (no gradient): the relative
-    /// error and calibration the dashboard shows.
-    pub fn evaluate_world_model(&mut self, windows: usize) -> anyhow::Result<Option<TrainStats>> {
-        if !self.has_enough_data() {
-            return Ok(None);
-        }
-        let w = self.replay.sample_windows(windows, self.cfg.world_model.window_len(), &mut self.rng)?;
-        Ok(Some(self.trainer.evaluate(&w)?))
     }
 
     /// Training steps of p so far.

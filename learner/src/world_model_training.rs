@@ -1,5 +1,5 @@
 //! Dual-autoregressive training of the Robotic World Model (Li, Krause, Hutter 2025,
-//! arXiv 2501.10100, eq. 1 and 2, Table S10; SPEC section 3).
+//! arXiv 2501.10100, eq. 1 and 2, Table S10).
 //!
 //! A training sample is a window of M + N observations o_0 .. o_{M+N-1} of one
 //! trajectory, i.e. L = M + N - 1 consecutive transitions (o_j, a_j, o_{j+1}, c_{j+1},
@@ -160,7 +160,7 @@ pub struct TrainStats {
     pub termination_loss: f64,
     /// The log-sigma bound regularizer.
     pub bound_loss: f64,
-    /// Relative autoregressive error, averaged over the N forecast steps (SPEC section 5):
+    /// Relative autoregressive error, averaged over the N forecast steps (paper Sec. 4):
     /// e_k = sum |o' - o| / sum |o| in normalized space, sums over the batch and the dims.
     pub relative_error: f64,
     /// e_k per forecast step k = 1 .. N.

@@ -14,9 +14,9 @@ use tch::Tensor;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Activation {
-    /// ELU (alpha 1), the MBPO-PPO policy's activation (SPEC section 6).
+    /// ELU (alpha 1), the MBPO-PPO policy's activation (paper Table S9).
     Elu,
-    /// ReLU, the world-model heads' activation (SPEC section 2).
+    /// ReLU, the world-model heads' activation (paper Table S8).
     Relu,
     /// tanh.
     Tanh,
@@ -38,8 +38,6 @@ impl Activation {
 pub struct Mlp {
     layers: Vec<nn::Linear>,
     activation: Activation,
-    input: usize,
-    output: usize,
 }
 
 impl Mlp {
@@ -52,7 +50,7 @@ impl Mlp {
             .enumerate()
             .map(|(i, w)| nn::linear(path / format!("layer{i}"), w[0] as i64, w[1] as i64, Default::default()))
             .collect();
-        Self { layers, activation, input, output }
+        Self { layers, activation }
     }
 
     /// y = W_k act(... act(W_0 x + b_0) ...) + b_k.
@@ -83,16 +81,6 @@ impl Mlp {
                 }
             });
         }
-    }
-
-    /// Input width.
-    pub fn input_dim(&self) -> usize {
-        self.input
-    }
-
-    /// Output width.
-    pub fn output_dim(&self) -> usize {
-        self.output
     }
 }
 

@@ -1,4 +1,4 @@
-//! The Gaussian actor-critic of MBPO-PPO (SPEC section 6; rsl_rl's `ActorCritic`).
+//! The Gaussian actor-critic of MBPO-PPO (paper Tables S9, S11; rsl_rl's `ActorCritic`).
 //!
 //! Data flow: policy observation o (raw, as the robot or the imaginer builds it) ->
 //! observation normalizer (running mean and variance, stored in the VarStore as
@@ -357,11 +357,6 @@ impl PolicyRunner {
     /// The architecture.
     pub fn config(&self) -> &PolicyConfig {
         self.policy.config()
-    }
-
-    /// Acts with the mean (true) or samples (false) from now on.
-    pub fn set_deterministic(&mut self, deterministic: bool) {
-        self.deterministic = deterministic;
     }
 
     /// Actions for `envs` policy observations, unclipped (the robot clips to [-1, 1]).

@@ -1,4 +1,4 @@
-//! The Robotic World Model (Li, Krause, Hutter 2025, arXiv 2501.10100; SPEC section 2).
+//! The Robotic World Model (Li, Krause, Hutter 2025, arXiv 2501.10100; Tables S7, S8).
 //!
 //! Data flow of one step, all per environment:
 //!
@@ -68,7 +68,8 @@ pub struct WorldModelConfig {
     pub ensemble: usize,
     /// Keep the predicted mean within this many data standard deviations of the data mean,
     /// per element (default: none). A residual rollout has nothing else that keeps it
-    /// inside the data once it leaves it (issue 15's first lead on long-horizon drift).
+    /// inside the data once it leaves it (one remedy for long-horizon drift; README,
+    /// "Long-horizon drift").
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub mean_bound_std: Option<f64>,
 }

@@ -1,4 +1,4 @@
-//! Who may do what on which key (issue 14): the zenoh access control a TLS router applies
+//! Who may do what on which key: the zenoh access control a TLS router applies
 //! to each peer by the common name `<role>/<id>` of its certificate.
 //!
 //! Everything not allowed here is denied, and a peer whose certificate is not listed may

@@ -1,5 +1,6 @@
-//! Key expressions, all under `rwm/<cluster>/` (see DESIGN.md). Publishers and
-//! queryables use the concrete builders; subscribers use the `all_*` wildcards.
+//! Key expressions, all under `rwm/<cluster>/` (protocol/PROTOCOL.md, section 2).
+//! Publishers and queryables use the concrete builders; subscribers use the `all_*`
+//! wildcards.
 use crate::error::KeyError;
 
 /// The role of a process, the `<role>` in `alive/<role>/<id>` and `metrics/<role>/<id>`.

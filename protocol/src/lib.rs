@@ -9,10 +9,12 @@
 //! - [`spec`]: the robot/task spec digest and the check that an actor fits a cluster.
 //! - [`metrics`]: the JSON metrics every process publishes, with fixed names.
 //! - [`session`]: opening a zenoh session on explicit endpoints (multicast off by default),
-//!   mutual TLS off loopback; [`access`]: who may publish and answer on which key.
+//!   mutual TLS off loopback; [`access`]: who may publish and answer on which key. These two
+//!   are the transport, behind the `transport` feature: the rest has no zenoh in it.
 //! - [`log`]: MCAP files: the recorder's rotating writer and the dataset reader.
 #![warn(missing_docs)]
 
+#[cfg(feature = "transport")]
 pub mod access;
 pub mod delivery;
 pub mod error;
@@ -20,6 +22,7 @@ pub mod keys;
 pub mod log;
 pub mod messages;
 pub mod metrics;
+#[cfg(feature = "transport")]
 pub mod session;
 pub mod spec;
 

@@ -17,7 +17,7 @@ pub fn spec_digest(spec: &RobotSpec) -> String {
     hex(&Sha256::digest(bytes))
 }
 
-/// SHA-256 (hex) of arbitrary bytes (used for URDF text).
+/// SHA-256 of arbitrary bytes as 64 lower-case hex characters (a URDF text's digest).
 pub fn sha256_hex(bytes: &[u8]) -> String {
     hex(&Sha256::digest(bytes))
 }

@@ -20,6 +20,7 @@ use rwm_protocol::{session, Keys, RobotSpec, Role, TransitionBatch, Weights, Wir
 use zenoh::qos::CongestionControl;
 use zenoh::Wait;
 
+use crate::actor_policy::ActorPolicy;
 use crate::config::{ActorsConfig, ClusterConfig};
 use crate::shell::{alive_ids, declare_alive, default_id, query_spec, ClusterRobotArgs, Metrics, NetArgs, StopFlag};
 
@@ -181,7 +182,8 @@ pub fn run_until(mut args: ActorArgs, stop: StopFlag) -> anyhow::Result<()> {
         .map_err(|e| anyhow::anyhow!("declaring the transition publisher: {e}"))?;
     let _alive = declare_alive(&session, &keys, Role::Actor, &id)?;
     let metrics = Metrics::new(&session, &keys, Role::Actor, &id)?;
-    let mut policy = ActorPolicy::new(&session, &keys, &spec, args.envs, args.seed, args.action_noise)?;
+    let mut policy = ActorPolicy::new(&spec, args.envs, args.seed, args.action_noise)?;
+    let inbox = WeightsInbox::new(&session, &keys, &spec)?;
     if args.data_policy {
         tracing::info!(policy = policy.data_policy_name(), "acting with the task's data-collection policy only");
     }
@@ -237,7 +239,7 @@ pub fn run_until(mut args: ActorArgs, stop: StopFlag) -> anyhow::Result<()> {
         // are taken up only as a batch begins, so that every step of a batch was acted by
         // the policy version it is sent with.
         if !args.data_policy && batch.count == 0 {
-            policy.poll();
+            inbox.deliver(&mut policy);
         }
         policy.act(robot.policy_observations(), &mut actions);
         if args.synthetic {
@@ -440,132 +442,43 @@ fn synthetic_step(spec: &RobotSpec, envs: usize, t: u64, actions: &[f32], out: &
     }
 }
 
-// What an actor runs: the latest policy weights it received on `weights/policy`, or the
-// task's data-collection policy ([`rwm_actors::DataPolicy`]: the scripted trot for the
-// quadruped, balance exploration for the humanoid, random joint-space commands for the arm,
-// smooth random actions otherwise) until the first ones arrive.
-
-/// The actor's controller.
-pub struct ActorPolicy {
-    data_policy: rwm_actors::DataPolicy,
+/// The newest policy weights that arrived on `weights/policy`, kept until the actor's loop
+/// offers them to its [`ActorPolicy`] (which checks them).
+struct WeightsInbox {
     latest: Arc<Mutex<Option<Weights>>>,
-    runner: Option<rwm_nets::policy::PolicyRunner>,
-    act_dim: usize,
-    /// Policy observation width of this robot.
-    obs_dim: usize,
-    safe_holds: u64,
-    version: u64,
     _subscriber: zenoh::pubsub::Subscriber<()>,
 }
 
-impl ActorPolicy {
-    /// The task's data-collection policy for `envs` environments, listening for policy weights.
-    pub fn new(
-        session: &zenoh::Session,
-        keys: &Keys,
-        spec: &RobotSpec,
-        envs: usize,
-        seed: u64,
-        action_noise: Option<f32>,
-    ) -> anyhow::Result<Self> {
-        let mut data_policy = rwm_actors::DataPolicy::for_task(&spec.task, envs, spec.act_dim(), spec.dt as f32, seed);
-        if let Some(std) = action_noise {
-            if !(std.is_finite() && std >= 0.0) {
-                anyhow::bail!("--action-noise {std} must be a finite std >= 0");
-            }
-            data_policy = data_policy.with_action_noise(std).map_err(|e| anyhow::anyhow!("--action-noise: {e}"))?;
-        }
+impl WeightsInbox {
+    /// Listens for weights; those for a spec other than `spec` are dropped on arrival, so
+    /// that they cannot crowd out the ones this robot can take.
+    fn new(session: &zenoh::Session, keys: &Keys, spec: &RobotSpec) -> anyhow::Result<Self> {
         let latest: Arc<Mutex<Option<Weights>>> = Arc::default();
         let sink = latest.clone();
-        let digest = rwm_protocol::spec::spec_digest(spec);
+        let digest = spec_digest(spec);
         let subscriber = session
             .declare_subscriber(keys.policy_weights())
             .callback(move |s| match Weights::from_bytes(&s.payload().to_bytes()) {
-                Ok(w) if w.spec_digest == digest => *sink.lock().unwrap_or_else(|p| p.into_inner()) = Some(w),
+                Ok(w) if w.spec_digest == digest => {
+                    let mut slot = sink.lock().unwrap_or_else(|p| p.into_inner());
+                    // Keep the newest: an older version arriving late never hides a newer one.
+                    if slot.as_ref().is_none_or(|old| w.version > old.version) {
+                        *slot = Some(w);
+                    }
+                }
                 Ok(w) => tracing::warn!(version = w.version, "ignoring policy weights trained for another spec"),
                 Err(e) => tracing::warn!("ignoring policy weights that do not decode: {e}"),
             })
             .wait()
             .map_err(|e| anyhow::anyhow!("subscribing to policy weights: {e}"))?;
-        Ok(ActorPolicy {
-            data_policy,
-            latest,
-            runner: None,
-            act_dim: spec.act_dim(),
-            obs_dim: spec.policy_obs_dim(),
-            safe_holds: 0,
-            version: 0,
-            _subscriber: subscriber,
-        })
+        Ok(Self { latest, _subscriber: subscriber })
     }
 
-    /// Takes up newly received weights, if any.
-    pub fn poll(&mut self) {
+    /// Offers what arrived since the last call to `policy`; a refusal is logged.
+    fn deliver(&self, policy: &mut ActorPolicy) {
         let Some(w) = self.latest.lock().unwrap_or_else(|p| p.into_inner()).take() else { return };
-        if w.version <= self.version {
-            return;
+        if let Err(refusal) = policy.offer(&w) {
+            tracing::warn!("refusing {refusal}");
         }
-        match rwm_nets::policy::PolicyRunner::new(&w.architecture_json, &w.safetensors, false) {
-            Ok(runner) if runner.config().obs_dim != self.obs_dim || runner.config().act_dim != self.act_dim => {
-                tracing::warn!(
-                    version = w.version,
-                    "refusing policy weights for {} inputs and {} actions: this robot has {} and {}",
-                    runner.config().obs_dim,
-                    runner.config().act_dim,
-                    self.obs_dim,
-                    self.act_dim
-                );
-            }
-            Ok(runner) => {
-                self.runner = Some(runner);
-                self.version = w.version;
-            }
-            Err(e) => tracing::warn!(version = w.version, "cannot run these policy weights: {e}"),
-        }
-    }
-
-    /// What acts until the first weights are taken up (`scripted gait`, ...).
-    pub fn data_policy_name(&self) -> &'static str {
-        self.data_policy.name()
-    }
-
-    /// The policy version in use (0: the data-collection policy).
-    pub fn version(&self) -> u64 {
-        self.version
-    }
-
-    /// Actions `[envs, act_dim]` for policy observations `[envs, pobs_dim]`. A learned
-    /// policy that fails or returns a non-finite action is dropped and the robot holds its
-    /// default pose (action 0) until a newer version arrives: once learned weights were
-    /// taken, falling back to exploration would not be safe on a real robot.
-    pub fn act(&mut self, policy_obs: &[f32], actions: &mut [f32]) {
-        let envs = actions.len() / self.act_dim.max(1);
-        if let Some(runner) = &self.runner {
-            match runner.act(policy_obs, envs) {
-                Ok(a) if a.len() == actions.len() && a.iter().all(|x| x.is_finite()) => {
-                    actions.copy_from_slice(&a);
-                    return;
-                }
-                Ok(a) if a.len() == actions.len() => tracing::warn!(
-                    version = self.version,
-                    "the policy returned a non-finite action; holding the default pose until a newer policy arrives"
-                ),
-                Ok(a) => tracing::warn!("the policy returned {} actions, expected {}", a.len(), actions.len()),
-                Err(e) => tracing::warn!("the policy failed: {e}"),
-            }
-            self.runner = None;
-            self.safe_holds += 1;
-        }
-        // No runner after learned weights were taken (version > 0): that policy failed.
-        if self.version > 0 {
-            actions.fill(0.0);
-            return;
-        }
-        self.data_policy.act(policy_obs, actions);
-    }
-
-    /// Times a learned policy was dropped for a failure or a non-finite action.
-    pub fn safe_holds(&self) -> u64 {
-        self.safe_holds
     }
 }

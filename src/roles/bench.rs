@@ -105,8 +105,8 @@ pub enum BenchCommand {
         /// Wall-time budget of the MBPO run (the main job's), seconds.
         #[arg(long, default_value_t = 600.0)]
         budget_s: f64,
-        /// Wall-time budget of the model-free run, seconds (longer by default: in our run it
-        /// needed 1.9 M transitions and 725 s next to other jobs).
+        /// Wall-time budget of the model-free run, seconds (longer by default: model-free PPO
+        /// needs more real transitions than MBPO-PPO to get as far).
         #[arg(long, default_value_t = 1800.0)]
         model_free_budget_s: f64,
         /// Seed.
@@ -424,6 +424,10 @@ fn compare(task: &str, budget_s: f64, model_free_budget_s: f64, seed: u64, skip_
         hidden: rwm_learner::runner::MbpoConfig::default().policy_hidden,
         budget_seconds: Some(model_free_budget_s),
         iterations: usize::MAX,
+        // The small tasks' comparison: 64 environments x 32 steps on one simulator thread.
+        envs: 64,
+        steps_per_iteration: 32,
+        sim_threads: 1,
         eval_every: 10,
         stop_at_success: Some(spec.success_score),
         seed,

@@ -140,7 +140,8 @@ pub fn run(args: CollectArgs) -> anyhow::Result<()> {
     }
     let seconds = started.elapsed().as_secs_f64();
     let data = rwm_protocol::log::read_dataset(std::slice::from_ref(&mcap_dir))?;
-    let summary = super::dataset_summary::summarize(&data, Some(seconds), super::dataset_summary::WINDOW_STEPS);
+    let summary =
+        super::dataset_summary::summarize(&data, Some(seconds), rwm_eval::EvalConfig::default().window_steps());
     println!("{}", out.display());
     println!("{summary}");
     if !recorder.status.success() {

@@ -1,5 +1,5 @@
 //! `rwm credentials`: the cluster's certificate authority and each process's TLS
-//! certificate (issue 14: every link off loopback is mutual TLS).
+//! certificate (every link off loopback is mutual TLS).
 //!
 //! `rwm credentials init --dir D` makes the cluster CA (`D/ca.pem`, and `D/ca.key`, which
 //! stays on the machine that issues). `rwm credentials issue --dir D --role R --id I`

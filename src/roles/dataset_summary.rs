@@ -13,10 +13,6 @@ use std::collections::HashMap;
 use rwm_protocol::log::Dataset;
 use rwm_protocol::VectorLayout;
 
-/// The episode length the summary counts episodes against by default: the suite's
-/// default M 32 + H 100 (`rwm eval world-model --history --steps`).
-pub const WINDOW_STEPS: u64 = 132;
-
 /// Foot height below which a foot counts as down (m), as g1's `foot_down_height`.
 const FOOT_DOWN_HEIGHT: f32 = 0.01;
 

@@ -30,9 +30,30 @@ pub struct DatasetArgs {
     #[arg(long, required = true, num_args = 1..)]
     pub dataset: Vec<PathBuf>,
     /// Episode length (control steps) a forecast window needs: the suite's --history +
-    /// --steps (32 + 100 by default).
-    #[arg(long, default_value_t = super::dataset_summary::WINDOW_STEPS)]
+    /// --steps with their defaults.
+    #[arg(long, default_value_t = EvalConfig::default().window_steps())]
     pub window_steps: u64,
+}
+
+/// The suite's defaults: every flag below takes its default from here.
+fn defaults() -> EvalConfig {
+    EvalConfig::default()
+}
+
+/// The flag's name of what RWM training feeds back.
+fn feedback_name(f: Feedback) -> &'static str {
+    match f {
+        Feedback::Sample => "sample",
+        Feedback::Mean => "mean",
+    }
+}
+
+/// The flag's name of RWM's observation loss.
+fn loss_name(l: ObsLoss) -> &'static str {
+    match l {
+        ObsLoss::GaussianNll => "nll",
+        ObsLoss::SampledMse => "mse",
+    }
 }
 
 /// Settings of `rwm eval world-model` (defaults: the paper's architectures, a CPU-sized budget).
@@ -43,55 +64,55 @@ pub struct WorldModelArgs {
     pub dataset: Vec<PathBuf>,
     /// Models: rwm-ar, rwm-tf, mlp-ar, mlp-tf, rssm-ar, rssm-tf, transformer-ar,
     /// transformer-tf (mlp, rssm, transformer mean -ar). The no-change reference is always included.
-    #[arg(long, value_delimiter = ',', default_value = "rwm-ar,rwm-tf,mlp,rssm,transformer")]
+    #[arg(long, value_delimiter = ',', default_values_t = defaults().models.iter().map(|m| m.name().to_owned()).collect::<Vec<_>>())]
     pub models: Vec<String>,
     /// Seeds per model (results are mean ± std over them).
-    #[arg(long, default_value_t = 3)]
+    #[arg(long, default_value_t = defaults().seeds)]
     pub seeds: usize,
     /// First seed (seeds are first, first + 1, ...).
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = defaults().first_seed)]
     pub first_seed: u64,
     /// Output folder (default: runs/eval-<unix time>).
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Forecast steps H evaluated on held-out windows.
-    #[arg(long, default_value_t = 100)]
+    #[arg(long, default_value_t = defaults().horizon)]
     pub steps: usize,
     /// History horizon M (warm-up steps) of training and evaluation.
-    #[arg(long, default_value_t = 32)]
+    #[arg(long, default_value_t = defaults().history)]
     pub history: usize,
     /// Forecast horizon N of autoregressive training (teacher-forced models use 1).
-    #[arg(long, default_value_t = 8)]
+    #[arg(long, default_value_t = defaults().forecast)]
     pub forecast: usize,
     /// Training iterations per model.
-    #[arg(long, default_value_t = 500)]
+    #[arg(long, default_value_t = defaults().iterations)]
     pub iterations: usize,
     /// Windows per training iteration.
-    #[arg(long, default_value_t = 256)]
+    #[arg(long, default_value_t = defaults().batch)]
     pub batch: usize,
     /// AdamW learning rate.
-    #[arg(long, default_value_t = 1e-3)]
+    #[arg(long, default_value_t = defaults().lr)]
     pub lr: f64,
     /// AdamW weight decay.
-    #[arg(long, default_value_t = 1e-5)]
+    #[arg(long, default_value_t = defaults().weight_decay)]
     pub weight_decay: f64,
     /// Global gradient-norm clip for every model (0: none).
-    #[arg(long, default_value_t = 10.0)]
+    #[arg(long, default_value_t = defaults().max_grad_norm.unwrap_or(0.0))]
     pub max_grad_norm: f64,
     /// Share of episodes held out.
-    #[arg(long, default_value_t = 0.2)]
+    #[arg(long, default_value_t = defaults().held_out_fraction)]
     pub held_out: f64,
     /// Held-out windows scored.
-    #[arg(long, default_value_t = 256)]
+    #[arg(long, default_value_t = defaults().eval_windows)]
     pub eval_windows: usize,
     /// Noise scales on observations and actions (normalized space).
-    #[arg(long, value_delimiter = ',', default_value = "0.1,0.2,0.4,0.5,0.8")]
+    #[arg(long, value_delimiter = ',', default_values_t = defaults().noise_levels)]
     pub noise: Vec<f64>,
     /// History horizons M of the RWM ablation grid.
-    #[arg(long, value_delimiter = ',', default_value = "4,8,16,32")]
+    #[arg(long, value_delimiter = ',', default_values_t = defaults().grid_history)]
     pub grid_history: Vec<usize>,
     /// Forecast horizons N of the ablation grid.
-    #[arg(long, value_delimiter = ',', default_value = "1,2,4,8")]
+    #[arg(long, value_delimiter = ',', default_values_t = defaults().grid_forecast)]
     pub grid_forecast: Vec<usize>,
     /// Iterations per grid cell (default: --iterations).
     #[arg(long)]
@@ -115,63 +136,63 @@ pub struct WorldModelArgs {
     #[arg(long, default_value_t = 1)]
     pub threads: i32,
     /// Where models train and are scored: cpu, cuda or auto (CUDA when libtorch sees a GPU).
-    #[arg(long, default_value_t = rwm_nets::device::DeviceChoice::Auto)]
+    #[arg(long, default_value_t = defaults().device)]
     pub device: rwm_nets::device::DeviceChoice,
     /// RWM GRU hidden units.
-    #[arg(long, default_value_t = 256)]
+    #[arg(long, default_value_t = defaults().sizes.rwm_gru_hidden)]
     pub rwm_hidden: usize,
     /// RWM GRU layers.
-    #[arg(long, default_value_t = 2)]
+    #[arg(long, default_value_t = defaults().sizes.rwm_gru_layers)]
     pub rwm_layers: usize,
     /// RWM head hidden units.
-    #[arg(long, default_value_t = 128)]
+    #[arg(long, default_value_t = defaults().sizes.rwm_head_hidden)]
     pub rwm_head: usize,
-    /// RWM: initial learnable upper bound of log sigma, normalized space: sigma up to
-    /// e^-2 = 0.14 data standard deviations. The learner's 0.5 (1.65) let the humanoid's
-    /// 100-step forecasts diverge (README, "Long-horizon drift"); pass 0.5 to compare.
-    #[arg(long, default_value_t = -2.0, allow_negative_numbers = true)]
+    /// RWM: initial learnable upper bound of log sigma, normalized space (-2: sigma up to
+    /// e^-2 = 0.14 data standard deviations; the learner's 0.5 let the humanoid's 100-step
+    /// forecasts diverge, docs/results.md); pass 0.5 to compare.
+    #[arg(long, default_value_t = defaults().rwm.max_log_std, allow_negative_numbers = true)]
     pub rwm_max_log_std: f64,
     /// RWM: what training feeds back over the N forecast steps: `sample` (the
     /// reparameterized draw, eq. 2) or `mean` (what the suite's forecasts feed back).
-    #[arg(long, default_value = "sample", value_parser = ["sample", "mean"])]
+    #[arg(long, default_value_t = feedback_name(defaults().rwm.feedback).to_owned(), value_parser = ["sample", "mean"])]
     pub rwm_train_feedback: String,
     /// RWM: observation loss, `nll` (Gaussian NLL) or `mse` (the release's squared error
     /// of the sampled prediction, every dimension weighted alike).
-    #[arg(long, default_value = "nll", value_parser = ["nll", "mse"])]
+    #[arg(long, default_value_t = loss_name(defaults().rwm.loss).to_owned(), value_parser = ["nll", "mse"])]
     pub rwm_loss: String,
     /// RWM: keep every predicted mean within this many data standard deviations of the
     /// data mean, per dimension, in training and forecasting (0: no bound).
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = defaults().rwm.clamp_std.unwrap_or(0.0))]
     pub rwm_clamp_std: f64,
     /// MLP hidden layers.
-    #[arg(long, value_delimiter = ',', default_value = "256,256")]
+    #[arg(long, value_delimiter = ',', default_values_t = defaults().sizes.mlp_hidden)]
     pub mlp_hidden: Vec<usize>,
     /// RSSM GRU hidden units.
-    #[arg(long, default_value_t = 256)]
+    #[arg(long, default_value_t = defaults().sizes.rssm_gru_hidden)]
     pub rssm_hidden: usize,
     /// RSSM GRU layers.
-    #[arg(long, default_value_t = 2)]
+    #[arg(long, default_value_t = defaults().sizes.rssm_gru_layers)]
     pub rssm_layers: usize,
     /// RSSM categorical latent variables.
-    #[arg(long, default_value_t = 2)]
+    #[arg(long, default_value_t = defaults().sizes.rssm_latent_vars)]
     pub rssm_latent_vars: usize,
     /// RSSM classes per latent variable.
-    #[arg(long, default_value_t = 32)]
+    #[arg(long, default_value_t = defaults().sizes.rssm_classes)]
     pub rssm_classes: usize,
     /// RSSM prior / posterior / decoder hidden units.
-    #[arg(long, default_value_t = 256)]
+    #[arg(long, default_value_t = defaults().sizes.rssm_head_hidden)]
     pub rssm_head: usize,
     /// Transformer width d.
-    #[arg(long, default_value_t = 64)]
+    #[arg(long, default_value_t = defaults().sizes.transformer_d)]
     pub transformer_d: usize,
     /// Transformer heads.
-    #[arg(long, default_value_t = 8)]
+    #[arg(long, default_value_t = defaults().sizes.transformer_heads)]
     pub transformer_heads: usize,
     /// Transformer blocks.
-    #[arg(long, default_value_t = 2)]
+    #[arg(long, default_value_t = defaults().sizes.transformer_layers)]
     pub transformer_layers: usize,
     /// Transformer context (steps in view).
-    #[arg(long, default_value_t = 32)]
+    #[arg(long, default_value_t = defaults().sizes.transformer_context)]
     pub transformer_context: usize,
 }
 
@@ -214,8 +235,16 @@ impl WorldModelArgs {
             },
             rwm: RwmTraining {
                 max_log_std: self.rwm_max_log_std,
-                feedback: if self.rwm_train_feedback == "mean" { Feedback::Mean } else { Feedback::Sample },
-                loss: if self.rwm_loss == "mse" { ObsLoss::SampledMse } else { ObsLoss::GaussianNll },
+                feedback: if self.rwm_train_feedback == feedback_name(Feedback::Mean) {
+                    Feedback::Mean
+                } else {
+                    Feedback::Sample
+                },
+                loss: if self.rwm_loss == loss_name(ObsLoss::SampledMse) {
+                    ObsLoss::SampledMse
+                } else {
+                    ObsLoss::GaussianNll
+                },
                 clamp_std: (self.rwm_clamp_std > 0.0).then_some(self.rwm_clamp_std),
             },
             models_dir: self.models_dir.clone(),
@@ -295,5 +324,30 @@ fn print_progress(p: &Progress<'_>, last_print: &mut Instant) {
     );
     if finished {
         let _ = writeln!(err);
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use clap::Parser as _;
+
+    #[derive(clap::Parser)]
+    struct Cli {
+        #[command(flatten)]
+        args: WorldModelArgs,
+    }
+
+    /// The flags' defaults are the suite's: `rwm eval world-model --dataset D` runs
+    /// `EvalConfig::default()` and nothing else.
+    #[test]
+    fn flag_defaults_are_the_config_defaults() {
+        let cli = Cli::try_parse_from(["eval", "--dataset", "d.mcap"]).unwrap();
+        assert_eq!(cli.args.config().unwrap(), EvalConfig::default());
+        let other =
+            Cli::try_parse_from(["eval", "--dataset", "d", "--rwm-loss", "mse", "--rwm-train-feedback", "mean"]);
+        let rwm = other.unwrap().args.config().unwrap().rwm;
+        assert_eq!((rwm.loss, rwm.feedback), (ObsLoss::SampledMse, Feedback::Mean));
     }
 }

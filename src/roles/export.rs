@@ -97,7 +97,6 @@ pub fn run(args: ExportArgs) -> anyhow::Result<()> {
         }
     }
     let actions = runner.act(&obs, SELF_TEST_ROWS)?;
-    let rows = |v: &[f32], w: usize| -> Vec<Vec<f32>> { v.chunks(w).map(<[f32]>::to_vec).collect() };
 
     // The libtorch runner's time for one robot, to set beside the numpy figure.
     let one = &obs[..config.obs_dim];
@@ -124,11 +123,7 @@ pub fn run(args: ExportArgs) -> anyhow::Result<()> {
         "normalized_observation_clip": 10.0,
         "forward": "x = clip((o - obs_norm.mean) / sqrt(obs_norm.var + 1e-8), -10, 10); for each hidden layer i: x = act(actor.layer<i>.weight @ x + actor.layer<i>.bias); mu = last layer without act; the robot executes clip(mu, -1, 1) (or mu + exp(log_std) * N(0, I) to explore)",
         "source": dir.display().to_string(),
-        "self_test": {
-            "observations": rows(&obs, config.obs_dim),
-            "actions": rows(&actions, config.act_dim),
-            "tolerance": SELF_TEST_TOLERANCE,
-        },
+        "self_test": self_test_json(&obs, config.obs_dim, &actions, config.act_dim),
     });
     std::fs::write(args.out.join("policy.json"), serde_json::to_string_pretty(&manifest)?)?;
     std::fs::write(args.out.join("policy.safetensors"), &tensors)?;
@@ -179,6 +174,17 @@ fn robot_of(args: &ExportArgs, dir: &Path) -> anyhow::Result<(String, Option<Str
     )
 }
 
+/// The rows `policy.py` checks its numpy forward pass on: observations and the actions
+/// libtorch gave for them, one row per robot.
+fn self_test_json(obs: &[f32], obs_dim: usize, actions: &[f32], act_dim: usize) -> serde_json::Value {
+    let rows = |v: &[f32], w: usize| -> Vec<Vec<f32>> { v.chunks(w).map(<[f32]>::to_vec).collect() };
+    serde_json::json!({
+        "observations": rows(obs, obs_dim),
+        "actions": rows(actions, act_dim),
+        "tolerance": SELF_TEST_TOLERANCE,
+    })
+}
+
 fn layout_json(layout: Option<&VectorLayout>) -> serde_json::Value {
     let fields = layout.map(|l| l.fields.as_slice()).unwrap_or_default();
     serde_json::Value::Array(
@@ -187,4 +193,25 @@ fn layout_json(layout: Option<&VectorLayout>) -> serde_json::Value {
             .map(|f| serde_json::json!({"name": f.name, "offset": f.offset, "size": f.size, "unit": f.unit}))
             .collect(),
     )
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    /// `policy.json` as written reads back with every float of its self-test bit for bit.
+    #[test]
+    fn self_test_rows_read_back_bit_for_bit() {
+        let obs = [2.2855587f32, f32::MAX, f32::MIN, f32::MIN_POSITIVE, 1e-45, -0.0];
+        let actions = [0.1f32, 16777216.0, -1.1754942e-38];
+        let text = serde_json::to_string_pretty(&self_test_json(&obs, 3, &actions, 1)).unwrap();
+        let back: serde_json::Value = serde_json::from_str(&text).unwrap();
+        let floats = |key: &str| -> Vec<u32> {
+            let rows: Vec<Vec<f32>> = serde_json::from_value(back[key].clone()).unwrap();
+            rows.concat().into_iter().map(f32::to_bits).collect()
+        };
+        assert_eq!(floats("observations"), obs.map(f32::to_bits));
+        assert_eq!(floats("actions"), actions.map(f32::to_bits));
+    }
 }

@@ -27,28 +27,33 @@ const TRACKING_TERM: &str = "track_lin_vel_xy";
 /// Reports averaged at the start and at the end of the run to judge whether it improved.
 const WINDOW: usize = 10;
 
+/// Model-free PPO's defaults: the flags below take theirs from here.
+fn defaults() -> ModelFreeConfig {
+    ModelFreeConfig::default()
+}
+
 /// `rwm train-model-free` flags.
 #[derive(clap::Args, Debug, Clone)]
 pub struct ModelFreeArgs {
     #[command(flatten)]
     pub robot: RobotArgs,
     /// Parallel environments.
-    #[arg(long, default_value_t = 128)]
+    #[arg(long, default_value_t = defaults().envs)]
     pub envs: usize,
     /// Control steps per environment per PPO iteration (rsl_rl's legged default: 24).
-    #[arg(long, default_value_t = 24)]
+    #[arg(long, default_value_t = defaults().steps_per_iteration)]
     pub steps_per_iteration: usize,
     /// Wall-time budget in seconds (training stops after the iteration that passes it).
-    #[arg(long, default_value_t = 900.0)]
+    #[arg(long, default_value_t = defaults().budget_seconds.unwrap_or(f64::INFINITY))]
     pub budget_s: f64,
     /// At most this many PPO iterations.
-    #[arg(long, default_value_t = usize::MAX)]
+    #[arg(long, default_value_t = defaults().iterations)]
     pub iterations: usize,
     /// Seed of the simulator and of libtorch.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = defaults().seed)]
     pub seed: u64,
     /// Simulator threads (0: every core this process may use).
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = defaults().sim_threads)]
     pub threads: usize,
     /// libtorch threads for action sampling (default 1: the networks are small, and a second
     /// OpenMP thread spin-waits on the cores the simulator threads need).
@@ -56,15 +61,15 @@ pub struct ModelFreeArgs {
     pub torch_threads: usize,
     /// libtorch threads for the PPO update, while the simulator threads are idle (0: as
     /// many as --threads).
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = defaults().update_threads)]
     pub update_threads: usize,
     /// Initial standard deviation of the Gaussian policy (rsl_rl: 1.0).
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = defaults().init_std)]
     pub init_std: f64,
     /// Factor on the actor's initial output layer (1.0: libtorch's init, as rsl_rl; 0.01,
     /// as CleanRL, starts the policy's mean at about zero action, which a robot that stands
     /// under PD at its default pose, like g1, survives while it explores).
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = defaults().actor_output_gain)]
     pub actor_output_gain: f64,
     /// Seconds between progress lines (0: every iteration).
     #[arg(long, default_value_t = 10.0)]
@@ -74,10 +79,10 @@ pub struct ModelFreeArgs {
     pub save: Option<PathBuf>,
     /// Also evaluate the policy in the true simulator every this many iterations (0: only
     /// the final policy, after training).
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = defaults().eval_every)]
     pub eval_every: usize,
     /// Where the actor-critic computes: cpu, cuda or auto (CUDA when libtorch sees a GPU).
-    #[arg(long, default_value_t = rwm_nets::device::DeviceChoice::Auto)]
+    #[arg(long, default_value_t = defaults().device)]
     pub device: rwm_nets::device::DeviceChoice,
     /// Also record every transition PPO collects to MCAP files in this folder (one batch
     /// per PPO iteration, read back like a recorder's): the data of a sequence of
@@ -154,6 +159,29 @@ fn progress_line(r: &IterationReport) -> String {
     )
 }
 
+impl ModelFreeArgs {
+    /// The training configuration these flags describe.
+    fn config(&self) -> anyhow::Result<ModelFreeConfig> {
+        Ok(ModelFreeConfig {
+            robot: self.robot.robot.clone(),
+            task: self.robot.task.clone(),
+            binding: self.robot.load_binding()?,
+            envs: self.envs,
+            steps_per_iteration: self.steps_per_iteration,
+            iterations: self.iterations,
+            budget_seconds: self.budget_s.is_finite().then_some(self.budget_s),
+            init_std: self.init_std,
+            actor_output_gain: self.actor_output_gain,
+            seed: self.seed,
+            sim_threads: self.threads,
+            update_threads: self.update_threads,
+            device: self.device,
+            eval_every: self.eval_every,
+            ..ModelFreeConfig::default()
+        })
+    }
+}
+
 /// Trains, printing progress and the summary.
 pub fn run(args: ModelFreeArgs) -> anyhow::Result<()> {
     let threads = match args.threads {
@@ -161,23 +189,7 @@ pub fn run(args: ModelFreeArgs) -> anyhow::Result<()> {
         n => n,
     };
     tch::set_num_threads(args.torch_threads.max(1) as i32);
-    let cfg = ModelFreeConfig {
-        robot: args.robot.robot.clone(),
-        task: args.robot.task.clone(),
-        binding: args.robot.load_binding()?,
-        envs: args.envs,
-        steps_per_iteration: args.steps_per_iteration,
-        iterations: args.iterations,
-        budget_seconds: Some(args.budget_s),
-        init_std: args.init_std,
-        actor_output_gain: args.actor_output_gain,
-        seed: args.seed,
-        sim_threads: threads,
-        update_threads: args.update_threads,
-        device: args.device,
-        eval_every: args.eval_every,
-        ..ModelFreeConfig::default()
-    };
+    let cfg = ModelFreeConfig { sim_threads: threads, ..args.config()? };
     let probe = rwm_actors::robot_with_binding(&cfg.robot, cfg.task.as_deref(), cfg.binding.as_ref(), 1, 0)
         .with_context(|| format!("building robot {:?}", cfg.robot))?;
     let task = rwm_actors::Robot::info(&probe).task.clone();
@@ -353,5 +365,29 @@ impl Recording {
         self.flush_iteration()?;
         let files = self.writer.finish()?;
         Ok((files.len(), self.transitions))
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use clap::Parser as _;
+
+    #[derive(clap::Parser)]
+    struct Cli {
+        #[command(flatten)]
+        args: ModelFreeArgs,
+    }
+
+    /// `rwm train-model-free` with no flags trains `ModelFreeConfig::default()`.
+    #[test]
+    fn flag_defaults_are_the_config_defaults() {
+        let cfg = Cli::try_parse_from(["train-model-free"]).unwrap().args.config().unwrap();
+        let default = ModelFreeConfig::default();
+        assert_eq!(serde_json::to_value(&cfg).unwrap(), serde_json::to_value(&default).unwrap());
+        let cfg = Cli::try_parse_from(["train-model-free", "--envs", "8", "--budget-s", "60"]).unwrap().args.config();
+        let cfg = cfg.unwrap();
+        assert_eq!((cfg.envs, cfg.budget_seconds), (8, Some(60.0)));
     }
 }

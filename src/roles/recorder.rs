@@ -76,7 +76,7 @@ const RESUME_EVERY: Duration = Duration::from_secs(1);
 /// lost disk) does not end the recorder: it holds, leaving its file unfinished (readable up
 /// to its last flushed chunk) and confirming nothing more, so that actors keep every batch
 /// it did not sync and resend it; every [`RESUME_EVERY`] it tries a new file, and writes
-/// again once one syncs (issue 14: disk full).
+/// again once one syncs.
 struct Store {
     writer: LogWriter,
     seqs: Sequences,

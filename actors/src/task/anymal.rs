@@ -1,51 +1,39 @@
 //! `anymal_velocity`: velocity tracking on flat ground for an ANYmal-D-like quadruped
-//! (robot: `robots/anymal.urdf`), as in SPEC section 7 (paper Tables S2-S6, Isaac Lab's flat
-//! ANYmal D environment).
+//! (robot: `robots/anymal.urdf`), after paper Tables S2-S6 and Isaac Lab's flat ANYmal D
+//! environment.
 //!
 //! Joints (12), in the order of every joint vector: `LF_HAA, LF_HFE, LF_KFE, RF_HAA, RF_HFE,
 //! RF_KFE, LH_HAA, LH_HFE, LH_KFE, RH_HAA, RH_HFE, RH_KFE` (legs left-front, right-front,
 //! left-hind, right-hind; hip abduction, hip flexion, knee flexion). Default pose q0: HAA 0,
 //! HFE +0.4 (front) / -0.4 (hind), KFE -0.8 (front) / +0.8 (hind) rad. PD on every joint:
-//! Kp 80 N m/rad, Kd 5 N m s/rad, effort limit 80 N m (URDF). 50 Hz control, 200 Hz
-//! physics, 20 s episodes (1000 steps).
+//! Kp 80 N m/rad, Kd 5 N m s/rad, effort limit 80 N m (URDF). 50 Hz control, 50 Hz
+//! physics (one physics step per control step), 20 s episodes (1000 steps).
 //!
-//! Why Kp 80 and not the 40 of Isaac Lab's simple ANYdrive model: standing on four point
+//! Kp is 80 and not the 40 of Isaac Lab's simple ANYdrive model: standing on four point
 //! feet, the body can sway sideways (or fore-aft) with the legs as a parallelogram; gravity
 //! drives that sway with a stiffness of about m g h = 50 kg * 9.81 * 0.55 m = 270 N m/rad
-//! against the four hip joints' 4 Kp. At Kp 40 (160 N m/rad) the default pose is statically
-//! unstable and the robot falls over after about 7 s under a zero action; at Kp 60 it
-//! stands, at 80 it stands with half the sag (base 0.587 m instead of 0.551 m). The real
-//! ANYmal's actuators are much stiffer than 40. [`AnymalConfig::kp`] sets it. (These Kp
-//! figures were measured before the armature below and not measured again.)
+//! against the four hip joints' 4 Kp, so at Kp 40 (160 N m/rad) the default pose is
+//! statically unstable under PD alone. The real ANYmal's actuators are much stiffer than 40.
+//! [`AnymalConfig::kp`] sets it.
 //!
-//! Why every joint has an armature (reflected rotor inertia) of 0.02 kg m^2: while the PD
-//! torque was computed from q and qdot at the start of each 5 ms physics step (explicit
-//! damping, stable only while Kd dt / I < 2), a shank with its foot in the air (I = 0.0122
-//! kg m^2 about the knee: Kd dt / I = 2.05) chattered at the +-80 N m limit and 14 of 48
-//! randomized robots fell within 5 s at a zero action. A geared motor's rotor adds its
-//! inertia times the gear ratio squared to the joint (e.g. 1e-5 kg m^2 behind a 45:1 gear:
-//! 0.02 kg m^2), which ended the chatter. The drives are implicit now (rapier's joint
-//! motors, [`crate::sim::SimWorld::set_joint_drive`]; test `a_leg_in_the_air_settles_under_the_pd`),
-//! stable without it; the armature stays as the physical rotor inertia it stands for.
-//! [`AnymalConfig::armature`] sets it.
+//! Every joint has an armature (reflected rotor inertia) of 0.02 kg m^2, what a geared
+//! motor's rotor adds to its joint (its inertia times the gear ratio squared, e.g. 1e-5 kg
+//! m^2 behind a 45:1 gear). It ended a knee chatter while the PD torque was explicit
+//! (computed from q and qdot at the start of each physics step, stable only while
+//! Kd dt / I < 2); the drives are implicit now (rapier's joint motors,
+//! [`crate::sim::SimWorld::set_joint_drive`]; test `a_leg_in_the_air_settles_under_the_pd`)
+//! and stable without it, and the armature stays as the physical rotor inertia it stands
+//! for. [`AnymalConfig::armature`] sets it.
 //!
-//! Why physics at 50 Hz (one physics step per control step) with 1 rapier solver iteration
-//! of 8 PGS sweeps and friction in the penetration pass: rapier's solver integrates one
-//! substep per iteration and rebuilds the 18-DOF multibody's mass matrix and its LU at each,
-//! half of the step's time (perf); it ran at 200 Hz with 2 iterations, 8 rebuilds per
-//! control step, and the implicit drives let that be 1 (7x the control steps per second,
-//! `rwm bench sim`). With rapier's 1 PGS sweep the coarse step let feet slip (38 of 48 fell
-//! within 5 s at a zero action, all 48 at friction 0.5); 8 sweeps with friction in the
-//! penetration pass hold them. The implicit drive lags a fast knee target by a step or two
-//! at this rate, so the scripted trot lifts its feet 0.1 rad higher than before
-//! ([`crate::GaitConfig::lift`]). Measured before (200 Hz, explicit PD, 2 iterations, lift
-//! 0.3-0.45) and after, same commands: zero-action falls within 5 s, 3 of 48 (all pushed)
-//! -> 1 of 48 (`anymal_zero_action -- 48 5`; 10 -> 4 of 48 with a push every 2 s); the
-//! scripted trot (`anymal_gait -- 32 60 SEED`, seeds 0 and 1): falls per ended episode 0.39
-//! and 0.45 -> 0.28 and 0.30, forward speed 0.032 and 0.043 -> 0.035 and 0.040 m/s, feet in
-//! contact 72-80 % -> 66-75 % of the steps, touch-downs per foot 2,890-3,130 -> 3,230-3,620.
-//! At 100 Hz (2 rebuilds) the old lift gave 0.32 and 0.37 falls per episode and 0.023 and
-//! 0.018 m/s. [`AnymalConfig::substeps`] and [`AnymalConfig::solver`] set it.
+//! Physics runs at 50 Hz with 1 rapier solver iteration of 8 PGS sweeps and friction in the
+//! penetration pass: rapier integrates one substep per iteration and rebuilds the 18-DOF
+//! multibody's mass matrix and its LU at each, about half of a step's time, and the implicit
+//! drives are stable at one physics step per control step (`rwm bench sim` gives the speed).
+//! The extra PGS sweeps with friction in the penetration pass keep the feet from slipping at
+//! the coarse step. The implicit drive lags a fast knee target by a step or two at this
+//! rate, so the scripted trot lifts its feet higher ([`crate::GaitConfig::lift`]). The
+//! examples `anymal_zero_action` and `anymal_gait` count the falls. [`AnymalConfig::substeps`]
+//! and [`AnymalConfig::solver`] set it.
 //!
 //! - Action 12 = joint position targets, q* = q0 + 0.5 a rad.
 //! - World-model state 45 = base linear velocity (3, m/s, base frame), base angular velocity
@@ -92,9 +80,8 @@
 //!   velocity each uniform in [-0.1, 0.1]; during the episode, pushes: the base velocity
 //!   changes by U(-0.5, 0.5) m/s in x and y, on average once every 12.5 s (Isaac Lab pushes
 //!   every 10-15 s). The start ranges are narrower than Isaac Lab's (q0 * U(0.5, 1.5), base
-//!   velocities U(-0.5, 0.5)): from those, a third of the robots fell over within 3 s under a
-//!   zero action (measured before the armature, whose absence made the start pose matter so
-//!   much; not measured again).
+//!   velocities U(-0.5, 0.5)): under PD alone the robot is only just stable, and from those
+//!   starts many robots fell over at a zero action.
 
 use std::f32::consts::PI;
 
@@ -203,10 +190,8 @@ pub struct AnymalConfig {
     /// The episode terminates once the base tilts more than this from upright (rad,
     /// default: 1.0; Isaac Lab's `bad_orientation`; 0: never). Our base's primitive
     /// collider does not touch the ground when the robot lies on its side, so without it a
-    /// fallen robot lay there unterminated: 10 % of the scripted trot's states were tilted
-    /// about 40 degrees or more, 10 % of a learning policy's 66 degrees or more, 1 % of the
-    /// latter lay on the side, and imagination, which ends episodes the same way, handed
-    /// PPO the same.
+    /// fallen robot would lie there unterminated, in the simulator and in imagination,
+    /// which ends episodes the same way.
     pub max_tilt: f32,
     /// Air time subtracted at touch-down (default: 0.5 s).
     pub air_time_threshold: f32,
@@ -338,7 +323,7 @@ impl Default for AnymalVelocity {
     }
 }
 
-/// The layouts of `anymal_velocity` (SPEC section 7).
+/// The layouts of `anymal_velocity` (paper Tables S2-S6).
 pub fn anymal_layouts() -> TaskLayouts {
     let observation = Layout::new(&[
         ("base_lin_vel", 3, "m/s"),
@@ -655,7 +640,7 @@ mod tests {
         let own = |v: &[(&str, usize, usize)]| -> Vec<(String, usize, usize)> {
             v.iter().map(|&(n, o, s)| (n.to_string(), o, s)).collect()
         };
-        // SPEC section 7: state 45 = lin vel 3, ang vel 3, gravity 3, joint pos 12, joint vel 12, torque 12.
+        // Tables S2-S6: state 45 = lin vel 3, ang vel 3, gravity 3, joint pos 12, joint vel 12, torque 12.
         assert_eq!(
             names(&l.observation),
             own(&[
@@ -848,9 +833,10 @@ mod tests {
         assert!((mass - 50.0).abs() < 1e-3, "mass {mass}");
     }
 
-    /// Regression (issue 4): with every randomization on, a third of the robots fell over
-    /// within 1.5 s at a zero action, because a knee whose foot is in the air chattered
-    /// (explicit Kd 5 at 200 Hz on the shank's 0.012 kg m^2: Kd dt / I > 2) until the armature.
+    /// Regression: with every randomization on, a third of the robots fell over within
+    /// 1.5 s at a zero action, because a knee whose foot was in the air chattered (explicit
+    /// Kd 5 at 200 Hz on the shank's 0.012 kg m^2: Kd dt / I > 2), which the armature and
+    /// then the implicit drives ended.
     #[test]
     fn randomized_robots_stand_at_zero_action_for_5_s() {
         let n = 16;
@@ -869,11 +855,11 @@ mod tests {
         assert!(falls <= 1, "{falls} of {n} robots fell within 5 s at a zero action: {fell:?}");
     }
 
-    /// Regression (issue 4): a leg in the air under the task's PD settles instead of chattering
-    /// at the effort limit (base held fixed in the air, knee started 0.05 rad off, no
-    /// armature): the explicit PD of before, computed from the state at the start of each
-    /// 5 ms step, chattered (Kd dt / I = 2.05 > 2 at the knee); the implicit drive does not,
-    /// at 200 Hz or at the task's physics rate.
+    /// Regression: a leg in the air chattered at the effort limit under the explicit PD,
+    /// computed from the state at the start of each 5 ms step (Kd dt / I = 2.05 > 2 at the
+    /// knee). Under the task's implicit drive it settles, at 200 Hz and at the task's physics
+    /// rate (base held fixed in the air, knee started 0.05 rad off, no armature); the
+    /// explicit PD still chatters.
     #[test]
     fn a_leg_in_the_air_settles_under_the_pd() {
         use crate::sim::{PdActuator, SimConfig, SimWorld};

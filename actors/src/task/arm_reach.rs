@@ -1,14 +1,15 @@
 //! `arm_reach`: a fixed-base 7-joint arm (robot: `robots/arm7.urdf`, Franka-Panda-like)
 //! brings its tool centre point (TCP) frame to a commanded pose, position and orientation
-//! (SPEC section 7, manipulation; Isaac Lab's Franka reach environment).
+//! (paper Tables S2-S6, manipulation; Isaac Lab's Franka reach environment).
 //!
 //! Joints (7): `arm_joint1` .. `arm_joint7`. Default pose q0 ([`ARM_DEFAULT_POSE`]): the TCP
 //! about 0.43 m ahead of and 0.21 m above the base, pointing down. PD on every joint: Kp 400,
 //! Kd 10 (joints 1-4), Kp 30, Kd 0.5 (joints 5-7), effort limits 87 / 12 N m (URDF). Isaac
 //! Lab simulates the Franka without gravity and Kp 80; here gravity is on, and at Kp 80 the
 //! outstretched arm would sag by about 0.3 rad at the shoulder (about 25 N m of gravity
-//! torque), so joints 1-4 are 5 times stiffer (measured sag 0.10 rad at joint 2). Larger Kd
-//! (20 on joints 1-4, 3 on 5-7) makes the explicit PD at 200 Hz oscillate.
+//! torque), so joints 1-4 are 5 times stiffer (the sag is about 0.1 rad at joint 2). The Kd
+//! are small because they were chosen while the PD was explicit, at which 20 on joints 1-4
+//! and 3 on 5-7 oscillated at 200 Hz; the drives are implicit now (`crate::sim`).
 //!
 //! - Action 7 = joint position targets, q* = q0 + 0.5 a rad.
 //! - World-model state 30 = joint positions relative to q0 (7, rad), joint velocities

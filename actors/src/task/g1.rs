@@ -1,5 +1,5 @@
 //! `g1_velocity`: velocity tracking on flat ground for a Unitree-G1-like humanoid (robot:
-//! `robots/g1.urdf`), as in SPEC section 7 (paper Tables S2-S6, G1 column).
+//! `robots/g1.urdf`), after paper Tables S2-S6 (G1 column) and Isaac Lab's G1 velocity task.
 //!
 //! Joints (29), in the order of every joint vector ([`G1_JOINTS`]): left leg (hip pitch,
 //! hip roll, hip yaw, knee, ankle pitch, ankle roll), right leg (same), waist (yaw, roll,
@@ -19,45 +19,24 @@
 //! | shoulders, elbow | 40 | 2 | 40 / 10 |
 //! | wrists | 20 | 0.5 | 40 / 10 |
 //!
-//! Why the ankles and hip rolls are stiffer than Isaac Lab's: under PD alone (no balance
-//! controller) the standing robot is an inverted pendulum on its ankle springs; gravity
+//! The ankles and hip rolls are stiffer than Isaac Lab's because under PD alone (no balance
+//! controller) the standing robot is an inverted pendulum on its ankle springs: gravity
 //! tips it with a stiffness of about m g h = 34 kg * 9.81 * 0.65 m = 220 N m/rad in pitch,
 //! and in roll the legs sway as a parallelogram against hip roll and ankle roll together.
-//! Measured with a zero action and no randomization: ankles at Kp 100 or 200 (hip roll 150)
-//! and the robot tips over after 1.5-2.5 s; at ankle 300 and hip roll 300 it stands for 20 s
-//! with every joint below 0.1 rad/s. The arm gains keep Isaac Lab's stiffness with less
-//! damping: an explicit Kd of 10 on the light forearm and hand is unstable.
+//! The knees are stiffer because at Kp 200 they sag under the standing load far enough to
+//! put the centre of mass near the heel edge of the foot (the sole reaches 6.5 cm behind the
+//! ankle and 13.5 cm in front of it), and a randomized robot rolls over its heel. The arm
+//! gains keep Isaac Lab's stiffness with less damping, chosen when the PD was explicit and
+//! a Kd of 10 on the light forearm and hand was unstable. The example `g1_falls`
+//! (`cargo run --release -p rwm-actors --example g1_falls`) prints per environment what
+//! ended each episode, when, and the tilt; `G1_GAINS=knee=200/5` sets other gains.
 //!
-//! Why the knees are stiffer than Isaac Lab's: at Kp 200 the knees sag by 0.093 rad under
-//! the standing load (18.6 N m each), which leans the whole body backwards: the pelvis
-//! tilts back by up to 9 degrees and the ankle torques (11 N m each) put the centre of
-//! mass about 6.5 cm behind the ankles, at the heel edge of the foot (the sole reaches
-//! 6.5 cm behind the ankle and 13.5 cm in front of it). Without randomization it rocks back
-//! to that edge and returns; with it (up to 1 kg more, or a start up to 5 % off q0) the
-//! foot rolls over its heel and the robot falls backwards 2.5-4.5 s into the episode: 10 of
-//! 16 randomized robots at zero action fell within 5 s, each with the joints frozen while
-//! the soles rose, and turning each randomization off in turn did not help (6, 5, 6, 6 and
-//! 6 of 8 fell without the friction, mass, push, joint-state and base-velocity
-//! randomization; 6 of 8 with the mass alone, 5 of 8 with the joint state alone). At knee
-//! Kp 300 the sag is 0.044 rad, the pelvis leans back 3.4 degrees at most and the centre of
-//! mass stays 2.2 cm behind the ankles: no robot of 16 fell within 5 s, none of 8 within
-//! 20 s (`cargo run --release -p rwm-actors --example g1_falls -- 16 250`, which prints per
-//! environment what ended the episode, when, and the tilt; `G1_GAINS=knee=200/5` gives the
-//! old gains).
-//!
-//! Physics runs at 50 Hz, one step per 20 ms control step with 1 rapier solver iteration
-//! of 8 PGS sweeps, friction in the penetration pass too ([`G1Config::substeps`],
-//! [`G1Config::solver`]). It ran at 400 Hz with 4 iterations (32 mass-matrix rebuilds per
-//! control step, 1) while the PD torque was computed from the state at the start of each
-//! physics step: at 200 Hz that explicit PD vibrated on the light distal links (joint speeds
-//! of 20-50 rad/s within 0.1 s) and the robot fell within 2 s. The drives are implicit now
-//! (rapier's joint motors, [`crate::sim::SimWorld::set_joint_drive`]), stable at any rate;
-//! what the coarse step needs is the extra PGS sweeps and friction in the penetration pass,
-//! without which feet slip. Measured before and after (`g1_falls -- 16 500 all`, 10 s, with
-//! `G1_POLICY=` for the balance exploration): balance exploration, first-episode falls 2 of
-//! 16 both (episodes ended in all: 2 -> 4), base angular velocity rms 0.403 -> 0.361 rad/s,
-//! joint offsets rms legs 0.031 -> 0.030 and arms 0.204 -> 0.199 rad, highest sole 0.252 ->
-//! 0.246 m; zero action, 0 of 16 both, 0.049 -> 0.051 rad/s. `rwm bench sim` gives the speed.
+//! Physics runs at 50 Hz, one step per 20 ms control step, with 1 rapier solver iteration
+//! of 8 PGS sweeps and friction in the penetration pass ([`G1Config::substeps`],
+//! [`G1Config::solver`]): the drives are implicit (rapier's joint motors,
+//! [`crate::sim::SimWorld::set_joint_drive`]) and stable at any rate, and what the coarse
+//! step needs is the extra PGS sweeps and friction in the penetration pass, without which
+//! feet slip. `rwm bench sim` gives the speed.
 //!
 //! - Action 29 = joint position targets, q* = q0 + 0.5 a rad.
 //! - World-model state 96 = base linear velocity (3, m/s, base frame), base angular velocity
@@ -98,12 +77,10 @@
 //!   The termination penalty is not in Table S6; it is Isaac Lab's G1 velocity task's
 //!   (`termination_penalty`, weight -200). Without it every Table S6 term but the two
 //!   tracking terms is a cost, a step of exploration costs more than it earns, and PPO
-//!   learns to fall at once: measured with `rwm train-model-free --robot g1 --budget-s 240
-//!   --init-std 0.5`, episodes shortened from 35 to 23 steps and 8 of 8 evaluations fell.
-//!   Its value is read from the same contact flags that end the episode, so the world
-//!   model's privileged head prices a fall in imagination as the simulator does.
-//!   For the (zero-weight) feet air time a foot counts as in contact when its height is
-//!   below 1 cm, since the G1 privileged vector has no foot contact flags.
+//!   learns to fall at once. Its value is read from the same contact flags that end the
+//!   episode, so the world model's privileged head prices a fall in imagination as the
+//!   simulator does. For the (zero-weight) feet air time a foot counts as in contact when
+//!   its height is below 1 cm, since the G1 privileged vector has no foot contact flags.
 //! - Reward state (per environment): `[a_{t-1} (29), air time of each foot (2, s)]`.
 //! - Domain randomization per episode (defaults in [`G1Config`]): friction U(0.5, 1.25),
 //!   mass added to the pelvis U(-1, 1) kg, joint positions q0 * U(0.95, 1.05) + U(-0.02,
@@ -114,9 +91,6 @@
 //!   base at rest; this task keeps those two randomized): a 0.5 m/s push moves the capture
 //!   point of a 0.65 m pendulum by 0.5 * sqrt(0.65 / 9.81) = 13 cm, twice the 6.5 cm the
 //!   heel reaches behind the ankle, and only a stepping controller recovers from that.
-//!   Measured at zero action with Isaac Lab's generic pushes (U(-0.5, 0.5) m/s in x and y,
-//!   once every 12.5 s on average: `push_interval_s = 12.5`, `push_velocity = 0.5`), 5 of
-//!   8 robots fell within 20 s, every one after a push.
 
 use std::f32::consts::PI;
 use std::ops::Range;
@@ -456,7 +430,7 @@ impl Default for G1Config {
 const PREV_ACTION: Range<usize> = 0..G1_NUM_JOINTS;
 const AIR_TIME: Range<usize> = G1_NUM_JOINTS..G1_NUM_JOINTS + 2;
 
-/// The layouts of `g1_velocity` (SPEC section 7).
+/// The layouts of `g1_velocity` (paper Tables S2-S6).
 pub fn g1_layouts() -> TaskLayouts {
     let n = G1_NUM_JOINTS;
     let observation = Layout::new(&[
@@ -699,7 +673,7 @@ impl Task for G1Velocity {
     }
 
     fn evaluation(&self) -> EvaluationSpec {
-        // 8 x 5 s: the humanoid simulates about 20 times slower than the quadruped.
+        // 8 x 5 s: the humanoid simulates several times slower than the quadruped (`rwm bench sim`).
         evaluation::legged(8, 5.0)
     }
 
@@ -840,7 +814,7 @@ mod tests {
     #[test]
     fn layouts_match_spec_index_by_index() {
         let l = g1_layouts();
-        // SPEC section 7: state 96 = lin vel 3, ang vel 3, gravity 3, joint pos, vel, torque 29 each.
+        // Tables S2-S6: state 96 = lin vel 3, ang vel 3, gravity 3, joint pos, vel, torque 29 each.
         assert_eq!(
             fields(&l.observation),
             own(&[
@@ -990,7 +964,7 @@ mod tests {
     }
 
     /// Regression: at knee Kp 200 the randomized robots rolled over their heels at zero
-    /// action (4 of these 4 fell within 3 s); see the module docs.
+    /// action (all 4 fell within 3 s); see the module docs for the knee gain.
     #[test]
     fn randomized_robots_stand_5_s_at_zero_action() {
         let n = 4;

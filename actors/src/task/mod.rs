@@ -3,8 +3,8 @@
 //! A [`Task`] is a function of the world-model state only (o_t, a_t, o_{t+1}, c_{t+1},
 //! command), never of the simulator, so that an imagination process computes the same
 //! reward and termination from *predicted* vectors as the simulator does from real ones
-//! (SPEC section 6). The simulator side of a task (which joints it drives, how an episode
-//! starts, how o_t is measured) is the separate [`SimTask`] trait.
+//! (paper eq. 3, Tables S9, S11). The simulator side of a task (which joints it drives,
+//! how an episode starts, how o_t is measured) is the separate [`SimTask`] trait.
 //!
 //! - [`layout`] — named fields of the flat vectors.
 //! - [`sim_task`] — binding a task to a simulated robot.
@@ -123,8 +123,8 @@ pub trait Task: Send + Sync {
     }
 
     /// Half-widths of the uniform noise imagination adds to each policy-observation entry,
-    /// so that the policy does not fit the world model's exact predictions (release; SPEC
-    /// section 6). Empty (the default): none.
+    /// so that the policy does not fit the world model's exact predictions (the release;
+    /// paper Tables S9, S11). Empty (the default): none.
     fn policy_observation_noise(&self) -> Vec<f32> {
         Vec::new()
     }
@@ -146,7 +146,7 @@ pub trait Task: Send + Sync {
 
 /// The release's policy-observation noise of a legged robot with `joints` joints, in the
 /// order lin vel, ang vel, gravity, command, joint pos, joint vel, last action: 0.1, 0.2,
-/// 0.05, 0, 0.01, 1.5, 0 (SPEC section 6).
+/// 0.05, 0, 0.01, 1.5, 0 (paper Tables S9, S11).
 pub(crate) fn legged_policy_noise(joints: usize) -> Vec<f32> {
     let groups: [(usize, f32); 7] =
         [(3, 0.1), (3, 0.2), (3, 0.05), (3, 0.0), (joints, 0.01), (joints, 1.5), (joints, 0.0)];

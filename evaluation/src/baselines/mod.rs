@@ -1,6 +1,6 @@
-//! World models compared against RWM in the evaluation suite (paper Fig. 4, Table S8;
-//! SPEC section 4), behind one interface, [`ForecastModel`]: warm up on M ground-truth
-//! history steps, then predict autoregressively given the actions.
+//! World models compared against RWM in the evaluation suite (paper Fig. 4, Table S8),
+//! behind one interface, [`ForecastModel`]: warm up on M ground-truth history steps, then
+//! predict autoregressively given the actions.
 //!
 //! - [`mlp_dynamics`]: MLP 256, 256, ReLU; next state from the current state and action.
 //! - [`rssm`]: recurrent state-space model (PlaNet / Dreamer): GRU 2 x 256 and a
@@ -10,8 +10,8 @@
 //! - [`rwm`]: the interface for the Robotic World Model itself ([`rwm_nets::world_model`]).
 //!
 //! Everything here works in normalized space (o and a standardized with the training
-//! data's statistics by the caller), so that the relative error of SPEC section 5 and
-//! every model's loss see the same numbers.
+//! data's statistics by the caller), so that the relative autoregressive error (paper
+//! Sec. 4) and every model's loss see the same numbers.
 //!
 //! Indexing, for a window whose first observation is o_0: the history is o_0 .. o_{M-1}
 //! with a_0 .. a_{M-1}; forecast step k = 1 .. H predicts o_{M+k-1} and, for k < H, feeds

@@ -100,8 +100,8 @@ fn learns_pendulum_dynamics_better_than_no_change_with_calibrated_sigma() {
     );
 }
 
-/// The release's sampled-MSE loss drives sigma to its floor (SPEC section 3, "known
-/// defect"); the Gaussian NLL does not.
+/// The release's sampled-MSE loss drives sigma to its floor (see the module docs of
+/// `world_model_training`); the Gaussian NLL does not.
 #[test]
 fn regression_sampled_mse_collapses_sigma_nll_keeps_it() {
     tch::set_num_threads(1);

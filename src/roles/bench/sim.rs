@@ -49,7 +49,7 @@ pub struct SimArgs {
     #[arg(long)]
     pub mujoco: bool,
     /// MuJoCo physics rates (Hz) timed besides rwm's own, comma-separated (200: Isaac Lab's
-    /// and the paper's; 400: what the humanoid needed with explicit PD).
+    /// and the paper's; 400: what rwm's humanoid needed while its PD was explicit).
     #[arg(long, value_delimiter = ',', default_value = "200,400")]
     pub mujoco_hz: Vec<f64>,
 }

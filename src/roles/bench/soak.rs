@@ -1,4 +1,4 @@
-//! `rwm bench soak`: memory over time of a cluster left running (issue 14): `rwm launch`
+//! `rwm bench soak`: memory over time of a cluster left running: `rwm launch`
 //! with many actors for minutes, the resident memory of every process of it sampled from
 //! /proc, so that a queue or per-actor state that grows without bound shows as a slope.
 use std::collections::BTreeMap;
