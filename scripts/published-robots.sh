@@ -2,7 +2,7 @@
 # Published robot descriptions, loaded as published: fetches example-robot-data 6.0.0 from
 # PyPI into the cache once (ANYmal B and C, Unitree Go2 and G1 among its robots), then
 # stands each at zero action with its binding (actors/robots/bindings/) for 5 s and prints
-# falls, foot contacts and control steps/s beside the built-in robots: the README's table.
+# falls, foot contacts and control steps/s beside the built-in robots: the table in docs/results.md.
 cd "$(dirname "$0")/.."
 source scripts/env.sh
 cargo build --release --bin rwm

@@ -15,7 +15,7 @@ use rwm_protocol::{RobotSpec, Weights};
 
 /// Why offered weights were not taken; the robot keeps what it runs.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
-pub enum Refusal {
+pub(crate) enum Refusal {
     /// Trained for another robot or task.
     #[error("policy weights v{version} were trained for another robot/task spec")]
     OtherSpec {
@@ -55,7 +55,7 @@ pub enum Refusal {
 }
 
 /// The actor's controller for its `envs` environments.
-pub struct ActorPolicy {
+pub(crate) struct ActorPolicy {
     data_policy: rwm_actors::DataPolicy,
     runner: Option<PolicyRunner>,
     spec_digest: String,
@@ -69,7 +69,7 @@ pub struct ActorPolicy {
 impl ActorPolicy {
     /// The task's data-collection policy for `envs` environments of `spec`, with Gaussian
     /// noise of std `action_noise` on its actions if given.
-    pub fn new(spec: &RobotSpec, envs: usize, seed: u64, action_noise: Option<f32>) -> anyhow::Result<Self> {
+    pub(crate) fn new(spec: &RobotSpec, envs: usize, seed: u64, action_noise: Option<f32>) -> anyhow::Result<Self> {
         let mut data_policy = rwm_actors::DataPolicy::for_task(&spec.task, envs, spec.act_dim(), spec.dt as f32, seed);
         if let Some(std) = action_noise {
             if !(std.is_finite() && std >= 0.0) {
@@ -90,7 +90,7 @@ impl ActorPolicy {
 
     /// Takes `weights` if they are newer than the version in use and fit this robot;
     /// returns the version now in use.
-    pub fn offer(&mut self, weights: &Weights) -> Result<u64, Refusal> {
+    pub(crate) fn offer(&mut self, weights: &Weights) -> Result<u64, Refusal> {
         let version = weights.version;
         if weights.spec_digest != self.spec_digest {
             return Err(Refusal::OtherSpec { version });
@@ -110,19 +110,19 @@ impl ActorPolicy {
     }
 
     /// What acts until the first weights are taken up (`scripted gait`, ...).
-    pub fn data_policy_name(&self) -> &'static str {
+    pub(crate) fn data_policy_name(&self) -> &'static str {
         self.data_policy.name()
     }
 
     /// The policy version in use (0: the data-collection policy).
-    pub fn version(&self) -> u64 {
+    pub(crate) fn version(&self) -> u64 {
         self.version
     }
 
     /// Actions `[envs, act_dim]` for policy observations `[envs, pobs_dim]`. A learned
     /// policy that fails or returns a non-finite action is dropped, and the robot holds
     /// its default pose (action 0) until a newer version is taken.
-    pub fn act(&mut self, policy_obs: &[f32], actions: &mut [f32]) {
+    pub(crate) fn act(&mut self, policy_obs: &[f32], actions: &mut [f32]) {
         let envs = actions.len() / self.act_dim.max(1);
         if let Some(runner) = &self.runner {
             match runner.act(policy_obs, envs) {
@@ -149,7 +149,7 @@ impl ActorPolicy {
     }
 
     /// Times a learned policy was dropped for a failure or a non-finite action.
-    pub fn safe_holds(&self) -> u64 {
+    pub(crate) fn safe_holds(&self) -> u64 {
         self.safe_holds
     }
 }

@@ -17,117 +17,117 @@ use rwm_protocol::Keys;
 use serde::{Deserialize, Serialize};
 
 /// The file name of the effective configuration in a run folder.
-pub const CONFIG_FILE: &str = "cluster.toml";
+pub(crate) const CONFIG_FILE: &str = "cluster.toml";
 
 /// The cluster configuration.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
-pub struct ClusterConfig {
+pub(crate) struct ClusterConfig {
     /// Cluster name: the `<cluster>` in every key `rwm/<cluster>/...` (default: "default").
-    pub cluster: String,
+    pub(crate) cluster: String,
     /// Endpoint the launcher listens on and every process connects to (default: tcp/127.0.0.1:7447).
-    pub endpoint: String,
+    pub(crate) endpoint: String,
     /// Folder for this run's recordings, checkpoints and logs; `{unix_time}` is replaced by
     /// the start time in seconds (default: "runs/{unix_time}").
-    pub run_dir: String,
+    pub(crate) run_dir: String,
     /// Stop after this many seconds (default: 600; 0: run until Ctrl-C).
-    pub duration_s: f64,
+    pub(crate) duration_s: f64,
     /// The robot and task the cluster trains.
-    pub robot: RobotConfig,
+    pub(crate) robot: RobotConfig,
     /// Robot actors started with the cluster.
-    pub actors: ActorsConfig,
+    pub(crate) actors: ActorsConfig,
     /// The recorder.
-    pub recorder: RecorderConfig,
+    pub(crate) recorder: RecorderConfig,
     /// The learner: replay, world model, PPO, checkpoints.
-    pub learner: LearnerConfig,
+    pub(crate) learner: LearnerConfig,
     /// The imagination pool.
-    pub imaginers: ImaginersConfig,
+    pub(crate) imaginers: ImaginersConfig,
     /// Policy evaluation in the true simulator, and when the launcher stops on success.
-    pub evaluation: EvaluationConfig,
+    pub(crate) evaluation: EvaluationConfig,
 }
 
 /// Which robot and task.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
-pub struct RobotConfig {
+pub(crate) struct RobotConfig {
     /// Built-in robot name (pendulum, cartpole, anymal, g1, arm7) or a .urdf path (default: pendulum).
-    pub name: String,
+    pub(crate) name: String,
     /// Task; empty: the robot's own, or the binding's (the effective configuration names it) (default: empty).
-    pub task: String,
+    pub(crate) task: String,
     /// Robot binding file (TOML) mapping the task's roles to the robot's own joint and link
     /// names, gains and pose (actors/robots/bindings/*.toml); empty: the task's own names
     /// (default: empty).
-    pub binding: String,
+    pub(crate) binding: String,
 }
 
 /// Actors started by the launcher (and the defaults of `rwm actor`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
-pub struct ActorsConfig {
+pub(crate) struct ActorsConfig {
     /// How many the launcher starts (default: 1).
-    pub count: usize,
+    pub(crate) count: usize,
     /// Environments per actor (default: 8: 400 real transitions/s in real time, ample for
     /// the swing-up's world model; MBPO is bound by imagination, not by real data).
-    pub envs: usize,
+    pub(crate) envs: usize,
     /// Control steps per published batch; a batch holds envs x steps transitions (default: 8).
-    pub steps_per_batch: usize,
+    pub(crate) steps_per_batch: usize,
     /// Pace control at real time, like real robots (default: true; false: flat out).
-    pub realtime: bool,
+    pub(crate) realtime: bool,
     /// Simulator threads per actor (default: 0, which is 1 when paced at real time and
     /// every core the process may use when flat out).
-    pub threads: usize,
+    pub(crate) threads: usize,
 }
 
 /// The recorder (and the defaults of `rwm record`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
-pub struct RecorderConfig {
+pub(crate) struct RecorderConfig {
     /// Rotate MCAP files at this many MiB (default: 256).
-    pub max_file_mb: u64,
+    pub(crate) max_file_mb: u64,
     /// Flush chunks at least this often, in ms (default: 1000).
-    pub flush_ms: u64,
+    pub(crate) flush_ms: u64,
 }
 
 /// The imagination pool (and the defaults of `rwm imaginer`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
-pub struct ImaginersConfig {
+pub(crate) struct ImaginersConfig {
     /// Workers the launcher starts (default: 2).
-    pub count: usize,
+    pub(crate) count: usize,
     /// Imagined environments per worker (default: 128, i.e. 8192 imagined transitions per
     /// PPO update with 2 workers and 32 steps; paper: 4096 in all, 100 steps).
-    pub envs: usize,
+    pub(crate) envs: usize,
     /// Imagined steps per rollout, T (default: 32; paper: 100). Short rollouts mean
     /// frequent PPO updates, which is what the swing-up needs on 2 cores.
-    pub steps: usize,
+    pub(crate) steps: usize,
     /// Rollouts made with one policy version before waiting for the next (default: 1; 0:
     /// no limit). PPO is on-policy, so a rollout made after the learner's update is dropped
     /// as stale; waiting leaves the cores to the learner instead.
-    pub rollouts_per_policy: u64,
+    pub(crate) rollouts_per_policy: u64,
     /// Longest wait (s) for a newer policy before imagining with the current one again
     /// (default: 2; a learner that needs more rollouts than the pool has workers gets them
     /// this way).
-    pub policy_wait_s: f64,
+    pub(crate) policy_wait_s: f64,
     /// Imagine with the predicted mean instead of a sample of o_{t+1} (default: false).
-    pub deterministic_model: bool,
+    pub(crate) deterministic_model: bool,
     /// Imagined episodes persist from one rollout to the next, with their GRU state,
     /// reward state and age; only episodes that ended restart from a real history (the
     /// release's way). Default: false, every rollout starts fresh from histories, which is
     /// what the swing-up demo was measured with.
-    pub persistent: bool,
+    pub(crate) persistent: bool,
     /// Longest imagined episode, in steps: then it ends by time-out (0, the default: the
     /// rollout's `steps`; paper: 100).
-    pub horizon: usize,
+    pub(crate) horizon: usize,
     /// Add the task's uniform noise to the policy's imagined inputs (default: true; only
     /// the legged tasks define any: lin vel 0.1, ang vel 0.2, gravity 0.05, joint pos
     /// 0.01, joint vel 1.5, as the release).
-    pub observation_noise: bool,
+    pub(crate) observation_noise: bool,
     /// Where the world model and the policy run (default: auto, CUDA when libtorch sees a
     /// GPU; `rwm imaginer --device`).
-    pub device: DeviceChoice,
+    pub(crate) device: DeviceChoice,
     /// RWM-U's lambda: an imagined step's reward loses lambda times the world model's
     /// ensemble disagreement (default: 0, off; needs `learner.mbpo.ensemble` > 1).
-    pub uncertainty_penalty: f64,
+    pub(crate) uncertainty_penalty: f64,
 }
 
 impl Default for ClusterConfig {
@@ -182,12 +182,12 @@ impl Default for ImaginersConfig {
 impl ImaginersConfig {
     /// Start histories an imaginer asks for at a time: one per environment and a quarter
     /// more, the spares that restart environments whose imagined episode ended.
-    pub fn histories_per_request(&self) -> usize {
+    pub(crate) fn histories_per_request(&self) -> usize {
         rwm_imaginer::Imagination::new(self.envs).histories_wanted()
     }
 
     /// The imagination settings of one rollout.
-    pub fn imagination(&self) -> rwm_imaginer::ImaginationConfig {
+    pub(crate) fn imagination(&self) -> rwm_imaginer::ImaginationConfig {
         rwm_imaginer::ImaginationConfig {
             steps: self.steps,
             deterministic_model: self.deterministic_model,
@@ -200,12 +200,12 @@ impl ImaginersConfig {
 
 impl RobotConfig {
     /// The task, `None` for the robot's own.
-    pub fn task(&self) -> Option<&str> {
+    pub(crate) fn task(&self) -> Option<&str> {
         (!self.task.is_empty()).then_some(self.task.as_str())
     }
 
     /// The binding file, read and checked (`None` when `binding` is empty).
-    pub fn load_binding(&self) -> anyhow::Result<Option<rwm_actors::RobotBinding>> {
+    pub(crate) fn load_binding(&self) -> anyhow::Result<Option<rwm_actors::RobotBinding>> {
         if self.binding.is_empty() {
             return Ok(None);
         }
@@ -215,13 +215,13 @@ impl RobotConfig {
     }
 
     /// `envs` copies of this robot running its task, as bound.
-    pub fn build(&self, envs: usize, seed: u64) -> anyhow::Result<rwm_actors::VecEnv> {
+    pub(crate) fn build(&self, envs: usize, seed: u64) -> anyhow::Result<rwm_actors::VecEnv> {
         let binding = self.load_binding()?;
         Ok(rwm_actors::robot_with_binding(&self.name, self.task(), binding.as_ref(), envs, seed)?)
     }
 
     /// The built-in robot whose own task is `task` (for `rwm launch --task` alone).
-    pub fn for_task(task: &str) -> anyhow::Result<RobotConfig> {
+    pub(crate) fn for_task(task: &str) -> anyhow::Result<RobotConfig> {
         match rwm_actors::BUILTIN_ROBOTS.iter().find(|r| r.default_task == task) {
             Some(r) => Ok(RobotConfig { name: r.name.into(), task: task.into(), binding: String::new() }),
             None => bail!(
@@ -234,7 +234,7 @@ impl RobotConfig {
 
 impl ClusterConfig {
     /// Reads a configuration file (missing keys keep their defaults) and checks it.
-    pub fn load(path: &Path) -> anyhow::Result<ClusterConfig> {
+    pub(crate) fn load(path: &Path) -> anyhow::Result<ClusterConfig> {
         let text = std::fs::read_to_string(path)
             .with_context(|| format!("cannot read the cluster config {}", path.display()))?;
         let c: ClusterConfig = toml::from_str(&text).with_context(|| {
@@ -244,13 +244,13 @@ impl ClusterConfig {
     }
 
     /// The configuration as TOML, every setting included.
-    pub fn to_toml(&self) -> anyhow::Result<String> {
+    pub(crate) fn to_toml(&self) -> anyhow::Result<String> {
         toml::to_string_pretty(self).context("writing the configuration as TOML")
     }
 
     /// Checks every setting, names the robot's own task, and returns the effective
     /// configuration; an error names the setting, its value and what would work.
-    pub fn checked(mut self) -> anyhow::Result<ClusterConfig> {
+    pub(crate) fn checked(mut self) -> anyhow::Result<ClusterConfig> {
         Keys::new(&self.cluster).context("setting `cluster`")?;
         // Its form only: TLS and loopback are the launcher's to check, with its flags.
         NetConfig::listen(&self.endpoint).validate_endpoints().context("setting `endpoint`")?;
@@ -317,7 +317,7 @@ impl ClusterConfig {
     }
 
     /// The run folder, `{unix_time}` replaced by `unix_s`.
-    pub fn run_dir_at(&self, unix_s: u64) -> PathBuf {
+    pub(crate) fn run_dir_at(&self, unix_s: u64) -> PathBuf {
         PathBuf::from(self.run_dir.replace("{unix_time}", &unix_s.to_string()))
     }
 }

@@ -18,7 +18,7 @@ struct Shared {
 }
 
 /// The sending half (cloneable: one per callback).
-pub struct InboxSender<T> {
+pub(crate) struct InboxSender<T> {
     tx: mpsc::Sender<(T, usize)>,
     shared: Arc<Shared>,
 }
@@ -30,13 +30,13 @@ impl<T> Clone for InboxSender<T> {
 }
 
 /// The receiving half.
-pub struct InboxReceiver<T> {
+pub(crate) struct InboxReceiver<T> {
     rx: mpsc::Receiver<(T, usize)>,
     shared: Arc<Shared>,
 }
 
 /// A queue that holds at most `limit` bytes of messages.
-pub fn inbox<T>(limit: usize) -> (InboxSender<T>, InboxReceiver<T>) {
+pub(crate) fn inbox<T>(limit: usize) -> (InboxSender<T>, InboxReceiver<T>) {
     let (tx, rx) = mpsc::channel();
     let shared =
         Arc::new(Shared { bytes: Mutex::new(0), freed: Condvar::new(), limit, closed: AtomicBool::new(false) });
@@ -46,7 +46,7 @@ pub fn inbox<T>(limit: usize) -> (InboxSender<T>, InboxReceiver<T>) {
 impl<T> InboxSender<T> {
     /// Queues `item` of `size` bytes, waiting while that would pass the bound; false if the
     /// receiver is gone.
-    pub fn send(&self, item: T, size: usize) -> bool {
+    pub(crate) fn send(&self, item: T, size: usize) -> bool {
         let s = &self.shared;
         let mut bytes = s.bytes.lock().unwrap_or_else(|p| p.into_inner());
         while *bytes > 0 && *bytes + size > s.limit {
@@ -61,7 +61,7 @@ impl<T> InboxSender<T> {
     }
 
     /// Queues `item` only if it fits now (for requests that are better refused than waited on).
-    pub fn try_send(&self, item: T, size: usize) -> bool {
+    pub(crate) fn try_send(&self, item: T, size: usize) -> bool {
         let s = &self.shared;
         let mut bytes = s.bytes.lock().unwrap_or_else(|p| p.into_inner());
         if *bytes > 0 && *bytes + size > s.limit {
@@ -81,14 +81,14 @@ impl<T> InboxReceiver<T> {
     }
 
     /// The next message, waiting at most `timeout`.
-    pub fn recv_timeout(&self, timeout: Duration) -> Result<T, RecvTimeoutError> {
+    pub(crate) fn recv_timeout(&self, timeout: Duration) -> Result<T, RecvTimeoutError> {
         let (item, size) = self.rx.recv_timeout(timeout)?;
         self.took(size);
         Ok(item)
     }
 
     /// The next message if one is queued.
-    pub fn try_recv(&self) -> Option<T> {
+    pub(crate) fn try_recv(&self) -> Option<T> {
         let (item, size) = self.rx.try_recv().ok()?;
         self.took(size);
         Some(item)

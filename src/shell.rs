@@ -17,25 +17,25 @@ use zenoh::Wait;
 
 /// How a role joins its cluster.
 #[derive(clap::Args, Debug, Clone)]
-pub struct NetArgs {
+pub(crate) struct NetArgs {
     /// Endpoint of the cluster to join (the launcher listens there), e.g. tcp/127.0.0.1:7447.
     #[arg(long, default_value = DEFAULT_ENDPOINT)]
-    pub connect: String,
+    pub(crate) connect: String,
     /// Cluster name: the `<cluster>` in every key `rwm/<cluster>/...`.
     #[arg(long, default_value = "default")]
-    pub cluster: String,
+    pub(crate) cluster: String,
     /// Also find peers by multicast scouting (off by default: explicit endpoints only).
     #[arg(long)]
-    pub multicast: bool,
+    pub(crate) multicast: bool,
     /// This process's TLS credentials (a folder with ca.pem, cert.pem and key.pem, from
     /// `rwm credentials issue` or `rwm launch --tls`), for a quic/HOST:PORT endpoint.
     #[arg(long)]
-    pub credentials: Option<std::path::PathBuf>,
+    pub(crate) credentials: Option<std::path::PathBuf>,
 }
 
 impl NetArgs {
     /// The validated keys and network configuration.
-    pub fn resolve(&self) -> anyhow::Result<(Keys, NetConfig)> {
+    pub(crate) fn resolve(&self) -> anyhow::Result<(Keys, NetConfig)> {
         let keys = Keys::new(&self.cluster)?;
         let mut net = NetConfig::connect(&self.connect);
         net.multicast = self.multicast;
@@ -47,11 +47,11 @@ impl NetArgs {
 
 /// A process-wide flag set by SIGINT, SIGTERM or SIGHUP.
 #[derive(Clone)]
-pub struct StopFlag(Arc<AtomicBool>);
+pub(crate) struct StopFlag(Arc<AtomicBool>);
 
 impl StopFlag {
     /// The flag, with the signal handler installed on first use.
-    pub fn install() -> anyhow::Result<StopFlag> {
+    pub(crate) fn install() -> anyhow::Result<StopFlag> {
         static FLAG: OnceLock<Arc<AtomicBool>> = OnceLock::new();
         if let Some(f) = FLAG.get() {
             return Ok(StopFlag(f.clone()));
@@ -64,15 +64,15 @@ impl StopFlag {
     }
     /// A flag no signal sets (for tests).
     #[cfg(test)]
-    pub fn manual() -> StopFlag {
+    pub(crate) fn manual() -> StopFlag {
         StopFlag(Arc::new(AtomicBool::new(false)))
     }
     /// Whether a stop was asked for.
-    pub fn is_set(&self) -> bool {
+    pub(crate) fn is_set(&self) -> bool {
         self.0.load(Ordering::SeqCst)
     }
     /// Sleeps up to `d`, waking early on a stop; returns whether a stop was asked for.
-    pub fn sleep(&self, d: Duration) -> bool {
+    pub(crate) fn sleep(&self, d: Duration) -> bool {
         let end = std::time::Instant::now() + d;
         while std::time::Instant::now() < end {
             if self.is_set() {
@@ -85,7 +85,7 @@ impl StopFlag {
 }
 
 /// Publishes one process's metrics on `metrics/<role>/<id>` (may drop under load).
-pub struct Metrics {
+pub(crate) struct Metrics {
     publisher: zenoh::pubsub::Publisher<'static>,
     role: Role,
     id: String,
@@ -93,7 +93,7 @@ pub struct Metrics {
 
 impl Metrics {
     /// A publisher for `role`/`id`.
-    pub fn new(session: &zenoh::Session, keys: &Keys, role: Role, id: &str) -> anyhow::Result<Metrics> {
+    pub(crate) fn new(session: &zenoh::Session, keys: &Keys, role: Role, id: &str) -> anyhow::Result<Metrics> {
         let publisher = session
             .declare_publisher(keys.metrics(role, id))
             .congestion_control(CongestionControl::Drop)
@@ -103,7 +103,7 @@ impl Metrics {
     }
 
     /// Publishes `scalars` at `step`.
-    pub fn publish(&self, step: u64, scalars: &[(&str, f64)]) {
+    pub(crate) fn publish(&self, step: u64, scalars: &[(&str, f64)]) {
         let scalars: BTreeMap<String, f64> = scalars.iter().map(|&(k, v)| (k.to_owned(), v)).collect();
         let msg = MetricsMessage::now(self.role.as_str(), &self.id, step, scalars);
         if let Err(e) = self.publisher.put(msg.to_bytes()).wait() {
@@ -113,7 +113,7 @@ impl Metrics {
 }
 
 /// Declares this process alive on `alive/<role>/<id>` until dropped.
-pub fn declare_alive(
+pub(crate) fn declare_alive(
     session: &zenoh::Session,
     keys: &Keys,
     role: Role,
@@ -127,7 +127,7 @@ pub fn declare_alive(
 }
 
 /// Ids of the processes of `role` currently alive.
-pub fn alive_ids(session: &zenoh::Session, keys: &Keys, role: Role, timeout: Duration) -> Vec<String> {
+pub(crate) fn alive_ids(session: &zenoh::Session, keys: &Keys, role: Role, timeout: Duration) -> Vec<String> {
     let Ok(replies) = session.liveliness().get(keys.alive_of(role)).timeout(timeout).wait() else {
         return Vec::new();
     };
@@ -143,12 +143,12 @@ pub fn alive_ids(session: &zenoh::Session, keys: &Keys, role: Role, timeout: Dur
 }
 
 /// A default process id: `<prefix>-<pid>`.
-pub fn default_id(prefix: &str) -> String {
+pub(crate) fn default_id(prefix: &str) -> String {
     format!("{prefix}-{}", std::process::id())
 }
 
 /// Logs to stderr, level from `RUST_LOG` (default `info`, zenoh at `warn`).
-pub fn init_logging() {
+pub(crate) fn init_logging() {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn,zenoh_transport=warn"));
     let _ =
@@ -156,18 +156,18 @@ pub fn init_logging() {
 }
 
 /// Counts a bad message and logs it, at most once per second per process.
-pub struct BadMessages {
+pub(crate) struct BadMessages {
     count: u64,
     last_log: Option<std::time::Instant>,
 }
 
 impl BadMessages {
     /// No bad message yet.
-    pub fn new() -> Self {
+    pub(crate) fn new() -> Self {
         BadMessages { count: 0, last_log: None }
     }
     /// Counts one and logs it (rate-limited).
-    pub fn record(&mut self, key: &str, err: &dyn std::fmt::Display) {
+    pub(crate) fn record(&mut self, key: &str, err: &dyn std::fmt::Display) {
         self.count += 1;
         if self.last_log.is_none_or(|t| t.elapsed() > Duration::from_secs(1)) {
             tracing::warn!(key, total = self.count, "dropped a message that does not decode: {err}");
@@ -175,7 +175,7 @@ impl BadMessages {
         }
     }
     /// How many so far.
-    pub fn count(&self) -> u64 {
+    pub(crate) fn count(&self) -> u64 {
         self.count
     }
 }
@@ -187,7 +187,7 @@ impl Default for BadMessages {
 }
 
 /// The first `RobotSpec` that answers a query on `key` within `timeout`.
-pub fn query_spec(session: &zenoh::Session, key: String, timeout: Duration) -> Option<rwm_protocol::RobotSpec> {
+pub(crate) fn query_spec(session: &zenoh::Session, key: String, timeout: Duration) -> Option<rwm_protocol::RobotSpec> {
     use rwm_protocol::Wire;
     let replies = session.get(key).timeout(timeout).wait().ok()?;
     while let Ok(reply) = replies.recv() {
@@ -202,38 +202,38 @@ pub fn query_spec(session: &zenoh::Session, key: String, timeout: Duration) -> O
 
 /// Which robot and task a role works with.
 #[derive(clap::Args, Debug, Clone)]
-pub struct RobotArgs {
+pub(crate) struct RobotArgs {
     /// Robot: a built-in name (pendulum, cartpole, anymal, g1, arm7) or a path to a .urdf file.
     #[arg(long, default_value_t = RobotConfig::default().name)]
-    pub robot: String,
+    pub(crate) robot: String,
     /// Task (default: the robot's own task, e.g. pendulum_swingup; with --binding, the binding's).
     #[arg(long)]
-    pub task: Option<String>,
+    pub(crate) task: Option<String>,
     /// Robot binding file (TOML): the task's roles on the robot's own joint and link names,
     /// gains and pose, so a published URDF runs unedited (actors/robots/bindings/*.toml).
     #[arg(long)]
-    pub binding: Option<PathBuf>,
+    pub(crate) binding: Option<PathBuf>,
 }
 
 impl RobotArgs {
     /// The binding file, read and checked.
-    pub fn load_binding(&self) -> anyhow::Result<Option<rwm_actors::RobotBinding>> {
+    pub(crate) fn load_binding(&self) -> anyhow::Result<Option<rwm_actors::RobotBinding>> {
         Ok(self.binding.as_deref().map(rwm_actors::RobotBinding::load).transpose()?)
     }
 }
 
 /// The robot and task of a role that can also take them from `--config` (`[robot]`).
 #[derive(clap::Args, Debug, Clone)]
-pub struct ClusterRobotArgs {
+pub(crate) struct ClusterRobotArgs {
     /// Robot: a built-in name (pendulum, cartpole, anymal, g1, arm7) or a path to a .urdf
     /// file (`robot.name`).
     #[arg(long, default_value_t = RobotConfig::default().name, conflicts_with = "config")]
-    pub robot: String,
+    pub(crate) robot: String,
     /// Task (default: the robot's own task, e.g. pendulum_swingup) (`robot.task`).
     #[arg(long, conflicts_with = "config")]
-    pub task: Option<String>,
+    pub(crate) task: Option<String>,
     /// Robot binding file (TOML) mapping the task's roles to the robot's own names
     /// (`robot.binding`; actors/robots/bindings/*.toml).
     #[arg(long, conflicts_with = "config")]
-    pub binding: Option<PathBuf>,
+    pub(crate) binding: Option<PathBuf>,
 }

@@ -209,7 +209,7 @@ impl Drop for TwoHosts {
     }
 }
 
-/// The README's two-machine set-up, step by step, on two network namespaces: the CA and an
+/// The two-machine set-up of docs/security.md, step by step, on two network namespaces: the CA and an
 /// actor's credentials made on machine A, `rwm launch --tls` there on its own address; on
 /// machine B an actor with its credentials joins and is recorded. Without TLS the launcher
 /// refuses that address. Needs root for the namespaces.

@@ -60,20 +60,20 @@ pub struct BalanceConfig {
     /// ... of the shoulders and elbows (default: 0.25 rad).
     pub arm_std: f32,
     /// ... of the wrists (default: 0.4 rad).
-    pub wrist_std: f32,
+    pub(crate) wrist_std: f32,
     /// Mean-reversion rate theta of the per-joint noise (default: 1.0 1/s).
-    pub noise_rate: f32,
+    pub(crate) noise_rate: f32,
     /// Stationary std of the lateral sway (default: 0.03 rad).
     pub lateral_sway_std: f32,
     /// Stationary std of the fore-aft sway (default: 0.01 rad; the heel is only 6.5 cm
     /// behind the ankle, see `task::g1`).
     pub fore_aft_sway_std: f32,
     /// Mean-reversion rate of the sway (default: 0.5 1/s).
-    pub sway_rate: f32,
+    pub(crate) sway_rate: f32,
     /// Activity level m, drawn uniformly (default: [0.3, 1.0]).
-    pub activity: [f32; 2],
+    pub(crate) activity: [f32; 2],
     /// Seconds between redraws of an environment's activity level (default: 5 s).
-    pub redraw_s: f32,
+    pub(crate) redraw_s: f32,
     /// Ankle pitch per unit forward gravity component g_x (default: 0.5 rad).
     pub k_pitch: f32,
     /// Ankle pitch per unit pitch rate w_y (default: 0.1 rad per rad/s).
@@ -90,7 +90,7 @@ pub struct BalanceConfig {
     /// Hip roll per unit g_y (default: 0.0 rad).
     pub k_hip_roll: f32,
     /// Joint target change per unit action (default: 0.5 rad, as `g1_velocity`).
-    pub action_scale: f32,
+    pub(crate) action_scale: f32,
 }
 
 impl Default for BalanceConfig {
@@ -123,11 +123,11 @@ impl Default for BalanceConfig {
 /// Where the reflexes find their inputs in `g1_velocity`'s policy observation (99).
 mod pobs {
     /// Base angular velocity (rad/s, base frame).
-    pub const ANG_VEL: usize = 3;
+    pub(crate) const ANG_VEL: usize = 3;
     /// Projected gravity (base frame).
-    pub const GRAVITY: usize = 6;
+    pub(crate) const GRAVITY: usize = 6;
     /// Policy observation dimension.
-    pub const DIM: usize = 99;
+    pub(crate) const DIM: usize = 99;
 }
 
 /// Joint-vector indices of one leg of `g1_velocity`.
@@ -215,9 +215,9 @@ impl BalanceExploration {
         Self { config, joint_std, dt, envs, rng }
     }
 
-    /// The balance exploration for task `task`, if it has one (`g1_velocity`).
-    pub fn for_task(task: &str, config: BalanceConfig, num_envs: usize, seed: u64) -> Option<Self> {
-        (task == "g1_velocity").then(|| Self::g1(config, num_envs, seed))
+    /// The balance exploration for task `task`, if it has one (the G1 velocity tasks).
+    pub(crate) fn for_task(task: &str, config: BalanceConfig, num_envs: usize, seed: u64) -> Option<Self> {
+        crate::task::G1Config::for_task(task).map(|_| Self::g1(config, num_envs, seed))
     }
 
     /// The next actions, each in [-1, 1], from the current policy observations; advances

@@ -31,43 +31,43 @@ pub struct RobotBinding {
     pub task: String,
     /// Folders searched for `package://NAME/...` meshes, relative to the binding file.
     #[serde(default)]
-    pub package_paths: Vec<PathBuf>,
+    pub(crate) package_paths: Vec<PathBuf>,
     /// Actuated joints, in the order of the task's action and joint vectors.
     #[serde(default)]
-    pub joints: Vec<String>,
+    pub(crate) joints: Vec<String>,
     /// Joint targets for a zero action (rad or m), one per joint.
-    pub default_pose: Option<Vec<f32>>,
+    pub(crate) default_pose: Option<Vec<f32>>,
     /// The floating base link (legged tasks).
-    pub base_link: Option<String>,
+    pub(crate) base_link: Option<String>,
     /// The links whose ground contact is foot contact (legged tasks: one per leg).
-    pub feet: Option<Vec<String>>,
+    pub(crate) feet: Option<Vec<String>>,
     /// Links whose ground contact the task penalizes (the quadruped's thighs).
-    pub undesired_contacts: Option<Vec<String>>,
+    pub(crate) undesired_contacts: Option<Vec<String>>,
     /// PD stiffness (N m/rad or N/m) of every actuated joint.
-    pub kp: Option<f32>,
+    pub(crate) kp: Option<f32>,
     /// PD damping (N m s/rad or N s/m).
-    pub kd: Option<f32>,
+    pub(crate) kd: Option<f32>,
     /// Effort limits (N m or N), one per joint, in place of the URDF's `<limit effort>`.
-    pub effort_limits: Option<Vec<f32>>,
+    pub(crate) effort_limits: Option<Vec<f32>>,
     /// Reflected rotor inertia of every actuator (kg m^2 or kg).
-    pub armature: Option<f32>,
+    pub(crate) armature: Option<f32>,
     /// Target change per unit action (rad or m).
-    pub action_scale: Option<f32>,
+    pub(crate) action_scale: Option<f32>,
     /// Physics steps per control step (the control period is the task's).
-    pub substeps: Option<usize>,
+    pub(crate) substeps: Option<usize>,
     /// The link that carries the tool centre point (reach).
-    pub end_effector: Option<String>,
+    pub(crate) end_effector: Option<String>,
     /// The tool centre point in that link's frame (m).
-    pub end_effector_offset: Option<[f32; 3]>,
+    pub(crate) end_effector_offset: Option<[f32; 3]>,
     /// The tool frame's orientation in that link's frame, roll, pitch, yaw (rad, URDF
     /// convention): its z axis points out of the flange, and at the default pose its x axis
     /// should point along -x of the base (reach).
-    pub end_effector_rpy: Option<[f32; 3]>,
+    pub(crate) end_effector_rpy: Option<[f32; 3]>,
     /// The link whose origin is the privileged elbow position (reach).
-    pub elbow: Option<String>,
+    pub(crate) elbow: Option<String>,
     /// The file it was read from (`None` when built in code).
     #[serde(skip)]
-    pub origin: Option<PathBuf>,
+    pub(crate) origin: Option<PathBuf>,
 }
 
 impl RobotBinding {
@@ -82,18 +82,18 @@ impl RobotBinding {
     }
 
     /// `package_paths`, made absolute against the binding file's folder.
-    pub fn package_paths(&self) -> Vec<PathBuf> {
+    pub(crate) fn package_paths(&self) -> Vec<PathBuf> {
         let base = self.origin.as_deref().and_then(Path::parent).unwrap_or(Path::new("."));
         self.package_paths.iter().map(|p| base.join(p)).collect()
     }
 
     /// How the robot description is loaded under `binding` (its package search paths).
-    pub fn load_options(binding: Option<&RobotBinding>) -> crate::LoadOptions {
+    pub(crate) fn load_options(binding: Option<&RobotBinding>) -> crate::LoadOptions {
         crate::LoadOptions { package_paths: binding.map(Self::package_paths).unwrap_or_default(), ..Default::default() }
     }
 
     /// An error about this binding's key `key`.
-    pub fn error(&self, key: &str, message: impl std::fmt::Display) -> ActorError {
+    pub(crate) fn error(&self, key: &str, message: impl std::fmt::Display) -> ActorError {
         ActorError::Binding {
             path: self.origin.clone().unwrap_or_else(|| PathBuf::from("<binding>")),
             message: format!("{key}: {message}"),
@@ -101,7 +101,7 @@ impl RobotBinding {
     }
 
     /// Checks that `values` (when given) has `want` entries, naming the key.
-    pub fn check_len<T>(&self, key: &str, values: Option<&[T]>, want: usize) -> Result<(), ActorError> {
+    pub(crate) fn check_len<T>(&self, key: &str, values: Option<&[T]>, want: usize) -> Result<(), ActorError> {
         match values {
             Some(v) if v.len() != want => {
                 Err(self.error(key, format!("has {} entries; task {} needs {want}, in its order", v.len(), self.task)))

@@ -1,6 +1,6 @@
 //! The check before a quadruped runs a task: does the bound robot stand at zero action,
 //! do its feet report ground contact, are the bound contact links real colliders, and how
-//! fast does it step. `rwm check-robot` prints it; the README's table of published robots
+//! fast does it step. `rwm check-robot` prints it; the table of published robots in docs/results.md
 //! comes from it.
 use std::time::Instant;
 
@@ -46,7 +46,7 @@ pub struct StandingCheck {
     /// Share of the control steps each foot (in the binding's order) touched the ground.
     pub foot_contact: Vec<f64>,
     /// Share of the control steps each undesired-contact link touched the ground.
-    pub undesired_contact: Vec<f64>,
+    pub(crate) undesired_contact: Vec<f64>,
     /// Environment control steps per second of wall time (one thread).
     pub steps_per_second: f64,
     /// What looks wrong, one sentence each (empty: nothing).
@@ -84,8 +84,8 @@ pub fn check_standing(
             let (feet, thighs) = (config.foot_links.clone(), config.thigh_links.clone());
             (Box::new(AnymalVelocity::new(config)), feet, thighs, Contact::Flags)
         }
-        "g1_velocity" => {
-            let mut config = G1Config::default();
+        g1 if G1Config::for_task(g1).is_some() => {
+            let mut config = G1Config::for_task(g1).unwrap_or_default();
             if let Some(b) = binding {
                 config = config.with_binding(b)?;
             }
@@ -210,7 +210,7 @@ pub struct HoldingCheck {
     /// The task.
     pub task: String,
     /// Arms simulated side by side.
-    pub envs: usize,
+    pub(crate) envs: usize,
     /// Seconds of robot time each held.
     pub seconds: f64,
     /// Largest |q - q0| of any joint at the end (rad): the sag under gravity.
@@ -219,7 +219,7 @@ pub struct HoldingCheck {
     pub tcp_height: f64,
     /// The TCP frame's z axis at the end, in the base frame (the task's commands point it
     /// down: about (0, 0, -1)).
-    pub tcp_axis_z: [f64; 3],
+    pub(crate) tcp_axis_z: [f64; 3],
     /// Environment control steps per second of wall time (one thread).
     pub steps_per_second: f64,
     /// What looks wrong, one sentence each (empty: nothing).

@@ -21,22 +21,22 @@ use rand_distr::{Distribution, StandardNormal};
 #[derive(Debug, Clone, PartialEq)]
 pub struct ExplorationConfig {
     /// Sinusoids per action element (default: 3).
-    pub sinusoids: usize,
+    pub(crate) sinusoids: usize,
     /// Lowest frequency (default: 0.1 Hz).
-    pub min_hz: f32,
+    pub(crate) min_hz: f32,
     /// Highest frequency (default: 1.5 Hz).
-    pub max_hz: f32,
+    pub(crate) max_hz: f32,
     /// OU mean-reversion rate theta (default: 2.0 1/s).
-    pub ou_rate: f32,
+    pub(crate) ou_rate: f32,
     /// OU stationary standard deviation sigma (default: 0.3).
-    pub ou_std: f32,
+    pub(crate) ou_std: f32,
     /// Smallest per-environment gain g (default: 0.3).
-    pub min_gain: f32,
+    pub(crate) min_gain: f32,
     /// Largest per-environment gain g (default: 3.0; above 1 the sum saturates, which
     /// gives bang-bang pushes).
-    pub max_gain: f32,
+    pub(crate) max_gain: f32,
     /// Seconds between redraws of an environment's sinusoids and gain (default: 5 s).
-    pub redraw_s: f32,
+    pub(crate) redraw_s: f32,
 }
 
 impl Default for ExplorationConfig {

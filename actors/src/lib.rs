@@ -25,35 +25,34 @@
 
 #![cfg_attr(test, allow(clippy::unwrap_used))]
 
-pub mod balance_exploration;
-pub mod binding;
+pub(crate) mod balance_exploration;
+pub(crate) mod binding;
 pub mod check;
-pub mod data_policy;
-pub mod error;
-pub mod exploration;
-pub mod reach_exploration;
-pub mod robot;
-pub mod scripted_gait;
+pub(crate) mod data_policy;
+pub(crate) mod error;
+pub(crate) mod exploration;
+pub(crate) mod reach_exploration;
+pub(crate) mod robot;
+pub(crate) mod scripted_gait;
 pub mod sim;
 pub mod step_batch;
 pub mod task;
 pub mod urdf;
 pub mod vec_env;
-pub mod wire;
+pub(crate) mod wire;
 
 use std::path::Path;
 
 pub use balance_exploration::{BalanceConfig, BalanceExploration};
 pub use binding::RobotBinding;
 pub use data_policy::DataPolicy;
-pub use error::{ActorError, RobotError, UrdfError};
+pub use error::{ActorError, RobotError};
 pub use exploration::{Exploration, ExplorationConfig};
-pub use reach_exploration::{ReachExploration, ReachExplorationConfig};
-pub use robot::{Robot, RobotInfo};
+pub use robot::Robot;
 pub use scripted_gait::{GaitConfig, ScriptedGait};
 pub use step_batch::{StepBatch, Transition};
-pub use task::{Field, Layout, RewardOutput, RewardState, RewardTerm, SimTask, Task, TaskLayouts};
-pub use urdf::{urdf_digest, LoadOptions, RobotModel};
+pub use task::{RewardState, SimTask, Task};
+pub use urdf::{LoadOptions, RobotModel};
 pub use vec_env::VecEnv;
 pub use wire::spec_of;
 
@@ -78,17 +77,20 @@ pub const BUILTIN_ROBOTS: [BuiltinRobot; 5] = [
 ];
 
 /// Names of the tasks [`task_by_name`] knows.
-pub const TASKS: [&str; 5] = ["pendulum_swingup", "cartpole_swingup", "anymal_velocity", "g1_velocity", "arm_reach"];
+pub const TASKS: [&str; 6] =
+    ["pendulum_swingup", "cartpole_swingup", "anymal_velocity", "g1_velocity", "g1_velocity_table_s6", "arm_reach"];
 
 /// The task called `name` with its default settings, as a simulator task.
-pub fn sim_task_by_name(name: &str) -> Result<Box<dyn SimTask>, ActorError> {
+pub(crate) fn sim_task_by_name(name: &str) -> Result<Box<dyn SimTask>, ActorError> {
     match name {
         "pendulum_swingup" => Ok(Box::new(task::PendulumSwingup::default())),
         "cartpole_swingup" => Ok(Box::new(task::CartpoleSwingup::default())),
         "anymal_velocity" => Ok(Box::new(task::AnymalVelocity::default())),
-        "g1_velocity" => Ok(Box::new(task::G1Velocity::default())),
         "arm_reach" => Ok(Box::new(task::ArmReach::default())),
-        _ => Err(ActorError::UnknownTask { name: name.to_string(), known: TASKS.to_vec() }),
+        g1 => match task::G1Config::for_task(g1) {
+            Some(config) => Ok(Box::new(task::G1Velocity::new(config))),
+            None => Err(ActorError::UnknownTask { name: name.to_string(), known: TASKS.to_vec() }),
+        },
     }
 }
 
@@ -96,14 +98,17 @@ pub fn sim_task_by_name(name: &str) -> Result<Box<dyn SimTask>, ActorError> {
 /// take a binding: `anymal_velocity` (any 12-joint quadruped), `g1_velocity` (29-joint
 /// humanoids in the G1's joint order), `arm_reach` (any serial arm of 6 or more joints),
 /// `pendulum_swingup`.
-pub fn sim_task_with_binding(binding: &RobotBinding) -> Result<Box<dyn SimTask>, ActorError> {
+pub(crate) fn sim_task_with_binding(binding: &RobotBinding) -> Result<Box<dyn SimTask>, ActorError> {
     match binding.task.as_str() {
         "anymal_velocity" => Ok(Box::new(task::AnymalVelocity::new(task::anymal::AnymalConfig::default().with_binding(binding)?))),
         "pendulum_swingup" => {
             Ok(Box::new(task::PendulumSwingup::new(task::pendulum::PendulumConfig::default().with_binding(binding)?)))
         }
         "arm_reach" => Ok(Box::new(task::ArmReach::new(task::ArmReachConfig::default().with_binding(binding)?))),
-        "g1_velocity" => Ok(Box::new(task::G1Velocity::new(task::G1Config::default().with_binding(binding)?))),
+        g1 if task::G1Config::for_task(g1).is_some() => {
+            let config = task::G1Config::for_task(g1).unwrap_or_default().with_binding(binding)?;
+            Ok(Box::new(task::G1Velocity::new(config)))
+        }
         other if TASKS.contains(&other) => Err(binding.error(
             "task",
             format!("{other} does not take a binding yet (anymal_velocity, g1_velocity, arm_reach and pendulum_swingup do); name the robot's parts as the built-in robot's"),
@@ -140,16 +145,18 @@ pub fn task_by_name(name: &str) -> Result<Box<dyn Task>, ActorError> {
         "pendulum_swingup" => Ok(Box::new(task::PendulumSwingup::default())),
         "cartpole_swingup" => Ok(Box::new(task::CartpoleSwingup::default())),
         "anymal_velocity" => Ok(Box::new(task::AnymalVelocity::default())),
-        "g1_velocity" => Ok(Box::new(task::G1Velocity::default())),
         "arm_reach" => Ok(Box::new(task::ArmReach::default())),
-        _ => Err(ActorError::UnknownTask { name: name.to_string(), known: TASKS.to_vec() }),
+        g1 => match task::G1Config::for_task(g1) {
+            Some(config) => Ok(Box::new(task::G1Velocity::new(config))),
+            None => Err(ActorError::UnknownTask { name: name.to_string(), known: TASKS.to_vec() }),
+        },
     }
 }
 
 /// The robot model called `name_or_path`: a built-in robot name, or a path to a `.urdf`
 /// file (meshes resolved with `options`). Returns the model and, for a built-in robot, its
 /// default task.
-pub fn robot_model_by_name(
+pub(crate) fn robot_model_by_name(
     name_or_path: &str,
     options: LoadOptions,
 ) -> Result<(RobotModel, Option<&'static str>), ActorError> {
@@ -204,6 +211,7 @@ pub fn robot_with_binding(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::urdf::urdf_digest;
 
     #[test]
     fn every_builtin_robot_runs_its_task() {

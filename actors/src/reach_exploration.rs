@@ -11,15 +11,15 @@ use rand::{Rng, SeedableRng};
 
 /// Settings of [`ReachExploration`].
 #[derive(Debug, Clone, PartialEq)]
-pub struct ReachExplorationConfig {
+pub(crate) struct ReachExplorationConfig {
     /// Commands are uniform in [-range, range] per action element (default: 1.0).
-    pub range: f32,
+    pub(crate) range: f32,
     /// Shortest hold of a command (default: 0.5 s).
-    pub hold_min_s: f32,
+    pub(crate) hold_min_s: f32,
     /// Longest hold of a command (default: 2.5 s).
-    pub hold_max_s: f32,
+    pub(crate) hold_max_s: f32,
     /// Largest change of an action element per second (default: 1.5 1/s).
-    pub rate: f32,
+    pub(crate) rate: f32,
 }
 
 impl Default for ReachExplorationConfig {
@@ -45,7 +45,7 @@ pub struct ReachExploration {
 
 impl ReachExploration {
     /// Exploration seeded by `seed`, starting from a zero action.
-    pub fn new(config: ReachExplorationConfig, num_envs: usize, act_dim: usize, dt: f32, seed: u64) -> Self {
+    pub(crate) fn new(config: ReachExplorationConfig, num_envs: usize, act_dim: usize, dt: f32, seed: u64) -> Self {
         let rngs =
             (0..num_envs).map(|i| StdRng::seed_from_u64(seed.wrapping_mul(1_000_003).wrapping_add(i as u64))).collect();
         Self {
@@ -60,7 +60,7 @@ impl ReachExploration {
     }
 
     /// The next actions, each in [-range, range]. Shape: `out`: `[num_envs, act_dim]`.
-    pub fn act(&mut self, out: &mut [f32]) {
+    pub(crate) fn act(&mut self, out: &mut [f32]) {
         let c = &self.config;
         let step = c.rate * self.dt;
         let a = self.act_dim.max(1);

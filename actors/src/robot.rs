@@ -25,11 +25,11 @@ use crate::task::TaskLayouts;
 #[derive(Debug, Clone, PartialEq)]
 pub struct RobotInfo {
     /// Robot name (`<robot name>` of the URDF).
-    pub robot: String,
+    pub(crate) robot: String,
     /// Task name.
     pub task: String,
     /// SHA-256 of the URDF text (hex).
-    pub urdf_digest: String,
+    pub(crate) urdf_digest: String,
     /// Control period (s).
     pub dt: f64,
     /// Physics substeps per control step (1 for a real robot).

@@ -46,21 +46,21 @@ use rand_distr::{Distribution, StandardNormal};
 
 /// The joints of one leg, as indices into the action vector, and its place in the trot.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct GaitLeg {
+pub(crate) struct GaitLeg {
     /// Hip abduction/adduction joint.
-    pub haa: usize,
+    pub(crate) haa: usize,
     /// Hip flexion/extension joint.
-    pub hfe: usize,
+    pub(crate) hfe: usize,
     /// Knee flexion/extension joint.
-    pub kfe: usize,
+    pub(crate) kfe: usize,
     /// True for a front leg (its knee flexes towards negative angles).
-    pub front: bool,
+    pub(crate) front: bool,
     /// Phase offset in the cycle (rad): 0 for one diagonal, pi for the other.
-    pub phase: f32,
+    pub(crate) phase: f32,
 }
 
 /// The legs of `anymal_velocity`'s joint order (LF, RF, LH, RH; HAA, HFE, KFE each).
-pub const ANYMAL_LEGS: [GaitLeg; 4] = [
+pub(crate) const ANYMAL_LEGS: [GaitLeg; 4] = [
     GaitLeg { haa: 0, hfe: 1, kfe: 2, front: true, phase: 0.0 },
     GaitLeg { haa: 3, hfe: 4, kfe: 5, front: true, phase: PI },
     GaitLeg { haa: 6, hfe: 7, kfe: 8, front: false, phase: PI },
@@ -102,20 +102,20 @@ pub struct GaitConfig {
 
 /// Where the reflex finds its input in a policy observation.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct GaitInputs {
+pub(crate) struct GaitInputs {
     /// Index of the base linear velocity (m/s, base frame).
-    pub lin_vel: usize,
+    pub(crate) lin_vel: usize,
     /// Index of the base roll rate w_x (rad/s, base frame).
-    pub ang_vel: usize,
+    pub(crate) ang_vel: usize,
     /// Index of the projected gravity (unit vector, base frame).
-    pub gravity: usize,
+    pub(crate) gravity: usize,
     /// Policy observation dimension.
-    pub dim: usize,
+    pub(crate) dim: usize,
 }
 
 /// `anymal_velocity`'s policy observation: base linear velocity at 0..3, angular velocity
 /// at 3..6, projected gravity at 6..9, of 48.
-pub const ANYMAL_INPUTS: GaitInputs = GaitInputs { lin_vel: 0, ang_vel: 3, gravity: 6, dim: 48 };
+pub(crate) const ANYMAL_INPUTS: GaitInputs = GaitInputs { lin_vel: 0, ang_vel: 3, gravity: 6, dim: 48 };
 
 impl Default for GaitConfig {
     fn default() -> Self {
@@ -196,7 +196,7 @@ fn draw_params(c: &GaitConfig, rng: &mut StdRng) -> GaitParams {
 impl ScriptedGait {
     /// A gait over `legs` for `num_envs` environments with `act_dim` actions, stepped every
     /// `dt` seconds, reading its reflex inputs at `inputs`, seeded by `seed`.
-    pub fn new(
+    pub(crate) fn new(
         config: GaitConfig,
         legs: &[GaitLeg],
         inputs: GaitInputs,
@@ -221,7 +221,7 @@ impl ScriptedGait {
     /// Spreads the action noise over the environments: environment e of n gets the
     /// stationary std `max_std (e + 1) / n`, so that one recording holds gentle and rough
     /// deviations from the trot (the actions a learning policy tries), not only 0.05.
-    pub fn spread_noise(&mut self, max_std: f32) {
+    pub(crate) fn spread_noise(&mut self, max_std: f32) {
         let n = self.envs.len().max(1) as f32;
         for (e, env) in self.envs.iter_mut().enumerate() {
             env.noise_std = max_std * (e as f32 + 1.0) / n;

@@ -12,13 +12,13 @@ use crate::task::TaskLayouts;
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct StepBatch {
     /// Observation dimension (columns of `obs` and `next_obs`).
-    pub obs_dim: usize,
+    pub(crate) obs_dim: usize,
     /// Action dimension.
-    pub act_dim: usize,
+    pub(crate) act_dim: usize,
     /// Privileged dimension.
-    pub priv_dim: usize,
+    pub(crate) priv_dim: usize,
     /// Command dimension (may be 0).
-    pub cmd_dim: usize,
+    pub(crate) cmd_dim: usize,
     /// Environment index. Shape: `[len]`.
     pub env: Vec<u32>,
     /// Per-environment episode counter, from 0. Shape: `[len]`.
@@ -49,9 +49,9 @@ pub struct StepBatch {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Transition<'a> {
     /// Environment index.
-    pub env: u32,
+    pub(crate) env: u32,
     /// Episode counter.
-    pub episode: u64,
+    pub(crate) episode: u64,
     /// Step t within the episode.
     pub step: u32,
     /// o_t.
@@ -147,7 +147,7 @@ impl StepBatch {
     }
 
     /// Appends one transition (slices must have the batch's dimensions).
-    pub fn push(&mut self, t: &Transition<'_>) {
+    pub(crate) fn push(&mut self, t: &Transition<'_>) {
         debug_assert_eq!(t.obs.len(), self.obs_dim);
         debug_assert_eq!(t.action.len(), self.act_dim);
         debug_assert_eq!(t.next_privileged.len(), self.priv_dim);
@@ -166,7 +166,8 @@ impl StepBatch {
     }
 
     /// True if every column has `len` rows of its dimension.
-    pub fn is_consistent(&self) -> bool {
+    #[cfg(test)]
+    pub(crate) fn is_consistent(&self) -> bool {
         let n = self.len();
         self.episode.len() == n
             && self.step.len() == n

@@ -20,7 +20,7 @@ use crate::error::UrdfError;
 
 /// The kind of a URDF joint that the simulator models.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum JointKind {
+pub(crate) enum JointKind {
     /// Hinge with position limits (rad).
     Revolute,
     /// Hinge without limits (rad; the angle is not wrapped by the physics).
@@ -33,12 +33,12 @@ pub enum JointKind {
 
 impl JointKind {
     /// True for joints with one degree of freedom.
-    pub fn is_movable(self) -> bool {
+    pub(crate) fn is_movable(self) -> bool {
         !matches!(self, JointKind::Fixed)
     }
 
     /// True for joints whose coordinate is an angle (rad) rather than a length (m).
-    pub fn is_angular(self) -> bool {
+    pub(crate) fn is_angular(self) -> bool {
         matches!(self, JointKind::Revolute | JointKind::Continuous)
     }
 }
@@ -47,25 +47,21 @@ impl JointKind {
 #[derive(Debug, Clone)]
 pub struct JointSpec {
     /// URDF joint name.
-    pub name: String,
+    pub(crate) name: String,
     /// Joint type.
-    pub kind: JointKind,
-    /// Parent link name.
-    pub parent: String,
-    /// Child link name.
-    pub child: String,
+    pub(crate) kind: JointKind,
     /// Lower position limit (rad or m; `-inf` for continuous joints).
-    pub lower: f64,
+    #[cfg(test)]
+    pub(crate) lower: f64,
     /// Upper position limit (rad or m; `+inf` for continuous joints).
-    pub upper: f64,
+    #[cfg(test)]
+    pub(crate) upper: f64,
     /// Effort limit of the actuator, `<limit effort>` (N m or N).
     pub effort: f64,
-    /// Velocity limit, `<limit velocity>` (rad/s or m/s); recorded, not enforced.
-    pub velocity: f64,
     /// Viscous joint damping, `<dynamics damping>` (N m s/rad or N s/m; default 0).
-    pub damping: f64,
+    pub(crate) damping: f64,
     /// Dry joint friction, `<dynamics friction>` (N m or N; default 0).
-    pub friction: f64,
+    pub(crate) friction: f64,
     /// Index of this joint in the rapier-urdf joint list, `None` if it was merged away
     /// (a fixed joint to an empty link).
     pub(crate) rapier_index: Option<usize>,
@@ -75,13 +71,13 @@ pub struct JointSpec {
 #[derive(Debug, Clone)]
 pub struct RobotModel {
     /// `<robot name>` from the URDF.
-    pub name: String,
+    pub(crate) name: String,
     /// Where the URDF came from: its path, or `builtin:<name>`.
-    pub origin: String,
+    pub(crate) origin: String,
     /// SHA-256 of the URDF text, lower-case hex (64 characters).
-    pub urdf_digest: String,
+    pub(crate) urdf_digest: String,
     /// All joints, in URDF order.
-    pub joints: Vec<JointSpec>,
+    pub(crate) joints: Vec<JointSpec>,
     /// Names of the links that have a rigid body, in the order of `rapier.links`.
     pub(crate) body_links: Vec<String>,
     /// Bodies, colliders and joints ready to insert into a physics world.
@@ -92,23 +88,24 @@ pub struct RobotModel {
 #[derive(Debug, Clone)]
 pub struct LoadOptions {
     /// Fix the root link to the world (default: `true`; set `false` for floating-base robots).
-    pub fixed_base: bool,
+    pub(crate) fixed_base: bool,
     /// Folders searched for `package://NAME/...` mesh paths before `ROS_PACKAGE_PATH` and
     /// the URDF's own ancestors (see [`resolve_mesh`]).
-    pub package_paths: Vec<PathBuf>,
+    pub(crate) package_paths: Vec<PathBuf>,
     /// How collision meshes become colliders (default: convex hulls).
-    pub mesh_colliders: MeshColliders,
+    pub(crate) mesh_colliders: MeshColliders,
 }
 
 /// The shape a collision mesh becomes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum MeshColliders {
+pub(crate) enum MeshColliders {
     /// Its convex hull: fast contacts, what published robots' `*_convex.stl` meshes are
     /// made for. A triangle mesh of a real robot's links (thousands of triangles each) made
     /// the humanoid step at 4-7 environment steps/s.
     #[default]
     ConvexHull,
     /// The triangles as they are (exact, slow, and hollow: a triangle mesh has no inside).
+    #[cfg(test)]
     TriMesh,
 }
 
@@ -129,7 +126,11 @@ impl Default for LoadOptions {
 /// - anything else: relative to the URDF's folder `mesh_dir` (or absolute).
 ///
 /// Returns every path tried when none exists.
-pub fn resolve_mesh(filename: &str, mesh_dir: &Path, package_paths: &[PathBuf]) -> Result<PathBuf, Vec<PathBuf>> {
+pub(crate) fn resolve_mesh(
+    filename: &str,
+    mesh_dir: &Path,
+    package_paths: &[PathBuf],
+) -> Result<PathBuf, Vec<PathBuf>> {
     if let Some(path) = filename.strip_prefix("file://") {
         let p = PathBuf::from(path);
         return if p.is_file() { Ok(p) } else { Err(vec![p]) };
@@ -161,13 +162,13 @@ pub fn resolve_mesh(filename: &str, mesh_dir: &Path, package_paths: &[PathBuf]) 
 }
 
 /// SHA-256 of a URDF text as 64 lower-case hex characters.
-pub fn urdf_digest(urdf_text: &str) -> String {
+pub(crate) fn urdf_digest(urdf_text: &str) -> String {
     rwm_protocol::spec::sha256_hex(urdf_text.as_bytes())
 }
 
 impl RobotModel {
     /// Loads a URDF file; meshes are looked up relative to the file's folder.
-    pub fn from_file(path: &Path, options: LoadOptions) -> Result<Self, UrdfError> {
+    pub(crate) fn from_file(path: &Path, options: LoadOptions) -> Result<Self, UrdfError> {
         let text =
             std::fs::read_to_string(path).map_err(|source| UrdfError::Read { path: path.to_path_buf(), source })?;
         let mesh_dir = path.parent().map(Path::to_path_buf).unwrap_or_else(|| PathBuf::from("."));
@@ -190,6 +191,7 @@ impl RobotModel {
             rigid_body_blueprint: RigidBodyBuilder::dynamic().can_sleep(false),
             mesh_converter: Some(match options.mesh_colliders {
                 MeshColliders::ConvexHull => MeshConverter::ConvexHull,
+                #[cfg(test)]
                 MeshColliders::TriMesh => MeshConverter::TriMesh,
             }),
             ..UrdfLoaderOptions::default()
@@ -212,7 +214,7 @@ impl RobotModel {
     }
 
     /// Names of the movable (one degree of freedom) joints, in URDF order.
-    pub fn movable_joints(&self) -> Vec<String> {
+    pub(crate) fn movable_joints(&self) -> Vec<String> {
         self.joints.iter().filter(|j| j.kind.is_movable()).map(|j| j.name.clone()).collect()
     }
 
@@ -249,6 +251,7 @@ fn joint_spec(joint: &urdf_rs::Joint, origin: &str) -> Result<JointSpec, UrdfErr
             })
         }
     };
+    #[cfg(test)]
     let (lower, upper) = if kind == JointKind::Continuous {
         (f64::NEG_INFINITY, f64::INFINITY)
     } else {
@@ -258,12 +261,11 @@ fn joint_spec(joint: &urdf_rs::Joint, origin: &str) -> Result<JointSpec, UrdfErr
     Ok(JointSpec {
         name: joint.name.clone(),
         kind,
-        parent: joint.parent.link.clone(),
-        child: joint.child.link.clone(),
+        #[cfg(test)]
         lower,
+        #[cfg(test)]
         upper,
         effort: joint.limit.effort,
-        velocity: joint.limit.velocity,
         damping,
         friction,
         rapier_index: None,

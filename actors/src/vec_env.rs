@@ -419,14 +419,10 @@ impl VecEnv {
         self.task.as_ref()
     }
 
-    /// Current o_t of every environment. Shape: `[num_envs, obs_dim]`.
-    pub fn observations(&self) -> Vec<f32> {
-        self.envs.iter().flat_map(|e| e.obs.iter().copied()).collect()
-    }
-
     /// Teleports environment `env` to joint positions `q` and velocities `qdot` (in the
     /// task's joint order) without starting a new episode; for tests and demonstrations.
-    pub fn set_joint_state(&mut self, env: usize, q: &[f32], qdot: &[f32]) {
+    #[cfg(test)]
+    pub(crate) fn set_joint_state(&mut self, env: usize, q: &[f32], qdot: &[f32]) {
         let task = self.task.as_ref();
         if let Some(e) = self.envs.get_mut(env) {
             e.world.set_joint_state(q, qdot);
@@ -450,7 +446,8 @@ impl VecEnv {
 
     /// Teleports the floating base of environment `env` to `base` without starting a new
     /// episode; for tests and demonstrations (no effect on a fixed root).
-    pub fn set_base_state(&mut self, env: usize, base: &BaseState) {
+    #[cfg(test)]
+    pub(crate) fn set_base_state(&mut self, env: usize, base: &BaseState) {
         let task = self.task.as_ref();
         if let Some(e) = self.envs.get_mut(env) {
             e.world.set_base_state(base);

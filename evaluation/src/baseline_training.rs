@@ -23,21 +23,21 @@ const HALF_LN_TWO_PI: f64 = 0.918_938_533_204_672_8;
 
 /// Settings of one baseline's training.
 #[derive(Debug, Clone, PartialEq)]
-pub struct BaselineTrainConfig {
+pub(crate) struct BaselineTrainConfig {
     /// History horizon M.
-    pub history: usize,
+    pub(crate) history: usize,
     /// Forecast horizon N (1: teacher forcing).
-    pub forecast: usize,
+    pub(crate) forecast: usize,
     /// AdamW learning rate.
-    pub lr: f64,
+    pub(crate) lr: f64,
     /// AdamW decoupled weight decay.
-    pub weight_decay: f64,
+    pub(crate) weight_decay: f64,
     /// Global gradient-norm clip.
-    pub max_grad_norm: Option<f64>,
+    pub(crate) max_grad_norm: Option<f64>,
 }
 
 /// Owns a baseline model, its variables and its optimizer.
-pub struct BaselineTrainer {
+pub(crate) struct BaselineTrainer {
     cfg: BaselineTrainConfig,
     device: Device,
     vs: VarStore,
@@ -53,7 +53,7 @@ impl std::fmt::Debug for BaselineTrainer {
 
 impl BaselineTrainer {
     /// A trainer for the model `build` creates under the VarStore's root.
-    pub fn new(
+    pub(crate) fn new(
         cfg: BaselineTrainConfig,
         device: Device,
         build: impl FnOnce(&nn::Path<'_>) -> anyhow::Result<Box<dyn ForecastModel>>,
@@ -66,27 +66,27 @@ impl BaselineTrainer {
     }
 
     /// The model.
-    pub fn model(&self) -> &dyn ForecastModel {
+    pub(crate) fn model(&self) -> &dyn ForecastModel {
         self.model.as_ref()
     }
 
     /// The model's variables as safetensors bytes.
-    pub fn weights_bytes(&self) -> anyhow::Result<Vec<u8>> {
+    pub(crate) fn weights_bytes(&self) -> anyhow::Result<Vec<u8>> {
         rwm_nets::weights::to_safetensors(&self.vs)
     }
 
     /// Replaces the model's variables with those of [`Self::weights_bytes`] (same architecture).
-    pub fn load_weights(&mut self, bytes: &[u8]) -> anyhow::Result<()> {
+    pub(crate) fn load_weights(&mut self, bytes: &[u8]) -> anyhow::Result<()> {
         rwm_nets::weights::load_safetensors(&mut self.vs, bytes)
     }
 
     /// Transitions per training window: M + N - 1.
-    pub fn window_len(&self) -> usize {
+    pub(crate) fn window_len(&self) -> usize {
         self.cfg.history + self.cfg.forecast - 1
     }
 
     /// Steps 1-3 of the module doc; returns the loss.
-    pub fn train_step(&mut self, windows: &Windows, norm: &Normalizer) -> anyhow::Result<f64> {
+    pub(crate) fn train_step(&mut self, windows: &Windows, norm: &Normalizer) -> anyhow::Result<f64> {
         let (m, n) = (self.cfg.history, self.cfg.forecast);
         let w = WindowTensors::new(windows, norm, self.device);
         let p = w.problem(m, m, n)?;

@@ -9,7 +9,7 @@
 //! and back for the prediction: mu_s = (mu_l * s_l + m_l - m_s) / s_s,
 //! log sigma_s = log sigma_l + ln s_l - ln s_s.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use anyhow::Context as _;
 use rwm_learner::replay::Dims;
@@ -21,10 +21,8 @@ use super::normalizer::Normalizer;
 use crate::baselines::{Forecast, ForecastFeedback, ForecastModel};
 
 /// A learner checkpoint's world model behind the suite's normalization.
-pub struct ClusterModel {
+pub(crate) struct ClusterModel {
     trainer: WorldModelTrainer,
-    /// The checkpoint folder it came from.
-    pub path: PathBuf,
     suite_obs: (Tensor, Tensor),
     suite_act: (Tensor, Tensor),
     model_obs: (Tensor, Tensor),
@@ -33,7 +31,7 @@ pub struct ClusterModel {
 impl ClusterModel {
     /// Loads the world model of the checkpoint `path` (a `ckpt-*` folder, or a checkpoint
     /// folder of a run, whose newest checkpoint is taken) onto `device` (the suite's).
-    pub fn load(path: &Path, norm: &Normalizer, dims: &Dims, device: Device) -> anyhow::Result<Self> {
+    pub(crate) fn load(path: &Path, norm: &Normalizer, dims: &Dims, device: Device) -> anyhow::Result<Self> {
         let ckpt = if path.join("world_model").is_dir() {
             path.to_owned()
         } else {
@@ -60,7 +58,6 @@ impl ClusterModel {
         let obs_mean = model.denormalize_obs(&Tensor::zeros([dims.obs as i64], (tch::Kind::Float, device)));
         let obs_std = model.denormalize_obs(&Tensor::ones([dims.obs as i64], (tch::Kind::Float, device))) - &obs_mean;
         Ok(Self {
-            path: ckpt,
             suite_obs: norm.obs_statistics(),
             suite_act: norm.act_statistics(),
             model_obs: (obs_mean, obs_std),

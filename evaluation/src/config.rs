@@ -29,7 +29,7 @@ pub enum ModelKind {
 
 /// The architecture behind a [`ModelKind`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Family {
+pub(crate) enum Family {
     /// [`rwm_nets::world_model::WorldModel`].
     Rwm,
     /// [`crate::baselines::mlp_dynamics::MlpDynamics`].
@@ -81,7 +81,7 @@ impl ModelKind {
     }
 
     /// Trained autoregressively (forecast horizon N) rather than teacher-forced (N = 1).
-    pub fn autoregressive(self) -> bool {
+    pub(crate) fn autoregressive(self) -> bool {
         matches!(
             self,
             ModelKind::RwmAr | ModelKind::MlpAr | ModelKind::RssmAr | ModelKind::TransformerAr | ModelKind::Cluster
@@ -89,7 +89,7 @@ impl ModelKind {
     }
 
     /// The architecture.
-    pub fn family(self) -> Family {
+    pub(crate) fn family(self) -> Family {
         match self {
             ModelKind::RwmAr | ModelKind::RwmTf | ModelKind::Cluster => Family::Rwm,
             ModelKind::MlpAr | ModelKind::MlpTf => Family::Mlp,
@@ -305,7 +305,7 @@ impl EvalConfig {
     }
 
     /// The forecast horizon a model trains with: N, or 1 when teacher-forced.
-    pub fn training_forecast(&self, kind: ModelKind) -> usize {
+    pub(crate) fn training_forecast(&self, kind: ModelKind) -> usize {
         if kind.autoregressive() {
             self.forecast
         } else {
@@ -314,7 +314,7 @@ impl EvalConfig {
     }
 
     /// The seeds, in order.
-    pub fn seed_list(&self) -> Vec<u64> {
+    pub(crate) fn seed_list(&self) -> Vec<u64> {
         (0..self.seeds as u64).map(|i| self.first_seed + i).collect()
     }
 
@@ -324,7 +324,7 @@ impl EvalConfig {
     }
 
     /// The longest history any evaluation needs (main runs and grid).
-    pub fn max_history(&self) -> usize {
+    pub(crate) fn max_history(&self) -> usize {
         self.grid_history.iter().copied().chain(std::iter::once(self.history)).max().unwrap_or(self.history)
     }
 }

@@ -26,22 +26,21 @@
 
 #![warn(missing_docs)]
 
-pub mod baseline_training;
-pub mod baselines;
-pub mod cluster_model;
+pub(crate) mod baseline_training;
+pub(crate) mod baselines;
+pub(crate) mod cluster_model;
 pub mod config;
-pub mod metrics;
-pub mod model_store;
-pub mod normalizer;
-pub mod plots;
+pub(crate) mod metrics;
+pub(crate) mod model_store;
+pub(crate) mod normalizer;
+pub(crate) mod plots;
 pub mod report;
-pub mod results;
-pub mod split;
-pub mod suite;
-pub mod training;
+pub(crate) mod results;
+pub(crate) mod split;
+pub(crate) mod suite;
+pub(crate) mod training;
 
-pub use config::{EvalConfig, ModelKind, ModelSizes};
-pub use results::EvalResults;
+pub use config::{EvalConfig, ModelKind};
 pub use suite::{run_suite, Progress};
 
 /// Small replay buffers for the suite's unit tests.

@@ -25,7 +25,7 @@ pub struct ForecastScores {
     /// e_k. Shape: `[H]`.
     pub relative_error: Vec<f64>,
     /// Fraction within 1 sigma, for models with a sigma. Shape: `[H]`.
-    pub coverage_1sigma: Option<Vec<f64>>,
+    pub(crate) coverage_1sigma: Option<Vec<f64>>,
     /// Fraction within 2 sigma. Shape: `[H]`.
     pub coverage_2sigma: Option<Vec<f64>>,
     /// r_k, the release's mean of per-window ratios. Shape: `[H]`.
@@ -35,7 +35,7 @@ pub struct ForecastScores {
     /// Per observation element: the mean of |o' - o| over windows and steps. Shape: `[obs]`.
     pub dim_abs_error: Vec<f64>,
     /// Per observation element: the mean of |o| over windows and steps. Shape: `[obs]`.
-    pub dim_abs_target: Vec<f64>,
+    pub(crate) dim_abs_target: Vec<f64>,
 }
 
 /// Median, 90th percentile and largest of the per-window errors w_b.
@@ -51,7 +51,7 @@ pub struct WindowSpread {
 
 impl WindowSpread {
     /// The spread of `values` (NaN for none).
-    pub fn of(values: &[f64]) -> Self {
+    pub(crate) fn of(values: &[f64]) -> Self {
         let mut v: Vec<f64> = values.iter().copied().filter(|x| !x.is_nan()).collect();
         if v.is_empty() {
             return Self { median: f64::NAN, p90: f64::NAN, max: f64::NAN };
@@ -65,7 +65,7 @@ impl WindowSpread {
 
 impl ForecastScores {
     /// Scores `mean` (and `log_std`) against `targets`. Shapes: `[B, H, obs]`.
-    pub fn new(mean: &Tensor, log_std: Option<&Tensor>, targets: &Tensor) -> Self {
+    pub(crate) fn new(mean: &Tensor, log_std: Option<&Tensor>, targets: &Tensor) -> Self {
         tch::no_grad(|| {
             let over_windows_and_dims = [0i64, 2];
             let sum = |t: Tensor| t.sum_dim_intlist(over_windows_and_dims.as_slice(), false, Kind::Float);
@@ -104,12 +104,12 @@ impl ForecastScores {
     }
 
     /// r averaged over the forecast steps 1 .. H.
-    pub fn mean_release_error(&self) -> f64 {
+    pub(crate) fn mean_release_error(&self) -> f64 {
         mean(&self.release_error)
     }
 
     /// r_k at step k (1-based), if forecast that far.
-    pub fn release_error_at(&self, k: usize) -> Option<f64> {
+    pub(crate) fn release_error_at(&self, k: usize) -> Option<f64> {
         k.checked_sub(1).and_then(|i| self.release_error.get(i).copied())
     }
 
@@ -119,13 +119,13 @@ impl ForecastScores {
     }
 
     /// e_k at step k (1-based), if forecast that far.
-    pub fn error_at(&self, k: usize) -> Option<f64> {
+    pub(crate) fn error_at(&self, k: usize) -> Option<f64> {
         k.checked_sub(1).and_then(|i| self.relative_error.get(i).copied())
     }
 }
 
 /// The mean of `values` (NaN when empty).
-pub fn mean(values: &[f64]) -> f64 {
+pub(crate) fn mean(values: &[f64]) -> f64 {
     if values.is_empty() {
         f64::NAN
     } else {
@@ -134,7 +134,7 @@ pub fn mean(values: &[f64]) -> f64 {
 }
 
 /// Mean and sample standard deviation (0 for a single value).
-pub fn mean_std(values: &[f64]) -> (f64, f64) {
+pub(crate) fn mean_std(values: &[f64]) -> (f64, f64) {
     let m = mean(values);
     if values.len() < 2 {
         return (m, 0.0);

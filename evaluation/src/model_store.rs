@@ -8,7 +8,7 @@
 //! folder exists is loaded; one whose manifest names other settings or other data is an
 //! error that says which, never a silent retrain or a silent mix.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use anyhow::Context as _;
 use rwm_learner::replay::Dims;
@@ -41,18 +41,18 @@ struct Manifest {
 
 /// A folder of trained models.
 #[derive(Debug, Clone)]
-pub struct ModelStore {
+pub(crate) struct ModelStore {
     dir: PathBuf,
 }
 
 impl ModelStore {
     /// The store in `dir` (created on the first save).
-    pub fn new(dir: impl Into<PathBuf>) -> Self {
+    pub(crate) fn new(dir: impl Into<PathBuf>) -> Self {
         Self { dir: dir.into() }
     }
 
     /// The folder of `job`.
-    pub fn folder(&self, job: &Job) -> PathBuf {
+    pub(crate) fn folder(&self, job: &Job) -> PathBuf {
         self.dir.join(format!(
             "{}-M{}-N{}-it{}-seed{}",
             job.kind.name(),
@@ -64,7 +64,7 @@ impl ModelStore {
     }
 
     /// The stored model of `job`, or `None` when the store has none.
-    pub fn load(
+    pub(crate) fn load(
         &self,
         job: &Job,
         cfg: &EvalConfig,
@@ -109,7 +109,7 @@ impl ModelStore {
 
     /// Writes `model` (trained on `data` with `cfg`) to its folder; returns the folder.
     /// The files go to a temporary folder first, so an interrupted save leaves no half model.
-    pub fn save(&self, model: &TrainedModel, cfg: &EvalConfig, data: &DataSummary) -> anyhow::Result<PathBuf> {
+    pub(crate) fn save(&self, model: &TrainedModel, cfg: &EvalConfig, data: &DataSummary) -> anyhow::Result<PathBuf> {
         let folder = self.folder(&model.job);
         let partial = folder.with_extension("partial");
         let _ = std::fs::remove_dir_all(&partial);
@@ -125,11 +125,6 @@ impl ModelStore {
         std::fs::rename(&partial, &folder)
             .with_context(|| format!("cannot move {} to {}", partial.display(), folder.display()))?;
         Ok(folder)
-    }
-
-    /// The store's folder.
-    pub fn dir(&self) -> &Path {
-        &self.dir
     }
 }
 

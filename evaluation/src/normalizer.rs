@@ -6,11 +6,11 @@ use tch::{Device, Tensor};
 
 /// Standard deviations are floored at this (RWM's `min_normalizer_std` default), so that
 /// the suite and RWM's own normalizer agree on every element.
-pub const MIN_STD: f32 = 1e-3;
+pub(crate) const MIN_STD: f32 = 1e-3;
 
 /// x_n = (x - mean) / std for observations and actions. Shapes: `[obs]`, `[act]`.
 #[derive(Debug)]
-pub struct Normalizer {
+pub(crate) struct Normalizer {
     obs_mean: Tensor,
     obs_std: Tensor,
     act_mean: Tensor,
@@ -19,7 +19,7 @@ pub struct Normalizer {
 
 impl Normalizer {
     /// From the training data's statistics.
-    pub fn new(s: &ObservationStatistics, device: Device) -> Self {
+    pub(crate) fn new(s: &ObservationStatistics, device: Device) -> Self {
         let t = |v: &[f32]| Tensor::from_slice(v).to_device(device);
         let floor = |v: &[f32]| v.iter().map(|x| x.max(MIN_STD)).collect::<Vec<_>>();
         Self {
@@ -31,61 +31,61 @@ impl Normalizer {
     }
 
     /// Normalized observations. Shape: `[..., obs]`.
-    pub fn obs(&self, raw: &Tensor) -> Tensor {
+    pub(crate) fn obs(&self, raw: &Tensor) -> Tensor {
         (raw - &self.obs_mean) / &self.obs_std
     }
 
     /// Raw observations from normalized ones. Shape: `[..., obs]`.
-    pub fn denormalize_obs(&self, normalized: &Tensor) -> Tensor {
+    pub(crate) fn denormalize_obs(&self, normalized: &Tensor) -> Tensor {
         normalized * &self.obs_std + &self.obs_mean
     }
 
     /// Normalized standard deviation to raw units. Shape: `[..., obs]`.
-    pub fn denormalize_std(&self, normalized: &Tensor) -> Tensor {
+    pub(crate) fn denormalize_std(&self, normalized: &Tensor) -> Tensor {
         normalized * &self.obs_std
     }
 
     /// (mean, std) of the observations. Shapes: `[obs]`.
-    pub fn obs_statistics(&self) -> (Tensor, Tensor) {
+    pub(crate) fn obs_statistics(&self) -> (Tensor, Tensor) {
         (self.obs_mean.shallow_clone(), self.obs_std.shallow_clone())
     }
 
     /// (mean, std) of the actions. Shapes: `[act]`.
-    pub fn act_statistics(&self) -> (Tensor, Tensor) {
+    pub(crate) fn act_statistics(&self) -> (Tensor, Tensor) {
         (self.act_mean.shallow_clone(), self.act_std.shallow_clone())
     }
 
     /// Normalized actions. Shape: `[..., act]`.
-    pub fn act(&self, raw: &Tensor) -> Tensor {
+    pub(crate) fn act(&self, raw: &Tensor) -> Tensor {
         (raw - &self.act_mean) / &self.act_std
     }
 }
 
 /// A batch of windows of L transitions, normalized.
 #[derive(Debug)]
-pub struct WindowTensors {
+pub(crate) struct WindowTensors {
     /// o_j. Shape: `[B, L, obs]`.
-    pub obs: Tensor,
+    pub(crate) obs: Tensor,
     /// a_j. Shape: `[B, L, act]`.
-    pub act: Tensor,
+    pub(crate) act: Tensor,
     /// o_{j+1}. Shape: `[B, L, obs]`.
-    pub next_obs: Tensor,
+    pub(crate) next_obs: Tensor,
 }
 
 /// One forecast problem cut from windows: warm up on `history`, predict `targets`.
 #[derive(Debug)]
-pub struct ForecastProblem {
+pub(crate) struct ForecastProblem {
     /// o_{s-M} .. o_{s-1}. Shape: `[B, M, obs]`.
-    pub history: Tensor,
+    pub(crate) history: Tensor,
     /// a_{s-M} .. a_{s+H-2}. Shape: `[B, M + H - 1, act]`.
-    pub actions: Tensor,
+    pub(crate) actions: Tensor,
     /// o_s .. o_{s+H-1}. Shape: `[B, H, obs]`.
-    pub targets: Tensor,
+    pub(crate) targets: Tensor,
 }
 
 impl WindowTensors {
     /// Moves `w` to `device`, normalized.
-    pub fn new(w: &Windows, norm: &Normalizer, device: Device) -> Self {
+    pub(crate) fn new(w: &Windows, norm: &Normalizer, device: Device) -> Self {
         let (b, l) = (w.batch as i64, w.len as i64);
         let t = |v: &[f32], width: usize| Tensor::from_slice(v).view([b, l, width as i64]).to_device(device);
         Self {
@@ -96,18 +96,13 @@ impl WindowTensors {
     }
 
     /// Transitions per window.
-    pub fn len(&self) -> usize {
+    pub(crate) fn len(&self) -> usize {
         self.obs.size()[1] as usize
-    }
-
-    /// Whether the windows are empty.
-    pub fn is_empty(&self) -> bool {
-        self.len() == 0
     }
 
     /// The forecast from origin `s` (the first predicted observation is o_s) with the
     /// last `m` history steps and `h` forecast steps; needs m <= s and s + h - 1 <= L.
-    pub fn problem(&self, s: usize, m: usize, h: usize) -> anyhow::Result<ForecastProblem> {
+    pub(crate) fn problem(&self, s: usize, m: usize, h: usize) -> anyhow::Result<ForecastProblem> {
         anyhow::ensure!(
             m <= s && s + h - 1 <= self.len(),
             "a forecast from step {s} with history {m} and horizon {h} needs windows of {} transitions, these have {}",

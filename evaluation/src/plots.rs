@@ -18,7 +18,7 @@ use super::config::ModelKind;
 use super::results::{EvalResults, TrajectorySample, NO_CHANGE};
 
 /// Writes every plot that has data; returns the paths.
-pub fn write_all(r: &EvalResults, dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
+pub(crate) fn write_all(r: &EvalResults, dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
     let mut files = Vec::new();
     let mut add = |name: &str, draw: &dyn Fn(&Path) -> anyhow::Result<bool>| -> anyhow::Result<()> {
         let path = dir.join(name);

@@ -30,7 +30,7 @@ pub fn write_all(results: &EvalResults, dir: &Path, command: &str) -> anyhow::Re
 }
 
 /// The forecast steps the tables show: 1, N, 50, 100 and H, those within H.
-pub fn table_steps(results: &EvalResults) -> Vec<usize> {
+pub(crate) fn table_steps(results: &EvalResults) -> Vec<usize> {
     let h = results.config.horizon;
     let mut steps: Vec<usize> =
         [1, results.config.forecast, 50, 100, h].into_iter().filter(|&k| k >= 1 && k <= h).collect();
@@ -40,7 +40,7 @@ pub fn table_steps(results: &EvalResults) -> Vec<usize> {
 }
 
 /// `section,model,history,forecast,noise,step,seeds,mean,std`, one row per number.
-pub fn csv(r: &EvalResults) -> String {
+pub(crate) fn csv(r: &EvalResults) -> String {
     let mut out = String::from("section,model,history,forecast,noise,step,seeds,mean,std\n");
     let cfg = &r.config;
     let mut row = |section: &str,
@@ -110,7 +110,7 @@ fn pm(s: Spread) -> String {
 }
 
 /// The tables and the claims, as markdown.
-pub fn markdown(r: &EvalResults, command: &str) -> String {
+pub(crate) fn markdown(r: &EvalResults, command: &str) -> String {
     let cfg = &r.config;
     let d = &r.data;
     let mut md = String::new();
@@ -328,7 +328,7 @@ fn field_table(r: &EvalResults) -> String {
 }
 
 /// Mean e over the horizon under noise `level` (0: clean), over seeds.
-pub fn noise_mean(r: &EvalResults, kind: ModelKind, level: f64) -> Spread {
+pub(crate) fn noise_mean(r: &EvalResults, kind: ModelKind, level: f64) -> Spread {
     let values: Vec<f64> = r
         .runs_of(kind)
         .filter_map(|run| {
@@ -343,7 +343,7 @@ pub fn noise_mean(r: &EvalResults, kind: ModelKind, level: f64) -> Spread {
 }
 
 /// Each claim the issue names, checked: "holds" or "does not hold", with the numbers.
-pub fn claims(r: &EvalResults) -> Vec<String> {
+pub(crate) fn claims(r: &EvalResults) -> Vec<String> {
     let verdict = |ok: bool| if ok { "**holds**" } else { "**does not hold**" };
     let mut lines = Vec::new();
     let models = r.models();
@@ -405,7 +405,7 @@ pub fn claims(r: &EvalResults) -> Vec<String> {
 
 /// Fig. S8's trends on the M x N grid: the error falls with N (about 10x from 1 to 8 in
 /// the paper) and with M (flattening beyond about 16), and training time grows with N.
-pub fn grid_claims(r: &EvalResults) -> Vec<String> {
+pub(crate) fn grid_claims(r: &EvalResults) -> Vec<String> {
     let verdict = |ok: bool| if ok { "**holds**" } else { "**does not hold**" };
     let cell = |m: usize, n: usize| r.grid.iter().find(|c| c.history == m && c.forecast == n);
     let cfg = &r.config;

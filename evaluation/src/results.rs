@@ -6,49 +6,49 @@ use super::config::{EvalConfig, ModelKind};
 use super::metrics::{mean_std, ForecastScores};
 
 /// Name of the "no change" reference in tables, CSV and plots.
-pub const NO_CHANGE: &str = "no-change";
+pub(crate) const NO_CHANGE: &str = "no-change";
 /// Name of the "predict the data mean" reference.
-pub const DATA_MEAN: &str = "data-mean";
+pub(crate) const DATA_MEAN: &str = "data-mean";
 
 /// What the data held and how it was split.
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
-pub struct DataSummary {
+pub(crate) struct DataSummary {
     /// Robot and task of the dataset.
-    pub robot: String,
+    pub(crate) robot: String,
     /// Task name.
-    pub task: String,
+    pub(crate) task: String,
     /// Episodes on each side of the split.
-    pub train_episodes: usize,
+    pub(crate) train_episodes: usize,
     /// Held-out episodes.
-    pub held_out_episodes: usize,
+    pub(crate) held_out_episodes: usize,
     /// Transitions on each side.
-    pub train_transitions: usize,
+    pub(crate) train_transitions: usize,
     /// Held-out transitions.
-    pub held_out_transitions: usize,
+    pub(crate) held_out_transitions: usize,
     /// Held-out windows every model is scored on.
-    pub eval_windows: usize,
+    pub(crate) eval_windows: usize,
 }
 
 /// A named slice of the observation vector (the dataset's layout).
 #[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct ObsField {
+pub(crate) struct ObsField {
     /// Field name, e.g. `joint_vel`.
-    pub name: String,
+    pub(crate) name: String,
     /// First index in o.
-    pub offset: usize,
+    pub(crate) offset: usize,
     /// Elements.
-    pub size: usize,
+    pub(crate) size: usize,
     /// Unit.
-    pub unit: String,
+    pub(crate) unit: String,
 }
 
 /// The error curve under one noise scale.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct NoiseCurve {
     /// Noise standard deviation, normalized space.
-    pub level: f64,
+    pub(crate) level: f64,
     /// e_k, k = 1 .. H.
-    pub relative_error: Vec<f64>,
+    pub(crate) relative_error: Vec<f64>,
     /// r_k, the release's way: noise on the targets too (a fresh draw of the same scale).
     pub release_error: Vec<f64>,
 }
@@ -61,7 +61,7 @@ pub struct ModelRun {
     /// Its seed.
     pub seed: u64,
     /// Training wall-clock seconds.
-    pub train_seconds: f64,
+    pub(crate) train_seconds: f64,
     /// Loss of the last training iteration.
     pub final_loss: f64,
     /// Loaded from the models folder rather than trained in this run.
@@ -76,41 +76,41 @@ pub struct ModelRun {
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct GridCell {
     /// History horizon M.
-    pub history: usize,
+    pub(crate) history: usize,
     /// Forecast horizon N.
-    pub forecast: usize,
+    pub(crate) forecast: usize,
     /// e averaged over the H evaluated steps.
-    pub mean_error: f64,
+    pub(crate) mean_error: f64,
     /// Training wall-clock seconds.
-    pub train_seconds: f64,
+    pub(crate) train_seconds: f64,
     /// Loaded from the models folder rather than trained in this run.
     pub loaded: bool,
 }
 
 /// One held-out window in raw units, for the trajectory plot (paper Fig. 3 left).
 #[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct TrajectorySample {
+pub(crate) struct TrajectorySample {
     /// The model that predicted it.
-    pub model: String,
+    pub(crate) model: String,
     /// True history o_{s-M} .. o_{s-1}. Shape: `[M][obs]`.
-    pub history: Vec<Vec<f64>>,
+    pub(crate) history: Vec<Vec<f64>>,
     /// True future o_s .. o_{s+H-1}. Shape: `[H][obs]`.
-    pub truth: Vec<Vec<f64>>,
+    pub(crate) truth: Vec<Vec<f64>>,
     /// Predicted means. Shape: `[H][obs]`.
-    pub predicted: Vec<Vec<f64>>,
+    pub(crate) predicted: Vec<Vec<f64>>,
     /// Predicted sigma, raw units, when the model has one. Shape: `[H][obs]`.
-    pub predicted_std: Option<Vec<Vec<f64>>>,
+    pub(crate) predicted_std: Option<Vec<Vec<f64>>>,
 }
 
 /// The results of [`super::run_suite`].
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct EvalResults {
     /// The settings.
-    pub config: EvalConfig,
+    pub(crate) config: EvalConfig,
     /// The data.
-    pub data: DataSummary,
+    pub(crate) data: DataSummary,
     /// The observation layout.
-    pub obs_fields: Vec<ObsField>,
+    pub(crate) obs_fields: Vec<ObsField>,
     /// Every model x seed.
     pub runs: Vec<ModelRun>,
     /// The "no change" predictor o'_{s+k-1} = o_{s-1} (deterministic, one run).
@@ -121,23 +121,23 @@ pub struct EvalResults {
     /// The ablation grid (first seed).
     pub grid: Vec<GridCell>,
     /// A forecast to draw.
-    pub trajectory: Option<TrajectorySample>,
+    pub(crate) trajectory: Option<TrajectorySample>,
     /// Wall-clock seconds of the whole suite.
-    pub wall_seconds: f64,
+    pub(crate) wall_seconds: f64,
 }
 
 /// Mean and spread over seeds.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct Spread {
+pub(crate) struct Spread {
     /// Mean over seeds.
-    pub mean: f64,
+    pub(crate) mean: f64,
     /// Sample standard deviation over seeds (0 for one seed).
-    pub std: f64,
+    pub(crate) std: f64,
 }
 
 impl Spread {
     /// Over `values`.
-    pub fn of(values: &[f64]) -> Self {
+    pub(crate) fn of(values: &[f64]) -> Self {
         let (mean, std) = mean_std(values);
         Self { mean, std }
     }
@@ -151,50 +151,50 @@ impl EvalResults {
     }
 
     /// The runs of one model.
-    pub fn runs_of(&self, kind: ModelKind) -> impl Iterator<Item = &ModelRun> {
+    pub(crate) fn runs_of(&self, kind: ModelKind) -> impl Iterator<Item = &ModelRun> {
         self.runs.iter().filter(move |r| r.kind == kind)
     }
 
     /// e_k over seeds, k = 1 .. H.
-    pub fn error_curve(&self, kind: ModelKind) -> Vec<Spread> {
+    pub(crate) fn error_curve(&self, kind: ModelKind) -> Vec<Spread> {
         self.per_step(kind, |r| Some(&r.clean.relative_error))
     }
 
     /// Coverage curves (1 sigma, 2 sigma) over seeds, for a model with a sigma.
-    pub fn coverage_curves(&self, kind: ModelKind) -> Option<(Vec<Spread>, Vec<Spread>)> {
+    pub(crate) fn coverage_curves(&self, kind: ModelKind) -> Option<(Vec<Spread>, Vec<Spread>)> {
         let one = self.per_step(kind, |r| r.clean.coverage_1sigma.as_ref());
         let two = self.per_step(kind, |r| r.clean.coverage_2sigma.as_ref());
         (!one.is_empty()).then_some((one, two))
     }
 
     /// The error curve under noise `level`, over seeds.
-    pub fn noise_curve(&self, kind: ModelKind, level: f64) -> Vec<Spread> {
+    pub(crate) fn noise_curve(&self, kind: ModelKind, level: f64) -> Vec<Spread> {
         self.per_step(kind, |r| r.noisy.iter().find(|c| c.level == level).map(|c| &c.relative_error))
     }
 
     /// r_k over seeds, k = 1 .. H.
-    pub fn per_step_release(&self, kind: ModelKind) -> Vec<Spread> {
+    pub(crate) fn per_step_release(&self, kind: ModelKind) -> Vec<Spread> {
         self.per_step(kind, |r| Some(&r.clean.release_error))
     }
 
     /// r_k under noise `level` (targets noised too), over seeds.
-    pub fn release_noise_curve(&self, kind: ModelKind, level: f64) -> Vec<Spread> {
+    pub(crate) fn release_noise_curve(&self, kind: ModelKind, level: f64) -> Vec<Spread> {
         self.per_step(kind, |r| r.noisy.iter().find(|c| c.level == level).map(|c| &c.release_error))
     }
 
     /// r at step k (1-based), over seeds.
-    pub fn release_error_at(&self, kind: ModelKind, k: usize) -> Option<Spread> {
+    pub(crate) fn release_error_at(&self, kind: ModelKind, k: usize) -> Option<Spread> {
         let v: Vec<f64> = self.runs_of(kind).filter_map(|r| r.clean.release_error_at(k)).collect();
         (!v.is_empty()).then(|| Spread::of(&v))
     }
 
     /// r averaged over steps 1 .. H, over seeds.
-    pub fn mean_release_error(&self, kind: ModelKind) -> Spread {
+    pub(crate) fn mean_release_error(&self, kind: ModelKind) -> Spread {
         Spread::of(&self.runs_of(kind).map(|r| r.clean.mean_release_error()).collect::<Vec<_>>())
     }
 
     /// The per-window spread, each statistic averaged over seeds.
-    pub fn window_spread(&self, kind: ModelKind) -> super::metrics::WindowSpread {
+    pub(crate) fn window_spread(&self, kind: ModelKind) -> super::metrics::WindowSpread {
         let pick = |f: fn(&super::metrics::WindowSpread) -> f64| {
             super::metrics::mean(&self.runs_of(kind).map(|r| f(&r.clean.windows)).collect::<Vec<_>>())
         };
@@ -202,23 +202,23 @@ impl EvalResults {
     }
 
     /// e at step k (1-based), over seeds.
-    pub fn error_at(&self, kind: ModelKind, k: usize) -> Option<Spread> {
+    pub(crate) fn error_at(&self, kind: ModelKind, k: usize) -> Option<Spread> {
         let v: Vec<f64> = self.runs_of(kind).filter_map(|r| r.clean.error_at(k)).collect();
         (!v.is_empty()).then(|| Spread::of(&v))
     }
 
     /// e averaged over steps 1 .. H, over seeds.
-    pub fn mean_error(&self, kind: ModelKind) -> Spread {
+    pub(crate) fn mean_error(&self, kind: ModelKind) -> Spread {
         Spread::of(&self.runs_of(kind).map(|r| r.clean.mean_error()).collect::<Vec<_>>())
     }
 
     /// Training seconds over seeds.
-    pub fn train_seconds(&self, kind: ModelKind) -> Spread {
+    pub(crate) fn train_seconds(&self, kind: ModelKind) -> Spread {
         Spread::of(&self.runs_of(kind).map(|r| r.train_seconds).collect::<Vec<_>>())
     }
 
     /// Noise levels evaluated, 0 first.
-    pub fn noise_levels(&self) -> Vec<f64> {
+    pub(crate) fn noise_levels(&self) -> Vec<f64> {
         std::iter::once(0.0).chain(self.config.noise_levels.iter().copied().filter(|l| *l != 0.0)).collect()
     }
 

@@ -14,13 +14,13 @@ use rwm_protocol::TransitionBatch;
 
 /// The two sides of the split, each a replay buffer.
 #[derive(Debug)]
-pub struct Split {
+pub(crate) struct Split {
     /// Training episodes.
-    pub train: ReplayBuffer,
+    pub(crate) train: ReplayBuffer,
     /// Held-out episodes.
-    pub held_out: ReplayBuffer,
+    pub(crate) held_out: ReplayBuffer,
     /// Episodes on each side: (train, held-out).
-    pub episodes: (usize, usize),
+    pub(crate) episodes: (usize, usize),
 }
 
 /// (actor, env, episode): one trajectory.
@@ -28,7 +28,7 @@ type EpisodeKey = (String, u32, u64);
 
 /// Splits `dataset` so that about `held_out_fraction` of its episodes (at least one, and
 /// at least one left for training) are held out; which ones is decided by `seed`.
-pub fn split_by_episode(dataset: &Dataset, held_out_fraction: f64, seed: u64) -> anyhow::Result<Split> {
+pub(crate) fn split_by_episode(dataset: &Dataset, held_out_fraction: f64, seed: u64) -> anyhow::Result<Split> {
     let mut keys: Vec<EpisodeKey> = Vec::new();
     let mut seen: HashMap<EpisodeKey, ()> = HashMap::new();
     for b in &dataset.batches {

@@ -21,27 +21,27 @@ use crate::baselines::ForecastModel;
 
 /// One training job: which model, with which horizons, for how long.
 #[derive(Debug, Clone)]
-pub struct Job {
+pub(crate) struct Job {
     /// The model.
-    pub kind: ModelKind,
+    pub(crate) kind: ModelKind,
     /// History horizon M.
-    pub history: usize,
+    pub(crate) history: usize,
     /// Forecast horizon N of training.
-    pub forecast: usize,
+    pub(crate) forecast: usize,
     /// Iterations.
-    pub iterations: usize,
+    pub(crate) iterations: usize,
     /// Seed of the initialization, the window draws and the reparameterization noise.
-    pub seed: u64,
+    pub(crate) seed: u64,
 }
 
 /// A model after training.
-pub struct TrainedModel {
+pub(crate) struct TrainedModel {
     /// The job that trained it.
-    pub job: Job,
+    pub(crate) job: Job,
     /// Wall-clock seconds of training.
-    pub seconds: f64,
+    pub(crate) seconds: f64,
     /// Loss of the last iteration.
-    pub final_loss: f64,
+    pub(crate) final_loss: f64,
     trained: Trained,
 }
 
@@ -52,7 +52,7 @@ enum Trained {
 
 impl TrainedModel {
     /// The model as a forecaster.
-    pub fn forecaster(&self) -> &dyn ForecastModel {
+    pub(crate) fn forecaster(&self) -> &dyn ForecastModel {
         match &self.trained {
             Trained::Rwm(t) => t.model(),
             Trained::Baseline(t) => t.model(),
@@ -62,7 +62,7 @@ impl TrainedModel {
 
 /// Trains `job` on `train`; `contact_indices` are the binary elements of c (RWM's
 /// privileged head predicts them as logits); `on_iteration(iteration, loss)` after each iteration.
-pub fn train(
+pub(crate) fn train(
     job: &Job,
     cfg: &EvalConfig,
     train: &ReplayBuffer,
@@ -102,7 +102,7 @@ pub fn train(
 
 impl TrainedModel {
     /// The trained variables as safetensors bytes (RWM's include its normalizer).
-    pub fn weights_bytes(&self) -> anyhow::Result<Vec<u8>> {
+    pub(crate) fn weights_bytes(&self) -> anyhow::Result<Vec<u8>> {
         match &self.trained {
             Trained::Rwm(t) => t.weights_bytes(),
             Trained::Baseline(t) => t.weights_bytes(),
@@ -112,7 +112,7 @@ impl TrainedModel {
     /// The model of `job`, built as [`train`] builds it, with the variables from `weights`
     /// (bytes of [`Self::weights_bytes`]) instead of training; `seconds` and `final_loss`
     /// are those of the training that made the weights.
-    pub fn from_weights(
+    pub(crate) fn from_weights(
         job: &Job,
         cfg: &EvalConfig,
         dims: &Dims,

@@ -111,7 +111,7 @@ impl Imagination {
     }
 
     /// Whether the environments are running (a first rollout was made).
-    pub fn started(&self) -> bool {
+    pub(crate) fn started(&self) -> bool {
         self.hidden.is_some()
     }
 

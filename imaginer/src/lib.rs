@@ -9,6 +9,6 @@
 //!   from the same task code the actors use.
 #![warn(missing_docs)]
 
-pub mod imagination;
+pub(crate) mod imagination;
 
 pub use imagination::{imagine, Imagination, ImaginationConfig, ImaginationStats};

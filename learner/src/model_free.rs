@@ -169,9 +169,9 @@ pub struct TermMean {
     /// Term name (`reward/<name>` in logs).
     pub name: String,
     /// Weight of the term ([`rwm_actors::task::RewardTerm::weight`]).
-    pub weight: f64,
+    pub(crate) weight: f64,
     /// Mean of dt * weight * value per transition.
-    pub mean: f64,
+    pub(crate) mean: f64,
     /// `mean / (dt * weight)`: the mean unweighted value per transition (for an
     /// exp(-err^2 / sigma) tracking term, the fraction of its maximum of 1); 0 for a
     /// weight of 0.

@@ -52,13 +52,13 @@ impl Default for PolicyEvalConfig {
 
 /// The mean of one measure over an evaluation.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct MeasureMean {
+pub(crate) struct MeasureMean {
     /// Measure name (`eval/<name>` in metrics).
-    pub name: String,
+    pub(crate) name: String,
     /// Unit.
-    pub unit: String,
+    pub(crate) unit: String,
     /// Mean over the judged steps (the score: over episodes, terminated steps as 0).
-    pub mean: f64,
+    pub(crate) mean: f64,
 }
 
 /// What an evaluation found.
@@ -69,13 +69,13 @@ pub struct PolicyEvaluation {
     /// The score (the task's first measure; higher is better, at most 1).
     pub score: f64,
     /// Name of the score's measure, e.g. `upright_fraction` or `tracking`.
-    pub score_name: String,
+    pub(crate) score_name: String,
     /// The task's success score.
-    pub success_score: f64,
+    pub(crate) success_score: f64,
     /// Every measure, the score first.
-    pub measures: Vec<MeasureMean>,
+    pub(crate) measures: Vec<MeasureMean>,
     /// Per-episode scores. Shape: `[episodes]`.
-    pub episode_scores: Vec<f64>,
+    pub(crate) episode_scores: Vec<f64>,
     /// Mean undiscounted return of the episodes.
     pub mean_return: f64,
     /// Mean reward per step over the steps the episodes ran (comparable with the
@@ -87,7 +87,7 @@ pub struct PolicyEvaluation {
     /// Episode length (s).
     pub seconds: f64,
     /// Judged final window of each episode (s).
-    pub judged_seconds: f64,
+    pub(crate) judged_seconds: f64,
 }
 
 impl PolicyEvaluation {
@@ -101,13 +101,8 @@ impl PolicyEvaluation {
         self.score >= self.success_score
     }
 
-    /// The mean of measure `name`, if the task has it.
-    pub fn measure(&self, name: &str) -> Option<f64> {
-        self.measures.iter().find(|m| m.name == name).map(|m| m.mean)
-    }
-
     /// Both evaluations as one over all their episodes (means weighted by episodes).
-    pub fn merged(mut self, other: &PolicyEvaluation) -> PolicyEvaluation {
+    pub(crate) fn merged(mut self, other: &PolicyEvaluation) -> PolicyEvaluation {
         let (a, b) = (self.episodes() as f64, other.episodes() as f64);
         let mix = |x: f64, y: f64| (x * a + y * b) / (a + b).max(1.0);
         self.score = mix(self.score, other.score);

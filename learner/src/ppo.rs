@@ -86,42 +86,42 @@ pub struct PpoConfig {
     /// Initial learning rate of Adam (default: 1e-3).
     pub learning_rate: f64,
     /// Adapt the learning rate to the KL divergence (default: true).
-    pub adaptive_lr: bool,
+    pub(crate) adaptive_lr: bool,
     /// KL target of the adaptive rule (default: 0.01).
-    pub desired_kl: f64,
+    pub(crate) desired_kl: f64,
     /// Lower bound of the adaptive learning rate (default: 1e-5, rsl_rl).
-    pub min_lr: f64,
+    pub(crate) min_lr: f64,
     /// Upper bound of the adaptive learning rate (default: 1e-2, rsl_rl).
-    pub max_lr: f64,
+    pub(crate) max_lr: f64,
     /// Passes over the batch per update (default: 5).
-    pub epochs: usize,
+    pub(crate) epochs: usize,
     /// Minibatches per pass (default: 4).
-    pub minibatches: usize,
+    pub(crate) minibatches: usize,
     /// Discount gamma (default: 0.99).
     pub gamma: f64,
     /// GAE lambda (default: 0.95).
-    pub lambda: f64,
+    pub(crate) lambda: f64,
     /// Clip range epsilon of the ratio and of the value (default: 0.2).
     pub clip: f64,
     /// Entropy bonus coefficient (default: 0.005).
     pub entropy_coef: f64,
     /// Value loss coefficient (default: 1.0).
-    pub value_loss_coef: f64,
+    pub(crate) value_loss_coef: f64,
     /// Clip the value loss around the rollout's values (default: true).
-    pub clipped_value_loss: bool,
+    pub(crate) clipped_value_loss: bool,
     /// Gradient norm clip (default: 1.0).
-    pub max_grad_norm: f64,
+    pub(crate) max_grad_norm: f64,
     /// Normalize advantages over the batch to mean 0, std 1 (default: true, rsl_rl).
-    pub normalize_advantages: bool,
+    pub(crate) normalize_advantages: bool,
     /// Update the policy's observation normalizer from each batch (default: true).
-    pub normalize_observations: bool,
+    pub(crate) normalize_observations: bool,
     /// Weight of the penalty on policy means beyond the action clip (default: 1.0, not in
     /// the paper; 0 turns it off): L_b = mean over the batch of sum_d max(0, |mu_d| - 1)^2
     /// (rl_games' bounds loss). Every actor clips a to [-1, 1], so a mean beyond the edge
     /// acts like one at it while all its Gaussian draws clip to the same action: the
     /// gradient there is noise and the policy cannot leave. Seen in a failed swing-up run:
     /// means of +3.8 at the hanging states, the pole held at 2.7 rad by a constant push.
-    pub bound_loss_coef: f64,
+    pub(crate) bound_loss_coef: f64,
 }
 
 impl Default for PpoConfig {
@@ -150,7 +150,7 @@ impl Default for PpoConfig {
 
 impl PpoConfig {
     /// Checks the values that would make an update meaningless.
-    pub fn validate(&self) -> Result<(), PpoError> {
+    pub(crate) fn validate(&self) -> Result<(), PpoError> {
         let bad = |m: String| Err(PpoError::Config(m));
         if !(self.bound_loss_coef >= 0.0 && self.bound_loss_coef.is_finite()) {
             return bad(format!("bound_loss_coef must be >= 0, got {}", self.bound_loss_coef));
@@ -179,50 +179,45 @@ impl PpoConfig {
 /// Row (t, e) is the transition of environment e at step t; an episode that ended at step t
 /// (terminated or truncated) restarts at t + 1 in the same column.
 #[derive(Debug, Clone, Default, PartialEq)]
-pub struct RolloutBatch {
+pub(crate) struct RolloutBatch {
     /// T.
-    pub steps: usize,
+    pub(crate) steps: usize,
     /// E.
-    pub envs: usize,
+    pub(crate) envs: usize,
     /// Policy observation width o.
-    pub obs_dim: usize,
+    pub(crate) obs_dim: usize,
     /// Action width a.
-    pub act_dim: usize,
+    pub(crate) act_dim: usize,
     /// o_t, raw (not normalized). Shape: `[T, E, o]`.
-    pub policy_obs: Vec<f32>,
+    pub(crate) policy_obs: Vec<f32>,
     /// a_t as sampled (unclipped). Shape: `[T, E, a]`.
-    pub actions: Vec<f32>,
+    pub(crate) actions: Vec<f32>,
     /// log pi_old(a_t | o_t). Shape: `[T, E]`.
-    pub log_probs: Vec<f32>,
+    pub(crate) log_probs: Vec<f32>,
     /// V_old(o_t). Shape: `[T, E]`.
-    pub values: Vec<f32>,
+    pub(crate) values: Vec<f32>,
     /// r_t. Shape: `[T, E]`.
-    pub rewards: Vec<f32>,
+    pub(crate) rewards: Vec<f32>,
     /// The episode failed at o_{t+1} (no bootstrap). Shape: `[T, E]`.
-    pub terminated: Vec<bool>,
+    pub(crate) terminated: Vec<bool>,
     /// The episode timed out at o_{t+1} (bootstrapped with `timeout_values`). Shape: `[T, E]`.
-    pub truncated: Vec<bool>,
+    pub(crate) truncated: Vec<bool>,
     /// V(o_{t+1}) of the final observation where `truncated` (ignored elsewhere; 0 is fine).
     /// Shape: `[T, E]`.
-    pub timeout_values: Vec<f32>,
+    pub(crate) timeout_values: Vec<f32>,
     /// V(o_T), the observation after the last step, to bootstrap unfinished episodes.
     /// Shape: `[E]`.
-    pub last_values: Vec<f32>,
+    pub(crate) last_values: Vec<f32>,
 }
 
 impl RolloutBatch {
     /// Number of samples T * E.
-    pub fn len(&self) -> usize {
+    pub(crate) fn len(&self) -> usize {
         self.steps * self.envs
     }
 
-    /// True when the batch holds no sample.
-    pub fn is_empty(&self) -> bool {
-        self.len() == 0
-    }
-
     /// Checks every column's length against T, E, o, a.
-    pub fn validate(&self) -> Result<(), PpoError> {
+    pub(crate) fn validate(&self) -> Result<(), PpoError> {
         let (t, e) = (self.steps, self.envs);
         let columns: [(&'static str, usize, usize); 9] = [
             ("policy_obs", self.policy_obs.len(), self.obs_dim),
@@ -251,11 +246,11 @@ impl RolloutBatch {
 
 /// Advantages and returns of a batch.
 #[derive(Debug, Clone, PartialEq)]
-pub struct Returns {
+pub(crate) struct Returns {
     /// A_t (GAE). Shape: `[T, E]`.
-    pub advantages: Vec<f32>,
+    pub(crate) advantages: Vec<f32>,
     /// R_t = A_t + V(o_t), the value target. Shape: `[T, E]`.
-    pub returns: Vec<f32>,
+    pub(crate) returns: Vec<f32>,
 }
 
 /// Generalized advantage estimation over a batch, backwards in time per environment.
@@ -263,7 +258,7 @@ pub struct Returns {
 /// A time-out is not a failure: its reward gets the bootstrap gamma * V(o_final) added
 /// (rsl_rl), and then, like a termination, it cuts the recursion (the next row is a new
 /// episode).
-pub fn compute_returns(batch: &RolloutBatch, gamma: f64, lambda: f64) -> Returns {
+pub(crate) fn compute_returns(batch: &RolloutBatch, gamma: f64, lambda: f64) -> Returns {
     let (t_len, e_len) = (batch.steps, batch.envs);
     let (gamma, lambda) = (gamma as f32, lambda as f32);
     let mut advantages = vec![0.0f32; t_len * e_len];
@@ -299,7 +294,7 @@ fn bound_loss(mean: &Tensor) -> Tensor {
 /// mean( max( -A_t r_t, -A_t clip(r_t, 1 - eps, 1 + eps) ) ), r_t = pi(a|o) / pi_old(a|o).
 ///
 /// Shapes: `ratio`, `advantages`: `[B]` -> scalar.
-pub fn clipped_surrogate(ratio: &Tensor, advantages: &Tensor, clip: f64) -> Tensor {
+pub(crate) fn clipped_surrogate(ratio: &Tensor, advantages: &Tensor, clip: f64) -> Tensor {
     let surrogate = -advantages * ratio;
     let surrogate_clipped = -advantages * ratio.clamp(1.0 - clip, 1.0 + clip);
     surrogate.maximum(&surrogate_clipped).mean(Kind::Float)
@@ -309,7 +304,7 @@ pub fn clipped_surrogate(ratio: &Tensor, advantages: &Tensor, clip: f64) -> Tens
 /// V_clip = V_old + clip(V - V_old, -eps, eps); mean( max( (V - R)^2, (V_clip - R)^2 ) ).
 ///
 /// Shapes: `value`, `old_value`, `returns`: `[B]` -> scalar.
-pub fn value_loss(value: &Tensor, old_value: &Tensor, returns: &Tensor, clip: Option<f64>) -> Tensor {
+pub(crate) fn value_loss(value: &Tensor, old_value: &Tensor, returns: &Tensor, clip: Option<f64>) -> Tensor {
     let unclipped = (value - returns).square();
     match clip {
         Some(eps) => {
@@ -324,7 +319,7 @@ pub fn value_loss(value: &Tensor, old_value: &Tensor, returns: &Tensor, clip: Op
 /// dimensions: sum_i [ ln(sigma_1 / sigma_0) + (sigma_0^2 + (mu_0 - mu_1)^2) / (2 sigma_1^2) - 1/2 ].
 ///
 /// Shapes: `mean_*`: `[B, a]`; `log_std_*`: `[a]` -> `[B]`.
-pub fn gaussian_kl(mean_0: &Tensor, log_std_0: &Tensor, mean_1: &Tensor, log_std_1: &Tensor) -> Tensor {
+pub(crate) fn gaussian_kl(mean_0: &Tensor, log_std_0: &Tensor, mean_1: &Tensor, log_std_1: &Tensor) -> Tensor {
     let var_0 = (log_std_0 * 2.0).exp();
     let var_1 = (log_std_1 * 2.0).exp();
     ((log_std_1 - log_std_0) + (var_0 + (mean_0 - mean_1).square()) / (var_1 * 2.0) - 0.5).sum_dim_intlist(
@@ -336,7 +331,7 @@ pub fn gaussian_kl(mean_0: &Tensor, log_std_0: &Tensor, mean_1: &Tensor, log_std
 
 /// The adaptive learning rate rule (rsl_rl): kl > 2 * target: lr / 1.5; kl < target / 2:
 /// lr * 1.5; clamped to [min_lr, max_lr].
-pub fn adapt_learning_rate(lr: f64, kl: f64, config: &PpoConfig) -> f64 {
+pub(crate) fn adapt_learning_rate(lr: f64, kl: f64, config: &PpoConfig) -> f64 {
     let lr = if kl > 2.0 * config.desired_kl {
         lr / 1.5
     } else if kl < 0.5 * config.desired_kl && kl >= 0.0 {
@@ -351,11 +346,11 @@ pub fn adapt_learning_rate(lr: f64, kl: f64, config: &PpoConfig) -> f64 {
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct UpdateStats {
     /// Clipped surrogate loss (`losses/policy_loss`).
-    pub policy_loss: f64,
+    pub(crate) policy_loss: f64,
     /// Value loss (`losses/value_loss`).
     pub value_loss: f64,
     /// Mean policy entropy (`losses/entropy`).
-    pub entropy: f64,
+    pub(crate) entropy: f64,
     /// Approximate KL(pi_old || pi), k3 estimator mean((r - 1) - ln r) (`losses/approx_kl`);
     /// the learning rate follows the exact Gaussian KL to the policy the update started from.
     pub approx_kl: f64,
@@ -367,7 +362,7 @@ pub struct UpdateStats {
     pub action_std: f64,
     /// How much of the returns' variance the rollout's values explain,
     /// 1 - Var(R - V_old) / Var(R) (`losses/explained_variance`; 1 is perfect, <= 0 useless).
-    pub explained_variance: f64,
+    pub(crate) explained_variance: f64,
 }
 
 /// PPO: the actor-critic, its VarStore and Adam, the settings and the current learning rate.
@@ -394,7 +389,7 @@ impl Ppo {
     /// A fresh actor-critic of `policy_config` on `device` with Adam at
     /// `config.learning_rate`. (Seed libtorch with `tch::manual_seed` first for a
     /// reproducible initialization.)
-    pub fn new(policy_config: &PolicyConfig, config: &PpoConfig, device: Device) -> Result<Self, PpoError> {
+    pub(crate) fn new(policy_config: &PolicyConfig, config: &PpoConfig, device: Device) -> Result<Self, PpoError> {
         config.validate()?;
         let vs = VarStore::new(device);
         let policy = ActorCritic::new(&vs.root(), policy_config);
@@ -410,7 +405,8 @@ impl Ppo {
     }
 
     /// The settings.
-    pub fn config(&self) -> &PpoConfig {
+    #[cfg(test)]
+    pub(crate) fn config(&self) -> &PpoConfig {
         &self.config
     }
 
@@ -420,33 +416,35 @@ impl Ppo {
     }
 
     /// The VarStore holding the actor-critic.
-    pub fn var_store(&self) -> &VarStore {
+    #[cfg(test)]
+    pub(crate) fn var_store(&self) -> &VarStore {
         &self.vs
     }
 
     /// The current learning rate.
-    pub fn learning_rate(&self) -> f64 {
+    #[cfg(test)]
+    pub(crate) fn learning_rate(&self) -> f64 {
         self.learning_rate
     }
 
     /// The device the actor-critic lives on (inputs to [`Ppo::act`] and [`Ppo::value`] go there).
-    pub fn device(&self) -> Device {
+    pub(crate) fn device(&self) -> Device {
         self.vs.device()
     }
 
     /// Samples actions for a rollout (no gradient). Shape: `obs`: `[B, o]`.
-    pub fn act(&self, obs: &Tensor) -> rwm_nets::policy::ActionSample {
+    pub(crate) fn act(&self, obs: &Tensor) -> rwm_nets::policy::ActionSample {
         tch::no_grad(|| self.policy.act(obs))
     }
 
     /// V(o) without gradient, for bootstrapping. Shape: `[B, o]` -> `[B]`.
-    pub fn value(&self, obs: &Tensor) -> Tensor {
+    pub(crate) fn value(&self, obs: &Tensor) -> Tensor {
         tch::no_grad(|| self.policy.value(obs))
     }
 
     /// One PPO update on `batch`: GAE, then `epochs` x `minibatches` gradient steps, then the
     /// observation normalizer takes in the batch.
-    pub fn update(&mut self, batch: &RolloutBatch) -> Result<UpdateStats, PpoError> {
+    pub(crate) fn update(&mut self, batch: &RolloutBatch) -> Result<UpdateStats, PpoError> {
         batch.validate()?;
         let (o, a) = (self.policy_config.obs_dim, self.policy_config.act_dim);
         if batch.obs_dim != o {

@@ -73,7 +73,7 @@ pub struct Dims {
     /// c_{t+1}.
     pub privileged: usize,
     /// Task command (may be 0).
-    pub cmd: usize,
+    pub(crate) cmd: usize,
 }
 
 /// A batch of windows of L consecutive transitions, each from one episode.
@@ -105,7 +105,7 @@ pub struct Windows {
 #[derive(Debug, Clone, PartialEq)]
 pub struct ObservationStatistics {
     /// Transitions the statistics were computed from.
-    pub count: usize,
+    pub(crate) count: usize,
     /// Shape: `[obs]`.
     pub obs_mean: Vec<f32>,
     /// Shape: `[obs]`.
@@ -183,7 +183,6 @@ pub struct ReplayBuffer {
     /// actor -> env -> id of the episode rows are appended to.
     open: HashMap<String, HashMap<u32, u64>>,
     transitions: usize,
-    added_total: u64,
     evicted_total: u64,
 }
 
@@ -197,14 +196,8 @@ impl ReplayBuffer {
             first_id: 0,
             open: HashMap::new(),
             transitions: 0,
-            added_total: 0,
             evicted_total: 0,
         }
-    }
-
-    /// Maximum transitions held.
-    pub fn capacity(&self) -> usize {
-        self.capacity
     }
 
     /// Transitions held now.
@@ -217,13 +210,9 @@ impl ReplayBuffer {
         self.episodes.len()
     }
 
-    /// Transitions ever added.
-    pub fn added_total(&self) -> u64 {
-        self.added_total
-    }
-
     /// Transitions ever evicted.
-    pub fn evicted_total(&self) -> u64 {
+    #[cfg(test)]
+    pub(crate) fn evicted_total(&self) -> u64 {
         self.evicted_total
     }
 
@@ -300,7 +289,6 @@ impl ReplayBuffer {
             }
         }
         self.transitions += n;
-        self.added_total += n as u64;
         self.evict();
         Ok(n)
     }
@@ -341,7 +329,7 @@ impl ReplayBuffer {
     /// `count` start histories of `history` steps for imagination: o and a of each step,
     /// and the command at the last one. A history never ends with the transition that
     /// ended its episode. `model_version` is left 0 for the caller to stamp.
-    pub fn sample_contexts<R: Rng + ?Sized>(
+    pub(crate) fn sample_contexts<R: Rng + ?Sized>(
         &self,
         count: usize,
         history: usize,

@@ -50,14 +50,14 @@ pub struct LearnerConfig {
     /// Seconds between checkpoints; one is also written on a clean stop (default: 60).
     pub checkpoint_every_s: f64,
     /// Seconds between metrics reports (default: 1).
-    pub report_every_s: f64,
+    pub(crate) report_every_s: f64,
     /// libtorch threads for world-model training and PPO (default: 1). More help only on
     /// an idle machine: with the cores shared, libtorch's worker threads spin and training
     /// slows down (measured: 0.4 s per world-model step with 2 threads on 2 busy cores).
     pub threads: usize,
     /// At most this many world-model steps beside one PPO update (default: 64; an update
     /// takes about 10).
-    pub max_model_steps_beside_ppo: usize,
+    pub(crate) max_model_steps_beside_ppo: usize,
     /// Where the world model and PPO train (default: auto, CUDA when libtorch sees a GPU;
     /// `--device` on the command line).
     pub device: DeviceChoice,
@@ -95,7 +95,7 @@ pub struct EvaluationConfig {
     /// An evaluation that reaches the task's success score is repeated on other starts and
     /// both are merged into one report, so that a success rests on more than one draw of
     /// starts (default: true).
-    pub confirm: bool,
+    pub(crate) confirm: bool,
     /// `rwm launch` stops once `success_streak` evaluations in a row (of successive
     /// policies) reach the task's success score (default: true).
     pub stop_on_success: bool,
@@ -132,7 +132,7 @@ pub const IMAGINATION_VS_REALITY: &str = "imagination_vs_reality.jsonl";
 /// At most this many start histories in one context request.
 pub const MAX_CONTEXTS: usize = 65_536;
 /// At most this many floats in one context reply (256 MB).
-pub const MAX_CONTEXT_FLOATS: usize = 64 << 20;
+pub(crate) const MAX_CONTEXT_FLOATS: usize = 64 << 20;
 
 /// Judges a policy in the true simulator.
 pub trait PolicyEvaluator: Send {
@@ -340,12 +340,14 @@ impl Runner {
     }
 
     /// Messages dropped as malformed, hostile or not fitting the cluster.
-    pub fn bad_messages(&self) -> u64 {
+    #[cfg(test)]
+    pub(crate) fn bad_messages(&self) -> u64 {
         self.intake.bad
     }
 
     /// Real transitions taken into D.
-    pub fn ingested(&self) -> u64 {
+    #[cfg(test)]
+    pub(crate) fn ingested(&self) -> u64 {
         self.intake.ingested
     }
 
@@ -617,7 +619,7 @@ impl Runner {
     }
 
     /// Writes a checkpoint of the core.
-    pub fn save_checkpoint(&self) -> anyhow::Result<PathBuf> {
+    pub(crate) fn save_checkpoint(&self) -> anyhow::Result<PathBuf> {
         self.mbpo.save_checkpoint(&self.checkpoint_dir)
     }
 
@@ -732,15 +734,15 @@ pub struct MbpoConfig {
     /// World-model training (M, N, alpha, lr, batch, loss; paper: M 32, N 8, batch 1024, lr 1e-4).
     pub world_model: TrainConfig,
     /// GRU hidden units (paper: 256; default: 64).
-    pub gru_hidden: usize,
+    pub(crate) gru_hidden: usize,
     /// GRU layers (paper: 2; default: 1).
-    pub gru_layers: usize,
+    pub(crate) gru_layers: usize,
     /// Head hidden units (paper: 128; default: 64).
-    pub head_hidden: usize,
+    pub(crate) head_hidden: usize,
     /// Observation mean heads on the shared GRU (default: 1; more: RWM-U's bootstrap
     /// ensemble, whose disagreement the imaginers can charge to the reward,
     /// `imaginers.uncertainty_penalty`).
-    pub ensemble: usize,
+    pub(crate) ensemble: usize,
     /// Initial learnable upper bound of the world model's log sigma, normalized space
     /// (default: 0.5, sigma up to 1.65 data standard deviations). At -2 the suite's
     /// 100-step forecasts stopped drifting on the humanoid (docs/results.md).
@@ -759,9 +761,9 @@ pub struct MbpoConfig {
     /// Real transitions in D before the world model trains (default: 10,000).
     pub min_transitions: usize,
     /// World-model steps before the first policy is published (default: 300).
-    pub warmup_model_steps: u64,
+    pub(crate) warmup_model_steps: u64,
     /// Publish the world model every this many training steps (default: 50).
-    pub publish_model_every: u64,
+    pub(crate) publish_model_every: u64,
     /// Fresh rollouts per PPO update (default: 2, one per imaginer of the default pool).
     /// While fewer imaginers are alive ([`Mbpo::set_live_imaginers`]), one per live imaginer.
     pub rollouts_per_update: usize,
@@ -769,10 +771,10 @@ pub struct MbpoConfig {
     /// current one (default: 0, strictly on-policy). PPO's ratio uses the log-probabilities
     /// stored with the rollout, so a lag of 1 keeps the imaginers' in-flight work; on the
     /// swing-up it made training collapse in our runs, so it is off by default.
-    pub max_policy_lag: u64,
+    pub(crate) max_policy_lag: u64,
     /// Recompute the world model's normalization when D has grown this many times since
     /// the last time (default: 2.0; the statistics are otherwise fixed, as in the release).
-    pub renormalize_growth: f64,
+    pub(crate) renormalize_growth: f64,
     /// Seed of the sampling RNG.
     pub seed: u64,
 }
@@ -803,7 +805,7 @@ impl Default for MbpoConfig {
 }
 
 /// A PPO update (if one was due) and the world-model steps made beside it.
-pub type UpdateBesideModel = (Option<(UpdateStats, RolloutSummary)>, Vec<TrainStats>);
+pub(crate) type UpdateBesideModel = (Option<(UpdateStats, RolloutSummary)>, Vec<TrainStats>);
 
 /// What became of a rollout.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -824,24 +826,25 @@ pub struct Counters {
     /// Current world-model version (0: none published yet).
     pub model_version: u64,
     /// Real transitions received.
-    pub real_transitions: u64,
+    pub(crate) real_transitions: u64,
     /// Imagined transitions trained on.
-    pub imagined_transitions: u64,
+    pub(crate) imagined_transitions: u64,
     /// Rollouts dropped as stale.
-    pub stale_rollouts: u64,
+    pub(crate) stale_rollouts: u64,
     /// PPO updates done.
-    pub policy_updates: u64,
+    pub(crate) policy_updates: u64,
     /// Replay size at the last normalization.
-    pub normalized_at: u64,
+    pub(crate) normalized_at: u64,
 }
 
 /// Averages of the rollouts one PPO update trained on.
 #[derive(Debug, Clone, Default)]
 pub struct RolloutSummary {
     /// Mean imagined reward per step.
-    pub mean_reward: f64,
+    pub(crate) mean_reward: f64,
     /// Imagined transitions.
-    pub transitions: usize,
+    #[cfg(test)]
+    pub(crate) transitions: usize,
 }
 
 /// The learner's state: D, p, pi and their versions.
@@ -898,7 +901,7 @@ impl Mbpo {
         &self.counters
     }
     /// The replay buffer D.
-    pub fn replay(&self) -> &ReplayBuffer {
+    pub(crate) fn replay(&self) -> &ReplayBuffer {
         &self.replay
     }
     /// The PPO learner (policy, optimizer).
@@ -957,12 +960,12 @@ impl Mbpo {
     }
 
     /// Training steps of p so far.
-    pub fn model_steps(&self) -> u64 {
+    pub(crate) fn model_steps(&self) -> u64 {
         self.trainer.steps()
     }
 
     /// Whether p is due for publication (and the version to publish it under).
-    pub fn model_due(&self) -> bool {
+    pub(crate) fn model_due(&self) -> bool {
         let s = self.trainer.steps();
         s >= self.cfg.warmup_model_steps.min(self.cfg.publish_model_every)
             && (self.counters.model_version == 0 || s >= self.published_at_step + self.cfg.publish_model_every)
@@ -976,7 +979,7 @@ impl Mbpo {
     }
 
     /// The current world-model weights message.
-    pub fn model_weights(&self) -> anyhow::Result<Weights> {
+    pub(crate) fn model_weights(&self) -> anyhow::Result<Weights> {
         let bytes = self.trainer.weights_bytes()?;
         Ok(self.weights("world_model", self.counters.model_version, self.trainer.config_json(), bytes))
     }
@@ -993,7 +996,7 @@ impl Mbpo {
     }
 
     /// Whether the first policy may go out: p has trained long enough to be worth imagining in.
-    pub fn policy_due(&self) -> bool {
+    pub(crate) fn policy_due(&self) -> bool {
         self.counters.policy_version == 0 && self.trainer.steps() >= self.cfg.warmup_model_steps
     }
 
@@ -1008,7 +1011,7 @@ impl Mbpo {
     }
 
     /// The current policy weights message.
-    pub fn policy_weights(&self) -> anyhow::Result<Weights> {
+    pub(crate) fn policy_weights(&self) -> anyhow::Result<Weights> {
         let bytes = self.ppo.weights_bytes()?;
         Ok(self.weights("policy", self.counters.policy_version, self.ppo.config_json(), bytes))
     }
@@ -1070,13 +1073,13 @@ impl Mbpo {
     }
 
     /// Fresh rollouts the next PPO update waits for.
-    pub fn rollouts_needed(&self) -> usize {
+    pub(crate) fn rollouts_needed(&self) -> usize {
         let wanted = self.cfg.rollouts_per_update.max(1);
         self.live_imaginers.map_or(wanted, |live| wanted.min(live.max(1)))
     }
 
     /// Whether enough fresh rollouts are in for a PPO update.
-    pub fn update_due(&self) -> bool {
+    pub(crate) fn update_due(&self) -> bool {
         self.pending.len() >= self.rollouts_needed()
     }
 
@@ -1099,6 +1102,7 @@ impl Mbpo {
         let batch = self.to_batch(&rollouts)?;
         let summary = RolloutSummary {
             mean_reward: batch.rewards.iter().map(|&r| r as f64).sum::<f64>() / batch.rewards.len().max(1) as f64,
+            #[cfg(test)]
             transitions: batch.len(),
         };
         Ok(Some((batch, summary)))
@@ -1117,7 +1121,10 @@ impl Mbpo {
     /// one [`Self::update_policy`] makes, the model steps those [`Self::train_world_model`]
     /// makes (libtorch's random draws of the two interleave, so a run is not bit-for-bit
     /// repeatable; the tests use the sequential pair).
-    pub fn update_policy_beside_model_training(&mut self, max_model_steps: usize) -> anyhow::Result<UpdateBesideModel> {
+    pub(crate) fn update_policy_beside_model_training(
+        &mut self,
+        max_model_steps: usize,
+    ) -> anyhow::Result<UpdateBesideModel> {
         let Some((batch, summary)) = self.take_due_batch()? else {
             return Ok((None, Vec::new()));
         };

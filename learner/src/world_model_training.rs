@@ -132,7 +132,7 @@ impl TrainConfig {
     }
 
     /// Checks the horizons.
-    pub fn validate(&self) -> anyhow::Result<()> {
+    pub(crate) fn validate(&self) -> anyhow::Result<()> {
         anyhow::ensure!(self.history >= 1, "history M must be at least 1, got {}", self.history);
         anyhow::ensure!(
             self.forecast >= 1,
@@ -151,32 +151,32 @@ pub struct TrainStats {
     /// L, the total loss.
     pub loss: f64,
     /// (1/N) sum_k alpha^k L_o.
-    pub obs_loss: f64,
+    pub(crate) obs_loss: f64,
     /// Contact BCE part of L_c.
-    pub contact_loss: f64,
+    pub(crate) contact_loss: f64,
     /// Regression (squared error, raw units) part of L_c.
-    pub regression_loss: f64,
+    pub(crate) regression_loss: f64,
     /// Termination BCE.
-    pub termination_loss: f64,
+    pub(crate) termination_loss: f64,
     /// The log-sigma bound regularizer.
-    pub bound_loss: f64,
+    pub(crate) bound_loss: f64,
     /// Relative autoregressive error, averaged over the N forecast steps (paper Sec. 4):
     /// e_k = sum |o' - o| / sum |o| in normalized space, sums over the batch and the dims.
     pub relative_error: f64,
     /// e_k per forecast step k = 1 .. N.
-    pub relative_error_per_step: Vec<f64>,
+    pub(crate) relative_error_per_step: Vec<f64>,
     /// Fraction of true values within mu +- sigma (0.68 when calibrated).
-    pub coverage_1sigma: f64,
+    pub(crate) coverage_1sigma: f64,
     /// Fraction of true values within mu +- 2 sigma (0.95 when calibrated).
-    pub coverage_2sigma: f64,
+    pub(crate) coverage_2sigma: f64,
     /// Mean predicted sigma, normalized space.
-    pub mean_std: f64,
+    pub(crate) mean_std: f64,
     /// Windows in the step.
-    pub windows: usize,
+    pub(crate) windows: usize,
     /// Wall-clock seconds of the step.
-    pub seconds: f64,
+    pub(crate) seconds: f64,
     /// windows / seconds.
-    pub windows_per_s: f64,
+    pub(crate) windows_per_s: f64,
 }
 
 /// Counters a checkpoint keeps beside the tensors.
@@ -259,7 +259,7 @@ impl WorldModelTrainer {
     }
 
     /// Training steps made.
-    pub fn steps(&self) -> u64 {
+    pub(crate) fn steps(&self) -> u64 {
         self.steps
     }
 
@@ -296,7 +296,7 @@ impl WorldModelTrainer {
     }
 
     /// [`Self::evaluate`] with a choice of what is fed back.
-    pub fn evaluate_with(&self, windows: &Windows, feedback: Feedback) -> anyhow::Result<TrainStats> {
+    pub(crate) fn evaluate_with(&self, windows: &Windows, feedback: Feedback) -> anyhow::Result<TrainStats> {
         let start = Instant::now();
         tch::no_grad(|| {
             let w = self.to_tensors(windows)?;
@@ -516,7 +516,7 @@ impl WorldModelTrainer {
     }
 
     /// The model's architecture as JSON (travels with [`Self::weights_bytes`]).
-    pub fn config_json(&self) -> String {
+    pub(crate) fn config_json(&self) -> String {
         self.model_cfg.to_json()
     }
 

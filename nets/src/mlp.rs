@@ -24,7 +24,7 @@ pub enum Activation {
 
 impl Activation {
     /// Applies the activation elementwise.
-    pub fn apply(self, x: &Tensor) -> Tensor {
+    pub(crate) fn apply(self, x: &Tensor) -> Tensor {
         match self {
             Activation::Elu => x.elu(),
             Activation::Relu => x.relu(),
@@ -70,7 +70,7 @@ impl Mlp {
 
     /// Multiplies the output layer's weights and biases by `gain` (in place, no grad): a
     /// small gain (e.g. 0.01) starts a policy near its mean action (CleanRL's init).
-    pub fn scale_output_layer(&self, gain: f64) {
+    pub(crate) fn scale_output_layer(&self, gain: f64) {
         if let Some(layer) = self.layers.last() {
             tch::no_grad(|| {
                 let mut ws = layer.ws.shallow_clone();

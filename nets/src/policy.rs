@@ -85,9 +85,9 @@ pub enum PolicyError {
 /// Largest observation or action width, hidden layer width and hidden layer count a
 /// [`PolicyRunner`] accepts: far above any robot's (G1: 99 inputs, 29 actions; paper: 3 x
 /// 128), far below what would exhaust an actor's memory.
-pub const MAX_POLICY_WIDTH: usize = 4096;
+pub(crate) const MAX_POLICY_WIDTH: usize = 4096;
 /// See [`MAX_POLICY_WIDTH`].
-pub const MAX_POLICY_LAYERS: usize = 8;
+pub(crate) const MAX_POLICY_LAYERS: usize = 8;
 
 /// Architecture of the actor-critic; it travels as JSON next to the weights.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -206,7 +206,7 @@ impl ActorCritic {
     }
 
     /// The architecture.
-    pub fn config(&self) -> &PolicyConfig {
+    pub(crate) fn config(&self) -> &PolicyConfig {
         &self.config
     }
 
@@ -216,7 +216,7 @@ impl ActorCritic {
     }
 
     /// (o - mean) / sqrt(var + 1e-8), clipped to +-10. Shape: `[B, obs_dim]`.
-    pub fn normalize(&self, obs: &Tensor) -> Tensor {
+    pub(crate) fn normalize(&self, obs: &Tensor) -> Tensor {
         let n = &self.normalizer;
         ((obs - &n.mean) / (&n.var + 1e-8).sqrt()).clamp(-NORMALIZED_CLIP, NORMALIZED_CLIP)
     }

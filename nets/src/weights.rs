@@ -19,7 +19,7 @@ use tch::{Device, Kind, Tensor};
 
 /// What can go wrong between a [`VarStore`] and safetensors bytes.
 #[derive(Debug, thiserror::Error)]
-pub enum WeightsError {
+pub(crate) enum WeightsError {
     /// The bytes are not a safetensors file.
     #[error("the weights are not valid safetensors ({len} bytes): {source}")]
     Format {

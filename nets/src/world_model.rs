@@ -68,36 +68,35 @@ pub struct WorldModelConfig {
     pub ensemble: usize,
     /// Keep the predicted mean within this many data standard deviations of the data mean,
     /// per element (default: none). A residual rollout has nothing else that keeps it
-    /// inside the data once it leaves it (one remedy for long-horizon drift; README,
-    /// "Long-horizon drift").
+    /// inside the data once it leaves it (one remedy for long-horizon drift, docs/world-model-suite.md).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub mean_bound_std: Option<f64>,
 }
 
 /// Most observation heads an ensemble may have (an architecture arrives over the network
 /// with the weights; RWM-U uses 5).
-pub const MAX_ENSEMBLE: usize = 32;
+pub(crate) const MAX_ENSEMBLE: usize = 32;
 
 mod defaults {
-    pub fn gru_hidden() -> usize {
+    pub(crate) fn gru_hidden() -> usize {
         256
     }
-    pub fn gru_layers() -> usize {
+    pub(crate) fn gru_layers() -> usize {
         2
     }
-    pub fn head_hidden() -> usize {
+    pub(crate) fn head_hidden() -> usize {
         128
     }
-    pub fn min_log_std_init() -> f64 {
+    pub(crate) fn min_log_std_init() -> f64 {
         -5.0
     }
-    pub fn max_log_std_init() -> f64 {
+    pub(crate) fn max_log_std_init() -> f64 {
         0.5
     }
-    pub fn min_normalizer_std() -> f64 {
+    pub(crate) fn min_normalizer_std() -> f64 {
         1e-3
     }
-    pub fn ensemble() -> usize {
+    pub(crate) fn ensemble() -> usize {
         1
     }
 }
@@ -122,7 +121,7 @@ impl WorldModelConfig {
     }
 
     /// Checks dimensions and contact indices.
-    pub fn validate(&self) -> Result<(), WorldModelError> {
+    pub(crate) fn validate(&self) -> Result<(), WorldModelError> {
         for (what, value) in [
             ("obs_dim", self.obs_dim),
             ("act_dim", self.act_dim),
@@ -226,9 +225,9 @@ pub enum WorldModelError {
 #[derive(Debug)]
 pub struct StepPrediction {
     /// Mean of o_{t+1}, raw units. Shape: `[B, obs]`.
-    pub mean: Tensor,
+    pub(crate) mean: Tensor,
     /// Standard deviation of o_{t+1}, raw units. Shape: `[B, obs]`.
-    pub std: Tensor,
+    pub(crate) std: Tensor,
     /// Mean of o_{t+1}, normalized space (what the loss sees). Shape: `[B, obs]`.
     pub mean_normalized: Tensor,
     /// log sigma of o_{t+1}, normalized space, after the soft bounds. Shape: `[B, obs]`.

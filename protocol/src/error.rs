@@ -44,7 +44,7 @@ pub enum DecodeError {
 #[error("{what} {value:?} cannot be part of a zenoh key: use letters, digits, '-' and '_' only (no '/', '*', '$', '?', '#', spaces), 1 to 64 characters")]
 pub struct KeyError {
     /// What the string names ("cluster", "actor id", ...).
-    pub what: &'static str,
+    pub(crate) what: &'static str,
     /// The offending value.
-    pub value: String,
+    pub(crate) value: String,
 }

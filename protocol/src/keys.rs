@@ -34,7 +34,7 @@ impl Role {
     }
 
     /// Parses a role name as used in keys.
-    pub fn parse(s: &str) -> Option<Role> {
+    pub(crate) fn parse(s: &str) -> Option<Role> {
         Role::ALL.into_iter().find(|r| r.as_str() == s)
     }
 }
@@ -161,7 +161,8 @@ impl Keys {
         parts.next().is_none().then_some((role, id))
     }
     /// The `<id>` of an `imaginer/<id>/rollouts` key.
-    pub fn imaginer_of<'k>(&self, key: &'k str) -> Option<&'k str> {
+    #[cfg(test)]
+    pub(crate) fn imaginer_of<'k>(&self, key: &'k str) -> Option<&'k str> {
         let rest = key.strip_prefix(self.prefix.as_str())?.strip_prefix("/imaginer/")?;
         rest.split('/').next()
     }

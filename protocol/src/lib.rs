@@ -17,16 +17,15 @@
 #[cfg(feature = "transport")]
 pub mod access;
 pub mod delivery;
-pub mod error;
+pub(crate) mod error;
 pub mod keys;
 pub mod log;
-pub mod messages;
+pub(crate) mod messages;
 pub mod metrics;
 #[cfg(feature = "transport")]
 pub mod session;
 pub mod spec;
 
-pub use error::{DecodeError, KeyError};
 pub use keys::{Keys, Role};
 pub use messages::{
     ContextRequest, Contexts, RobotSpec, Rollout, TransitionBatch, VectorField, VectorLayout, Weights, Wire,

@@ -15,7 +15,7 @@ pub use generated::*;
 
 /// The compiled `FileDescriptorSet` of `rwm.proto`: the schema MCAP files embed, so
 /// that a client in another language (Python, Foxglove) can decode every message.
-pub const FILE_DESCRIPTOR_SET: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/rwm_descriptor.bin"));
+pub(crate) const FILE_DESCRIPTOR_SET: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/rwm_descriptor.bin"));
 
 /// A message that travels over zenoh or into MCAP.
 pub trait Wire: prost::Message + Default + Sized {
@@ -150,18 +150,18 @@ mod shape {
         Ok(())
     }
 
-    pub fn Weights(w: &super::Weights) -> Result<(), String> {
+    pub(crate) fn Weights(w: &super::Weights) -> Result<(), String> {
         if w.kind != "policy" && w.kind != "world_model" {
             return Err(format!("kind {:?} is neither \"policy\" nor \"world_model\"", w.kind));
         }
         Ok(())
     }
 
-    pub fn ContextRequest(_: &super::ContextRequest) -> Result<(), String> {
+    pub(crate) fn ContextRequest(_: &super::ContextRequest) -> Result<(), String> {
         Ok(())
     }
 
-    pub fn Contexts(c: &super::Contexts) -> Result<(), String> {
+    pub(crate) fn Contexts(c: &super::Contexts) -> Result<(), String> {
         let rows = c.count as usize * c.history as usize;
         let obs = per_row("obs", c.obs.len(), rows)?;
         let _ = obs;
@@ -170,7 +170,7 @@ mod shape {
         Ok(())
     }
 
-    pub fn Rollout(r: &super::Rollout) -> Result<(), String> {
+    pub(crate) fn Rollout(r: &super::Rollout) -> Result<(), String> {
         let envs = r.envs as usize;
         let n = r.steps as usize * envs;
         exact("log_prob", r.log_prob.len(), n)?;
@@ -199,11 +199,6 @@ impl VectorLayout {
             })
             .collect();
         VectorLayout { fields, dim: offset }
-    }
-
-    /// The field called `name`.
-    pub fn field(&self, name: &str) -> Option<&VectorField> {
-        self.fields.iter().find(|f| f.name == name)
     }
 }
 

@@ -248,7 +248,7 @@ pub struct MetricsMessage {
     /// The process's global step (environment steps for actors, updates for learners).
     pub step: u64,
     /// Wall-clock time of the report, ms since the Unix epoch.
-    pub unix_ms: u64,
+    pub(crate) unix_ms: u64,
     /// The scalars, by fixed name.
     pub scalars: BTreeMap<String, f64>,
 }

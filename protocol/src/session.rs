@@ -50,9 +50,9 @@ impl Credentials {
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct NetConfig {
     /// Endpoints to listen on, e.g. `tcp/127.0.0.1:7447` (makes this process a router).
-    pub listen: Vec<String>,
+    pub(crate) listen: Vec<String>,
     /// Endpoints to connect to, e.g. `tcp/127.0.0.1:7447`.
-    pub connect: Vec<String>,
+    pub(crate) connect: Vec<String>,
     /// Turn multicast scouting on (off by default).
     pub multicast: bool,
     /// Mutual TLS with these credentials (needed by `quic/` endpoints).
@@ -80,7 +80,7 @@ fn is_loopback(e: &str) -> bool {
 /// largest real ones are transition batches at the recorder's limit of 262,144
 /// transitions and the paper configuration's rollouts (4,096 x 100 steps), each about
 /// 100-150 MiB. Every queue behind it is bounded in bytes too.
-pub const MAX_MESSAGE_BYTES: usize = 256 << 20;
+pub(crate) const MAX_MESSAGE_BYTES: usize = 256 << 20;
 
 /// The endpoint `rwm launch` listens on when none is given.
 pub const DEFAULT_ENDPOINT: &str = "tcp/127.0.0.1:7447";

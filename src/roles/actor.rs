@@ -28,85 +28,85 @@ use crate::shell::{alive_ids, declare_alive, default_id, query_spec, ClusterRobo
 /// `[actors]` settings come from that file; without it, from the flags below, whose
 /// defaults are the typed configuration's (`rwm launch --print-config`).
 #[derive(clap::Args, Debug, Clone)]
-pub struct ActorArgs {
+pub(crate) struct ActorArgs {
     #[command(flatten)]
-    pub net: NetArgs,
+    pub(crate) net: NetArgs,
     /// The cluster configuration (TOML) to take the robot and `[actors]` settings from.
     #[arg(long)]
-    pub config: Option<PathBuf>,
+    pub(crate) config: Option<PathBuf>,
     #[command(flatten)]
-    pub robot: ClusterRobotArgs,
+    pub(crate) robot: ClusterRobotArgs,
     /// Parallel environments this actor steps (`actors.envs`).
     #[arg(long, default_value_t = ActorsConfig::default().envs, conflicts_with = "config")]
-    pub envs: usize,
+    pub(crate) envs: usize,
     /// Control steps per published batch; a batch holds envs x steps transitions
     /// (`actors.steps_per_batch`).
     #[arg(long, default_value_t = ActorsConfig::default().steps_per_batch, conflicts_with = "config")]
-    pub steps_per_batch: usize,
+    pub(crate) steps_per_batch: usize,
     /// Pace control at 1/dt steps per second like a real robot (true), or step as fast as
     /// possible (false); `--realtime` alone means true (`actors.realtime`).
     #[arg(long, default_value_t = ActorsConfig::default().realtime, num_args = 0..=1, default_missing_value = "true",
           action = clap::ArgAction::Set, conflicts_with = "config")]
-    pub realtime: bool,
+    pub(crate) realtime: bool,
     /// Simulator threads (0: 1 when paced at real time, every core this process may use
     /// when flat out; `actors.threads`).
     #[arg(long, default_value_t = ActorsConfig::default().threads, conflicts_with = "config")]
-    pub threads: usize,
+    pub(crate) threads: usize,
     /// Stop after this many control steps (default: run until stopped).
     #[arg(long)]
-    pub max_steps: Option<u64>,
+    pub(crate) max_steps: Option<u64>,
     /// Random seed (same seed, same trajectories under the same policy).
     #[arg(long, default_value_t = 0)]
-    pub seed: u64,
+    pub(crate) seed: u64,
     /// This actor's id, unique in the cluster (default: actor-<pid>).
     #[arg(long)]
-    pub id: Option<String>,
+    pub(crate) id: Option<String>,
     /// Seconds to wait for a recorder before giving up (0: do not wait, transitions
     /// sent while no recorder listens are not logged).
     #[arg(long, default_value_t = 30.0)]
-    pub wait_recorder_s: f64,
+    pub(crate) wait_recorder_s: f64,
     /// Act only with the task's data-collection policy, never with learned weights: the
     /// scripted trot (anymal_velocity), balance exploration (g1_velocity), random
     /// joint-space commands (arm_reach), smooth random actions (any other task). Without it,
     /// the actor acts with that policy until the first weights arrive.
     #[arg(long)]
-    pub data_policy: bool,
+    pub(crate) data_policy: bool,
     /// The scripted trot's action noise, spread over the environments from this / envs to
     /// this (stationary std in action units; default: the trot's own 0.05 everywhere).
     /// Wider noise records the off-gait actions a learning policy will try.
     #[arg(long)]
-    pub action_noise: Option<f32>,
+    pub(crate) action_noise: Option<f32>,
     /// Start without the check of a legged robot's bound roles (feet that touch the ground
     /// at the default pose, contact links with colliders)
     #[arg(long)]
-    pub skip_check: bool,
+    pub(crate) skip_check: bool,
     /// Most MiB of sent batches kept until a recorder confirms them on disk (resent after a
     /// recorder restart or a link cut); when reached, the robot stops stepping until
     /// confirmations free space. 0 keeps nothing (no resend)
     #[arg(long, default_value_t = 256)]
-    pub unconfirmed_mb: usize,
+    pub(crate) unconfirmed_mb: usize,
     /// Beyond --unconfirmed-mb, keep up to this many MiB more of unconfirmed batches in a
     /// file in --spill-dir before the robot stops (0: no spill file). It bounds memory; it
     /// does not survive a crash of the actor
     #[arg(long, default_value_t = 0)]
-    pub spill_mb: usize,
+    pub(crate) spill_mb: usize,
     /// Folder of the spill file (default: the system's temporary folder)
     #[arg(long)]
-    pub spill_dir: Option<PathBuf>,
+    pub(crate) spill_dir: Option<PathBuf>,
     /// Fill batches with synthetic values instead of stepping physics (for
     /// benchmarking the data plane alone; never for training).
     #[arg(long, hide = true)]
-    pub synthetic: bool,
+    pub(crate) synthetic: bool,
 }
 
 /// Runs the actor until SIGINT/SIGTERM or `--max-steps`.
-pub fn run(args: ActorArgs) -> anyhow::Result<()> {
+pub(crate) fn run(args: ActorArgs) -> anyhow::Result<()> {
     let stop = StopFlag::install()?;
     run_until(args, stop)
 }
 
 /// Runs the actor until `stop` is set or `--max-steps`.
-pub fn run_until(mut args: ActorArgs, stop: StopFlag) -> anyhow::Result<()> {
+pub(crate) fn run_until(mut args: ActorArgs, stop: StopFlag) -> anyhow::Result<()> {
     let (keys, net) = args.net.resolve()?;
     let id = args.id.clone().unwrap_or_else(|| default_id("actor"));
     rwm_protocol::keys::check_chunk("actor id", &id)?;

@@ -27,7 +27,7 @@ mod table1;
 
 /// `rwm bench` subcommands.
 #[derive(clap::Subcommand, Debug, Clone)]
-pub enum BenchCommand {
+pub(crate) enum BenchCommand {
     /// Sim control steps/s per core and per thread count for each built-in robot, with
     /// MuJoCo beside it (`--mujoco`).
     Sim(sim::SimArgs),
@@ -119,7 +119,7 @@ pub enum BenchCommand {
 }
 
 /// Runs one benchmark.
-pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
+pub(crate) fn run(cmd: BenchCommand) -> anyhow::Result<()> {
     match cmd {
         BenchCommand::Sim(args) => sim::run(args),
         BenchCommand::Soak(args) => soak::run(&args),

@@ -9,27 +9,27 @@ use rwm_actors::RobotBinding;
 
 /// `rwm check-robot` flags.
 #[derive(clap::Args, Debug, Clone)]
-pub struct CheckRobotArgs {
+pub(crate) struct CheckRobotArgs {
     /// Robot: a built-in name or a .urdf path (e.g. a published description as unpacked)
     #[arg(long, default_value = "anymal")]
-    pub robot: String,
+    pub(crate) robot: String,
     /// Task: anymal_velocity, g1_velocity (legs: stands?) or arm_reach (holds its pose?)
     /// (default: the binding's, the built-in robot's own, else anymal_velocity)
     #[arg(long)]
-    pub task: Option<String>,
+    pub(crate) task: Option<String>,
     /// Binding file that maps the task's roles to the robot's names (actors/robots/bindings/*.toml)
     #[arg(long)]
-    pub binding: Option<PathBuf>,
+    pub(crate) binding: Option<PathBuf>,
     /// Robots stood side by side
     #[arg(long, default_value_t = 8)]
-    pub envs: usize,
+    pub(crate) envs: usize,
     /// Seconds of robot time at zero action
     #[arg(long, default_value_t = 5.0)]
-    pub seconds: f64,
+    pub(crate) seconds: f64,
 }
 
 /// Runs the check; exits with an error when a robot fell or a role looks wrong.
-pub fn run(args: CheckRobotArgs) -> anyhow::Result<()> {
+pub(crate) fn run(args: CheckRobotArgs) -> anyhow::Result<()> {
     if args.envs == 0 || !(args.seconds > 0.0 && args.seconds.is_finite()) {
         anyhow::bail!("--envs ({}) must be at least 1 and --seconds ({}) positive", args.envs, args.seconds);
     }

@@ -18,32 +18,32 @@ use crate::shell::RobotArgs;
 
 /// `rwm collect` flags.
 #[derive(clap::Args, Debug, Clone)]
-pub struct CollectArgs {
+pub(crate) struct CollectArgs {
     #[command(flatten)]
-    pub robot: RobotArgs,
+    pub(crate) robot: RobotArgs,
     /// Transitions to collect (rounded up to whole control steps of all environments).
     #[arg(long)]
-    pub transitions: u64,
+    pub(crate) transitions: u64,
     /// Output folder; the MCAP files go to <out>/mcap (default: runs/collect-<unix time>).
     #[arg(long)]
-    pub out: Option<PathBuf>,
+    pub(crate) out: Option<PathBuf>,
     /// Parallel environments of the actor.
     #[arg(long, default_value_t = 16)]
-    pub envs: usize,
+    pub(crate) envs: usize,
     /// Random seed of the actor.
     #[arg(long, default_value_t = 0)]
-    pub seed: u64,
+    pub(crate) seed: u64,
     /// Simulator threads of the actor, which steps flat out (0: every core this process may use).
     #[arg(long, default_value_t = 0)]
-    pub threads: usize,
+    pub(crate) threads: usize,
     /// The scripted trot's action noise, spread over the environments from this / envs to
     /// this (default: the trot's own 0.05 everywhere); see `rwm actor --action-noise`.
     #[arg(long)]
-    pub action_noise: Option<f32>,
+    pub(crate) action_noise: Option<f32>,
 }
 
 /// Runs the collection and prints the dataset folder and its summary.
-pub fn run(args: CollectArgs) -> anyhow::Result<()> {
+pub(crate) fn run(args: CollectArgs) -> anyhow::Result<()> {
     if args.transitions == 0 || args.envs == 0 {
         bail!("--transitions ({}) and --envs ({}) must be at least 1", args.transitions, args.envs);
     }

@@ -16,7 +16,7 @@ use rcgen::{
 
 /// `rwm credentials` subcommands.
 #[derive(clap::Subcommand, Debug)]
-pub enum CredentialsCommand {
+pub(crate) enum CredentialsCommand {
     /// Make a new cluster CA in --dir (refuses to replace one).
     Init(InitArgs),
     /// Issue one process's certificate, signed by the CA in --dir; prints its folder.
@@ -25,40 +25,40 @@ pub enum CredentialsCommand {
 
 /// `rwm credentials init` flags.
 #[derive(clap::Args, Debug)]
-pub struct InitArgs {
+pub(crate) struct InitArgs {
     /// Folder for the CA (`ca.pem`, `ca.key`) and the credentials issued from it.
     #[arg(long)]
-    pub dir: PathBuf,
+    pub(crate) dir: PathBuf,
     /// The cluster's name, in the CA's common name.
     #[arg(long, default_value = "default")]
-    pub cluster: String,
+    pub(crate) cluster: String,
 }
 
 /// `rwm credentials issue` flags.
 #[derive(clap::Args, Debug)]
-pub struct IssueArgs {
+pub(crate) struct IssueArgs {
     /// Folder of the CA (`rwm credentials init --dir`).
     #[arg(long)]
-    pub dir: PathBuf,
+    pub(crate) dir: PathBuf,
     /// The process's role: launcher (the router), actor, learner, imaginer, recorder, or
     /// observer (for `rwm metrics`).
     #[arg(long)]
-    pub role: String,
+    pub(crate) role: String,
     /// The process's id (its `--id`).
     #[arg(long)]
-    pub id: String,
+    pub(crate) id: String,
     /// Host names or IP addresses the process is reached at (repeatable; the launcher's
     /// must include the address in the clients' `--connect`). Default: 127.0.0.1,
     /// ::1, localhost.
     #[arg(long)]
-    pub host: Vec<String>,
+    pub(crate) host: Vec<String>,
 }
 
 /// The roles a certificate may name.
-pub const ROLES: [&str; 6] = ["launcher", "actor", "learner", "imaginer", "recorder", "observer"];
+pub(crate) const ROLES: [&str; 6] = ["launcher", "actor", "learner", "imaginer", "recorder", "observer"];
 
 /// Runs `rwm credentials`.
-pub fn run(cmd: CredentialsCommand) -> anyhow::Result<()> {
+pub(crate) fn run(cmd: CredentialsCommand) -> anyhow::Result<()> {
     match cmd {
         CredentialsCommand::Init(a) => {
             init_ca(&a.dir, &a.cluster)?;
@@ -73,7 +73,7 @@ pub fn run(cmd: CredentialsCommand) -> anyhow::Result<()> {
 }
 
 /// Makes the CA of cluster `cluster` in `dir`.
-pub fn init_ca(dir: &Path, cluster: &str) -> anyhow::Result<()> {
+pub(crate) fn init_ca(dir: &Path, cluster: &str) -> anyhow::Result<()> {
     let (cert_path, key_path) = (dir.join("ca.pem"), dir.join("ca.key"));
     if cert_path.exists() || key_path.exists() {
         bail!("{} already holds a CA: issue from it, or choose another --dir", dir.display());
@@ -92,7 +92,7 @@ pub fn init_ca(dir: &Path, cluster: &str) -> anyhow::Result<()> {
 
 /// Issues the certificate of process `role`/`id` from the CA in `dir`, reached at `hosts`
 /// (default: loopback); returns the folder it wrote. One issued before is kept as it is.
-pub fn issue(dir: &Path, role: &str, id: &str, hosts: &[String]) -> anyhow::Result<PathBuf> {
+pub(crate) fn issue(dir: &Path, role: &str, id: &str, hosts: &[String]) -> anyhow::Result<PathBuf> {
     if !ROLES.contains(&role) {
         bail!("--role {role:?} is not one of {}", ROLES.join(", "));
     }
@@ -124,7 +124,7 @@ pub fn issue(dir: &Path, role: &str, id: &str, hosts: &[String]) -> anyhow::Resu
 }
 
 /// `(role, id)` of every certificate issued in `dir` (its `<role>-<id>` folders).
-pub fn members(dir: &Path) -> anyhow::Result<Vec<(String, String)>> {
+pub(crate) fn members(dir: &Path) -> anyhow::Result<Vec<(String, String)>> {
     let mut out = Vec::new();
     for entry in std::fs::read_dir(dir).with_context(|| format!("cannot read {}", dir.display()))? {
         let entry = entry?;
@@ -140,7 +140,7 @@ pub fn members(dir: &Path) -> anyhow::Result<Vec<(String, String)>> {
 }
 
 /// The common name of process `role`/`id`'s certificate (what access control matches).
-pub fn common_name(role: &str, id: &str) -> String {
+pub(crate) fn common_name(role: &str, id: &str) -> String {
     format!("{role}/{id}")
 }
 

@@ -48,7 +48,7 @@ fn quantile(sorted: &[u64], q: f64) -> u64 {
 
 /// The summary of `data`; `seconds` is the wall time the collection took, if known, and
 /// `window_steps` the episode length a forecast window needs (the suite's M + H).
-pub fn summarize(data: &Dataset, seconds: Option<f64>, window_steps: u64) -> serde_json::Value {
+pub(crate) fn summarize(data: &Dataset, seconds: Option<f64>, window_steps: u64) -> serde_json::Value {
     let Some(spec) = data.specs.values().next() else {
         return serde_json::json!({"transitions": data.transitions()});
     };

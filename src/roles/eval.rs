@@ -13,7 +13,7 @@ use rwm_learner::world_model_training::{Feedback, ObsLoss};
 
 /// `rwm eval` subcommands.
 #[derive(clap::Subcommand, Debug, Clone)]
-pub enum EvalCommand {
+pub(crate) enum EvalCommand {
     /// Train RWM-AR, RWM-TF and the MLP, RSSM and transformer baselines on a recorded
     /// dataset and compare their autoregressive error on held-out episodes (paper Fig. 3, 4, S8).
     WorldModel(Box<WorldModelArgs>),
@@ -25,14 +25,14 @@ pub enum EvalCommand {
 
 /// Settings of `rwm eval dataset`.
 #[derive(clap::Args, Debug, Clone)]
-pub struct DatasetArgs {
+pub(crate) struct DatasetArgs {
     /// MCAP files or folders of them (a recorder's `--dir`, e.g. runs/<t>/mcap).
     #[arg(long, required = true, num_args = 1..)]
-    pub dataset: Vec<PathBuf>,
+    pub(crate) dataset: Vec<PathBuf>,
     /// Episode length (control steps) a forecast window needs: the suite's --history +
     /// --steps with their defaults.
     #[arg(long, default_value_t = EvalConfig::default().window_steps())]
-    pub window_steps: u64,
+    pub(crate) window_steps: u64,
 }
 
 /// The suite's defaults: every flag below takes its default from here.
@@ -58,142 +58,142 @@ fn loss_name(l: ObsLoss) -> &'static str {
 
 /// Settings of `rwm eval world-model` (defaults: the paper's architectures, a CPU-sized budget).
 #[derive(clap::Args, Debug, Clone)]
-pub struct WorldModelArgs {
+pub(crate) struct WorldModelArgs {
     /// MCAP files or folders of them (a recorder's `--dir`, e.g. runs/<t>/mcap).
     #[arg(long, required = true, num_args = 1..)]
-    pub dataset: Vec<PathBuf>,
+    pub(crate) dataset: Vec<PathBuf>,
     /// Models: rwm-ar, rwm-tf, mlp-ar, mlp-tf, rssm-ar, rssm-tf, transformer-ar,
     /// transformer-tf (mlp, rssm, transformer mean -ar). The no-change reference is always included.
     #[arg(long, value_delimiter = ',', default_values_t = defaults().models.iter().map(|m| m.name().to_owned()).collect::<Vec<_>>())]
-    pub models: Vec<String>,
+    pub(crate) models: Vec<String>,
     /// Seeds per model (results are mean ± std over them).
     #[arg(long, default_value_t = defaults().seeds)]
-    pub seeds: usize,
+    pub(crate) seeds: usize,
     /// First seed (seeds are first, first + 1, ...).
     #[arg(long, default_value_t = defaults().first_seed)]
-    pub first_seed: u64,
+    pub(crate) first_seed: u64,
     /// Output folder (default: runs/eval-<unix time>).
     #[arg(long)]
-    pub out: Option<PathBuf>,
+    pub(crate) out: Option<PathBuf>,
     /// Forecast steps H evaluated on held-out windows.
     #[arg(long, default_value_t = defaults().horizon)]
-    pub steps: usize,
+    pub(crate) steps: usize,
     /// History horizon M (warm-up steps) of training and evaluation.
     #[arg(long, default_value_t = defaults().history)]
-    pub history: usize,
+    pub(crate) history: usize,
     /// Forecast horizon N of autoregressive training (teacher-forced models use 1).
     #[arg(long, default_value_t = defaults().forecast)]
-    pub forecast: usize,
+    pub(crate) forecast: usize,
     /// Training iterations per model.
     #[arg(long, default_value_t = defaults().iterations)]
-    pub iterations: usize,
+    pub(crate) iterations: usize,
     /// Windows per training iteration.
     #[arg(long, default_value_t = defaults().batch)]
-    pub batch: usize,
+    pub(crate) batch: usize,
     /// AdamW learning rate.
     #[arg(long, default_value_t = defaults().lr)]
-    pub lr: f64,
+    pub(crate) lr: f64,
     /// AdamW weight decay.
     #[arg(long, default_value_t = defaults().weight_decay)]
-    pub weight_decay: f64,
+    pub(crate) weight_decay: f64,
     /// Global gradient-norm clip for every model (0: none).
     #[arg(long, default_value_t = defaults().max_grad_norm.unwrap_or(0.0))]
-    pub max_grad_norm: f64,
+    pub(crate) max_grad_norm: f64,
     /// Share of episodes held out.
     #[arg(long, default_value_t = defaults().held_out_fraction)]
-    pub held_out: f64,
+    pub(crate) held_out: f64,
     /// Held-out windows scored.
     #[arg(long, default_value_t = defaults().eval_windows)]
-    pub eval_windows: usize,
+    pub(crate) eval_windows: usize,
     /// Noise scales on observations and actions (normalized space).
     #[arg(long, value_delimiter = ',', default_values_t = defaults().noise_levels)]
-    pub noise: Vec<f64>,
+    pub(crate) noise: Vec<f64>,
     /// History horizons M of the RWM ablation grid.
     #[arg(long, value_delimiter = ',', default_values_t = defaults().grid_history)]
-    pub grid_history: Vec<usize>,
+    pub(crate) grid_history: Vec<usize>,
     /// Forecast horizons N of the ablation grid.
     #[arg(long, value_delimiter = ',', default_values_t = defaults().grid_forecast)]
-    pub grid_forecast: Vec<usize>,
+    pub(crate) grid_forecast: Vec<usize>,
     /// Iterations per grid cell (default: --iterations).
     #[arg(long)]
-    pub grid_iterations: Option<usize>,
+    pub(crate) grid_iterations: Option<usize>,
     /// Skip the M x N grid.
     #[arg(long)]
-    pub no_grid: bool,
+    pub(crate) no_grid: bool,
     /// Folder of trained models: a model whose folder is there (same model, M, N,
     /// iterations, seed, settings and training split) is loaded instead of trained, and
     /// every model trained is saved there, so a re-run with other --noise, --steps or
     /// --eval-windows costs no training. Other settings on the same folder are an error.
     #[arg(long)]
-    pub models_dir: Option<PathBuf>,
+    pub(crate) models_dir: Option<PathBuf>,
     /// Also score the world model a cluster's learner trained online: a `ckpt-*` folder
     /// or the checkpoints folder of an `rwm launch` run (its newest checkpoint), shown as
     /// `rwm-cluster`. It must be for the dataset's robot.
     #[arg(long)]
-    pub learner_checkpoint: Option<PathBuf>,
+    pub(crate) learner_checkpoint: Option<PathBuf>,
     /// libtorch CPU threads (1 by default: on cores shared with other processes, more
     /// threads made the same training several times slower here).
     #[arg(long, default_value_t = 1)]
-    pub threads: i32,
+    pub(crate) threads: i32,
     /// Where models train and are scored: cpu, cuda or auto (CUDA when libtorch sees a GPU).
     #[arg(long, default_value_t = defaults().device)]
-    pub device: rwm_nets::device::DeviceChoice,
+    pub(crate) device: rwm_nets::device::DeviceChoice,
     /// RWM GRU hidden units.
     #[arg(long, default_value_t = defaults().sizes.rwm_gru_hidden)]
-    pub rwm_hidden: usize,
+    pub(crate) rwm_hidden: usize,
     /// RWM GRU layers.
     #[arg(long, default_value_t = defaults().sizes.rwm_gru_layers)]
-    pub rwm_layers: usize,
+    pub(crate) rwm_layers: usize,
     /// RWM head hidden units.
     #[arg(long, default_value_t = defaults().sizes.rwm_head_hidden)]
-    pub rwm_head: usize,
+    pub(crate) rwm_head: usize,
     /// RWM: initial learnable upper bound of log sigma, normalized space (-2: sigma up to
     /// e^-2 = 0.14 data standard deviations; the learner's 0.5 let the humanoid's 100-step
     /// forecasts diverge, docs/results.md); pass 0.5 to compare.
     #[arg(long, default_value_t = defaults().rwm.max_log_std, allow_negative_numbers = true)]
-    pub rwm_max_log_std: f64,
+    pub(crate) rwm_max_log_std: f64,
     /// RWM: what training feeds back over the N forecast steps: `sample` (the
     /// reparameterized draw, eq. 2) or `mean` (what the suite's forecasts feed back).
     #[arg(long, default_value_t = feedback_name(defaults().rwm.feedback).to_owned(), value_parser = ["sample", "mean"])]
-    pub rwm_train_feedback: String,
+    pub(crate) rwm_train_feedback: String,
     /// RWM: observation loss, `nll` (Gaussian NLL) or `mse` (the release's squared error
     /// of the sampled prediction, every dimension weighted alike).
     #[arg(long, default_value_t = loss_name(defaults().rwm.loss).to_owned(), value_parser = ["nll", "mse"])]
-    pub rwm_loss: String,
+    pub(crate) rwm_loss: String,
     /// RWM: keep every predicted mean within this many data standard deviations of the
     /// data mean, per dimension, in training and forecasting (0: no bound).
     #[arg(long, default_value_t = defaults().rwm.clamp_std.unwrap_or(0.0))]
-    pub rwm_clamp_std: f64,
+    pub(crate) rwm_clamp_std: f64,
     /// MLP hidden layers.
     #[arg(long, value_delimiter = ',', default_values_t = defaults().sizes.mlp_hidden)]
-    pub mlp_hidden: Vec<usize>,
+    pub(crate) mlp_hidden: Vec<usize>,
     /// RSSM GRU hidden units.
     #[arg(long, default_value_t = defaults().sizes.rssm_gru_hidden)]
-    pub rssm_hidden: usize,
+    pub(crate) rssm_hidden: usize,
     /// RSSM GRU layers.
     #[arg(long, default_value_t = defaults().sizes.rssm_gru_layers)]
-    pub rssm_layers: usize,
+    pub(crate) rssm_layers: usize,
     /// RSSM categorical latent variables.
     #[arg(long, default_value_t = defaults().sizes.rssm_latent_vars)]
-    pub rssm_latent_vars: usize,
+    pub(crate) rssm_latent_vars: usize,
     /// RSSM classes per latent variable.
     #[arg(long, default_value_t = defaults().sizes.rssm_classes)]
-    pub rssm_classes: usize,
+    pub(crate) rssm_classes: usize,
     /// RSSM prior / posterior / decoder hidden units.
     #[arg(long, default_value_t = defaults().sizes.rssm_head_hidden)]
-    pub rssm_head: usize,
+    pub(crate) rssm_head: usize,
     /// Transformer width d.
     #[arg(long, default_value_t = defaults().sizes.transformer_d)]
-    pub transformer_d: usize,
+    pub(crate) transformer_d: usize,
     /// Transformer heads.
     #[arg(long, default_value_t = defaults().sizes.transformer_heads)]
-    pub transformer_heads: usize,
+    pub(crate) transformer_heads: usize,
     /// Transformer blocks.
     #[arg(long, default_value_t = defaults().sizes.transformer_layers)]
-    pub transformer_layers: usize,
+    pub(crate) transformer_layers: usize,
     /// Transformer context (steps in view).
     #[arg(long, default_value_t = defaults().sizes.transformer_context)]
-    pub transformer_context: usize,
+    pub(crate) transformer_context: usize,
 }
 
 impl WorldModelArgs {
@@ -257,7 +257,7 @@ impl WorldModelArgs {
 }
 
 /// Runs one `rwm eval` command.
-pub fn run(cmd: EvalCommand) -> anyhow::Result<()> {
+pub(crate) fn run(cmd: EvalCommand) -> anyhow::Result<()> {
     match cmd {
         EvalCommand::WorldModel(args) => world_model(*args),
         EvalCommand::Dataset(args) => {

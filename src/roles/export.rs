@@ -24,30 +24,30 @@ const SELF_TEST_TOLERANCE: f64 = 1e-4;
 
 /// `rwm export` flags.
 #[derive(clap::Args, Debug, Clone)]
-pub struct ExportArgs {
+pub(crate) struct ExportArgs {
     /// The policy: a policy folder (policy.json + policy.safetensors, e.g.
     /// RUN/checkpoints/best_policy or `rwm train-model-free --save`), a learner checkpoint
     /// (its policy/), or a run folder (its checkpoints/best_policy)
     #[arg(long)]
-    pub policy: PathBuf,
+    pub(crate) policy: PathBuf,
     /// Robot the policy was trained for: a built-in name (pendulum, cartpole, anymal, g1,
     /// arm7) or a .urdf path; it gives the input and output layouts (default: the run's
     /// cluster.toml when --policy lies inside a run folder)
     #[arg(long)]
-    pub robot: Option<String>,
+    pub(crate) robot: Option<String>,
     /// Task (default: the robot's own task, or the run's)
     #[arg(long)]
-    pub task: Option<String>,
+    pub(crate) task: Option<String>,
     /// Folder to write (created; files in it are replaced)
     #[arg(long)]
-    pub out: PathBuf,
+    pub(crate) out: PathBuf,
     /// Seed of the self-test's observations
     #[arg(long, default_value_t = 0)]
-    pub seed: u64,
+    pub(crate) seed: u64,
 }
 
 /// Runs `rwm export`.
-pub fn run(args: ExportArgs) -> anyhow::Result<()> {
+pub(crate) fn run(args: ExportArgs) -> anyhow::Result<()> {
     let dir = policy_folder(&args.policy)?;
     let config_json = std::fs::read_to_string(dir.join("policy.json"))
         .with_context(|| format!("reading {}", dir.join("policy.json").display()))?;

@@ -30,39 +30,39 @@ use crate::shell::{declare_alive, default_id, query_spec, Metrics, NetArgs, Stop
 /// (what `rwm launch` does); without it, from the flags below, whose defaults are the
 /// typed configuration's (`rwm launch --print-config`, section `[imaginers]`).
 #[derive(clap::Args, Debug, Clone)]
-pub struct ImaginerArgs {
+pub(crate) struct ImaginerArgs {
     #[command(flatten)]
-    pub net: NetArgs,
+    pub(crate) net: NetArgs,
     /// The cluster configuration (TOML) to take the `[imaginers]` settings from.
     #[arg(long)]
-    pub config: Option<PathBuf>,
+    pub(crate) config: Option<PathBuf>,
     /// Imagined environments per rollout (`imaginers.envs`; paper: 4096 over the whole pool).
     #[arg(long, default_value_t = ImaginersConfig::default().envs, conflicts_with = "config")]
-    pub envs: usize,
+    pub(crate) envs: usize,
     /// Imagined steps per rollout, T (`imaginers.steps`; paper: 100).
     #[arg(long, default_value_t = ImaginersConfig::default().steps, conflicts_with = "config")]
-    pub steps: usize,
+    pub(crate) steps: usize,
     /// Rollouts made with one policy version before waiting for the next (0: no limit)
     /// (`imaginers.rollouts_per_policy`).
     #[arg(long, default_value_t = ImaginersConfig::default().rollouts_per_policy, conflicts_with = "config")]
-    pub rollouts_per_policy: u64,
+    pub(crate) rollouts_per_policy: u64,
     /// Longest wait (s) for a newer policy before imagining with the current one again
     /// (`imaginers.policy_wait_s`).
     #[arg(long, default_value_t = ImaginersConfig::default().policy_wait_s, conflicts_with = "config")]
-    pub policy_wait_s: f64,
+    pub(crate) policy_wait_s: f64,
     /// Where the world model and the policy run: cpu, cuda or auto (CUDA when libtorch
     /// sees a GPU) (`imaginers.device`).
     #[arg(long, default_value_t = ImaginersConfig::default().device, conflicts_with = "config")]
-    pub device: DeviceChoice,
+    pub(crate) device: DeviceChoice,
     /// This imaginer's id.
     #[arg(long)]
-    pub id: Option<String>,
+    pub(crate) id: Option<String>,
     /// Random seed.
     #[arg(long, default_value_t = 0)]
-    pub seed: u64,
+    pub(crate) seed: u64,
     /// Stop after this many rollouts (default: run until stopped).
     #[arg(long)]
-    pub max_rollouts: Option<u64>,
+    pub(crate) max_rollouts: Option<u64>,
 }
 
 impl ImaginerArgs {
@@ -94,7 +94,7 @@ struct Nets {
 }
 
 /// Runs until SIGINT/SIGTERM.
-pub fn run(args: ImaginerArgs) -> anyhow::Result<()> {
+pub(crate) fn run(args: ImaginerArgs) -> anyhow::Result<()> {
     let stop = StopFlag::install()?;
     let settings = args.settings()?;
     tch::set_num_threads(1);

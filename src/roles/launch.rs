@@ -28,83 +28,83 @@ use crate::shell::StopFlag;
 
 /// `rwm launch` flags (each overrides the config file).
 #[derive(clap::Args, Debug, Clone)]
-pub struct LaunchArgs {
+pub(crate) struct LaunchArgs {
     /// Cluster configuration (TOML); missing keys keep their defaults. `rwm launch
     /// --print-config` prints every key with its effective value.
     #[arg(long)]
-    pub config: Option<PathBuf>,
+    pub(crate) config: Option<PathBuf>,
     /// Print the effective configuration as TOML and exit.
     #[arg(long)]
-    pub print_config: bool,
+    pub(crate) print_config: bool,
     /// Robot: a built-in name (pendulum, cartpole, anymal, g1, arm7) or a .urdf path
     /// (overrides `robot.name`).
     #[arg(long)]
-    pub robot: Option<String>,
+    pub(crate) robot: Option<String>,
     /// Task (overrides `robot.task`); without --robot, the built-in robot whose own task
     /// it is (e.g. `--task anymal_velocity` trains the quadruped).
     #[arg(long)]
-    pub task: Option<String>,
+    pub(crate) task: Option<String>,
     /// Robot binding file (TOML) mapping the task's roles to the robot's own names
     /// (overrides `robot.binding`; actors/robots/bindings/*.toml)
     #[arg(long)]
-    pub binding: Option<std::path::PathBuf>,
+    pub(crate) binding: Option<std::path::PathBuf>,
     /// Endpoint to listen on (overrides `endpoint`).
     #[arg(long)]
-    pub listen: Option<String>,
+    pub(crate) listen: Option<String>,
     /// Cluster name (overrides `cluster`).
     #[arg(long)]
-    pub cluster: Option<String>,
+    pub(crate) cluster: Option<String>,
     /// Number of actors to start (overrides `actors.count`).
     #[arg(long)]
-    pub actors: Option<usize>,
+    pub(crate) actors: Option<usize>,
     /// Number of imaginers to start (overrides `imaginers.count`; 0 with --ingest-only
     /// runs the data plane alone).
     #[arg(long)]
-    pub imaginers: Option<usize>,
+    pub(crate) imaginers: Option<usize>,
     /// The learner only ingests and counts transitions (overrides `learner.ingest_only`).
     #[arg(long)]
-    pub ingest_only: bool,
+    pub(crate) ingest_only: bool,
     /// Pace actors at real time (true) or run them flat out (false) (overrides `actors.realtime`).
     #[arg(long)]
-    pub realtime: Option<bool>,
+    pub(crate) realtime: Option<bool>,
     /// Stop by itself after this many seconds; 0: run until Ctrl-C (overrides `duration_s`).
     #[arg(long)]
-    pub duration: Option<f64>,
+    pub(crate) duration: Option<f64>,
     /// Folder for this run's recordings and logs (overrides `run_dir`).
     #[arg(long)]
-    pub run_dir: Option<PathBuf>,
+    pub(crate) run_dir: Option<PathBuf>,
     /// Start the learner from the newest checkpoint in this folder (`rwm pretrain --out`,
     /// or an earlier run's `checkpoints`): it is copied into this run's checkpoints first.
     #[arg(long)]
-    pub pretrained: Option<PathBuf>,
+    pub(crate) pretrained: Option<PathBuf>,
     /// Also refill the learner's replay buffer from these MCAP files or folders at start
     /// (repeatable; e.g. the recording it was pretrained on), besides this run's own.
     #[arg(long)]
-    pub replay_from: Vec<PathBuf>,
+    pub(crate) replay_from: Vec<PathBuf>,
     /// Where the learner and the imaginers compute: cpu, cuda or auto (overrides
     /// `learner.device` and `imaginers.device`).
     #[arg(long)]
-    pub device: Option<rwm_nets::device::DeviceChoice>,
+    pub(crate) device: Option<rwm_nets::device::DeviceChoice>,
     /// Mutual TLS on every link: make a cluster CA and a certificate for the launcher and
     /// for each child in the run folder's `credentials/`, and listen on quic/HOST:PORT (a
     /// tcp/ endpoint becomes quic/ on the same address). Needed to listen off loopback; for
     /// processes on other machines, issue their certificates first and pass --tls-dir
     #[arg(long)]
-    pub tls: bool,
+    pub(crate) tls: bool,
     /// Names or addresses other machines reach this launcher at, put into its TLS
     /// certificate (repeatable; loopback and the listen address are always in it)
     #[arg(long)]
-    pub tls_host: Vec<String>,
+    pub(crate) tls_host: Vec<String>,
     /// With --tls: the CA folder to use (`rwm credentials init --dir`) instead of a new one
     /// in the run folder. Every process issued from it before the launch may join, with the
     /// rights of its role (`rwm credentials issue --dir` it first: the access control is
     /// set at start)
     #[arg(long, requires = "tls")]
-    pub tls_dir: Option<PathBuf>,
+    pub(crate) tls_dir: Option<PathBuf>,
     /// Listen off loopback without TLS anyway: anyone on that network can then read and
     /// write every key of the cluster
     #[arg(long)]
-    pub insecure: bool,
+    pub(crate) insecure: bool,
 }
 
 /// The role and id of every child the launcher starts.
@@ -135,7 +135,7 @@ fn launcher_hosts(endpoint: &str, extra: &[String]) -> Vec<String> {
 }
 
 /// The configuration file and the flags, checked: the effective configuration.
-pub fn resolve(args: &LaunchArgs) -> anyhow::Result<ClusterConfig> {
+pub(crate) fn resolve(args: &LaunchArgs) -> anyhow::Result<ClusterConfig> {
     let mut c = match &args.config {
         Some(path) => ClusterConfig::load(path)?,
         None => ClusterConfig::default(),
@@ -189,7 +189,7 @@ struct ChildProc {
 }
 
 /// Runs the cluster until Ctrl-C or the configured duration.
-pub fn run(args: LaunchArgs) -> anyhow::Result<()> {
+pub(crate) fn run(args: LaunchArgs) -> anyhow::Result<()> {
     let config = resolve(&args)?;
     if args.print_config {
         print!("{}", config.to_toml()?);

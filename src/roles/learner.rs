@@ -32,40 +32,40 @@ const QUERY_QUEUE_BYTES: usize = 1 << 20;
 /// launch` does); without it, from the flags below and the defaults of the typed
 /// configuration (`rwm launch --print-config` lists them).
 #[derive(clap::Args, Debug, Clone)]
-pub struct LearnerArgs {
+pub(crate) struct LearnerArgs {
     #[command(flatten)]
-    pub net: NetArgs,
+    pub(crate) net: NetArgs,
     /// The cluster configuration (TOML) to take the robot, the learner's and the
     /// evaluation's settings from.
     #[arg(long)]
-    pub config: Option<PathBuf>,
+    pub(crate) config: Option<PathBuf>,
     /// The robot and task the cluster trains.
     #[command(flatten)]
-    pub robot: ClusterRobotArgs,
+    pub(crate) robot: ClusterRobotArgs,
     /// This learner's id.
     #[arg(long)]
-    pub id: Option<String>,
+    pub(crate) id: Option<String>,
     /// Folder for checkpoints; a restarted learner resumes from the newest one in it.
     #[arg(long, default_value = "runs/checkpoints")]
-    pub checkpoint_dir: PathBuf,
+    pub(crate) checkpoint_dir: PathBuf,
     /// MCAP files or folders of them to refill the replay buffer D from at start (the
     /// launcher passes the run's own: a restarted learner trains on what the run recorded
     /// before). Batches of another robot or task are skipped.
     #[arg(long)]
-    pub replay_from: Vec<PathBuf>,
+    pub(crate) replay_from: Vec<PathBuf>,
     /// Seconds between evaluations in the true simulator (0: never) (`evaluation.every_s`).
     #[arg(long, default_value_t = ClusterConfig::default().evaluation.every_s, conflicts_with = "config")]
-    pub eval_every_s: f64,
+    pub(crate) eval_every_s: f64,
     /// Only ingest and count transitions, no training (`learner.ingest_only`).
     #[arg(long, conflicts_with = "config")]
-    pub ingest_only: bool,
+    pub(crate) ingest_only: bool,
     /// libtorch threads for world-model training and PPO updates (`learner.threads`).
     #[arg(long, default_value_t = LearnerConfig::default().threads, conflicts_with = "config")]
-    pub threads: usize,
+    pub(crate) threads: usize,
     /// Where the world model and PPO train: cpu, cuda or auto (CUDA when libtorch sees a
     /// GPU) (`learner.device`).
     #[arg(long, default_value_t = LearnerConfig::default().device, conflicts_with = "config")]
-    pub device: DeviceChoice,
+    pub(crate) device: DeviceChoice,
 }
 
 impl LearnerArgs {
@@ -87,7 +87,7 @@ impl LearnerArgs {
 }
 
 /// Runs until SIGINT/SIGTERM.
-pub fn run(args: LearnerArgs) -> anyhow::Result<()> {
+pub(crate) fn run(args: LearnerArgs) -> anyhow::Result<()> {
     let stop = StopFlag::install()?;
     let config = args.settings()?;
     tch::set_num_threads(config.learner.threads.clamp(1, 64) as i32);

@@ -34,61 +34,61 @@ fn defaults() -> ModelFreeConfig {
 
 /// `rwm train-model-free` flags.
 #[derive(clap::Args, Debug, Clone)]
-pub struct ModelFreeArgs {
+pub(crate) struct ModelFreeArgs {
     #[command(flatten)]
-    pub robot: RobotArgs,
+    pub(crate) robot: RobotArgs,
     /// Parallel environments.
     #[arg(long, default_value_t = defaults().envs)]
-    pub envs: usize,
+    pub(crate) envs: usize,
     /// Control steps per environment per PPO iteration (rsl_rl's legged default: 24).
     #[arg(long, default_value_t = defaults().steps_per_iteration)]
-    pub steps_per_iteration: usize,
+    pub(crate) steps_per_iteration: usize,
     /// Wall-time budget in seconds (training stops after the iteration that passes it).
     #[arg(long, default_value_t = defaults().budget_seconds.unwrap_or(f64::INFINITY))]
-    pub budget_s: f64,
+    pub(crate) budget_s: f64,
     /// At most this many PPO iterations.
     #[arg(long, default_value_t = defaults().iterations)]
-    pub iterations: usize,
+    pub(crate) iterations: usize,
     /// Seed of the simulator and of libtorch.
     #[arg(long, default_value_t = defaults().seed)]
-    pub seed: u64,
+    pub(crate) seed: u64,
     /// Simulator threads (0: every core this process may use).
     #[arg(long, default_value_t = defaults().sim_threads)]
-    pub threads: usize,
+    pub(crate) threads: usize,
     /// libtorch threads for action sampling (default 1: the networks are small, and a second
     /// OpenMP thread spin-waits on the cores the simulator threads need).
     #[arg(long, default_value_t = 1)]
-    pub torch_threads: usize,
+    pub(crate) torch_threads: usize,
     /// libtorch threads for the PPO update, while the simulator threads are idle (0: as
     /// many as --threads).
     #[arg(long, default_value_t = defaults().update_threads)]
-    pub update_threads: usize,
+    pub(crate) update_threads: usize,
     /// Initial standard deviation of the Gaussian policy (rsl_rl: 1.0).
     #[arg(long, default_value_t = defaults().init_std)]
-    pub init_std: f64,
+    pub(crate) init_std: f64,
     /// Factor on the actor's initial output layer (1.0: libtorch's init, as rsl_rl; 0.01,
     /// as CleanRL, starts the policy's mean at about zero action, which a robot that stands
     /// under PD at its default pose, like g1, survives while it explores).
     #[arg(long, default_value_t = defaults().actor_output_gain)]
-    pub actor_output_gain: f64,
+    pub(crate) actor_output_gain: f64,
     /// Seconds between progress lines (0: every iteration).
     #[arg(long, default_value_t = 10.0)]
-    pub print_every_s: f64,
+    pub(crate) print_every_s: f64,
     /// Save the final policy (PPO checkpoint folder) here.
     #[arg(long)]
-    pub save: Option<PathBuf>,
+    pub(crate) save: Option<PathBuf>,
     /// Also evaluate the policy in the true simulator every this many iterations (0: only
     /// the final policy, after training).
     #[arg(long, default_value_t = defaults().eval_every)]
-    pub eval_every: usize,
+    pub(crate) eval_every: usize,
     /// Where the actor-critic computes: cpu, cuda or auto (CUDA when libtorch sees a GPU).
     #[arg(long, default_value_t = defaults().device)]
-    pub device: rwm_nets::device::DeviceChoice,
+    pub(crate) device: rwm_nets::device::DeviceChoice,
     /// Also record every transition PPO collects to MCAP files in this folder (one batch
     /// per PPO iteration, read back like a recorder's): the data of a sequence of
     /// suboptimal policies, for `rwm pretrain` (paper A.4.3).
     #[arg(long)]
-    pub record: Option<PathBuf>,
+    pub(crate) record: Option<PathBuf>,
 }
 
 /// The final JSON line.
@@ -183,7 +183,7 @@ impl ModelFreeArgs {
 }
 
 /// Trains, printing progress and the summary.
-pub fn run(args: ModelFreeArgs) -> anyhow::Result<()> {
+pub(crate) fn run(args: ModelFreeArgs) -> anyhow::Result<()> {
     let threads = match args.threads {
         0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
         n => n,
@@ -208,6 +208,17 @@ pub fn run(args: ModelFreeArgs) -> anyhow::Result<()> {
             if last_print.is_none_or(|t| t.elapsed().as_secs_f64() >= args.print_every_s) {
                 println!("{}", progress_line(r));
                 last_print = Some(Instant::now());
+            }
+            // Every periodic evaluation, so that a run's learning curve (real transitions
+            // against the task's score) can be read from its output.
+            if let Some(e) = &r.eval {
+                println!(
+                    "eval iter {:5} charts/global_step {:9} charts/wall_s {:7.1} {}",
+                    r.iteration,
+                    r.transitions,
+                    r.wall_s,
+                    e.describe()
+                );
             }
             reports.push(r.clone());
             if let Some(rec) = recording.borrow_mut().as_mut() {

@@ -23,46 +23,46 @@ use crate::config::ClusterConfig;
 
 /// `rwm pretrain` flags.
 #[derive(clap::Args, Debug, Clone)]
-pub struct PretrainArgs {
+pub(crate) struct PretrainArgs {
     /// MCAP files or folders of them (repeatable), e.g. runs/collect-<t>/mcap.
     #[arg(long, required = true)]
-    pub dataset: Vec<PathBuf>,
+    pub(crate) dataset: Vec<PathBuf>,
     /// The cluster configuration (TOML) whose robot and `[learner.mbpo]` settings to train
     /// with (default: the defaults with --robot/--task).
     #[arg(long)]
-    pub config: Option<PathBuf>,
+    pub(crate) config: Option<PathBuf>,
     /// Robot (built-in name or .urdf path), when no --config.
     #[arg(long, default_value = "anymal", conflicts_with = "config")]
-    pub robot: String,
+    pub(crate) robot: String,
     /// Task, when no --config (default: the robot's own).
     #[arg(long, conflicts_with = "config")]
-    pub task: Option<String>,
+    pub(crate) task: Option<String>,
     /// Folder the checkpoint is written to (`rwm launch --pretrained` takes it).
     #[arg(long, default_value = "runs/pretrained")]
-    pub out: PathBuf,
+    pub(crate) out: PathBuf,
     /// World-model training steps at most.
     #[arg(long, default_value_t = 2000)]
-    pub steps: u64,
+    pub(crate) steps: u64,
     /// Wall-time budget in seconds (training stops at the first of --steps and this).
     #[arg(long, default_value_t = 600.0)]
-    pub budget_s: f64,
+    pub(crate) budget_s: f64,
     /// Fraction of the recording (its last batches) held out for the error report.
     #[arg(long, default_value_t = 0.1)]
-    pub holdout: f64,
+    pub(crate) holdout: f64,
     /// Steps between held-out error reports.
     #[arg(long, default_value_t = 100)]
-    pub report_every: u64,
+    pub(crate) report_every: u64,
     /// Held-out windows per report.
     #[arg(long, default_value_t = 256)]
-    pub report_windows: usize,
+    pub(crate) report_windows: usize,
     /// Where the world model trains: cpu, cuda or auto (CUDA when libtorch sees a GPU);
     /// default: the configuration's `learner.device` (auto).
     #[arg(long)]
-    pub device: Option<DeviceChoice>,
+    pub(crate) device: Option<DeviceChoice>,
 }
 
 /// Trains, reporting progress, and writes the checkpoint.
-pub fn run(args: PretrainArgs) -> anyhow::Result<()> {
+pub(crate) fn run(args: PretrainArgs) -> anyhow::Result<()> {
     if !(0.0..1.0).contains(&args.holdout) {
         bail!("--holdout {} must be in [0, 1): the share of the recording kept out of training", args.holdout);
     }

@@ -23,26 +23,26 @@ use crate::shell::{declare_alive, default_id, BadMessages, Metrics, NetArgs, Sto
 
 /// `rwm record` flags.
 #[derive(clap::Args, Debug, Clone)]
-pub struct RecordArgs {
+pub(crate) struct RecordArgs {
     #[command(flatten)]
-    pub net: NetArgs,
+    pub(crate) net: NetArgs,
     /// Folder for the MCAP files (created if missing).
     #[arg(long, default_value = "runs/recordings")]
-    pub dir: PathBuf,
+    pub(crate) dir: PathBuf,
     /// The cluster configuration (TOML) to take the `[recorder]` settings from.
     #[arg(long)]
-    pub config: Option<PathBuf>,
+    pub(crate) config: Option<PathBuf>,
     /// Start a new file when the current one holds this many MiB of messages
     /// (`recorder.max_file_mb`).
     #[arg(long, default_value_t = RecorderConfig::default().max_file_mb, conflicts_with = "config")]
-    pub max_file_mb: u64,
+    pub(crate) max_file_mb: u64,
     /// Flush the current chunk to disk at least this often, in ms; bounds what a crash
     /// loses (`recorder.flush_ms`).
     #[arg(long, default_value_t = RecorderConfig::default().flush_ms, conflicts_with = "config")]
-    pub flush_ms: u64,
+    pub(crate) flush_ms: u64,
     /// This recorder's id (default: recorder-<pid>).
     #[arg(long)]
-    pub id: Option<String>,
+    pub(crate) id: Option<String>,
 }
 
 /// The most transitions one batch may hold (an actor sends envs x steps_per_batch: 2,048
@@ -136,13 +136,13 @@ enum Inbox {
 }
 
 /// Runs the recorder until SIGINT/SIGTERM, then finishes the file.
-pub fn run(args: RecordArgs) -> anyhow::Result<()> {
+pub(crate) fn run(args: RecordArgs) -> anyhow::Result<()> {
     let stop = StopFlag::install()?;
     run_until(args, stop)
 }
 
 /// Runs the recorder until `stop` is set.
-pub fn run_until(mut args: RecordArgs, stop: StopFlag) -> anyhow::Result<()> {
+pub(crate) fn run_until(mut args: RecordArgs, stop: StopFlag) -> anyhow::Result<()> {
     if let Some(path) = &args.config {
         let c = ClusterConfig::load(path)?.recorder;
         (args.max_file_mb, args.flush_ms) = (c.max_file_mb, c.flush_ms);

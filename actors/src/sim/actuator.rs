@@ -39,7 +39,7 @@ impl PdActuator {
 }
 
 /// `angle` wrapped into [-pi, pi) (rad).
-pub fn wrap_angle(angle: f32) -> f32 {
+pub(crate) fn wrap_angle(angle: f32) -> f32 {
     (angle + PI).rem_euclid(2.0 * PI) - PI
 }
 

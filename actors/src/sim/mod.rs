@@ -1,8 +1,11 @@
 //! The physics of one environment: a rapier world ([`world`]) and the PD actuators that
 //! drive its joints ([`actuator`]).
 
-pub mod actuator;
-pub mod world;
+pub(crate) mod actuator;
+pub(crate) mod world;
 
-pub use actuator::{wrap_angle, PdActuator};
-pub use world::{BaseState, SimConfig, SimWorld, Solver, TrackedPoint, WorldBinding};
+pub(crate) use actuator::wrap_angle;
+pub use actuator::PdActuator;
+pub(crate) use world::BaseState;
+pub use world::{SimConfig, SimWorld, Solver};
+pub(crate) use world::{TrackedPoint, WorldBinding};

@@ -91,12 +91,12 @@ pub struct BaseState {
     /// Position of the base link's origin (m).
     pub position: [f32; 3],
     /// Orientation as a unit quaternion `[x, y, z, w]` (base frame to world frame).
-    pub rotation: [f32; 4],
+    pub(crate) rotation: [f32; 4],
     /// Linear velocity of the base's centre of mass (m/s, world frame; rapier's free-root
     /// velocity).
-    pub linear_velocity: [f32; 3],
+    pub(crate) linear_velocity: [f32; 3],
     /// Angular velocity (rad/s, world frame).
-    pub angular_velocity: [f32; 3],
+    pub(crate) angular_velocity: [f32; 3],
 }
 
 impl Default for BaseState {
@@ -113,14 +113,15 @@ impl Default for BaseState {
 
 impl BaseState {
     /// `v` (world frame) expressed in the base frame: R^T v.
-    pub fn to_base_frame(&self, v: [f32; 3]) -> [f32; 3] {
+    pub(crate) fn to_base_frame(self, v: [f32; 3]) -> [f32; 3] {
         let [x, y, z, w] = self.rotation;
         // Rotating by the conjugate quaternion (-x, -y, -z, w).
         rotate([-x, -y, -z, w], v)
     }
 
     /// `v` (base frame) expressed in the world frame: R v.
-    pub fn to_world_frame(&self, v: [f32; 3]) -> [f32; 3] {
+    #[cfg(test)]
+    pub(crate) fn to_world_frame(self, v: [f32; 3]) -> [f32; 3] {
         rotate(self.rotation, v)
     }
 }
@@ -138,16 +139,16 @@ fn rotate(q: [f32; 4], v: [f32; 3]) -> [f32; 3] {
 
 /// What of the robot a world binds to, besides physics settings.
 #[derive(Debug, Clone, Copy, Default)]
-pub struct WorldBinding<'a> {
+pub(crate) struct WorldBinding<'a> {
     /// Movable joints, in the order of every joint vector.
-    pub joints: &'a [String],
+    pub(crate) joints: &'a [String],
     /// Points on links whose world positions the world reports.
-    pub points: &'a [TrackedPoint],
+    pub(crate) points: &'a [TrackedPoint],
     /// The root link, if it floats (a legged robot); `None` keeps the root fixed to the world.
-    pub floating_base: Option<&'a str>,
+    pub(crate) floating_base: Option<&'a str>,
     /// Links whose ground-contact force the world reports, in the order of
     /// [`SimWorld::contact_forces`].
-    pub contact_links: &'a [String],
+    pub(crate) contact_links: &'a [String],
 }
 
 /// The floating base: its body, the multibody it roots, and its mass as loaded.
@@ -163,9 +164,9 @@ struct FloatingBase {
 #[derive(Debug, Clone, PartialEq)]
 pub struct TrackedPoint {
     /// URDF link name.
-    pub link: String,
+    pub(crate) link: String,
     /// Position in the link frame (m).
-    pub local: [f32; 3],
+    pub(crate) local: [f32; 3],
 }
 
 /// A joint of the robot bound to the physics objects that realize it.
@@ -211,7 +212,7 @@ impl SimWorld {
     }
 
     /// Builds a world holding `model` above a ground plane, bound as `binding` says.
-    pub fn bind(model: &RobotModel, binding: &WorldBinding<'_>, config: &SimConfig) -> Result<Self, UrdfError> {
+    pub(crate) fn bind(model: &RobotModel, binding: &WorldBinding<'_>, config: &SimConfig) -> Result<Self, UrdfError> {
         let (joint_names, points) = (binding.joints, binding.points);
         let mut physics = PhysicsWorld::new();
         physics.gravity = Vector::from_array(config.gravity);
@@ -352,13 +353,9 @@ impl SimWorld {
         Ok(Self { physics, joints, points: bound_points, ground, base, contact_links, robot_colliders, robot_bodies })
     }
 
-    /// Number of bound joints.
-    pub fn num_joints(&self) -> usize {
-        self.joints.len()
-    }
-
     /// Physics step (s).
-    pub fn dt(&self) -> f32 {
+    #[cfg(test)]
+    pub(crate) fn dt(&self) -> f32 {
         self.physics.integration_parameters.dt
     }
 
@@ -433,7 +430,7 @@ impl SimWorld {
     /// (backward Euler), which is what [`crate::sim::PdActuator::effort`] reports after the
     /// step. With `pd.wrap_error` the target is moved by whole turns to the one nearest the
     /// joint's current angle (a continuous joint's motor would otherwise unwind it).
-    pub fn set_joint_drive(&mut self, j: usize, target: f32, pd: &PdActuator) {
+    pub(crate) fn set_joint_drive(&mut self, j: usize, target: f32, pd: &PdActuator) {
         let Some(joint) = self.joints.get(j) else { return };
         let Some((multibody, link_id)) = self.physics.multibody_joints.get_mut(joint.handle) else {
             return;
@@ -494,7 +491,7 @@ impl SimWorld {
     }
 
     /// The floating base's pose and velocity (`None` for a fixed root).
-    pub fn base_state(&self) -> Option<BaseState> {
+    pub(crate) fn base_state(&self) -> Option<BaseState> {
         let base = self.base?;
         let rb = self.physics.bodies.get(base.body)?;
         let (multibody, _) = self.physics.multibody_joints.get(base.multibody)?;
@@ -511,7 +508,7 @@ impl SimWorld {
 
     /// Teleports the floating base to `state` (joint coordinates unchanged); no effect on a
     /// fixed root.
-    pub fn set_base_state(&mut self, state: &BaseState) {
+    pub(crate) fn set_base_state(&mut self, state: &BaseState) {
         let Some(base) = self.base else { return };
         let physics = &mut self.physics;
         let [x, y, z, w] = state.rotation;
@@ -531,7 +528,7 @@ impl SimWorld {
     }
 
     /// Adds `dv` (m/s, world frame) to the floating base's linear velocity (a push).
-    pub fn push_base(&mut self, dv: [f32; 3]) {
+    pub(crate) fn push_base(&mut self, dv: [f32; 3]) {
         let Some(base) = self.base else { return };
         if let Some((multibody, _)) = self.physics.multibody_joints.get_mut(base.multibody) {
             let mut v = multibody.generalized_velocity_mut();
@@ -543,7 +540,7 @@ impl SimWorld {
 
     /// Lifts (or lowers) the floating base so that the lowest point of the robot's colliders
     /// is `clearance` (m) above the ground plane z = 0.
-    pub fn place_above_ground(&mut self, clearance: f32) {
+    pub(crate) fn place_above_ground(&mut self, clearance: f32) {
         let Some(mut state) = self.base_state() else { return };
         let colliders = &self.physics.colliders;
         let bodies = &self.physics.bodies;
@@ -565,7 +562,7 @@ impl SimWorld {
 
     /// Normal contact force (N) between each contact link and the ground during the last
     /// physics step. Shape: `out`: `[num_contact_links]`.
-    pub fn contact_forces(&self, out: &mut [f32]) {
+    pub(crate) fn contact_forces(&self, out: &mut [f32]) {
         let narrow = &self.physics.narrow_phase;
         let dt = self.physics.integration_parameters.dt;
         for (slot, colliders) in out.iter_mut().zip(&self.contact_links) {
@@ -580,7 +577,7 @@ impl SimWorld {
 
     /// Sets the friction coefficient of every robot collider and of the ground (so that
     /// rapier's default averaging rule gives `friction` for their contacts).
-    pub fn set_friction(&mut self, friction: f32) {
+    pub(crate) fn set_friction(&mut self, friction: f32) {
         for &h in self.robot_colliders.iter().chain(std::iter::once(&self.ground)) {
             if let Some(co) = self.physics.colliders.get_mut(h) {
                 co.set_friction(friction);
@@ -590,7 +587,7 @@ impl SimWorld {
 
     /// Sets the floating base's mass to its URDF mass plus `added` (kg), scaling its
     /// inertia in proportion; no effect on a fixed root.
-    pub fn set_added_base_mass(&mut self, added: f32) {
+    pub(crate) fn set_added_base_mass(&mut self, added: f32) {
         let Some(base) = self.base else { return };
         let mut mass = base.mass;
         let loaded = mass.mass();
@@ -601,7 +598,7 @@ impl SimWorld {
     }
 
     /// Total mass of the robot's bodies (kg).
-    pub fn robot_mass(&self) -> f32 {
+    pub(crate) fn robot_mass(&self) -> f32 {
         self.robot_bodies
             .iter()
             .filter_map(|&h| self.physics.bodies.get(h))
@@ -618,7 +615,7 @@ impl SimWorld {
     /// point there).
     ///
     /// Shape: `out`: `[num_points]`.
-    pub fn point_velocities(&self, out: &mut [[f32; 3]]) {
+    pub(crate) fn point_velocities(&self, out: &mut [[f32; 3]]) {
         for (slot, (body, local)) in out.iter_mut().zip(&self.points) {
             if let Some(rb) = self.physics.bodies.get(*body) {
                 *slot = rb.velocity_at_point(rb.position().transform_point(*local)).to_array();
@@ -629,7 +626,7 @@ impl SimWorld {
     /// World positions (m) of the tracked points.
     ///
     /// Shape: `out`: `[num_points]`.
-    pub fn point_positions(&self, out: &mut [[f32; 3]]) {
+    pub(crate) fn point_positions(&self, out: &mut [[f32; 3]]) {
         for (slot, (body, local)) in out.iter_mut().zip(&self.points) {
             if let Some(rb) = self.physics.bodies.get(*body) {
                 *slot = rb.position().transform_point(*local).to_array();

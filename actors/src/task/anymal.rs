@@ -95,7 +95,7 @@ use super::{
 use crate::sim::{Solver, TrackedPoint};
 
 /// Leg names in joint-vector order.
-pub const LEGS: [&str; 4] = ["LF", "RF", "LH", "RH"];
+pub(crate) const LEGS: [&str; 4] = ["LF", "RF", "LH", "RH"];
 
 /// The 12 joint names in joint-vector order.
 pub const ANYMAL_JOINTS: [&str; 12] = [
@@ -107,7 +107,7 @@ pub const ANYMAL_JOINTS: [&str; 12] = [
 pub const ANYMAL_DEFAULT_POSE: [f32; 12] = [0.0, 0.4, -0.8, 0.0, 0.4, -0.8, 0.0, -0.4, 0.8, 0.0, -0.4, 0.8];
 
 /// Reward terms of `anymal_velocity`, in [`RewardOutput::terms`] order (Table S6).
-pub const ANYMAL_REWARD_TERMS: [RewardTerm; 11] = [
+pub(crate) const ANYMAL_REWARD_TERMS: [RewardTerm; 11] = [
     RewardTerm { name: "track_lin_vel_xy", weight: 1.0 },
     RewardTerm { name: "track_ang_vel_z", weight: 0.5 },
     RewardTerm { name: "lin_vel_z", weight: -2.0 },
@@ -122,29 +122,29 @@ pub const ANYMAL_REWARD_TERMS: [RewardTerm; 11] = [
 ];
 
 /// Index ranges of the world-model state.
-pub mod obs {
+pub(crate) mod obs {
     use std::ops::Range;
     /// Base linear velocity (m/s, base frame).
-    pub const LIN_VEL: Range<usize> = 0..3;
+    pub(crate) const LIN_VEL: Range<usize> = 0..3;
     /// Base angular velocity (rad/s, base frame).
-    pub const ANG_VEL: Range<usize> = 3..6;
+    pub(crate) const ANG_VEL: Range<usize> = 3..6;
     /// Projected gravity (unit vector, base frame).
-    pub const GRAVITY: Range<usize> = 6..9;
+    pub(crate) const GRAVITY: Range<usize> = 6..9;
     /// Joint positions relative to the default pose (rad).
-    pub const JOINT_POS: Range<usize> = 9..21;
+    pub(crate) const JOINT_POS: Range<usize> = 9..21;
     /// Joint velocities (rad/s).
-    pub const JOINT_VEL: Range<usize> = 21..33;
+    pub(crate) const JOINT_VEL: Range<usize> = 21..33;
     /// Joint torques (N m).
-    pub const JOINT_TORQUE: Range<usize> = 33..45;
+    pub(crate) const JOINT_TORQUE: Range<usize> = 33..45;
 }
 
 /// Index ranges of the privileged vector.
-pub mod privileged {
+pub(crate) mod privileged {
     use std::ops::Range;
     /// Thigh contact flags, LF RF LH RH.
-    pub const THIGH_CONTACT: Range<usize> = 0..4;
+    pub(crate) const THIGH_CONTACT: Range<usize> = 0..4;
     /// Foot contact flags, LF RF LH RH.
-    pub const FOOT_CONTACT: Range<usize> = 4..8;
+    pub(crate) const FOOT_CONTACT: Range<usize> = 4..8;
 }
 
 /// Settings of `anymal_velocity` (defaults as documented in the module).
@@ -254,7 +254,7 @@ impl Default for AnymalConfig {
 impl AnymalConfig {
     /// These settings with a binding's names and numbers in place of the built-in robot's;
     /// every list must have the task's length (12 joints, 4 legs).
-    pub fn with_binding(mut self, b: &crate::binding::RobotBinding) -> Result<Self, crate::ActorError> {
+    pub(crate) fn with_binding(mut self, b: &crate::binding::RobotBinding) -> Result<Self, crate::ActorError> {
         if !b.joints.is_empty() {
             b.check_len("joints", Some(&b.joints), ANYMAL_JOINTS.len())?;
             self.joints.clone_from(&b.joints);
@@ -324,7 +324,7 @@ impl Default for AnymalVelocity {
 }
 
 /// The layouts of `anymal_velocity` (paper Tables S2-S6).
-pub fn anymal_layouts() -> TaskLayouts {
+pub(crate) fn anymal_layouts() -> TaskLayouts {
     let observation = Layout::new(&[
         ("base_lin_vel", 3, "m/s"),
         ("base_ang_vel", 3, "rad/s"),
@@ -376,11 +376,6 @@ impl AnymalVelocity {
         contact_links.extend(config.foot_links.iter().cloned());
         let floating = FloatingBaseRole { base_link: config.base_link.clone(), contact_links };
         Self { layouts: anymal_layouts(), config, joints, floating }
-    }
-
-    /// The settings.
-    pub fn config(&self) -> &AnymalConfig {
-        &self.config
     }
 
     fn flag(&self, force: f32) -> f32 {

@@ -59,17 +59,17 @@ use super::{Sensors, SimTask, Task, TaskLayouts};
 use crate::sim::TrackedPoint;
 
 /// Number of joints.
-pub const ARM_NUM_JOINTS: usize = 7;
+pub(crate) const ARM_NUM_JOINTS: usize = 7;
 
 /// Joint names in joint-vector order.
-pub const ARM_JOINTS: [&str; ARM_NUM_JOINTS] =
+pub(crate) const ARM_JOINTS: [&str; ARM_NUM_JOINTS] =
     ["arm_joint1", "arm_joint2", "arm_joint3", "arm_joint4", "arm_joint5", "arm_joint6", "arm_joint7"];
 
 /// Default joint positions q0 (rad).
-pub const ARM_DEFAULT_POSE: [f32; ARM_NUM_JOINTS] = [0.0, 0.3, 0.0, -2.0, 0.0, 0.84, 0.785];
+pub(crate) const ARM_DEFAULT_POSE: [f32; ARM_NUM_JOINTS] = [0.0, 0.3, 0.0, -2.0, 0.0, 0.84, 0.785];
 
 /// Reward terms of `arm_reach`, in [`RewardOutput::terms`] order.
-pub const ARM_REWARD_TERMS: [RewardTerm; 5] = [
+pub(crate) const ARM_REWARD_TERMS: [RewardTerm; 5] = [
     RewardTerm { name: "tcp_position_error", weight: -0.2 },
     RewardTerm { name: "tcp_position_fine", weight: 0.1 },
     RewardTerm { name: "tcp_orientation_error", weight: -0.1 },
@@ -89,43 +89,43 @@ const TCP_YAW: f32 = -std::f32::consts::FRAC_PI_4;
 /// frame's x axis and along its z axis (their differences to the TCP are the axes: the
 /// link is rigid), the elbow.
 mod point {
-    pub const TCP: usize = 0;
-    pub const TCP_PLUS_X: usize = 1;
-    pub const TCP_PLUS_Z: usize = 2;
-    pub const ELBOW: usize = 3;
+    pub(crate) const TCP: usize = 0;
+    pub(crate) const TCP_PLUS_X: usize = 1;
+    pub(crate) const TCP_PLUS_Z: usize = 2;
+    pub(crate) const ELBOW: usize = 3;
 }
 
 /// Index ranges of the world-model state of an arm with `n` joints (the [`obs`] constants
 /// are those of the built-in 7-joint arm).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct ArmIndex {
+pub(crate) struct ArmIndex {
     /// Actuated joints.
-    pub n: usize,
+    pub(crate) n: usize,
 }
 
 impl ArmIndex {
     /// Joint positions relative to q0 (rad).
-    pub fn joint_pos(self) -> std::ops::Range<usize> {
+    pub(crate) fn joint_pos(self) -> std::ops::Range<usize> {
         0..self.n
     }
     /// Joint velocities (rad/s).
-    pub fn joint_vel(self) -> std::ops::Range<usize> {
+    pub(crate) fn joint_vel(self) -> std::ops::Range<usize> {
         self.n..2 * self.n
     }
     /// Joint torques (N m).
-    pub fn joint_torque(self) -> std::ops::Range<usize> {
+    pub(crate) fn joint_torque(self) -> std::ops::Range<usize> {
         2 * self.n..3 * self.n
     }
     /// TCP position (m).
-    pub fn tcp_pos(self) -> std::ops::Range<usize> {
+    pub(crate) fn tcp_pos(self) -> std::ops::Range<usize> {
         3 * self.n..3 * self.n + 3
     }
     /// TCP frame x axis (unit vector).
-    pub fn tcp_axis_x(self) -> std::ops::Range<usize> {
+    pub(crate) fn tcp_axis_x(self) -> std::ops::Range<usize> {
         3 * self.n + 3..3 * self.n + 6
     }
     /// TCP frame z axis (unit vector, out of the flange).
-    pub fn tcp_axis_z(self) -> std::ops::Range<usize> {
+    pub(crate) fn tcp_axis_z(self) -> std::ops::Range<usize> {
         3 * self.n + 6..3 * self.n + 9
     }
 }
@@ -134,11 +134,11 @@ impl ArmIndex {
 pub mod obs {
     use std::ops::Range;
     /// Joint positions relative to q0 (rad).
-    pub const JOINT_POS: Range<usize> = 0..7;
+    #[cfg(test)]
+    pub(crate) const JOINT_POS: Range<usize> = 0..7;
     /// Joint velocities (rad/s).
-    pub const JOINT_VEL: Range<usize> = 7..14;
-    /// Joint torques (N m).
-    pub const JOINT_TORQUE: Range<usize> = 14..21;
+    #[cfg(test)]
+    pub(crate) const JOINT_VEL: Range<usize> = 7..14;
     /// TCP position (m).
     pub const TCP_POS: Range<usize> = 21..24;
     /// TCP frame x axis (unit vector).
@@ -148,12 +148,12 @@ pub mod obs {
 }
 
 /// Index ranges of the command.
-pub mod cmd {
+pub(crate) mod cmd {
     use std::ops::Range;
     /// Target TCP position (m).
-    pub const POS: Range<usize> = 0..3;
+    pub(crate) const POS: Range<usize> = 0..3;
     /// Target TCP orientation, unit quaternion (w, x, y, z).
-    pub const QUAT: Range<usize> = 3..7;
+    pub(crate) const QUAT: Range<usize> = 3..7;
 }
 
 /// Settings of `arm_reach` (defaults as documented in the module).
@@ -195,7 +195,7 @@ pub struct ArmReachConfig {
 impl ArmReachConfig {
     /// These settings with a binding's names and numbers (6 or more joints, base to flange;
     /// the last three are the wrist).
-    pub fn with_binding(mut self, b: &crate::binding::RobotBinding) -> Result<Self, crate::ActorError> {
+    pub(crate) fn with_binding(mut self, b: &crate::binding::RobotBinding) -> Result<Self, crate::ActorError> {
         if !b.joints.is_empty() {
             if b.joints.len() < 6 {
                 return Err(b.error(
@@ -266,7 +266,7 @@ impl Default for ArmReachConfig {
 }
 
 /// The layouts of `arm_reach` for an arm of `n` joints (7: the built-in arm's).
-pub fn arm_reach_layouts(n: usize) -> TaskLayouts {
+pub(crate) fn arm_reach_layouts(n: usize) -> TaskLayouts {
     let observation = Layout::new(&[
         ("joint_pos", n, "rad"),
         ("joint_vel", n, "rad/s"),
@@ -350,7 +350,8 @@ impl ArmReach {
     }
 
     /// The settings.
-    pub fn config(&self) -> &ArmReachConfig {
+    #[cfg(test)]
+    pub(crate) fn config(&self) -> &ArmReachConfig {
         &self.config
     }
 }
@@ -358,7 +359,7 @@ impl ArmReach {
 /// The arm's evaluation: 16 episodes of 8 s (two commanded poses each), the whole episode
 /// judged; the score is the reward's position kernel 1 - tanh(e / 0.1) (Isaac Lab's reach),
 /// with the position and orientation errors beside it; success from 0.8 (e of about 2 cm).
-pub const ARM_EVALUATION: EvaluationSpec = EvaluationSpec {
+pub(crate) const ARM_EVALUATION: EvaluationSpec = EvaluationSpec {
     episodes: 16,
     seconds: 8.0,
     judged_seconds: 8.0,

@@ -32,7 +32,7 @@ use super::{
 use crate::sim::TrackedPoint;
 
 /// Reward terms of `cartpole_swingup`, in [`RewardOutput::terms`] order.
-pub const CARTPOLE_REWARD_TERMS: [RewardTerm; 6] = [
+pub(crate) const CARTPOLE_REWARD_TERMS: [RewardTerm; 6] = [
     RewardTerm { name: "upright", weight: 1.0 },
     RewardTerm { name: "centered", weight: 0.2 },
     RewardTerm { name: "pole_vel", weight: -0.001 },
@@ -43,29 +43,29 @@ pub const CARTPOLE_REWARD_TERMS: [RewardTerm; 6] = [
 
 /// Settings of `cartpole_swingup` (defaults as documented in the module).
 #[derive(Debug, Clone, PartialEq)]
-pub struct CartpoleConfig {
+pub(crate) struct CartpoleConfig {
     /// Name of the cart's prismatic joint (default: `slider`).
-    pub cart_joint: String,
+    pub(crate) cart_joint: String,
     /// Name of the pole's hinge (default: `hinge`).
-    pub pole_joint: String,
+    pub(crate) pole_joint: String,
     /// Name of the pole link (default: `pole`).
-    pub pole_link: String,
+    pub(crate) pole_link: String,
     /// Pole tip in the pole link frame (default: `[0, 0, -1]` m).
-    pub tip: [f32; 3],
+    pub(crate) tip: [f32; 3],
     /// Kp of the cart (default: 40 N/m).
-    pub kp: f32,
+    pub(crate) kp: f32,
     /// Kd of the cart (default: 5 N s/m).
-    pub kd: f32,
+    pub(crate) kd: f32,
     /// Target change per unit action (default: 1.5 m).
-    pub action_scale: f32,
+    pub(crate) action_scale: f32,
     /// |x| beyond which the episode terminates (default: 1.8 m).
-    pub cart_limit: f32,
+    pub(crate) cart_limit: f32,
     /// Half-width of the initial cart position and pole angle (default: 0.2 m, rad).
-    pub reset_position: f32,
+    pub(crate) reset_position: f32,
     /// Half-width of the initial velocities (default: 0.1 m/s, rad/s).
-    pub reset_velocity: f32,
+    pub(crate) reset_velocity: f32,
     /// Episode length (default: 500 steps = 10 s).
-    pub episode_steps: usize,
+    pub(crate) episode_steps: usize,
 }
 
 impl Default for CartpoleConfig {
@@ -88,7 +88,7 @@ impl Default for CartpoleConfig {
 
 /// The `cartpole_swingup` task.
 #[derive(Debug, Clone)]
-pub struct CartpoleSwingup {
+pub(crate) struct CartpoleSwingup {
     config: CartpoleConfig,
     layouts: TaskLayouts,
     joints: Vec<JointRole>,
@@ -111,7 +111,7 @@ impl Default for CartpoleSwingup {
 
 impl CartpoleSwingup {
     /// The task with the given settings.
-    pub fn new(config: CartpoleConfig) -> Self {
+    pub(crate) fn new(config: CartpoleConfig) -> Self {
         let layouts = TaskLayouts::new(
             Layout::new(&[
                 ("cart_pos", 1, "m"),

@@ -41,7 +41,7 @@ impl EvaluationSpec {
 
 /// Swing-up tasks: the fraction of the last 2 s with the pole within 0.2 rad of upright
 /// (success from 0.9), 16 episodes of 10 s from hanging starts.
-pub const SWING_UP: EvaluationSpec = EvaluationSpec {
+pub(crate) const SWING_UP: EvaluationSpec = EvaluationSpec {
     episodes: 16,
     seconds: 10.0,
     judged_seconds: 2.0,
@@ -50,10 +50,10 @@ pub const SWING_UP: EvaluationSpec = EvaluationSpec {
 };
 
 /// |theta| below which a swing-up pole counts as upright (rad).
-pub const UPRIGHT_TOLERANCE_RAD: f32 = 0.2;
+pub(crate) const UPRIGHT_TOLERANCE_RAD: f32 = 0.2;
 
 /// 1 when the pole angle theta = atan2(sin, cos) is within [`UPRIGHT_TOLERANCE_RAD`] of upright.
-pub fn upright(cos_theta: f32, sin_theta: f32) -> f32 {
+pub(crate) fn upright(cos_theta: f32, sin_theta: f32) -> f32 {
     (sin_theta.atan2(cos_theta).abs() < UPRIGHT_TOLERANCE_RAD) as u8 as f32
 }
 
@@ -61,7 +61,7 @@ pub fn upright(cos_theta: f32, sin_theta: f32) -> f32 {
 /// exp(-|v_cmd,xy - v_xy|^2 / 0.25) (max 1; the paper's "tracking reward", Table 1) over
 /// whole episodes, with the yaw-rate kernel and the speed error beside it. Success from
 /// 0.9, the paper's real-robot figure.
-pub const fn legged(episodes: usize, seconds: f64) -> EvaluationSpec {
+pub(crate) const fn legged(episodes: usize, seconds: f64) -> EvaluationSpec {
     EvaluationSpec {
         episodes,
         seconds,
@@ -77,7 +77,7 @@ pub const fn legged(episodes: usize, seconds: f64) -> EvaluationSpec {
 
 /// Writes the [`legged`] measures from the body-frame base velocities and the command
 /// (c_x, c_y, c_z yaw rate).
-pub fn legged_measures(lin_vel: &[f32], ang_vel: &[f32], command: &[f32], out: &mut [f32]) {
+pub(crate) fn legged_measures(lin_vel: &[f32], ang_vel: &[f32], command: &[f32], out: &mut [f32]) {
     let lin_error = (command[0] - lin_vel[0]).powi(2) + (command[1] - lin_vel[1]).powi(2);
     let ang_error = (command[2] - ang_vel[2]).powi(2);
     out[0] = (-lin_error / 0.25).exp();

@@ -46,13 +46,29 @@
 //!   of [`G1_CONTACT_LINKS`]: every link but the two ankle-pitch links and the two feet),
 //!   foot height (2, m: height of the centre of each sole above the ground, 0 when flat on
 //!   it; left, right), foot velocity (2, m/s: horizontal speed of the sole centre).
-//! - Command 3 = (v_x, v_y) m/s and w_z rad/s, uniform in [-1, 1], standing with
-//!   probability 0.02, resampled every 10 s.
+//! - Command 3 = (v_x, v_y) m/s and w_z rad/s, resampled every 10 s, standing with
+//!   probability 0.02: uniform in Isaac Lab's G1 ranges, v_x in [0, 1], v_y in [-0.5, 0.5],
+//!   w_z in [-1, 1] (`g1_velocity`), or in [-1, 1] for all three as the paper's
+//!   velocity tasks (`g1_velocity_table_s6`).
 //! - Policy observation 99 = lin vel 3, ang vel 3, gravity 3, command 3, joint pos 29,
 //!   joint vel 29, last action 29.
 //! - Termination: any body contact (a non-foot link touches the ground; measured by the
 //!   simulator, [`SimTask::body_terminated`]) or a non-finite state.
-//! - Reward (Table S6, G1 column), each term times its weight, summed, times dt:
+//! - Reward: one of two sets ([`G1Rewards`]), each term times its weight, summed, times dt.
+//!   `g1_velocity` uses Isaac Lab's G1 flat velocity task ([`G1_ISAAC_LAB_TERMS`]): the
+//!   tracking terms, a single-stance reward that makes the robot step, the fall penalty and
+//!   light regularizers. Its terms beyond Table S6's:
+//!   | term | value | weight |
+//!   |---|---|---|
+//!   | `feet_air_time_biped` | while exactly one foot is down: min(its stance time, the other's air time), at most 0.4 s, if \|c_xy\| > 0.1 | 0.75 |
+//!   | `feet_slide` | sum over feet that are down of the sole's horizontal speed | -0.1 |
+//!
+//!   and track_ang_vel_z 1.0, lin_vel_z -0.2, ang_vel_xy -0.05, joint_torque -2e-6,
+//!   joint_acc -1e-7, action_rate -0.005, flat_orientation -1.0, joint_deviation -0.1,
+//!   termination -200 (Isaac Lab applies torque and acceleration costs to hips and knees
+//!   only, and bounds the ankles' range; here they cover every joint and the range term is
+//!   left out). `g1_velocity_table_s6` keeps the paper's Table S6 G1 column
+//!   ([`G1_TABLE_S6_TERMS`]) plus the termination penalty:
 //!   | term | value | weight |
 //!   |---|---|---|
 //!   | `track_lin_vel_xy` | exp(-\|c_xy - v_xy\|^2 / 0.25) | 1.0 |
@@ -81,7 +97,10 @@
 //!   episode, so the world model's privileged head prices a fall in imagination as the
 //!   simulator does. For the (zero-weight) feet air time a foot counts as in contact when
 //!   its height is below 1 cm, since the G1 privileged vector has no foot contact flags.
-//! - Reward state (per environment): `[a_{t-1} (29), air time of each foot (2, s)]`.
+//!   Single stance (`feet_air_time_biped`) needs no gait clock: it is read from the
+//!   predicted foot heights and the per-foot timers, in the simulator and in imagination.
+//! - Reward state (per environment): `[a_{t-1} (29), air time of each foot (2, s), stance
+//!   time of each foot (2, s)]`.
 //! - Domain randomization per episode (defaults in [`G1Config`]): friction U(0.5, 1.25),
 //!   mass added to the pelvis U(-1, 1) kg, joint positions q0 * U(0.95, 1.05) + U(-0.02,
 //!   0.02) rad, base yaw uniform, base velocities U(-0.05, 0.05). The start ranges are
@@ -219,8 +238,9 @@ pub const G1_FEET: [&str; 2] = ["left_ankle_roll_link", "right_ankle_roll_link"]
 /// Sole centre in the foot link frame (m): the middle of the foot box's bottom face.
 pub const G1_SOLE: [f32; 3] = [0.035, 0.0, -0.04];
 
-/// Reward terms of `g1_velocity`, in [`RewardOutput::terms`] order (Table S6, G1).
-pub const G1_REWARD_TERMS: [RewardTerm; 13] = [
+/// Reward terms of `g1_velocity_table_s6`, in [`RewardOutput::terms`] order (Table S6, G1
+/// column, and Isaac Lab's termination penalty).
+pub const G1_TABLE_S6_TERMS: [RewardTerm; 13] = [
     RewardTerm { name: "track_lin_vel_xy", weight: 1.0 },
     RewardTerm { name: "track_ang_vel_z", weight: 0.5 },
     RewardTerm { name: "lin_vel_z", weight: -2.0 },
@@ -235,6 +255,55 @@ pub const G1_REWARD_TERMS: [RewardTerm; 13] = [
     RewardTerm { name: "joint_deviation", weight: -1.0 },
     RewardTerm { name: "termination", weight: -200.0 },
 ];
+
+/// Reward terms of `g1_velocity`, in [`RewardOutput::terms`] order (Isaac Lab's G1 flat
+/// velocity task).
+pub const G1_ISAAC_LAB_TERMS: [RewardTerm; 12] = [
+    RewardTerm { name: "track_lin_vel_xy", weight: 1.0 },
+    RewardTerm { name: "track_ang_vel_z", weight: 1.0 },
+    RewardTerm { name: "lin_vel_z", weight: -0.2 },
+    RewardTerm { name: "ang_vel_xy", weight: -0.05 },
+    RewardTerm { name: "joint_torque", weight: -2e-6 },
+    RewardTerm { name: "joint_acc", weight: -1e-7 },
+    RewardTerm { name: "action_rate", weight: -0.005 },
+    RewardTerm { name: "feet_air_time_biped", weight: 0.75 },
+    RewardTerm { name: "feet_slide", weight: -0.1 },
+    RewardTerm { name: "flat_orientation", weight: -1.0 },
+    RewardTerm { name: "joint_deviation", weight: -0.1 },
+    RewardTerm { name: "termination", weight: -200.0 },
+];
+
+/// Which reward terms and commands a G1 task uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum G1Rewards {
+    /// Isaac Lab's G1 flat velocity task ([`G1_ISAAC_LAB_TERMS`]): task `g1_velocity`.
+    IsaacLab,
+    /// The paper's Table S6 G1 column ([`G1_TABLE_S6_TERMS`]): task `g1_velocity_table_s6`.
+    TableS6,
+}
+
+impl G1Rewards {
+    /// The terms, in [`RewardOutput::terms`] order.
+    pub fn terms(self) -> &'static [RewardTerm] {
+        match self {
+            G1Rewards::IsaacLab => &G1_ISAAC_LAB_TERMS,
+            G1Rewards::TableS6 => &G1_TABLE_S6_TERMS,
+        }
+    }
+
+    /// The task's name.
+    pub fn task_name(self) -> &'static str {
+        match self {
+            G1Rewards::IsaacLab => "g1_velocity",
+            G1Rewards::TableS6 => "g1_velocity_table_s6",
+        }
+    }
+
+    /// The reward set of task `name`, if it is a G1 velocity task.
+    pub fn of_task(name: &str) -> Option<Self> {
+        [G1Rewards::IsaacLab, G1Rewards::TableS6].into_iter().find(|r| r.task_name() == name)
+    }
+}
 
 /// Index ranges of the world-model state.
 pub mod obs {
@@ -352,16 +421,21 @@ pub struct G1Config {
     pub episode_steps: usize,
     /// Steps between command resamplings (default: 500 = 10 s).
     pub command_period_steps: u32,
-    /// Commands are uniform in [-range, range] (default: 1.0).
-    pub command_range: f32,
+    /// Reward terms (default: Isaac Lab's G1 set).
+    pub rewards: G1Rewards,
+    /// Commands v_x, v_y (m/s) and w_z (rad/s) are uniform in these [low, high] ranges
+    /// (default: Isaac Lab's G1 ranges, [0, 1], [-0.5, 0.5], [-1, 1]).
+    pub command_ranges: [[f32; 2]; 3],
     /// Probability of a standing command (default: 0.02).
     pub standing_probability: f32,
     /// Contact force above which a link counts as in contact (default: 1 N).
     pub contact_threshold: f32,
     /// Foot height below which a foot counts as down for the feet air time (default: 0.01 m).
     pub foot_down_height: f32,
-    /// Air time subtracted at touch-down (default: 0.5 s).
+    /// Air time subtracted at touch-down, Table S6's feet air time (default: 0.5 s).
     pub air_time_threshold: f32,
+    /// Most single-stance time rewarded per step, `feet_air_time_biped` (default: 0.4 s).
+    pub biped_air_time_threshold: f32,
     /// |c_xy| above which feet air time is rewarded (default: 0.1 m/s).
     pub air_time_min_command: f32,
     /// Target swing height of the foot clearance (default: 0.08 m).
@@ -405,11 +479,13 @@ impl Default for G1Config {
             solver: Solver { iterations: 1, pgs_iterations: 8, friction_in_bias_pass: true },
             episode_steps: 1000,
             command_period_steps: 500,
-            command_range: 1.0,
+            rewards: G1Rewards::IsaacLab,
+            command_ranges: [[0.0, 1.0], [-0.5, 0.5], [-1.0, 1.0]],
             standing_probability: 0.02,
             contact_threshold: 1.0,
             foot_down_height: 0.01,
             air_time_threshold: 0.5,
+            biped_air_time_threshold: 0.4,
             air_time_min_command: 0.1,
             clearance_height: 0.08,
             clearance_std: 0.05,
@@ -429,6 +505,7 @@ impl Default for G1Config {
 /// Positions in the reward state.
 const PREV_ACTION: Range<usize> = 0..G1_NUM_JOINTS;
 const AIR_TIME: Range<usize> = G1_NUM_JOINTS..G1_NUM_JOINTS + 2;
+const STANCE_TIME: Range<usize> = G1_NUM_JOINTS + 2..G1_NUM_JOINTS + 4;
 
 /// The layouts of `g1_velocity` (paper Tables S2-S6).
 pub fn g1_layouts() -> TaskLayouts {
@@ -475,6 +552,19 @@ impl Default for G1Velocity {
 }
 
 impl G1Config {
+    /// The defaults of the G1 velocity task `name` (`g1_velocity`, `g1_velocity_table_s6`).
+    pub fn for_task(name: &str) -> Option<Self> {
+        Some(match G1Rewards::of_task(name)? {
+            G1Rewards::IsaacLab => Self::default(),
+            G1Rewards::TableS6 => Self::table_s6(),
+        })
+    }
+
+    /// The paper's configuration: Table S6's G1 terms, commands uniform in [-1, 1].
+    pub fn table_s6() -> Self {
+        Self { rewards: G1Rewards::TableS6, command_ranges: [[-1.0, 1.0]; 3], ..Self::default() }
+    }
+
     /// These settings with a binding's names and numbers: a 29-joint humanoid in the G1's
     /// joint order (legs, waist, arms), its two feet, its 26 body-contact links
     /// (`undesired_contacts`). The sole point and the per-group gains stay the G1's.
@@ -555,7 +645,7 @@ impl G1Velocity {
 
 impl Task for G1Velocity {
     fn name(&self) -> &str {
-        "g1_velocity"
+        self.config.rewards.task_name()
     }
 
     fn layouts(&self) -> &TaskLayouts {
@@ -571,11 +661,11 @@ impl Task for G1Velocity {
     }
 
     fn reward_terms(&self) -> &[RewardTerm] {
-        &G1_REWARD_TERMS
+        self.config.rewards.terms()
     }
 
     fn new_reward_state(&self) -> RewardState {
-        RewardState { values: vec![0.0; AIR_TIME.end] }
+        RewardState { values: vec![0.0; STANCE_TIME.end] }
     }
 
     fn reward(
@@ -589,8 +679,8 @@ impl Task for G1Velocity {
     ) -> RewardOutput {
         let c = &self.config;
         let dt = self.dt() as f32;
-        if state.values.len() < AIR_TIME.end {
-            state.values.resize(AIR_TIME.end, 0.0);
+        if state.values.len() < STANCE_TIME.end {
+            state.values.resize(STANCE_TIME.end, 0.0);
         }
         let v = &next_obs[obs::LIN_VEL];
         let w = &next_obs[obs::ANG_VEL];
@@ -607,19 +697,36 @@ impl Task for G1Velocity {
 
         let heights = &next_privileged[privileged::FOOT_HEIGHT];
         let speeds = &next_privileged[privileged::FOOT_VELOCITY];
+        // Per foot: air time (reset at touch-down, after Table S6's term has read it) and
+        // stance time (reset at lift-off).
+        let down = [heights[0] < c.foot_down_height, heights[1] < c.foot_down_height];
         let mut air_time_sum = 0.0;
-        for (air, &h) in state.values[AIR_TIME].iter_mut().zip(heights) {
-            if h < c.foot_down_height {
-                if *air > 0.0 {
-                    air_time_sum += *air - c.air_time_threshold;
+        for (f, &is_down) in down.iter().enumerate() {
+            let (air, stance) = (AIR_TIME.start + f, STANCE_TIME.start + f);
+            if is_down {
+                if state.values[air] > 0.0 {
+                    air_time_sum += state.values[air] - c.air_time_threshold;
                 }
-                *air = 0.0;
+                state.values[air] = 0.0;
+                state.values[stance] += dt;
             } else {
-                *air += dt;
+                state.values[air] += dt;
+                state.values[stance] = 0.0;
             }
         }
         let moving = (cx * cx + cy * cy).sqrt() > c.air_time_min_command;
         let feet_air_time = if moving { air_time_sum } else { 0.0 };
+        // Isaac Lab's feet_air_time_positive_biped: in single stance, the shorter of the
+        // stance foot's contact time and the swing foot's air time, capped.
+        let single_stance = down[0] != down[1];
+        let biped_air_time = if moving && single_stance {
+            let time =
+                |f: usize| if down[f] { state.values[STANCE_TIME.start + f] } else { state.values[AIR_TIME.start + f] };
+            time(0).min(time(1)).min(c.biped_air_time_threshold)
+        } else {
+            0.0
+        };
+        let feet_slide: f32 = down.iter().zip(speeds).map(|(&d, &s)| if d { s } else { 0.0 }).sum();
         let body_contacts: f32 =
             next_privileged[privileged::BODY_CONTACT].iter().map(|&f| (f > 0.5) as u8 as f32).sum();
         // exp(-sum_f (h_f - h*)^2 tanh(k s_f) / std)
@@ -631,24 +738,51 @@ impl Task for G1Velocity {
         let joint_pos = &next_obs[obs::JOINT_POS];
         let deviation: f32 = G1_DEVIATION_JOINTS.iter().map(|&j| joint_pos[j].abs()).sum();
 
-        let values = [
-            (-lin_error / 0.25).exp(),
-            (-ang_error / 0.25).exp(),
-            v[2] * v[2],
-            w[0] * w[0] + w[1] * w[1],
-            sum_sq(&next_obs[obs::JOINT_TORQUE]),
-            joint_acc,
-            action_rate,
-            feet_air_time,
-            body_contacts,
-            g[0] * g[0] + g[1] * g[1],
-            (-clearance_error / c.clearance_std).exp(),
-            deviation,
-            (body_contacts > 0.0) as u8 as f32,
-        ];
+        let track_lin = (-lin_error / 0.25).exp();
+        let track_ang = (-ang_error / 0.25).exp();
+        let (lin_vel_z, ang_vel_xy) = (v[2] * v[2], w[0] * w[0] + w[1] * w[1]);
+        let torque = sum_sq(&next_obs[obs::JOINT_TORQUE]);
+        let orientation = g[0] * g[0] + g[1] * g[1];
+        let fallen = (body_contacts > 0.0) as u8 as f32;
         state.values[PREV_ACTION].copy_from_slice(&action[..G1_NUM_JOINTS]);
         let terminated = next_obs.iter().any(|x| !x.is_finite());
-        weighted_reward(self.dt(), &G1_REWARD_TERMS, &values, terminated)
+        match c.rewards {
+            G1Rewards::IsaacLab => {
+                let values = [
+                    track_lin,
+                    track_ang,
+                    lin_vel_z,
+                    ang_vel_xy,
+                    torque,
+                    joint_acc,
+                    action_rate,
+                    biped_air_time,
+                    feet_slide,
+                    orientation,
+                    deviation,
+                    fallen,
+                ];
+                weighted_reward(self.dt(), &G1_ISAAC_LAB_TERMS, &values, terminated)
+            }
+            G1Rewards::TableS6 => {
+                let values = [
+                    track_lin,
+                    track_ang,
+                    lin_vel_z,
+                    ang_vel_xy,
+                    torque,
+                    joint_acc,
+                    action_rate,
+                    feet_air_time,
+                    body_contacts,
+                    orientation,
+                    (-clearance_error / c.clearance_std).exp(),
+                    deviation,
+                    fallen,
+                ];
+                weighted_reward(self.dt(), &G1_TABLE_S6_TERMS, &values, terminated)
+            }
+        }
     }
 
     fn policy_observation(&self, obs: &[f32], command: &[f32], last_action: &[f32], out: &mut [f32]) {
@@ -668,8 +802,7 @@ impl Task for G1Velocity {
         if rng.random::<f32>() < self.config.standing_probability {
             return vec![0.0; 3];
         }
-        let r = self.config.command_range;
-        (0..3).map(|_| rng.random_range(-r..=r)).collect()
+        self.config.command_ranges.iter().map(|&[low, high]| rng.random_range(low..=high)).collect()
     }
 
     fn evaluation(&self) -> EvaluationSpec {
@@ -866,13 +999,83 @@ mod tests {
         o
     }
 
+    fn term_in(terms: &[RewardTerm], out: &RewardOutput, name: &str) -> f32 {
+        out.terms[terms.iter().position(|t| t.name == name).unwrap_or_else(|| panic!("no term {name}"))]
+    }
+
     fn term(out: &RewardOutput, name: &str) -> f32 {
-        out.terms[G1_REWARD_TERMS.iter().position(|t| t.name == name).unwrap()]
+        term_in(&G1_TABLE_S6_TERMS, out, name)
+    }
+
+    /// Both reward sets build as tasks of their own names, with their own terms and
+    /// commands, and every term is finite on a resting robot.
+    #[test]
+    fn each_reward_set_builds_as_its_task() {
+        for (name, terms, vx) in [
+            ("g1_velocity", &G1_ISAAC_LAB_TERMS[..], [0.0, 1.0]),
+            ("g1_velocity_table_s6", &G1_TABLE_S6_TERMS[..], [-1.0, 1.0]),
+        ] {
+            let t = G1Velocity::new(G1Config::for_task(name).unwrap());
+            assert_eq!(t.name(), name);
+            assert_eq!(t.reward_terms(), terms);
+            assert_eq!(t.config().command_ranges[0], vx);
+            assert!(terms.len() <= super::super::MAX_REWARD_TERMS);
+            let mut state = t.new_reward_state();
+            let out = t.reward(&mut state, &resting(), &[0.0; 29], &resting(), &[0.0; 30], &[0.5, 0.0, 0.0]);
+            assert!(out.reward.is_finite() && out.terms.iter().all(|x| x.is_finite()), "{name}: {out:?}");
+            let mut rng = <rand::rngs::StdRng as rand::SeedableRng>::seed_from_u64(1);
+            for _ in 0..200 {
+                let c = t.sample_command(&mut rng);
+                assert!(c.iter().zip(&t.config().command_ranges).all(|(x, r)| *x >= r[0] && *x <= r[1]), "{c:?}");
+            }
+        }
+        assert!(G1Config::for_task("g1_run").is_none());
+    }
+
+    /// The Isaac Lab set's gait terms on hand-made foot states: single stance pays the
+    /// shorter of stance and air time, capped at 0.4 s, only while a command asks to move;
+    /// double stance and flight pay nothing; a sole that slides while down costs its speed.
+    #[test]
+    fn gait_terms_reward_single_stance_and_cost_sliding() {
+        let t = G1Velocity::default();
+        let dt = 0.02f32;
+        let term = |out: &RewardOutput, name: &str| term_in(&G1_ISAAC_LAB_TERMS, out, name) / dt;
+        let feet = |left: f32, right: f32, slide: [f32; 2]| {
+            let mut p = [0.0f32; 30];
+            p[privileged::FOOT_HEIGHT].copy_from_slice(&[left, right]);
+            p[privileged::FOOT_VELOCITY].copy_from_slice(&slide);
+            p
+        };
+        let (o, a, walk) = (resting(), [0.0f32; 29], [0.6f32, 0.0, 0.0]);
+        let mut state = t.new_reward_state();
+        // Both feet down for 10 steps: double stance, nothing.
+        for _ in 0..10 {
+            let out = t.reward(&mut state, &o, &a, &o, &feet(0.0, 0.0, [0.0; 2]), &walk);
+            assert_eq!(term(&out, "feet_air_time_biped"), 0.0);
+        }
+        // The right foot lifts: the left has stood 11 steps, the right is 1 step in the air.
+        let out = t.reward(&mut state, &o, &a, &o, &feet(0.0, 0.05, [0.0; 2]), &walk);
+        assert!((term(&out, "feet_air_time_biped") - 0.75 * dt).abs() < 1e-6);
+        // 30 steps later the swing lasts 0.62 s and the stance 0.82 s: the cap, 0.4 s.
+        let mut out = out;
+        for _ in 0..30 {
+            out = t.reward(&mut state, &o, &a, &o, &feet(0.0, 0.05, [0.0; 2]), &walk);
+        }
+        assert!((term(&out, "feet_air_time_biped") - 0.75 * 0.4).abs() < 1e-6);
+        // The same stance with a standing command pays nothing.
+        let still = t.reward(&mut state.clone(), &o, &a, &o, &feet(0.0, 0.05, [0.0; 2]), &[0.05, 0.0, 0.0]);
+        assert_eq!(term(&still, "feet_air_time_biped"), 0.0);
+        // Both feet in the air: nothing.
+        let out = t.reward(&mut state, &o, &a, &o, &feet(0.05, 0.05, [0.0; 2]), &walk);
+        assert_eq!(term(&out, "feet_air_time_biped"), 0.0);
+        // Sliding: the left sole is down and moves at 0.3 m/s, the right moves 2 m/s in the air.
+        let out = t.reward(&mut state, &o, &a, &o, &feet(0.0, 0.05, [0.3, 2.0]), &walk);
+        assert!((term(&out, "feet_slide") + 0.1 * 0.3).abs() < 1e-6, "{}", term(&out, "feet_slide"));
     }
 
     #[test]
     fn each_reward_term_on_hand_built_states() {
-        let t = G1Velocity::default();
+        let t = G1Velocity::new(G1Config::table_s6());
         let dt = 0.02f32;
         let mut state = t.new_reward_state();
         let o = resting();

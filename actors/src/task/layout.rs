@@ -4,24 +4,23 @@
 //! observation, command) is a flat `[f32]`; its [`Layout`] names the fields in order, so
 //! that a learner, an imaginer and a plot can find "joint_vel" without hard-coded indices.
 
-use std::ops::Range;
-
 /// One named slice of a flat vector.
 #[derive(Debug, Clone, PartialEq, Eq)]
-pub struct Field {
+pub(crate) struct Field {
     /// Field name, e.g. `joint_vel`.
-    pub name: String,
+    pub(crate) name: String,
     /// Index of the first element.
-    pub offset: usize,
+    pub(crate) offset: usize,
     /// Number of elements.
-    pub size: usize,
+    pub(crate) size: usize,
     /// Unit of every element, e.g. `rad/s`; `1` for dimensionless values.
-    pub unit: String,
+    pub(crate) unit: String,
 }
 
 impl Field {
     /// The indices this field occupies.
-    pub fn range(&self) -> Range<usize> {
+    #[cfg(test)]
+    pub(crate) fn range(&self) -> std::ops::Range<usize> {
         self.offset..self.offset + self.size
     }
 }
@@ -30,14 +29,14 @@ impl Field {
 #[derive(Debug, Clone, PartialEq, Eq, Default)]
 pub struct Layout {
     /// Fields in index order; `fields[i + 1].offset == fields[i].offset + fields[i].size`.
-    pub fields: Vec<Field>,
+    pub(crate) fields: Vec<Field>,
     /// Total number of elements (sum of the field sizes).
     pub dim: usize,
 }
 
 impl Layout {
     /// A layout from `(name, size, unit)` triples, laid out one after the other.
-    pub fn new(fields: &[(&str, usize, &str)]) -> Self {
+    pub(crate) fn new(fields: &[(&str, usize, &str)]) -> Self {
         let mut offset = 0;
         let fields = fields
             .iter()
@@ -51,17 +50,18 @@ impl Layout {
     }
 
     /// A layout with no field (dimension 0).
-    pub fn empty() -> Self {
+    pub(crate) fn empty() -> Self {
         Self::default()
     }
 
     /// The field called `name`.
-    pub fn get(&self, name: &str) -> Option<&Field> {
+    #[cfg(test)]
+    pub(crate) fn get(&self, name: &str) -> Option<&Field> {
         self.fields.iter().find(|f| f.name == name)
     }
 
     /// The fields of `parts`, one layout after the other, offsets shifted.
-    pub fn concat(parts: &[&Layout]) -> Self {
+    pub(crate) fn concat(parts: &[&Layout]) -> Self {
         let mut triples = Vec::new();
         for part in parts {
             for f in &part.fields {
@@ -72,7 +72,8 @@ impl Layout {
     }
 
     /// True if the fields are contiguous from 0, uniquely named, and sum to `dim`.
-    pub fn is_consistent(&self) -> bool {
+    #[cfg(test)]
+    pub(crate) fn is_consistent(&self) -> bool {
         let mut offset = 0;
         for (i, f) in self.fields.iter().enumerate() {
             if f.offset != offset || self.fields[..i].iter().any(|g| g.name == f.name) {
@@ -104,7 +105,7 @@ pub struct TaskLayouts {
 
 impl TaskLayouts {
     /// Builds the layouts; the policy observation is observation ++ command ++ last action.
-    pub fn new(
+    pub(crate) fn new(
         observation: Layout,
         action: Layout,
         privileged: Layout,

@@ -18,29 +18,28 @@
 
 pub mod anymal;
 pub mod arm_reach;
-pub mod cartpole;
-pub mod evaluation;
+pub(crate) mod cartpole;
+pub(crate) mod evaluation;
 pub mod g1;
-pub mod layout;
-pub mod pendulum;
+pub(crate) mod layout;
+pub(crate) mod pendulum;
 pub mod rotation;
-pub mod sim_task;
+pub(crate) mod sim_task;
 
 pub use anymal::{AnymalConfig, AnymalVelocity};
 pub use arm_reach::{ArmReach, ArmReachConfig};
-pub use cartpole::CartpoleSwingup;
-pub use evaluation::{EvaluationSpec, Measure};
-pub use g1::{G1Config, G1Velocity};
-pub use layout::{Field, Layout, TaskLayouts};
-pub use pendulum::PendulumSwingup;
-pub use sim_task::{
-    ActuatorRole, BaseState, BodySensors, EpisodePhysics, FloatingBaseRole, JointRole, Sensors, SimTask,
-};
+pub(crate) use cartpole::CartpoleSwingup;
+pub(crate) use evaluation::EvaluationSpec;
+pub(crate) use g1::{G1Config, G1Velocity};
+pub(crate) use layout::{Layout, TaskLayouts};
+pub(crate) use pendulum::PendulumSwingup;
+pub use sim_task::SimTask;
+pub(crate) use sim_task::{ActuatorRole, BaseState, BodySensors, EpisodePhysics, FloatingBaseRole, JointRole, Sensors};
 
 use rand::RngCore;
 
 /// The most reward terms a task may have (the length of [`RewardOutput::terms`]).
-pub const MAX_REWARD_TERMS: usize = 13;
+pub(crate) const MAX_REWARD_TERMS: usize = 13;
 
 /// Per-environment memory of a reward (previous action for the action rate, previous
 /// joint velocity for the joint acceleration, contact timers for feet air time).
@@ -50,7 +49,7 @@ pub const MAX_REWARD_TERMS: usize = 13;
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct RewardState {
     /// Task-defined scratch values.
-    pub values: Vec<f32>,
+    pub(crate) values: Vec<f32>,
 }
 
 /// One reward term: its name (for logs: `reward/<name>`) and its weight.

@@ -35,7 +35,7 @@ use super::{
 use crate::sim::TrackedPoint;
 
 /// Reward terms of `pendulum_swingup`, in [`RewardOutput::terms`] order.
-pub const PENDULUM_REWARD_TERMS: [RewardTerm; 4] = [
+pub(crate) const PENDULUM_REWARD_TERMS: [RewardTerm; 4] = [
     RewardTerm { name: "upright", weight: 1.0 },
     RewardTerm { name: "joint_vel", weight: -0.001 },
     RewardTerm { name: "joint_torque", weight: -0.01 },
@@ -44,29 +44,29 @@ pub const PENDULUM_REWARD_TERMS: [RewardTerm; 4] = [
 
 /// Settings of `pendulum_swingup` (defaults as documented in the module).
 #[derive(Debug, Clone, PartialEq)]
-pub struct PendulumConfig {
+pub(crate) struct PendulumConfig {
     /// Name of the hinge joint in the URDF (default: `hinge`).
-    pub joint: String,
+    pub(crate) joint: String,
     /// Name of the pole link (default: `pole`).
-    pub pole_link: String,
+    pub(crate) pole_link: String,
     /// Pole tip in the pole link frame (default: `[0, 0, -1]` m).
-    pub tip: [f32; 3],
+    pub(crate) tip: [f32; 3],
     /// Kp (default: 10 N m/rad: twice m g l_com, so that the target "upright" (a = +-1, the
     /// edge of the action range) holds the pole there; with Kp 5, about m g l_com, that hold
     /// was neutral and MBPO policies let the pole drift to offsets of up to 0.25 rad).
-    pub kp: f32,
+    pub(crate) kp: f32,
     /// Kd (default: 0.5 N m s/rad).
-    pub kd: f32,
+    pub(crate) kd: f32,
     /// Target change per unit action (default: pi rad).
-    pub action_scale: f32,
+    pub(crate) action_scale: f32,
     /// |theta_dot| beyond which the episode terminates (default: 25 rad/s).
-    pub max_velocity: f32,
+    pub(crate) max_velocity: f32,
     /// Half-width of the initial angle around hanging (default: 0.2 rad).
-    pub reset_angle: f32,
+    pub(crate) reset_angle: f32,
     /// Half-width of the initial velocity (default: 0.2 rad/s).
-    pub reset_velocity: f32,
+    pub(crate) reset_velocity: f32,
     /// Episode length (default: 500 steps = 10 s).
-    pub episode_steps: usize,
+    pub(crate) episode_steps: usize,
 }
 
 impl Default for PendulumConfig {
@@ -88,7 +88,7 @@ impl Default for PendulumConfig {
 
 impl PendulumConfig {
     /// These settings with a binding's hinge (`joints`, one), `kp`, `kd` and `action_scale`.
-    pub fn with_binding(mut self, b: &crate::binding::RobotBinding) -> Result<Self, crate::ActorError> {
+    pub(crate) fn with_binding(mut self, b: &crate::binding::RobotBinding) -> Result<Self, crate::ActorError> {
         if !b.joints.is_empty() {
             b.check_len("joints", Some(&b.joints), 1)?;
             self.joint.clone_from(&b.joints[0]);
@@ -111,7 +111,7 @@ impl PendulumConfig {
 
 /// The `pendulum_swingup` task.
 #[derive(Debug, Clone)]
-pub struct PendulumSwingup {
+pub(crate) struct PendulumSwingup {
     config: PendulumConfig,
     layouts: TaskLayouts,
     joints: Vec<JointRole>,
@@ -132,7 +132,7 @@ impl Default for PendulumSwingup {
 
 impl PendulumSwingup {
     /// The task with the given settings.
-    pub fn new(config: PendulumConfig) -> Self {
+    pub(crate) fn new(config: PendulumConfig) -> Self {
         let layouts = TaskLayouts::new(
             Layout::new(&[
                 ("cos_theta", 1, "1"),

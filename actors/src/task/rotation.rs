@@ -5,10 +5,10 @@
 //! columns. Quaternions are (w, x, y, z).
 
 /// A 3x3 rotation matrix, row-major.
-pub type Matrix3 = [[f32; 3]; 3];
+pub(crate) type Matrix3 = [[f32; 3]; 3];
 
 /// The unit quaternion of R = Rz(yaw) Ry(pitch) Rx(roll) (extrinsic x, y, z).
-pub fn quat_from_rpy(roll: f32, pitch: f32, yaw: f32) -> [f32; 4] {
+pub(crate) fn quat_from_rpy(roll: f32, pitch: f32, yaw: f32) -> [f32; 4] {
     let (sr, cr) = (roll / 2.0).sin_cos();
     let (sp, cp) = (pitch / 2.0).sin_cos();
     let (sy, cy) = (yaw / 2.0).sin_cos();

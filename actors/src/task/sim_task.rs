@@ -7,7 +7,7 @@
 use rand::RngCore;
 
 use super::Task;
-pub use crate::sim::BaseState;
+pub(crate) use crate::sim::BaseState;
 use crate::sim::TrackedPoint;
 
 /// How the task drives one actuated joint: a PD position controller whose target is
@@ -21,14 +21,14 @@ pub struct ActuatorRole {
     /// Target for a zero action (rad or m).
     pub default_position: f32,
     /// Target change per unit action (rad or m).
-    pub action_scale: f32,
+    pub(crate) action_scale: f32,
     /// Wrap the PD error into [-pi, pi) (continuous joints).
-    pub wrap_error: bool,
+    pub(crate) wrap_error: bool,
     /// Reflected rotor inertia of the actuator (kg m^2 or kg), added to the joint's own
     /// inertia in the physics (0: none, the URDF's links alone).
     pub armature: f32,
     /// Effort limit (N m or N) in place of the URDF's `<limit effort>` (`None`: the URDF's).
-    pub effort_limit: Option<f32>,
+    pub(crate) effort_limit: Option<f32>,
 }
 
 /// One joint the task reads; actuated joints take the action elements in order.
@@ -44,23 +44,23 @@ pub struct JointRole {
 #[derive(Debug, Clone, Copy)]
 pub struct Sensors<'a> {
     /// Joint positions (rad or m), in the order of [`SimTask::joints`].
-    pub q: &'a [f32],
+    pub(crate) q: &'a [f32],
     /// Joint velocities (rad/s or m/s).
-    pub qdot: &'a [f32],
+    pub(crate) qdot: &'a [f32],
     /// Efforts applied during the last physics substep (N m or N); 0 for passive joints.
-    pub effort: &'a [f32],
+    pub(crate) effort: &'a [f32],
     /// World positions (m) of [`SimTask::tracked_points`].
-    pub points: &'a [[f32; 3]],
+    pub(crate) points: &'a [[f32; 3]],
 }
 
 /// A floating-base robot's bodies as a task reads them.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FloatingBaseRole {
     /// URDF link of the base (the root of the tree).
-    pub base_link: String,
+    pub(crate) base_link: String,
     /// Links whose ground-contact normal force the task reads, in the order of
     /// [`BodySensors::contact_forces`].
-    pub contact_links: Vec<String>,
+    pub(crate) contact_links: Vec<String>,
 }
 
 /// What the simulator measured of a floating base and its contacts after a control step,
@@ -68,22 +68,22 @@ pub struct FloatingBaseRole {
 #[derive(Debug, Clone, Copy)]
 pub struct BodySensors<'a> {
     /// Base pose and velocity (world frame).
-    pub base: &'a BaseState,
+    pub(crate) base: &'a BaseState,
     /// Normal contact force against the ground (N) of each [`FloatingBaseRole::contact_links`]
     /// entry, during the last physics substep.
-    pub contact_forces: &'a [f32],
+    pub(crate) contact_forces: &'a [f32],
     /// World velocities (m/s) of [`SimTask::tracked_points`] (the positions are
     /// [`Sensors::points`]).
-    pub point_velocities: &'a [[f32; 3]],
+    pub(crate) point_velocities: &'a [[f32; 3]],
 }
 
 /// Physical parameters of one episode (domain randomization).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct EpisodePhysics {
     /// Friction coefficient of the robot's contacts with the ground.
-    pub friction: f32,
+    pub(crate) friction: f32,
     /// Mass added to the base (kg; negative removes mass).
-    pub added_base_mass: f32,
+    pub(crate) added_base_mass: f32,
 }
 
 /// A [`Task`] that can run in the simulator.

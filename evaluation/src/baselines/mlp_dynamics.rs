@@ -13,36 +13,36 @@ use super::{stack_steps, Forecast, ForecastFeedback, ForecastModel};
 
 /// Sizes of the MLP dynamics model.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct MlpDynamicsConfig {
+pub(crate) struct MlpDynamicsConfig {
     /// Observation width.
-    pub obs_dim: usize,
+    pub(crate) obs_dim: usize,
     /// Action width.
-    pub act_dim: usize,
+    pub(crate) act_dim: usize,
     /// Hidden layers (default: 256, 256).
-    pub hidden: Vec<usize>,
+    pub(crate) hidden: Vec<usize>,
 }
 
 impl MlpDynamicsConfig {
     /// The paper's sizes for the given widths.
-    pub fn new(obs_dim: usize, act_dim: usize) -> Self {
+    pub(crate) fn new(obs_dim: usize, act_dim: usize) -> Self {
         Self { obs_dim, act_dim, hidden: vec![256, 256] }
     }
 }
 
 /// o_{t+1} = o_t + MLP([o_t, a_t]).
 #[derive(Debug)]
-pub struct MlpDynamics {
+pub(crate) struct MlpDynamics {
     net: Mlp,
 }
 
 impl MlpDynamics {
     /// Creates the variables under `path`.
-    pub fn new(path: &nn::Path<'_>, cfg: &MlpDynamicsConfig) -> Self {
+    pub(crate) fn new(path: &nn::Path<'_>, cfg: &MlpDynamicsConfig) -> Self {
         Self { net: Mlp::new(&(path / "mlp"), cfg.obs_dim + cfg.act_dim, &cfg.hidden, cfg.obs_dim, Activation::Relu) }
     }
 
     /// One step. Shapes: `obs` `[B, obs]`, `act` `[B, act]` -> `[B, obs]`.
-    pub fn step(&self, obs: &Tensor, act: &Tensor) -> Tensor {
+    pub(crate) fn step(&self, obs: &Tensor, act: &Tensor) -> Tensor {
         obs + self.net.forward(&Tensor::cat(&[obs, act], 1))
     }
 }

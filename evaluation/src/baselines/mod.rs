@@ -18,16 +18,16 @@
 //! the prediction back with the true action a_{M+k-1}. So `actions` holds
 //! a_0 .. a_{M+H-2}, M + H - 1 of them, as the transitions of a replay window do.
 
-pub mod mlp_dynamics;
-pub mod rssm;
-pub mod rwm;
-pub mod transformer;
+pub(crate) mod mlp_dynamics;
+pub(crate) mod rssm;
+pub(crate) mod rwm;
+pub(crate) mod transformer;
 
 use tch::Tensor;
 
 /// What a forecast feeds back into the model at each step.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum ForecastFeedback {
+pub(crate) enum ForecastFeedback {
     /// The predicted mean (or the mode of a discrete latent): a deterministic rollout.
     Mean,
     /// A draw from the prediction, reparameterized so that gradients flow through it
@@ -37,20 +37,20 @@ pub enum ForecastFeedback {
 
 /// An autoregressive forecast of H steps for a batch of B windows.
 #[derive(Debug)]
-pub struct Forecast {
+pub(crate) struct Forecast {
     /// Predicted mean of o_M .. o_{M+H-1}, normalized. Shape: `[B, H, obs]`.
-    pub mean: Tensor,
+    pub(crate) mean: Tensor,
     /// Predicted log sigma, normalized, for models with a Gaussian output. Shape: `[B, H, obs]`.
-    pub log_std: Option<Tensor>,
+    pub(crate) log_std: Option<Tensor>,
     /// What was fed back at each step (the mean or the draw). Shape: `[B, H, obs]`.
-    pub fed_back: Tensor,
+    pub(crate) fed_back: Tensor,
     /// A training loss the model adds to the forecast loss (the RSSM's KL and history
     /// reconstruction terms), scalar; `None` for the others.
-    pub aux_loss: Option<Tensor>,
+    pub(crate) aux_loss: Option<Tensor>,
 }
 
 /// A world model that warms up on a history and then predicts autoregressively.
-pub trait ForecastModel {
+pub(crate) trait ForecastModel {
     /// Runs the model over the ground-truth history and predicts `horizon` steps,
     /// feeding its own predictions back (module doc for the indexing).
     ///

@@ -30,32 +30,32 @@ use super::{stack_steps, Forecast, ForecastFeedback, ForecastModel};
 
 /// Sizes and loss settings of the RSSM.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct RssmConfig {
+pub(crate) struct RssmConfig {
     /// Observation width.
-    pub obs_dim: usize,
+    pub(crate) obs_dim: usize,
     /// Action width.
-    pub act_dim: usize,
+    pub(crate) act_dim: usize,
     /// GRU hidden units (default: 256).
-    pub gru_hidden: usize,
+    pub(crate) gru_hidden: usize,
     /// GRU layers (default: 2).
-    pub gru_layers: usize,
+    pub(crate) gru_layers: usize,
     /// Categorical latent variables (default: 2, so that the one-hot latent is 64 wide).
-    pub latent_vars: usize,
+    pub(crate) latent_vars: usize,
     /// Classes per latent variable (default: 32).
-    pub classes: usize,
+    pub(crate) classes: usize,
     /// Hidden units of the prior, posterior and decoder MLPs (default: 256).
-    pub head_hidden: usize,
+    pub(crate) head_hidden: usize,
     /// KL below this many nats per window step is not penalized (default: 1.0).
-    pub free_nats: f64,
+    pub(crate) free_nats: f64,
     /// Weight of the prior in the balanced KL (default: 0.8, DreamerV2).
-    pub kl_balance: f64,
+    pub(crate) kl_balance: f64,
     /// Share of the uniform distribution mixed into every categorical (default: 0.01).
-    pub uniform_mix: f64,
+    pub(crate) uniform_mix: f64,
 }
 
 impl RssmConfig {
     /// The paper's sizes for the given widths.
-    pub fn new(obs_dim: usize, act_dim: usize) -> Self {
+    pub(crate) fn new(obs_dim: usize, act_dim: usize) -> Self {
         Self {
             obs_dim,
             act_dim,
@@ -71,14 +71,14 @@ impl RssmConfig {
     }
 
     /// Width of the one-hot latent z.
-    pub fn latent_width(&self) -> usize {
+    pub(crate) fn latent_width(&self) -> usize {
         self.latent_vars * self.classes
     }
 }
 
 /// The RSSM.
 #[derive(Debug)]
-pub struct Rssm {
+pub(crate) struct Rssm {
     cfg: RssmConfig,
     gru: nn::GRU,
     prior: Mlp,
@@ -88,7 +88,7 @@ pub struct Rssm {
 
 impl Rssm {
     /// Creates the variables under `path`.
-    pub fn new(path: &nn::Path<'_>, cfg: &RssmConfig) -> Self {
+    pub(crate) fn new(path: &nn::Path<'_>, cfg: &RssmConfig) -> Self {
         let (h, z) = (cfg.gru_hidden, cfg.latent_width());
         let rnn = nn::RNNConfig { num_layers: cfg.gru_layers as i64, batch_first: true, ..Default::default() };
         let heads = [cfg.head_hidden];

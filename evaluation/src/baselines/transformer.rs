@@ -15,24 +15,24 @@ use super::{Forecast, ForecastFeedback, ForecastModel};
 
 /// Sizes of the transformer.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct TransformerConfig {
+pub(crate) struct TransformerConfig {
     /// Observation width.
-    pub obs_dim: usize,
+    pub(crate) obs_dim: usize,
     /// Action width.
-    pub act_dim: usize,
+    pub(crate) act_dim: usize,
     /// Model width d (default: 64).
-    pub d_model: usize,
+    pub(crate) d_model: usize,
     /// Attention heads (default: 8; must divide d).
-    pub heads: usize,
+    pub(crate) heads: usize,
     /// Blocks (default: 2).
-    pub layers: usize,
+    pub(crate) layers: usize,
     /// Tokens in view (default: 32).
-    pub context: usize,
+    pub(crate) context: usize,
 }
 
 impl TransformerConfig {
     /// The paper's sizes for the given widths.
-    pub fn new(obs_dim: usize, act_dim: usize) -> Self {
+    pub(crate) fn new(obs_dim: usize, act_dim: usize) -> Self {
         Self { obs_dim, act_dim, d_model: 64, heads: 8, layers: 2, context: 32 }
     }
 }
@@ -88,7 +88,7 @@ impl Block {
 
 /// The decoder-only transformer dynamics model.
 #[derive(Debug)]
-pub struct TransformerDynamics {
+pub(crate) struct TransformerDynamics {
     cfg: TransformerConfig,
     embed: nn::Linear,
     blocks: Vec<Block>,
@@ -100,7 +100,7 @@ pub struct TransformerDynamics {
 
 impl TransformerDynamics {
     /// Creates the variables under `path`; `heads` must divide `d_model` (an error names both).
-    pub fn new(path: &nn::Path<'_>, cfg: &TransformerConfig) -> Result<Self, String> {
+    pub(crate) fn new(path: &nn::Path<'_>, cfg: &TransformerConfig) -> Result<Self, String> {
         if cfg.heads == 0
             || !cfg.d_model.is_multiple_of(cfg.heads)
             || !cfg.d_model.is_multiple_of(2)
@@ -134,7 +134,7 @@ impl TransformerDynamics {
     /// Predictions of o_{t+1} at every token.
     ///
     /// Shapes: `obs` `[B, T, obs]`, `act` `[B, T, act]`, T <= context -> `[B, T, obs]`.
-    pub fn forward(&self, obs: &Tensor, act: &Tensor) -> Tensor {
+    pub(crate) fn forward(&self, obs: &Tensor, act: &Tensor) -> Tensor {
         let t = obs.size()[1];
         let mut x = self.embed.forward(&Tensor::cat(&[obs, act], 2)) + self.positions.narrow(0, 0, t);
         for block in &self.blocks {

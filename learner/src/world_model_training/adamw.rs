@@ -15,17 +15,17 @@ use tch::Tensor;
 #[derive(Debug)]
 pub struct AdamW {
     /// Learning rate.
-    pub lr: f64,
+    pub(crate) lr: f64,
     /// Decoupled weight decay.
-    pub weight_decay: f64,
+    pub(crate) weight_decay: f64,
     /// First-moment decay (default: 0.9).
-    pub beta1: f64,
+    pub(crate) beta1: f64,
     /// Second-moment decay (default: 0.999).
-    pub beta2: f64,
+    pub(crate) beta2: f64,
     /// Denominator epsilon (default: 1e-8).
-    pub eps: f64,
+    pub(crate) eps: f64,
     /// Updates made.
-    pub step: u64,
+    pub(crate) step: u64,
     /// (name, parameter, m, v), names sorted.
     params: Vec<(String, Tensor, Tensor, Tensor)>,
 }
@@ -109,7 +109,7 @@ impl AdamW {
     }
 
     /// The moments as named tensors (`m/<name>`, `v/<name>`), for a checkpoint.
-    pub fn state_tensors(&self) -> Vec<(String, Tensor)> {
+    pub(crate) fn state_tensors(&self) -> Vec<(String, Tensor)> {
         let mut out = Vec::with_capacity(2 * self.params.len());
         for (name, _, m, v) in &self.params {
             out.push((format!("m/{name}"), m.shallow_clone()));
@@ -120,7 +120,7 @@ impl AdamW {
 
     /// Restores the moments saved by [`Self::state_tensors`] and the step count; fails
     /// naming the first moment that is missing or has another shape.
-    pub fn load_state(&mut self, named: &[(String, Tensor)], step: u64) -> anyhow::Result<()> {
+    pub(crate) fn load_state(&mut self, named: &[(String, Tensor)], step: u64) -> anyhow::Result<()> {
         let find = |key: &str| named.iter().find(|(n, _)| n == key).map(|(_, t)| t);
         for (name, p, _, _) in &self.params {
             for key in [format!("m/{name}"), format!("v/{name}")] {

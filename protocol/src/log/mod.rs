@@ -9,10 +9,10 @@
 //! Topics are the zenoh keys the messages travelled on, e.g.
 //! `rwm/default/actor/a0/transitions`; message encoding is `protobuf`, schema
 //! encoding `protobuf` with the `FileDescriptorSet` of `rwm.proto`.
-pub mod reader;
-pub mod sequence;
-pub mod writer;
+pub(crate) mod reader;
+pub(crate) mod sequence;
+pub(crate) mod writer;
 
-pub use reader::{mcap_files, read_dataset, Dataset, FileReport};
+pub use reader::{read_dataset, Dataset};
 pub use sequence::{Sequences, Verdict};
 pub use writer::{LogWriter, LogWriterConfig};

@@ -12,7 +12,7 @@ pub struct FileReport {
     /// The file.
     pub path: PathBuf,
     /// Transition batches read from it.
-    pub batches: usize,
+    pub(crate) batches: usize,
     /// `Some(reason)` when the file ended early (a killed recorder): everything
     /// before the reason was read.
     pub truncated: Option<String>,
@@ -41,7 +41,7 @@ impl Dataset {
 }
 
 /// The `.mcap` files in `path` (sorted) when it is a folder, else `[path]`.
-pub fn mcap_files(path: &Path) -> anyhow::Result<Vec<PathBuf>> {
+pub(crate) fn mcap_files(path: &Path) -> anyhow::Result<Vec<PathBuf>> {
     if path.is_dir() {
         let mut files: Vec<PathBuf> = std::fs::read_dir(path)
             .with_context(|| format!("cannot list {}", path.display()))?

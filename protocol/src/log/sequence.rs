@@ -14,7 +14,7 @@ use std::collections::BTreeMap;
 /// The largest forward jump of an actor's sequence number that is taken as a gap (2^24
 /// batches: 4.6 hours of an actor sending 1,000 batches/s, also as the first number a
 /// recorder sees of an actor that started long before it).
-pub const MAX_SEQ_JUMP: u64 = 1 << 24;
+pub(crate) const MAX_SEQ_JUMP: u64 = 1 << 24;
 
 /// What to do with a batch.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -42,7 +42,7 @@ pub enum Verdict {
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct ActorSequence {
     /// One past the highest sequence number seen.
-    pub next: u64,
+    pub(crate) next: u64,
     /// Batches written.
     pub written: u64,
     /// Transitions written.
@@ -50,7 +50,7 @@ pub struct ActorSequence {
     /// Batches missing now (holes not filled by a resend and not acknowledged elsewhere).
     pub missing: u64,
     /// Duplicates dropped.
-    pub duplicates: u64,
+    pub(crate) duplicates: u64,
     /// Two epochs of this actor interleaved: two processes send under one id.
     pub shared: bool,
     /// The batches below this are all written (or acknowledged as on disk elsewhere): the

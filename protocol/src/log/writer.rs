@@ -2,7 +2,7 @@
 use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
 use std::io::BufWriter;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use anyhow::Context;
 
@@ -12,14 +12,14 @@ use crate::messages::{RobotSpec, TransitionBatch, Wire, FILE_DESCRIPTOR_SET};
 #[derive(Debug, Clone)]
 pub struct LogWriterConfig {
     /// Folder for the files (created if missing).
-    pub dir: PathBuf,
+    pub(crate) dir: PathBuf,
     /// File name prefix (default: `rwm`).
-    pub prefix: String,
+    pub(crate) prefix: String,
     /// Start a new file once the current one holds this many message bytes
     /// (before compression; default: 256 MiB).
     pub max_file_bytes: u64,
     /// Uncompressed chunk size in bytes (default: 1 MiB).
-    pub chunk_bytes: u64,
+    pub(crate) chunk_bytes: u64,
 }
 
 impl LogWriterConfig {
@@ -76,7 +76,8 @@ impl LogWriter {
     }
 
     /// The file being written, if any.
-    pub fn current_file(&self) -> Option<&Path> {
+    #[cfg(test)]
+    pub(crate) fn current_file(&self) -> Option<&std::path::Path> {
         self.current.as_ref().map(|f| f.path.as_path())
     }
 

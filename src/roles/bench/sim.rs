@@ -12,12 +12,12 @@ use rwm_actors::{Robot, StepBatch, VecEnv};
 
 /// The MuJoCo side, written next to the robot description it reads.
 const MUJOCO_SCRIPT: &str = include_str!("../../../actors/benches/mujoco_sim.py");
-/// The MuJoCo release the figures in the README were measured with.
+/// The MuJoCo release the figures in docs/results.md were measured with.
 const MUJOCO_VERSION: &str = "4.1.0";
 
 /// What the simulated robots are commanded.
 #[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
-pub enum SimAction {
+pub(crate) enum SimAction {
     /// Each task's data-collection policy (scripted trot, balance exploration, noise).
     Data,
     /// Zero: the PD drives hold the default pose, the work MuJoCo is timed on.
@@ -26,36 +26,36 @@ pub enum SimAction {
 
 /// Settings of `rwm bench sim`.
 #[derive(clap::Args, Debug, Clone)]
-pub struct SimArgs {
+pub(crate) struct SimArgs {
     /// Environments stepped together.
     #[arg(long, default_value_t = 64)]
-    pub envs: usize,
+    pub(crate) envs: usize,
     /// Control steps to time (after 50 warm-up steps).
     #[arg(long, default_value_t = 500)]
-    pub steps: usize,
+    pub(crate) steps: usize,
     /// Thread counts to time, comma-separated (0: every core this process may use).
     #[arg(long, value_delimiter = ',', default_value = "1")]
-    pub threads: Vec<usize>,
+    pub(crate) threads: Vec<usize>,
     /// Actions: `data` (each task's data-collection policy) or `zero` (PD at the default pose).
     #[arg(long, value_enum, default_value_t = SimAction::Data)]
-    pub action: SimAction,
+    pub(crate) action: SimAction,
     /// Robots to time, comma-separated (default: every built-in robot).
     #[arg(long, value_delimiter = ',')]
-    pub robot: Vec<String>,
+    pub(crate) robot: Vec<String>,
     /// Also time MuJoCo on the floating-base robots (anymal, g1) in the same run: one core,
     /// the same URDF files, Kp, Kd, effort limits, armature and default pose, at rwm's
     /// physics rate and at each rate of `--mujoco-hz`. Installs PyPI `mujoco` into the
     /// cache on first use. Implies `--action zero` for those robots.
     #[arg(long)]
-    pub mujoco: bool,
+    pub(crate) mujoco: bool,
     /// MuJoCo physics rates (Hz) timed besides rwm's own, comma-separated (200: Isaac Lab's
     /// and the paper's; 400: what rwm's humanoid needed while its PD was explicit).
     #[arg(long, value_delimiter = ',', default_value = "200,400")]
-    pub mujoco_hz: Vec<f64>,
+    pub(crate) mujoco_hz: Vec<f64>,
 }
 
 /// Runs `rwm bench sim`.
-pub fn run(args: SimArgs) -> anyhow::Result<()> {
+pub(crate) fn run(args: SimArgs) -> anyhow::Result<()> {
     if args.envs == 0 || args.steps == 0 {
         bail!("--envs ({}) and --steps ({}) must be at least 1", args.envs, args.steps);
     }

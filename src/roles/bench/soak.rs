@@ -10,25 +10,25 @@ use anyhow::{bail, Context};
 
 /// Settings of `rwm bench soak`.
 #[derive(clap::Args, Debug, Clone)]
-pub struct SoakArgs {
+pub(crate) struct SoakArgs {
     /// Actor processes.
     #[arg(long, default_value_t = 8)]
-    pub actors: usize,
+    pub(crate) actors: usize,
     /// Environments per actor.
     #[arg(long, default_value_t = 16)]
-    pub envs: usize,
+    pub(crate) envs: usize,
     /// Minutes the cluster runs.
     #[arg(long, default_value_t = 10.0)]
-    pub minutes: f64,
+    pub(crate) minutes: f64,
     /// Seconds between two samples.
     #[arg(long, default_value_t = 30.0)]
-    pub every_s: f64,
+    pub(crate) every_s: f64,
     /// Actors flat out instead of at real time (more data per second, less like robots).
     #[arg(long)]
-    pub flat_out: bool,
+    pub(crate) flat_out: bool,
     /// Robot (a built-in name).
     #[arg(long, default_value = "pendulum")]
-    pub robot: String,
+    pub(crate) robot: String,
 }
 
 /// The process ids under `root` (itself included) with their command's role word.
@@ -67,7 +67,7 @@ fn rss_mib(pid: u32) -> Option<f64> {
 }
 
 /// Runs the soak and prints one row per sample and the growth of each process.
-pub fn run(a: &SoakArgs) -> anyhow::Result<()> {
+pub(crate) fn run(a: &SoakArgs) -> anyhow::Result<()> {
     if !(a.minutes.is_finite() && a.minutes > 0.0 && a.every_s.is_finite() && a.every_s > 0.0) {
         bail!("--minutes {} and --every-s {} must be numbers > 0", a.minutes, a.every_s);
     }

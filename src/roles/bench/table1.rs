@@ -23,35 +23,35 @@ use super::last_json;
 use crate::config::ClusterConfig;
 
 /// The configuration the comparison runs MBPO-PPO with unless told otherwise.
-pub const TWO_CORE_CONFIG: &str = include_str!("../../../configs/anymal-2core.toml");
+pub(crate) const TWO_CORE_CONFIG: &str = include_str!("../../../configs/anymal-2core.toml");
 
 /// Settings of the legged comparison.
-pub struct Table1 {
+pub(crate) struct Table1 {
     /// The task (its built-in robot is used).
-    pub task: String,
+    pub(crate) task: String,
     /// Real transitions recorded for pretraining.
-    pub collect_transitions: u64,
+    pub(crate) collect_transitions: u64,
     /// Wall-time budget of `rwm pretrain`, seconds.
-    pub pretrain_budget_s: f64,
+    pub(crate) pretrain_budget_s: f64,
     /// Wall-time budget of the MBPO-PPO run (`rwm launch --duration`), seconds.
-    pub budget_s: f64,
+    pub(crate) budget_s: f64,
     /// Wall-time budget of model-free PPO, seconds.
-    pub model_free_budget_s: f64,
+    pub(crate) model_free_budget_s: f64,
     /// The cluster configuration of the MBPO run (default: configs/anymal-2core.toml).
-    pub config: Option<PathBuf>,
+    pub(crate) config: Option<PathBuf>,
     /// Seed of collection and model-free PPO.
-    pub seed: u64,
+    pub(crate) seed: u64,
     /// Keep the runs' folders (recording, checkpoints, logs) here instead of a temporary one.
-    pub keep: Option<PathBuf>,
+    pub(crate) keep: Option<PathBuf>,
     /// `rwm collect --action-noise` for the pretraining recording.
-    pub action_noise: Option<f32>,
+    pub(crate) action_noise: Option<f32>,
     /// What records the pretraining data.
-    pub collect_with: CollectWith,
+    pub(crate) collect_with: CollectWith,
 }
 
 /// What records the pretraining data.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum CollectWith {
+pub(crate) enum CollectWith {
     /// `rwm train-model-free --record`: PPO from scratch on the simulator, every transition
     /// it collects recorded (the data of a sequence of suboptimal policies).
     ModelFree,
@@ -73,7 +73,7 @@ struct Row {
 }
 
 /// Runs the comparison and prints the table.
-pub fn run(t: &Table1) -> anyhow::Result<()> {
+pub(crate) fn run(t: &Table1) -> anyhow::Result<()> {
     let exe = std::env::current_exe()?;
     let dir = match &t.keep {
         Some(d) => d.clone(),

@@ -61,13 +61,13 @@ pub(crate) enum Event {
 #[derive(Debug, Clone, PartialEq)]
 pub(crate) struct Report {
     /// The key it came on.
-    pub key: String,
+    pub(crate) key: String,
     /// Role, from the key (or from the message when the key names no known role).
-    pub role: String,
+    pub(crate) role: String,
     /// Process id, likewise.
-    pub id: String,
+    pub(crate) id: String,
     /// The message.
-    pub message: MetricsMessage,
+    pub(crate) message: MetricsMessage,
 }
 
 /// Decodes a metrics sample; the error says what was wrong, with the key.
@@ -171,9 +171,9 @@ impl Aggregate {
 pub(crate) struct ProcessId {
     rank: usize,
     /// Role name as in keys.
-    pub role: String,
+    pub(crate) role: String,
     /// Process id.
-    pub id: String,
+    pub(crate) id: String,
 }
 
 impl ProcessId {
@@ -188,17 +188,17 @@ impl ProcessId {
 #[derive(Debug, Clone, PartialEq)]
 pub(crate) struct Process {
     /// Its liveliness.
-    pub liveness: Liveness,
+    pub(crate) liveness: Liveness,
     /// When its last report arrived (s since the view started), `None` before the first.
-    pub last_report_s: Option<f64>,
+    pub(crate) last_report_s: Option<f64>,
     /// Its step in the last report.
-    pub step: u64,
+    pub(crate) step: u64,
     /// Reports received.
-    pub reports: u64,
+    pub(crate) reports: u64,
     /// The latest value of every scalar it ever reported.
-    pub scalars: BTreeMap<String, f64>,
+    pub(crate) scalars: BTreeMap<String, f64>,
     /// The history of every scalar, one point per report.
-    pub history: BTreeMap<String, Ring>,
+    pub(crate) history: BTreeMap<String, Ring>,
 }
 
 impl Process {
@@ -222,28 +222,28 @@ impl Process {
 #[derive(Debug, Clone, PartialEq)]
 pub(crate) struct RowView {
     /// Which process.
-    pub pid: ProcessId,
+    pub(crate) pid: ProcessId,
     /// Its liveliness.
-    pub liveness: Liveness,
+    pub(crate) liveness: Liveness,
     /// Seconds since its last report, `None` if it never reported.
-    pub age_s: Option<f64>,
+    pub(crate) age_s: Option<f64>,
     /// Its step, `None` if it never reported.
-    pub step: Option<u64>,
+    pub(crate) step: Option<u64>,
     /// The main scalars of its role, `(full name, value)`.
-    pub main: Vec<(String, f64)>,
+    pub(crate) main: Vec<(String, f64)>,
 }
 
 /// A cluster series to plot.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct SeriesView<'a> {
     /// The role whose processes it combines.
-    pub role: &'a str,
+    pub(crate) role: &'a str,
     /// The metric name.
-    pub name: &'a str,
+    pub(crate) name: &'a str,
     /// How it combines them.
-    pub aggregate: Aggregate,
+    pub(crate) aggregate: Aggregate,
     /// One point per [`SAMPLE_PERIOD_S`].
-    pub ring: &'a Ring,
+    pub(crate) ring: &'a Ring,
 }
 
 impl SeriesView<'_> {
@@ -268,11 +268,11 @@ pub(crate) struct Board {
     cluster: BTreeMap<(String, String), Ring>,
     last_sample_s: Option<f64>,
     /// Metrics messages that decoded.
-    pub received: u64,
+    pub(crate) received: u64,
     /// Metrics messages that did not.
-    pub bad: u64,
+    pub(crate) bad: u64,
     /// What was wrong with the last bad one.
-    pub last_error: Option<String>,
+    pub(crate) last_error: Option<String>,
 }
 
 impl Board {

@@ -22,9 +22,9 @@ const PLOT_ROWS: (u16, u16) = (3, 8);
 #[derive(Debug, Clone)]
 pub(crate) struct Ui {
     /// Where the view is connected, e.g. `cluster default @ tcp/127.0.0.1:7447`.
-    pub title: String,
+    pub(crate) title: String,
     /// The process whose scalars the right panel shows (the first one if `None`).
-    pub selected: Option<ProcessId>,
+    pub(crate) selected: Option<ProcessId>,
     table: TableState,
 }
 

@@ -37,33 +37,33 @@ const BAD_REPORTED: u64 = 20;
 
 /// `rwm metrics`: watch every process of a cluster.
 #[derive(clap::Args, Debug, Clone)]
-pub struct MetricsArgs {
+pub(crate) struct MetricsArgs {
     /// Endpoint of the cluster (the launcher's), e.g. tcp/127.0.0.1:7447
     #[arg(long, default_value = DEFAULT_ENDPOINT)]
-    pub connect: String,
+    pub(crate) connect: String,
     /// Cluster name (the `<cluster>` in `rwm/<cluster>/...`)
     #[arg(long, default_value = "default")]
-    pub cluster: String,
+    pub(crate) cluster: String,
     /// Print one JSON object per line (each metrics message as received, plus a "key" field) instead of the dashboard
     #[arg(long)]
-    pub json: bool,
+    pub(crate) json: bool,
     /// Stop after this many seconds (default: run until q / Ctrl-C)
     #[arg(long, value_name = "SECONDS")]
-    pub duration: Option<f64>,
+    pub(crate) duration: Option<f64>,
     /// Show only processes of this role (actor, learner, recorder, imaginer, launcher, or
     /// any role a client uses); repeat for several (default: all)
     #[arg(long = "role", value_name = "ROLE")]
-    pub roles: Vec<String>,
+    pub(crate) roles: Vec<String>,
     /// Milliseconds between two redraws of the dashboard
     #[arg(long, default_value_t = 250, value_name = "MS")]
-    pub refresh_ms: u64,
+    pub(crate) refresh_ms: u64,
     /// Seconds to keep trying to reach the cluster before giving up
     #[arg(long, default_value_t = 10.0, value_name = "SECONDS")]
-    pub connect_timeout: f64,
+    pub(crate) connect_timeout: f64,
     /// TLS credentials for a quic/HOST:PORT cluster (an observer's: `rwm credentials issue
     /// --role observer`)
     #[arg(long)]
-    pub credentials: Option<std::path::PathBuf>,
+    pub(crate) credentials: Option<std::path::PathBuf>,
 }
 
 impl MetricsArgs {
@@ -85,7 +85,7 @@ impl MetricsArgs {
 }
 
 /// Runs `rwm metrics` until q / Esc / Ctrl-C, a signal, or `--duration`.
-pub fn run(args: MetricsArgs) -> anyhow::Result<()> {
+pub(crate) fn run(args: MetricsArgs) -> anyhow::Result<()> {
     args.validate()?;
     let keys = Keys::new(&args.cluster).with_context(|| format!("bad --cluster {:?}", args.cluster))?;
     let stop = StopFlag::install()?;

@@ -12,7 +12,7 @@ use std::time::Duration;
 
 /// What the terminal did while [`Tty::wait`] waited.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Input {
+pub(crate) enum Input {
     /// Bytes to read (a key, a resize report).
     Ready,
     /// Nothing within the timeout.
@@ -23,14 +23,14 @@ pub enum Input {
 
 /// The descriptor crossterm reads keys from: stdin when it is a terminal, else /dev/tty.
 #[derive(Debug)]
-pub struct Tty {
+pub(crate) struct Tty {
     fd: RawFd,
     _owned: Option<File>,
 }
 
 impl Tty {
     /// The terminal's input descriptor, as crossterm chooses it.
-    pub fn open() -> std::io::Result<Self> {
+    pub(crate) fn open() -> std::io::Result<Self> {
         if std::io::stdin().is_terminal() {
             return Ok(Tty { fd: std::io::stdin().as_raw_fd(), _owned: None });
         }
@@ -40,7 +40,7 @@ impl Tty {
 
     /// Waits up to `timeout` for input or a hang-up.
     #[allow(unsafe_code)]
-    pub fn wait(&self, timeout: Duration) -> Input {
+    pub(crate) fn wait(&self, timeout: Duration) -> Input {
         let mut pfd = libc::pollfd { fd: self.fd, events: libc::POLLIN, revents: 0 };
         let ms = timeout.as_millis().min(i32::MAX as u128) as i32;
         // SAFETY: one valid pollfd, the count says one.
