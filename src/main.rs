@@ -40,6 +40,9 @@ enum Command {
     /// Model-free PPO on the simulator (any built-in robot or URDF + task); prints progress
     /// and a JSON summary.
     TrainModelFree(roles::model_free::ModelFreeArgs),
+    /// Run a saved policy in the true simulator: the task's evaluation as JSON, on episodes
+    /// from a chosen seed; --record writes the episodes to MCAP.
+    Play(roles::play::PlayArgs),
     /// Write a trained policy as a folder a robot's computer runs without rwm (numpy, or a
     /// port of the documented forward pass), with a self-test of rwm's own actions.
     Export(roles::export::ExportArgs),
@@ -71,6 +74,7 @@ fn main() -> ExitCode {
         Command::Collect(a) => roles::collect::run(a),
         Command::Eval(c) => roles::eval::run(c),
         Command::TrainModelFree(a) => roles::model_free::run(a),
+        Command::Play(a) => roles::play::run(a),
         Command::Pretrain(a) => roles::pretrain::run(a),
         Command::Export(a) => roles::export::run(a),
         Command::CheckRobot(a) => roles::check_robot::run(a),

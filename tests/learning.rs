@@ -221,3 +221,50 @@ fn record_pretrain_and_fine_tune_beats_the_untrained_policy() {
     // Returns are in [0, 10] for a 10 s episode (reward <= dt per step).
     assert!(after > before.mean_return + 1.0, "trained {after:.2} vs untrained {:.2}\n{err}", before.mean_return);
 }
+
+/// `rwm train-model-free --save` then `rwm play`: the saved policy's score on a chosen
+/// seed is the library's evaluation of the same policy on the same seed, a second seed
+/// plays other episodes, and `--record` writes every step, which `rwm eval dataset` reads back.
+#[test]
+fn play_scores_a_saved_policy_as_the_learner_does_and_records_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let saved = dir.path().join("policy");
+    let out = std::process::Command::new(RWM)
+        .args(["train-model-free", "--robot", "pendulum", "--iterations", "3", "--envs", "8", "--save"])
+        .arg(&saved)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let play = |seed: &str, record: Option<&std::path::Path>| {
+        let mut cmd = std::process::Command::new(RWM);
+        cmd.args(["play", "--robot", "pendulum", "--episodes", "4", "--seed", seed, "--policy"]).arg(&saved);
+        if let Some(r) = record {
+            cmd.arg("--record").arg(r);
+        }
+        let out = cmd.output().unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        last_json(&String::from_utf8_lossy(&out.stdout))
+    };
+    let recorded = dir.path().join("played");
+    let first = play("11", Some(&recorded));
+    assert_eq!(first["seed"], 11);
+    // One libtorch thread, as `rwm play` uses: the same sums in the same order.
+    tch::set_num_threads(1);
+    let ppo = rwm_learner::ppo::Ppo::load(&saved, tch::Device::Cpu).unwrap();
+    let eval = rwm_learner::policy_eval::PolicyEvalConfig { episodes: 4, seed: 11 };
+    let library = rwm_learner::policy_eval::evaluate_policy("pendulum", None, None, ppo.policy(), &eval).unwrap();
+    assert_eq!(first["evaluation"]["score"].as_f64(), Some(library.score), "{first}");
+    assert_eq!(first["evaluation"]["mean_return"].as_f64(), Some(library.mean_return), "{first}");
+    assert_eq!(first["evaluation"]["episode_scores"].as_array().unwrap().len(), 4);
+    let other = play("12", None);
+    assert_ne!(other["evaluation"]["mean_return"], first["evaluation"]["mean_return"], "another seed, other episodes");
+    let out = std::process::Command::new(RWM)
+        .args(["eval", "dataset", "--dataset"])
+        .arg(recorded.join("mcap"))
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let described = last_json(&String::from_utf8_lossy(&out.stdout));
+    let steps = (library.seconds / 0.02).round() as u64;
+    assert_eq!(described["transitions"].as_u64(), Some(4 * steps), "{described}");
+}

@@ -151,6 +151,19 @@ pub fn evaluate_policy(
     policy: &ActorCritic,
     cfg: &PolicyEvalConfig,
 ) -> Result<PolicyEvaluation, EvalError> {
+    evaluate_policy_watched(robot, task, binding, policy, cfg, &mut |_| {})
+}
+
+/// [`evaluate_policy`], handing every step's rows (all episodes, the ended ones too) to
+/// `on_step`: what `rwm play` records.
+pub fn evaluate_policy_watched(
+    robot: &str,
+    task: Option<&str>,
+    binding: Option<&RobotBinding>,
+    policy: &ActorCritic,
+    cfg: &PolicyEvalConfig,
+    on_step: &mut dyn FnMut(&StepBatch),
+) -> Result<PolicyEvaluation, EvalError> {
     // The task's own evaluation; a robot's default task is known once the robot is built.
     let spec = match task {
         Some(name) => rwm_actors::task_by_name(name)?.evaluation(),
@@ -191,6 +204,7 @@ pub fn evaluate_policy(
         let actions: Vec<f32> = Vec::try_from(tch::no_grad(|| policy.act_deterministic(&obs)).reshape([-1]))?;
         rows.clear();
         env.step(&actions, &mut rows)?;
+        on_step(&rows);
         for i in 0..e {
             if !running[i] {
                 continue;

@@ -14,5 +14,7 @@ pub(crate) mod launch;
 pub(crate) mod learner;
 pub(crate) mod metrics_view;
 pub(crate) mod model_free;
+pub(crate) mod play;
 pub(crate) mod pretrain;
 pub(crate) mod recorder;
+pub(crate) mod recording;

@@ -195,7 +195,18 @@ pub(crate) fn run(args: ModelFreeArgs) -> anyhow::Result<()> {
     let task = rwm_actors::Robot::info(&probe).task.clone();
     // Both hooks write to it, one after the other, never at once.
     let recording = std::cell::RefCell::new(
-        args.record.as_deref().map(|dir| Recording::new(dir, &probe, cfg.envs, args.seed)).transpose()?,
+        args.record
+            .as_deref()
+            .map(|dir| {
+                super::recording::Recording::new(
+                    dir,
+                    &probe,
+                    cfg.envs,
+                    "model-free",
+                    format!("model-free-{}", args.seed),
+                )
+            })
+            .transpose()?,
     );
     drop(probe);
     println!("config: {}", serde_json::to_string(&cfg)?);
@@ -304,79 +315,6 @@ pub(crate) fn run(args: ModelFreeArgs) -> anyhow::Result<()> {
     };
     println!("{}", serde_json::to_string(&summary)?);
     Ok(())
-}
-
-/// `--record`: PPO's transitions as an actor would publish them, written straight to MCAP
-/// (no zenoh: the trainer is its own recorder), one batch per iteration.
-struct Recording {
-    writer: rwm_protocol::log::LogWriter,
-    /// The transitions key the batches are logged under.
-    topic: String,
-    actor_id: String,
-    batch: rwm_protocol::TransitionBatch,
-    spec_digest: String,
-    seq: u64,
-    transitions: u64,
-}
-
-impl Recording {
-    /// A writer for `envs` environments of `robot` (the spec is the robot's, whose own
-    /// environment count does not matter).
-    fn new(dir: &std::path::Path, robot: &rwm_actors::VecEnv, envs: usize, seed: u64) -> anyhow::Result<Self> {
-        let config = rwm_protocol::log::LogWriterConfig::new(dir.join("mcap"));
-        let mut writer = rwm_protocol::log::LogWriter::new(config)?;
-        let keys = rwm_protocol::Keys::new("model-free")?;
-        let actor_id = format!("model-free-{seed}");
-        let mut spec = rwm_actors::spec_of(robot, &actor_id);
-        spec.num_envs = envs as u32;
-        writer.write_spec(&keys.actor_spec(&actor_id), &spec, rwm_protocol::metrics::unix_ms() * 1_000_000)?;
-        let spec_digest = rwm_protocol::spec::spec_digest(&spec);
-        let batch = Self::empty_batch(&actor_id, &spec_digest);
-        Ok(Self {
-            writer,
-            topic: keys.actor_transitions(&actor_id),
-            actor_id,
-            batch,
-            spec_digest,
-            seq: 0,
-            transitions: 0,
-        })
-    }
-
-    fn empty_batch(actor_id: &str, spec_digest: &str) -> rwm_protocol::TransitionBatch {
-        rwm_protocol::TransitionBatch {
-            actor_id: actor_id.to_owned(),
-            spec_digest: spec_digest.to_owned(),
-            ..Default::default()
-        }
-    }
-
-    fn push(&mut self, steps: &rwm_actors::StepBatch) {
-        steps.append_to(&mut self.batch);
-    }
-
-    fn flush_iteration(&mut self) -> anyhow::Result<()> {
-        use rwm_protocol::Wire;
-        if self.batch.count == 0 {
-            return Ok(());
-        }
-        let now_ns = rwm_protocol::metrics::unix_ms() * 1_000_000;
-        self.batch.seq = self.seq;
-        self.batch.sent_unix_ns = now_ns;
-        let bytes = self.batch.to_bytes();
-        self.writer.write_batch(&self.topic, &self.batch, &bytes, now_ns)?;
-        self.writer.flush()?;
-        self.transitions += u64::from(self.batch.count);
-        self.seq += 1;
-        self.batch = Self::empty_batch(&self.actor_id, &self.spec_digest);
-        Ok(())
-    }
-
-    fn finish(mut self) -> anyhow::Result<(usize, u64)> {
-        self.flush_iteration()?;
-        let files = self.writer.finish()?;
-        Ok((files.len(), self.transitions))
-    }
 }
 
 #[cfg(test)]

@@ -1,0 +1,91 @@
+//! `rwm play`: a saved policy in the true simulator, scored by the task's own evaluation
+//! (`rwm_learner::policy_eval`, the function the learner and `rwm train-model-free`
+//! report), on episodes drawn from a seed of the user's choosing. With `--record`, every
+//! step goes to MCAP as a recorder would write it, so `rwm eval dataset` can say how the
+//! robot moved (touch-downs per foot, falls, speed).
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use rwm_learner::policy_eval::{evaluate_policy_watched, PolicyEvalConfig};
+use rwm_learner::ppo::Ppo;
+
+use crate::shell::RobotArgs;
+
+/// `rwm play` flags.
+#[derive(clap::Args, Debug, Clone)]
+pub(crate) struct PlayArgs {
+    #[command(flatten)]
+    pub(crate) robot: RobotArgs,
+    /// The policy: a PPO checkpoint folder (`policy.json`, `policy.safetensors`,
+    /// `ppo.json`), as `rwm train-model-free --save` writes it, or a learner checkpoint
+    /// `ckpt-*` (its `policy/` folder is used).
+    #[arg(long)]
+    pub(crate) policy: PathBuf,
+    /// Episodes, each the task's evaluation episode, all at once.
+    #[arg(long, default_value_t = 32)]
+    pub(crate) episodes: usize,
+    /// Seed of the evaluation episodes (their starts, commands and randomization).
+    #[arg(long, default_value_t = PolicyEvalConfig::default().seed)]
+    pub(crate) seed: u64,
+    /// Also write every step of every episode to MCAP files in this folder (`DIR/mcap`).
+    #[arg(long)]
+    pub(crate) record: Option<PathBuf>,
+}
+
+/// The PPO checkpoint folder `path` names.
+fn policy_folder(path: &Path) -> anyhow::Result<PathBuf> {
+    for candidate in [path.to_path_buf(), path.join("policy")] {
+        if candidate.join("policy.safetensors").exists() && candidate.join("ppo.json").exists() {
+            return Ok(candidate);
+        }
+    }
+    anyhow::bail!(
+        "{} holds no policy: pass a folder written by `rwm train-model-free --save` or a learner checkpoint ckpt-*",
+        path.display()
+    )
+}
+
+/// Plays the policy and prints its evaluation as one JSON line.
+pub(crate) fn run(args: PlayArgs) -> anyhow::Result<()> {
+    anyhow::ensure!(args.episodes >= 1, "--episodes {} must be at least 1", args.episodes);
+    tch::set_num_threads(1);
+    let folder = policy_folder(&args.policy)?;
+    let ppo = Ppo::load(&folder, tch::Device::Cpu).with_context(|| format!("loading {}", folder.display()))?;
+    let binding = args.robot.load_binding()?;
+    let (robot, task) = (args.robot.robot.as_str(), args.robot.task.as_deref());
+    let cfg = PolicyEvalConfig { episodes: args.episodes, seed: args.seed };
+    let mut recording = match &args.record {
+        Some(dir) => {
+            let probe = rwm_actors::robot_with_binding(robot, task, binding.as_ref(), 1, args.seed)
+                .with_context(|| format!("building robot {robot:?}"))?;
+            let id = format!("play-{}", args.seed);
+            Some(super::recording::Recording::new(dir, &probe, args.episodes, "play", id)?)
+        }
+        None => None,
+    };
+    let mut record_error: Option<anyhow::Error> = None;
+    let evaluation = evaluate_policy_watched(robot, task, binding.as_ref(), ppo.policy(), &cfg, &mut |rows| {
+        if let Some(rec) = recording.as_mut() {
+            rec.push(rows);
+            if let Err(e) = rec.flush_iteration() {
+                record_error.get_or_insert(e);
+            }
+        }
+    })
+    .context("playing the policy in the true simulator")?;
+    if let Some(e) = record_error {
+        return Err(e.context("recording the episodes"));
+    }
+    eprintln!("rwm play: {}", evaluation.describe());
+    if let (Some(rec), Some(dir)) = (recording, &args.record) {
+        let (files, transitions) = rec.finish()?;
+        eprintln!("rwm play: {transitions} transitions in {files} MCAP file(s) under {}", dir.join("mcap").display());
+    }
+    let summary = serde_json::json!({
+        "policy": folder.display().to_string(),
+        "seed": args.seed,
+        "evaluation": evaluation,
+    });
+    println!("{summary}");
+    Ok(())
+}
