@@ -102,6 +102,9 @@ pub struct ModelFreeConfig {
     pub stop_at_success: Option<f64>,
     /// Where the actor-critic computes (default: auto, CUDA when libtorch sees a GPU).
     pub device: DeviceChoice,
+    /// Save the PPO checkpoint here after every periodic evaluation, so that a run stopped
+    /// midway keeps its last evaluated policy (default: none).
+    pub checkpoint: Option<std::path::PathBuf>,
 }
 
 impl Default for ModelFreeConfig {
@@ -125,6 +128,7 @@ impl Default for ModelFreeConfig {
             eval: PolicyEvalConfig::default(),
             stop_at_success: None,
             device: DeviceChoice::Auto,
+            checkpoint: None,
         }
     }
 }
@@ -449,6 +453,9 @@ pub fn train_recording(
             let t0 = Instant::now();
             let report =
                 evaluate_policy(&cfg.robot, cfg.task.as_deref(), cfg.binding.as_ref(), ppo.policy(), &cfg.eval)?;
+            if let Some(dir) = &cfg.checkpoint {
+                ppo.save(dir)?;
+            }
             eval_s += t0.elapsed().as_secs_f64();
             Some(report)
         } else {

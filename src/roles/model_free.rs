@@ -74,7 +74,8 @@ pub(crate) struct ModelFreeArgs {
     /// Seconds between progress lines (0: every iteration).
     #[arg(long, default_value_t = 10.0)]
     pub(crate) print_every_s: f64,
-    /// Save the final policy (PPO checkpoint folder) here.
+    /// Save the final policy (PPO checkpoint folder) here; with --eval-every, also after
+    /// every periodic evaluation, so that a stopped run keeps its last evaluated policy.
     #[arg(long)]
     pub(crate) save: Option<PathBuf>,
     /// Also evaluate the policy in the true simulator every this many iterations (0: only
@@ -177,6 +178,7 @@ impl ModelFreeArgs {
             update_threads: self.update_threads,
             device: self.device,
             eval_every: self.eval_every,
+            checkpoint: self.save.clone(),
             ..ModelFreeConfig::default()
         })
     }

@@ -60,7 +60,7 @@
 //!   light regularizers. Its terms beyond Table S6's:
 //!   | term | value | weight |
 //!   |---|---|---|
-//!   | `feet_air_time_biped` | while exactly one foot is down: min(its stance time, the other's air time), at most 0.4 s, if \|c_xy\| > 0.1 | 0.75 |
+//!   | `feet_air_time_biped` | while exactly one foot is down, and its last touch-down followed the other foot's: min(its stance time, the other's air time), at most 0.4 s, if \|c_xy\| > 0.1 | 0.75 |
 //!   | `feet_slide` | sum over feet that are down of the sole's horizontal speed | -0.1 |
 //!
 //!   and track_ang_vel_z 1.0, lin_vel_z -0.2, ang_vel_xy -0.05, joint_torque -2e-6,
@@ -100,7 +100,11 @@
 //!   Single stance (`feet_air_time_biped`) needs no gait clock: it is read from the
 //!   predicted foot heights and the per-foot timers, in the simulator and in imagination.
 //! - Reward state (per environment): `[a_{t-1} (29), air time of each foot (2, s), stance
-//!   time of each foot (2, s)]`.
+//!   time of each foot (2, s), the foot that touched down last (1), whether each foot's
+//!   last touch-down alternated (2)]`.
+//! - The alternation condition on `feet_air_time_biped` is ours ([`G1Config::biped_alternation`]):
+//!   Isaac Lab's term pays any single stance, so a hop on one leg with the other held up
+//!   earns it in full, and that is what PPO found here.
 //! - Domain randomization per episode (defaults in [`G1Config`]): friction U(0.5, 1.25),
 //!   mass added to the pelvis U(-1, 1) kg, joint positions q0 * U(0.95, 1.05) + U(-0.02,
 //!   0.02) rad, base yaw uniform, base velocities U(-0.05, 0.05). The start ranges are
@@ -436,6 +440,11 @@ pub struct G1Config {
     pub air_time_threshold: f32,
     /// Most single-stance time rewarded per step, `feet_air_time_biped` (default: 0.4 s).
     pub biped_air_time_threshold: f32,
+    /// Single stance pays only on a foot whose last touch-down followed the other foot's
+    /// (default: true). Isaac Lab's term pays any single stance, and PPO here found a hop on
+    /// one leg with the other held up (left foot down 64 % of the time, right 17 %, after
+    /// 6.8 M transitions); a stride alternates, a hop repeats one foot.
+    pub biped_alternation: bool,
     /// |c_xy| above which feet air time is rewarded (default: 0.1 m/s).
     pub air_time_min_command: f32,
     /// Target swing height of the foot clearance (default: 0.08 m).
@@ -486,6 +495,7 @@ impl Default for G1Config {
             foot_down_height: 0.01,
             air_time_threshold: 0.5,
             biped_air_time_threshold: 0.4,
+            biped_alternation: true,
             air_time_min_command: 0.1,
             clearance_height: 0.08,
             clearance_std: 0.05,
@@ -506,6 +516,12 @@ impl Default for G1Config {
 const PREV_ACTION: Range<usize> = 0..G1_NUM_JOINTS;
 const AIR_TIME: Range<usize> = G1_NUM_JOINTS..G1_NUM_JOINTS + 2;
 const STANCE_TIME: Range<usize> = G1_NUM_JOINTS + 2..G1_NUM_JOINTS + 4;
+/// Which foot touched down last: 0 none yet, 1 left, 2 right.
+const LAST_TOUCHDOWN: usize = G1_NUM_JOINTS + 4;
+/// Per foot: 1 if its last touch-down followed the other foot's (an alternating step).
+const ALTERNATED: Range<usize> = G1_NUM_JOINTS + 5..G1_NUM_JOINTS + 7;
+/// Length of the reward state.
+const REWARD_STATE_LEN: usize = ALTERNATED.end;
 
 /// The layouts of `g1_velocity` (paper Tables S2-S6).
 pub fn g1_layouts() -> TaskLayouts {
@@ -665,7 +681,7 @@ impl Task for G1Velocity {
     }
 
     fn new_reward_state(&self) -> RewardState {
-        RewardState { values: vec![0.0; STANCE_TIME.end] }
+        RewardState { values: vec![0.0; REWARD_STATE_LEN] }
     }
 
     fn reward(
@@ -679,8 +695,8 @@ impl Task for G1Velocity {
     ) -> RewardOutput {
         let c = &self.config;
         let dt = self.dt() as f32;
-        if state.values.len() < STANCE_TIME.end {
-            state.values.resize(STANCE_TIME.end, 0.0);
+        if state.values.len() < REWARD_STATE_LEN {
+            state.values.resize(REWARD_STATE_LEN, 0.0);
         }
         let v = &next_obs[obs::LIN_VEL];
         let w = &next_obs[obs::ANG_VEL];
@@ -706,6 +722,10 @@ impl Task for G1Velocity {
             if is_down {
                 if state.values[air] > 0.0 {
                     air_time_sum += state.values[air] - c.air_time_threshold;
+                    let foot_code = (f + 1) as f32;
+                    let alternated = state.values[LAST_TOUCHDOWN] != foot_code;
+                    state.values[ALTERNATED.start + f] = alternated as u8 as f32;
+                    state.values[LAST_TOUCHDOWN] = foot_code;
                 }
                 state.values[air] = 0.0;
                 state.values[stance] += dt;
@@ -719,7 +739,9 @@ impl Task for G1Velocity {
         // Isaac Lab's feet_air_time_positive_biped: in single stance, the shorter of the
         // stance foot's contact time and the swing foot's air time, capped.
         let single_stance = down[0] != down[1];
-        let biped_air_time = if moving && single_stance {
+        let stance_foot = if down[0] { 0 } else { 1 };
+        let stride = !c.biped_alternation || state.values[ALTERNATED.start + stance_foot] > 0.5;
+        let biped_air_time = if moving && single_stance && stride {
             let time =
                 |f: usize| if down[f] { state.values[STANCE_TIME.start + f] } else { state.values[AIR_TIME.start + f] };
             time(0).min(time(1)).min(c.biped_air_time_threshold)
@@ -1032,12 +1054,13 @@ mod tests {
         assert!(G1Config::for_task("g1_run").is_none());
     }
 
-    /// The Isaac Lab set's gait terms on hand-made foot states: single stance pays the
-    /// shorter of stance and air time, capped at 0.4 s, only while a command asks to move;
-    /// double stance and flight pay nothing; a sole that slides while down costs its speed.
+    /// Isaac Lab's gait terms (without the alternation condition) on hand-made foot states:
+    /// single stance pays the shorter of stance and air time, capped at 0.4 s, only while a
+    /// command asks to move; double stance and flight pay nothing; a sole that slides while
+    /// down costs its speed.
     #[test]
     fn gait_terms_reward_single_stance_and_cost_sliding() {
-        let t = G1Velocity::default();
+        let t = G1Velocity::new(G1Config { biped_alternation: false, ..G1Config::default() });
         let dt = 0.02f32;
         let term = |out: &RewardOutput, name: &str| term_in(&G1_ISAAC_LAB_TERMS, out, name) / dt;
         let feet = |left: f32, right: f32, slide: [f32; 2]| {
@@ -1071,6 +1094,76 @@ mod tests {
         // Sliding: the left sole is down and moves at 0.3 m/s, the right moves 2 m/s in the air.
         let out = t.reward(&mut state, &o, &a, &o, &feet(0.0, 0.05, [0.3, 2.0]), &walk);
         assert!((term(&out, "feet_slide") + 0.1 * 0.3).abs() < 1e-6, "{}", term(&out, "feet_slide"));
+    }
+
+    /// With the alternation condition (the default), single stance pays only on a foot
+    /// that stepped after the other: a stride L, R, L pays on every stance after the first,
+    /// a hop that lands on the left foot again and again with the right held up pays nothing,
+    /// and standing on one leg from the start pays nothing.
+    #[test]
+    fn single_stance_pays_a_stride_and_not_a_hop() {
+        let t = G1Velocity::default();
+        assert!(t.config().biped_alternation);
+        let dt = 0.02f32;
+        let (o, a, walk) = (resting(), [0.0f32; 29], [0.6f32, 0.0, 0.0]);
+        let feet = |left: f32, right: f32| {
+            let mut p = [0.0f32; 30];
+            p[privileged::FOOT_HEIGHT].copy_from_slice(&[left, right]);
+            p
+        };
+        // Runs `steps` steps of one foot state and returns the biped term paid, in seconds.
+        let run = |state: &mut RewardState, left: f32, right: f32, steps: usize| -> f32 {
+            (0..steps)
+                .map(|_| {
+                    term_in(
+                        &G1_ISAAC_LAB_TERMS,
+                        &t.reward(state, &o, &a, &o, &feet(left, right), &walk),
+                        "feet_air_time_biped",
+                    )
+                })
+                .sum::<f32>()
+                / (0.75 * dt)
+        };
+        // Standing on the left leg from the start, the right held up: never a step, no pay.
+        let mut state = t.new_reward_state();
+        assert_eq!(run(&mut state, 0.0, 0.1, 50), 0.0);
+        // A stride: right swings (left never stepped: nothing), right lands, left swings
+        // (right stepped after the left: pays), left lands, right swings (pays).
+        let mut state = t.new_reward_state();
+        run(&mut state, 0.0, 0.0, 5);
+        assert_eq!(run(&mut state, 0.0, 0.1, 20), 0.0);
+        run(&mut state, 0.0, 0.0, 2);
+        let second = run(&mut state, 0.1, 0.0, 20);
+        run(&mut state, 0.0, 0.0, 2);
+        let third = run(&mut state, 0.0, 0.1, 20);
+        assert!(second > 0.5 && third > 0.5, "{second} {third}");
+        // A hop: the left foot lands again and again, the right foot held up. The first
+        // landing is a first step (nothing came before it); the repeats pay nothing.
+        let mut state = t.new_reward_state();
+        run(&mut state, 0.0, 0.0, 5);
+        run(&mut state, 0.1, 0.1, 5);
+        run(&mut state, 0.0, 0.1, 10);
+        let mut hop = 0.0;
+        for _ in 0..5 {
+            hop += run(&mut state, 0.1, 0.1, 5);
+            hop += run(&mut state, 0.0, 0.1, 10);
+        }
+        assert_eq!(hop, 0.0);
+        // Without the condition the same hop pays.
+        let isaac = G1Velocity::new(G1Config { biped_alternation: false, ..G1Config::default() });
+        let mut state = isaac.new_reward_state();
+        let paid: f32 = (0..5)
+            .flat_map(|_| [(0.1, 5), (0.0, 10)])
+            .flat_map(|(l, n)| std::iter::repeat_n(l, n))
+            .map(|l| {
+                term_in(
+                    &G1_ISAAC_LAB_TERMS,
+                    &isaac.reward(&mut state, &o, &a, &o, &feet(l, 0.1), &walk),
+                    "feet_air_time_biped",
+                )
+            })
+            .sum();
+        assert!(paid > 0.0);
     }
 
     #[test]
