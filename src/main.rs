@@ -5,6 +5,7 @@ use clap::{Parser, Subcommand};
 
 mod actor_policy;
 mod config;
+mod foxglove;
 mod inbox;
 mod roles;
 mod shell;

@@ -268,3 +268,37 @@ fn play_scores_a_saved_policy_as_the_learner_does_and_records_it() {
     let steps = (library.seconds / 0.02).round() as u64;
     assert_eq!(described["transitions"].as_u64(), Some(4 * steps), "{described}");
 }
+
+/// `rwm play` on a quadruped checkpoint prints the learner's own evaluation of it on the
+/// same seed, and `--record` draws the chosen episode for Foxglove (`scene.mcap`).
+#[test]
+fn play_scores_a_quadruped_checkpoint_as_the_learner_does() {
+    let dir = tempfile::tempdir().unwrap();
+    let saved = dir.path().join("policy");
+    let out = std::process::Command::new(RWM)
+        .args(["train-model-free", "--robot", "anymal", "--iterations", "1", "--envs", "4", "--save"])
+        .arg(&saved)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let played = dir.path().join("played");
+    let out = std::process::Command::new(RWM)
+        .args(["play", "--robot", "anymal", "--episodes", "3", "--seed", "21", "--scene-env", "2", "--policy"])
+        .arg(&saved)
+        .arg("--record")
+        .arg(&played)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let printed = last_json(&String::from_utf8_lossy(&out.stdout));
+    tch::set_num_threads(1);
+    let ppo = rwm_learner::ppo::Ppo::load(&saved, tch::Device::Cpu).unwrap();
+    let eval = rwm_learner::policy_eval::PolicyEvalConfig { episodes: 3, seed: 21 };
+    let library = rwm_learner::policy_eval::evaluate_policy("anymal", None, None, ppo.policy(), &eval).unwrap();
+    assert_eq!(printed["evaluation"]["score"].as_f64(), Some(library.score), "{printed}");
+    assert_eq!(printed["evaluation"]["falls"].as_u64(), Some(library.falls as u64), "{printed}");
+    let scene = std::fs::read(played.join("scene.mcap")).unwrap();
+    let steps = (library.seconds / 0.02).round() as usize;
+    let tf = mcap::MessageStream::new(&scene).unwrap().filter(|m| m.as_ref().unwrap().channel.topic == "/tf").count();
+    assert_eq!(tf, steps, "one transform message per step of the episode");
+}

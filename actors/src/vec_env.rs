@@ -25,7 +25,7 @@ use rand::SeedableRng;
 
 use crate::error::{ActorError, RobotError};
 use crate::robot::{Robot, RobotInfo};
-use crate::sim::{BaseState, WorldBinding};
+use crate::sim::{BaseState, LinkPose, LinkShape, WorldBinding};
 use crate::sim::{PdActuator, SimConfig, SimWorld};
 use crate::step_batch::{StepBatch, Transition};
 use crate::task::{BodySensors, RewardState, Sensors, SimTask};
@@ -275,6 +275,8 @@ pub struct VecEnv {
     /// Shape: `[num_envs, pobs_dim]`.
     policy_obs: Vec<f32>,
     threads: usize,
+    /// The robot's links, in the order of [`VecEnv::link_poses`].
+    link_names: Vec<String>,
 }
 
 impl VecEnv {
@@ -390,6 +392,7 @@ impl VecEnv {
             actuation,
             envs,
             threads: 1,
+            link_names: model.body_links.clone(),
         };
         let shared = Shared::new(vec_env.task.as_ref(), &vec_env.actuation, &vec_env.info);
         for env in vec_env.envs.iter_mut() {
@@ -432,6 +435,26 @@ impl VecEnv {
             (e.obs, e.privileged) = (obs, privileged);
         }
         self.update_policy_observations();
+    }
+
+    /// The robot's links, in the order of [`VecEnv::link_poses`] and [`VecEnv::link_shapes`].
+    pub fn link_names(&self) -> &[String] {
+        &self.link_names
+    }
+
+    /// World pose of every link in environment `env` (empty for an environment that does
+    /// not exist), for viewers.
+    pub fn link_poses(&self, env: usize, out: &mut Vec<LinkPose>) {
+        out.clear();
+        if let Some(e) = self.envs.get(env) {
+            e.world.link_poses(out);
+        }
+    }
+
+    /// The collision shapes of every link, each in its link's frame (the same in every
+    /// environment).
+    pub fn link_shapes(&self) -> Vec<Vec<LinkShape>> {
+        self.envs.first().map(|e| e.world.link_shapes()).unwrap_or_default()
     }
 
     /// The floating base's pose and velocity in environment `env` (`None` for a fixed root).

@@ -7,7 +7,7 @@
 //! (the last `judged_seconds`), a step after an early termination counting 0; the score of
 //! an evaluation is the mean over episodes. The other measures are means over the judged
 //! steps the episodes were still running. Falls are episodes that terminated early.
-use rwm_actors::{robot_with_binding, ActorError, Robot, RobotBinding, RobotError, StepBatch};
+use rwm_actors::{robot_with_binding, ActorError, Robot, RobotBinding, RobotError, StepBatch, VecEnv};
 use rwm_nets::policy::ActorCritic;
 use serde::{Deserialize, Serialize};
 use tch::Tensor;
@@ -151,18 +151,18 @@ pub fn evaluate_policy(
     policy: &ActorCritic,
     cfg: &PolicyEvalConfig,
 ) -> Result<PolicyEvaluation, EvalError> {
-    evaluate_policy_watched(robot, task, binding, policy, cfg, &mut |_| {})
+    evaluate_policy_watched(robot, task, binding, policy, cfg, &mut |_, _| {})
 }
 
-/// [`evaluate_policy`], handing every step's rows (all episodes, the ended ones too) to
-/// `on_step`: what `rwm play` records.
+/// [`evaluate_policy`], handing the simulator after every step, and that step's rows (all
+/// episodes, the ended ones too), to `on_step`: what `rwm play` records and draws.
 pub fn evaluate_policy_watched(
     robot: &str,
     task: Option<&str>,
     binding: Option<&RobotBinding>,
     policy: &ActorCritic,
     cfg: &PolicyEvalConfig,
-    on_step: &mut dyn FnMut(&StepBatch),
+    on_step: &mut dyn FnMut(&VecEnv, &StepBatch),
 ) -> Result<PolicyEvaluation, EvalError> {
     // The task's own evaluation; a robot's default task is known once the robot is built.
     let spec = match task {
@@ -204,7 +204,7 @@ pub fn evaluate_policy_watched(
         let actions: Vec<f32> = Vec::try_from(tch::no_grad(|| policy.act_deterministic(&obs)).reshape([-1]))?;
         rows.clear();
         env.step(&actions, &mut rows)?;
-        on_step(&rows);
+        on_step(&env, &rows);
         for i in 0..e {
             if !running[i] {
                 continue;

@@ -2,7 +2,8 @@
 //! (`rwm_learner::policy_eval`, the function the learner and `rwm train-model-free`
 //! report), on episodes drawn from a seed of the user's choosing. With `--record`, every
 //! step goes to MCAP as a recorder would write it, so `rwm eval dataset` can say how the
-//! robot moved (touch-downs per foot, falls, speed).
+//! robot moved (touch-downs per foot, falls, speed), and one episode goes to a scene file
+//! that Foxglove shows as the robot moving (see [`crate::foxglove`]).
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
@@ -27,9 +28,14 @@ pub(crate) struct PlayArgs {
     /// Seed of the evaluation episodes (their starts, commands and randomization).
     #[arg(long, default_value_t = PolicyEvalConfig::default().seed)]
     pub(crate) seed: u64,
-    /// Also write every step of every episode to MCAP files in this folder (`DIR/mcap`).
+    /// Also write every step of every episode to MCAP files in this folder (`DIR/mcap`),
+    /// and episode `--scene-env` as a scene for Foxglove (`DIR/scene.mcap`; open it with
+    /// the layout `docs/foxglove-layout.json`).
     #[arg(long)]
     pub(crate) record: Option<PathBuf>,
+    /// The episode `--record` draws in `scene.mcap` (0 to `--episodes` - 1).
+    #[arg(long, default_value_t = 0)]
+    pub(crate) scene_env: usize,
 }
 
 /// The PPO checkpoint folder `path` names.
@@ -54,20 +60,33 @@ pub(crate) fn run(args: PlayArgs) -> anyhow::Result<()> {
     let binding = args.robot.load_binding()?;
     let (robot, task) = (args.robot.robot.as_str(), args.robot.task.as_deref());
     let cfg = PolicyEvalConfig { episodes: args.episodes, seed: args.seed };
-    let mut recording = match &args.record {
+    anyhow::ensure!(
+        args.scene_env < args.episodes,
+        "--scene-env {} names no episode: there are {} (--episodes), numbered from 0",
+        args.scene_env,
+        args.episodes
+    );
+    let (mut recording, mut scene) = match &args.record {
         Some(dir) => {
-            let probe = rwm_actors::robot_with_binding(robot, task, binding.as_ref(), 1, args.seed)
+            let probe = rwm_actors::robot_with_binding(robot, task, binding.as_ref(), args.episodes, args.seed)
                 .with_context(|| format!("building robot {robot:?}"))?;
             let id = format!("play-{}", args.seed);
-            Some(super::recording::Recording::new(dir, &probe, args.episodes, "play", id)?)
+            let recording = super::recording::Recording::new(dir, &probe, args.episodes, "play", id)?;
+            let scene = crate::foxglove::SceneRecorder::create(&dir.join("scene.mcap"), &probe, args.scene_env)?;
+            (Some(recording), Some(scene))
         }
-        None => None,
+        None => (None, None),
     };
     let mut record_error: Option<anyhow::Error> = None;
-    let evaluation = evaluate_policy_watched(robot, task, binding.as_ref(), ppo.policy(), &cfg, &mut |rows| {
+    let evaluation = evaluate_policy_watched(robot, task, binding.as_ref(), ppo.policy(), &cfg, &mut |env, rows| {
         if let Some(rec) = recording.as_mut() {
             rec.push(rows);
             if let Err(e) = rec.flush_iteration() {
+                record_error.get_or_insert(e);
+            }
+        }
+        if let Some(s) = scene.as_mut() {
+            if let Err(e) = s.record(env, rows) {
                 record_error.get_or_insert(e);
             }
         }
@@ -80,6 +99,14 @@ pub(crate) fn run(args: PlayArgs) -> anyhow::Result<()> {
     if let (Some(rec), Some(dir)) = (recording, &args.record) {
         let (files, transitions) = rec.finish()?;
         eprintln!("rwm play: {transitions} transitions in {files} MCAP file(s) under {}", dir.join("mcap").display());
+    }
+    if let Some(s) = scene {
+        let (path, messages) = s.finish()?;
+        eprintln!(
+            "rwm play: episode {} drawn in {} ({messages} messages; Foxglove layout docs/foxglove-layout.json)",
+            args.scene_env,
+            path.display()
+        );
     }
     let summary = serde_json::json!({
         "policy": folder.display().to_string(),

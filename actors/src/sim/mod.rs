@@ -6,6 +6,6 @@ pub(crate) mod world;
 
 pub(crate) use actuator::wrap_angle;
 pub use actuator::PdActuator;
-pub(crate) use world::BaseState;
-pub use world::{SimConfig, SimWorld, Solver};
+
+pub use world::{BaseState, LinkPose, LinkShape, SimConfig, SimWorld, Solver};
 pub(crate) use world::{TrackedPoint, WorldBinding};

@@ -91,12 +91,12 @@ pub struct BaseState {
     /// Position of the base link's origin (m).
     pub position: [f32; 3],
     /// Orientation as a unit quaternion `[x, y, z, w]` (base frame to world frame).
-    pub(crate) rotation: [f32; 4],
+    pub rotation: [f32; 4],
     /// Linear velocity of the base's centre of mass (m/s, world frame; rapier's free-root
     /// velocity).
-    pub(crate) linear_velocity: [f32; 3],
+    pub linear_velocity: [f32; 3],
     /// Angular velocity (rad/s, world frame).
-    pub(crate) angular_velocity: [f32; 3],
+    pub angular_velocity: [f32; 3],
 }
 
 impl Default for BaseState {
@@ -182,6 +182,52 @@ struct BoundJoint {
     axis_in_child: Vector,
     /// Joint anchor in the child body frame (m).
     anchor_in_child: Vector,
+}
+
+/// A pose: position (m) and unit quaternion (x, y, z, w), in the world or in a link's frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LinkPose {
+    /// Position (m).
+    pub position: [f32; 3],
+    /// Rotation, unit quaternion (x, y, z, w).
+    pub rotation: [f32; 4],
+}
+
+impl LinkPose {
+    fn of(pose: &Pose) -> Self {
+        let r = pose.rotation;
+        Self { position: pose.translation.to_array(), rotation: [r.x, r.y, r.z, r.w] }
+    }
+}
+
+/// A collision shape of a link, placed in the link's frame, as a viewer draws it: boxes,
+/// spheres and cylinders (a capsule is a cylinder with a sphere at each end; any other shape
+/// its bounding box).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum LinkShape {
+    /// A box.
+    Box {
+        /// Its centre and orientation in the link's frame.
+        pose: LinkPose,
+        /// Side lengths (m).
+        size: [f32; 3],
+    },
+    /// A sphere.
+    Sphere {
+        /// Its centre in the link's frame.
+        pose: LinkPose,
+        /// Radius (m).
+        radius: f32,
+    },
+    /// A cylinder along its pose's z axis.
+    Cylinder {
+        /// Its centre and orientation in the link's frame.
+        pose: LinkPose,
+        /// Radius (m).
+        radius: f32,
+        /// Length along the axis (m).
+        length: f32,
+    },
 }
 
 /// The physics of one environment.
@@ -621,6 +667,60 @@ impl SimWorld {
                 *slot = rb.velocity_at_point(rb.position().transform_point(*local)).to_array();
             }
         }
+    }
+
+    /// World pose of every link of the robot, in the order of [`RobotModel`]'s body links.
+    pub(crate) fn link_poses(&self, out: &mut Vec<LinkPose>) {
+        out.clear();
+        let identity = LinkPose { position: [0.0; 3], rotation: [0.0, 0.0, 0.0, 1.0] };
+        out.extend(
+            self.robot_bodies
+                .iter()
+                .map(|&h| self.physics.bodies.get(h).map_or(identity, |rb| LinkPose::of(rb.position()))),
+        );
+    }
+
+    /// The collision shapes of every link (in the order of [`RobotModel`]'s body links),
+    /// each in its link's frame.
+    pub(crate) fn link_shapes(&self) -> Vec<Vec<LinkShape>> {
+        let mut shapes = vec![Vec::new(); self.robot_bodies.len()];
+        for &h in &self.robot_colliders {
+            let Some(co) = self.physics.colliders.get(h) else { continue };
+            let Some(link) = co.parent().and_then(|p| self.robot_bodies.iter().position(|&b| b == p)) else { continue };
+            let local = co.position_wrt_parent().copied().unwrap_or(Pose::IDENTITY);
+            let shape = co.shape();
+            let out = &mut shapes[link];
+            if let Some(c) = shape.as_cuboid() {
+                out.push(LinkShape::Box { pose: LinkPose::of(&local), size: (2.0 * c.half_extents).to_array() });
+            } else if let Some(b) = shape.as_ball() {
+                out.push(LinkShape::Sphere { pose: LinkPose::of(&local), radius: b.radius });
+            } else if let Some(c) = shape.as_cylinder() {
+                // parry's cylinders lie along y; a viewer's along z: turn z onto y.
+                let turn = Pose::from_parts(Vector::ZERO, Rotation::from_rotation_x(-std::f32::consts::FRAC_PI_2));
+                let pose = LinkPose::of(&(local * turn));
+                out.push(LinkShape::Cylinder { pose, radius: c.radius, length: 2.0 * c.half_height });
+            } else if let Some(c) = shape.as_capsule() {
+                let (a, b) = (local.transform_point(c.segment.a), local.transform_point(c.segment.b));
+                let axis = b - a;
+                let length = axis.length();
+                let rotation = if length > 1e-9 {
+                    Rotation::from_rotation_arc(Vector::Z, axis / length)
+                } else {
+                    Rotation::IDENTITY
+                };
+                let centre = Pose::from_parts((a + b) * 0.5, rotation);
+                out.push(LinkShape::Cylinder { pose: LinkPose::of(&centre), radius: c.radius, length });
+                for end in [a, b] {
+                    let pose = LinkPose { position: end.to_array(), rotation: [0.0, 0.0, 0.0, 1.0] };
+                    out.push(LinkShape::Sphere { pose, radius: c.radius });
+                }
+            } else {
+                let aabb = shape.compute_aabb(&local);
+                let centre = LinkPose { position: aabb.center().to_array(), rotation: [0.0, 0.0, 0.0, 1.0] };
+                out.push(LinkShape::Box { pose: centre, size: aabb.extents().to_array() });
+            }
+        }
+        shapes
     }
 
     /// World positions (m) of the tracked points.

@@ -49,6 +49,11 @@ impl Layout {
         Self { fields, dim: offset }
     }
 
+    /// The fields' names and index ranges, in order (for plots and viewers).
+    pub fn named(&self) -> impl Iterator<Item = (&str, std::ops::Range<usize>)> + '_ {
+        self.fields.iter().map(|f| (f.name.as_str(), f.offset..f.offset + f.size))
+    }
+
     /// A layout with no field (dimension 0).
     pub(crate) fn empty() -> Self {
         Self::default()

@@ -31,7 +31,7 @@ pub use arm_reach::{ArmReach, ArmReachConfig};
 pub(crate) use cartpole::CartpoleSwingup;
 pub(crate) use evaluation::EvaluationSpec;
 pub(crate) use g1::{G1Config, G1Velocity};
-pub(crate) use layout::{Layout, TaskLayouts};
+pub use layout::{Layout, TaskLayouts};
 pub(crate) use pendulum::PendulumSwingup;
 pub use sim_task::SimTask;
 pub(crate) use sim_task::{ActuatorRole, BaseState, BodySensors, EpisodePhysics, FloatingBaseRole, JointRole, Sensors};
