@@ -49,12 +49,22 @@ struct Shared<'a> {
     actuation: &'a [Actuation],
     substeps: usize,
     episode_steps: u32,
+    /// The command every episode gets instead of a sampled one (see
+    /// [`VecEnv::set_fixed_command`]).
+    fixed_command: Option<&'a [f32]>,
 }
 
 impl<'a> Shared<'a> {
-    fn new(task: &'a dyn SimTask, actuation: &'a [Actuation], info: &RobotInfo) -> Self {
+    fn new(task: &'a dyn SimTask, actuation: &'a [Actuation], info: &RobotInfo, fixed: Option<&'a [f32]>) -> Self {
         let episode_steps = u32::try_from(info.episode_steps).unwrap_or(u32::MAX);
-        Self { task, actuation, substeps: info.substeps, episode_steps }
+        Self { task, actuation, substeps: info.substeps, episode_steps, fixed_command: fixed }
+    }
+
+    /// A new command: the task's sample, replaced by the fixed command if there is one (the
+    /// sample is still drawn, so the rest of the episode is the one it would have been).
+    fn command(&self, rng: &mut StdRng) -> Vec<f32> {
+        let sampled = self.task.sample_command(rng);
+        self.fixed_command.map_or(sampled, <[f32]>::to_vec)
     }
 }
 
@@ -128,7 +138,7 @@ impl Env {
         let mut privileged = std::mem::take(&mut self.privileged);
         self.measure(task, &mut obs, &mut privileged, None);
         (self.obs, self.privileged) = (obs, privileged);
-        self.command = task.sample_command(&mut self.rng);
+        self.command = shared.command(&mut self.rng);
         self.last_action.fill(0.0);
         self.reward_state = task.new_reward_state();
         self.step = 0;
@@ -232,7 +242,7 @@ impl Env {
             self.obs.copy_from_slice(&self.row_next_obs);
             self.step += 1;
             if task.command_period_steps().is_some_and(|p| p > 0 && self.step % p == 0) {
-                self.command = task.sample_command(&mut self.rng);
+                self.command = shared.command(&mut self.rng);
             }
         }
     }
@@ -277,6 +287,8 @@ pub struct VecEnv {
     threads: usize,
     /// The robot's links, in the order of [`VecEnv::link_poses`].
     link_names: Vec<String>,
+    /// See [`VecEnv::set_fixed_command`].
+    fixed_command: Option<Vec<f32>>,
 }
 
 impl VecEnv {
@@ -393,8 +405,9 @@ impl VecEnv {
             envs,
             threads: 1,
             link_names: model.body_links.clone(),
+            fixed_command: None,
         };
-        let shared = Shared::new(vec_env.task.as_ref(), &vec_env.actuation, &vec_env.info);
+        let shared = Shared::new(vec_env.task.as_ref(), &vec_env.actuation, &vec_env.info, None);
         for env in vec_env.envs.iter_mut() {
             env.reset(&shared);
         }
@@ -435,6 +448,34 @@ impl VecEnv {
             (e.obs, e.privileged) = (obs, privileged);
         }
         self.update_policy_observations();
+    }
+
+    /// Gives every environment `command` from now on, now and at every resampling, instead
+    /// of the task's random ones (`None`: random again from the next resampling); for
+    /// watching a policy follow one command. Its length must be the task's command's.
+    pub fn set_fixed_command(&mut self, command: Option<Vec<f32>>) -> Result<(), ActorError> {
+        if let Some(c) = &command {
+            let dim = self.info.layouts.command.dim;
+            if c.len() != dim || c.iter().any(|v| !v.is_finite()) {
+                return Err(ActorError::Config(format!(
+                    "a command for task {} has {dim} finite values ({}), not {c:?}",
+                    self.info.task,
+                    self.info
+                        .layouts
+                        .command
+                        .named()
+                        .map(|(n, r)| format!("{n}[{}]", r.len()))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                )));
+            }
+            for env in &mut self.envs {
+                env.command.clone_from(c);
+            }
+        }
+        self.fixed_command = command;
+        self.update_policy_observations();
+        Ok(())
     }
 
     /// The robot's links, in the order of [`VecEnv::link_poses`] and [`VecEnv::link_shapes`].
@@ -520,7 +561,7 @@ impl Robot for VecEnv {
             )));
         }
 
-        let shared = Shared::new(self.task.as_ref(), &self.actuation, &self.info);
+        let shared = Shared::new(self.task.as_ref(), &self.actuation, &self.info, self.fixed_command.as_deref());
         let threads = self.threads.min(n);
         if threads <= 1 {
             for (env, action) in self.envs.iter_mut().zip(actions.chunks_exact(act_dim.max(1))) {
@@ -571,6 +612,25 @@ mod tests {
             env.step(actions, &mut batch).unwrap();
         }
         batch
+    }
+
+    #[test]
+    fn a_fixed_command_holds_through_resamplings_and_resets() {
+        let mut env = robot_by_name("anymal", None, 2, 3).unwrap();
+        let cmd_dim = env.info().layouts.command.dim;
+        let e = env.set_fixed_command(Some(vec![0.5; cmd_dim + 1])).unwrap_err();
+        assert!(e.to_string().contains("command_lin_vel_xy[2]"), "the error names the fields: {e}");
+        assert!(env.set_fixed_command(Some(vec![f32::NAN; cmd_dim])).is_err());
+        let fixed = vec![0.7, -0.2, 0.3];
+        env.set_fixed_command(Some(fixed.clone())).unwrap();
+        let (act_dim, steps) = (env.info().layouts.action.dim, env.info().episode_steps + 5);
+        let mut rows = StepBatch::new(&env.info().layouts);
+        for _ in 0..steps {
+            rows.clear();
+            env.step(&vec![0.0; 2 * act_dim], &mut rows).unwrap();
+            assert!(rows.command.chunks(cmd_dim).all(|c| c == fixed.as_slice()), "{:?}", rows.command);
+        }
+        assert!(env.envs.iter().all(|e| e.episode >= 1), "the episodes ended and restarted");
     }
 
     #[test]

@@ -61,6 +61,16 @@ pub(crate) struct MeasureMean {
     pub(crate) mean: f64,
 }
 
+/// How a watched evaluation departs from the task's own (for `rwm play`).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct WatchOptions {
+    /// One command for every episode instead of the task's random ones.
+    pub command: Option<Vec<f32>>,
+    /// Episodes of this length (s) instead of the task's evaluation episode (at most the
+    /// task's episode); the judged window is the task's, or the whole episode if shorter.
+    pub seconds: Option<f64>,
+}
+
 /// What an evaluation found.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PolicyEvaluation {
@@ -151,21 +161,23 @@ pub fn evaluate_policy(
     policy: &ActorCritic,
     cfg: &PolicyEvalConfig,
 ) -> Result<PolicyEvaluation, EvalError> {
-    evaluate_policy_watched(robot, task, binding, policy, cfg, &mut |_, _| {})
+    evaluate_policy_watched(robot, task, binding, policy, cfg, &WatchOptions::default(), &mut |_, _| {})
 }
 
-/// [`evaluate_policy`], handing the simulator after every step, and that step's rows (all
-/// episodes, the ended ones too), to `on_step`: what `rwm play` records and draws.
+/// [`evaluate_policy`] changed by `options`, handing the simulator after every step, and
+/// that step's rows (all episodes, the ended ones too), to `on_step`: what `rwm play`
+/// records and draws.
 pub fn evaluate_policy_watched(
     robot: &str,
     task: Option<&str>,
     binding: Option<&RobotBinding>,
     policy: &ActorCritic,
     cfg: &PolicyEvalConfig,
+    options: &WatchOptions,
     on_step: &mut dyn FnMut(&VecEnv, &StepBatch),
 ) -> Result<PolicyEvaluation, EvalError> {
     // The task's own evaluation; a robot's default task is known once the robot is built.
-    let spec = match task {
+    let mut spec = match task {
         Some(name) => rwm_actors::task_by_name(name)?.evaluation(),
         None => robot_with_binding(robot, None, binding, 1, cfg.seed)?.task().evaluation(),
     };
@@ -173,6 +185,16 @@ pub fn evaluate_policy_watched(
     let mut env = robot_with_binding(robot, task, binding, episodes, cfg.seed)?;
     let info = env.info().clone();
     let bad = |why: String| EvalError::Spec { task: info.task.clone(), why };
+    if let Some(seconds) = options.seconds {
+        if !(seconds.is_finite() && seconds > 0.0) {
+            return Err(bad(format!("an episode of {seconds} s: give a positive length")));
+        }
+        spec.seconds = seconds;
+        spec.judged_seconds = spec.judged_seconds.min(seconds);
+    }
+    if options.command.is_some() {
+        env.set_fixed_command(options.command.clone()).map_err(|e| bad(e.to_string()))?;
+    }
     let steps = (spec.seconds / info.dt).round() as usize;
     if steps == 0 || steps > info.episode_steps {
         return Err(bad(format!(

@@ -7,7 +7,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use rwm_learner::policy_eval::{evaluate_policy_watched, PolicyEvalConfig};
+use rwm_learner::policy_eval::{evaluate_policy_watched, PolicyEvalConfig, WatchOptions};
 use rwm_learner::ppo::Ppo;
 
 use crate::shell::RobotArgs;
@@ -28,6 +28,14 @@ pub(crate) struct PlayArgs {
     /// Seed of the evaluation episodes (their starts, commands and randomization).
     #[arg(long, default_value_t = PolicyEvalConfig::default().seed)]
     pub(crate) seed: u64,
+    /// Episodes of this many seconds instead of the task's evaluation episode (at most the
+    /// task's episode length).
+    #[arg(long)]
+    pub(crate) seconds: Option<f64>,
+    /// One command for every episode instead of the task's random ones, comma-separated in
+    /// the task's command order: `vx,vy,wz` (m/s, m/s, rad/s) for the velocity tasks.
+    #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
+    pub(crate) command: Option<Vec<f64>>,
     /// Also write every step of every episode to MCAP files in this folder (`DIR/mcap`),
     /// and episode `--scene-env` as a scene for Foxglove (`DIR/scene.mcap`; open it with
     /// the layout `docs/foxglove-layout.json`).
@@ -78,20 +86,23 @@ pub(crate) fn run(args: PlayArgs) -> anyhow::Result<()> {
         None => (None, None),
     };
     let mut record_error: Option<anyhow::Error> = None;
-    let evaluation = evaluate_policy_watched(robot, task, binding.as_ref(), ppo.policy(), &cfg, &mut |env, rows| {
-        if let Some(rec) = recording.as_mut() {
-            rec.push(rows);
-            if let Err(e) = rec.flush_iteration() {
-                record_error.get_or_insert(e);
+    let command = args.command.as_ref().map(|c| c.iter().map(|&v| v as f32).collect());
+    let options = WatchOptions { command, seconds: args.seconds };
+    let evaluation =
+        evaluate_policy_watched(robot, task, binding.as_ref(), ppo.policy(), &cfg, &options, &mut |env, rows| {
+            if let Some(rec) = recording.as_mut() {
+                rec.push(rows);
+                if let Err(e) = rec.flush_iteration() {
+                    record_error.get_or_insert(e);
+                }
             }
-        }
-        if let Some(s) = scene.as_mut() {
-            if let Err(e) = s.record(env, rows) {
-                record_error.get_or_insert(e);
+            if let Some(s) = scene.as_mut() {
+                if let Err(e) = s.record(env, rows) {
+                    record_error.get_or_insert(e);
+                }
             }
-        }
-    })
-    .context("playing the policy in the true simulator")?;
+        })
+        .context("playing the policy in the true simulator")?;
     if let Some(e) = record_error {
         return Err(e.context("recording the episodes"));
     }
@@ -111,6 +122,7 @@ pub(crate) fn run(args: PlayArgs) -> anyhow::Result<()> {
     let summary = serde_json::json!({
         "policy": folder.display().to_string(),
         "seed": args.seed,
+        "command": args.command,
         "evaluation": evaluation,
     });
     println!("{summary}");
