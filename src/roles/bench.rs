@@ -112,6 +112,16 @@ pub(crate) enum BenchCommand {
         /// Seed.
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// anymal_velocity: seed of the final evaluation episodes of both methods (default:
+        /// derived from --seed, 8,000,000 + 1,009 x seed, so every seed is judged on its own
+        /// episodes).
+        #[arg(long)]
+        eval_seed: Option<u64>,
+        /// anymal_velocity: the policy initialisation model-free PPO starts from: `own`
+        /// (std 1, output gain 1), `mbpo` (the configuration's policy_init_std and
+        /// policy_output_gain) or `both`, one run after the other.
+        #[arg(long, value_enum, default_value_t = table1::ModelFreeInit::Both)]
+        model_free_init: table1::ModelFreeInit,
         /// Skip the MBPO run (only model-free).
         #[arg(long)]
         skip_mbpo: bool,
@@ -147,6 +157,8 @@ pub(crate) fn run(cmd: BenchCommand) -> anyhow::Result<()> {
             keep,
             action_noise,
             collect_with,
+            eval_seed,
+            model_free_init,
         } => match task.as_str() {
             "anymal_velocity" => table1::run(&table1::Table1 {
                 task,
@@ -159,6 +171,8 @@ pub(crate) fn run(cmd: BenchCommand) -> anyhow::Result<()> {
                 keep,
                 action_noise,
                 collect_with,
+                eval_seed,
+                model_free_init,
             }),
             _ => compare(&task, budget_s, model_free_budget_s, seed, skip_mbpo),
         },
