@@ -5,10 +5,17 @@ use clap::{Parser, Subcommand};
 
 mod actor_policy;
 mod config;
+mod fault_injection;
 mod foxglove;
 mod inbox;
+mod onnx;
+mod report;
+mod robot_runner;
 mod roles;
+mod run_metrics;
 mod shell;
+mod tensorboard;
+mod watchdog;
 
 /// rwm: learn a neural simulator of a robot from its own data and train policies
 /// inside it (Robotic World Model + MBPO-PPO), as a cluster of processes over zenoh.
@@ -47,6 +54,10 @@ enum Command {
     /// Write a trained policy as a folder a robot's computer runs without rwm (numpy, or a
     /// port of the documented forward pass), with a self-test of rwm's own actions.
     Export(roles::export::ExportArgs),
+    /// Run an exported policy against a robot at its control rate behind a watchdog (a
+    /// stale observation, a missed deadline, a non-finite action or a lost link holds the
+    /// default pose); prints faults, held steps and the step latency (p50, p99) as JSON.
+    RunPolicy(roles::run_policy::RunPolicyArgs),
     /// Stand a legged robot (a built-in one, or a published URDF with its binding file) at
     /// zero action and report falls, foot contacts and speed: the check before it runs a task.
     CheckRobot(roles::check_robot::CheckRobotArgs),
@@ -59,6 +70,9 @@ enum Command {
     /// The cluster's TLS certificate authority and each process's certificate.
     #[command(subcommand)]
     Credentials(roles::credentials::CredentialsCommand),
+    /// SVG plots of a cluster run (paper Fig. 5, evaluation, transitions, PPO losses) and
+    /// an index.html linking them, written into its run folder.
+    Report(roles::report::ReportArgs),
 }
 
 fn main() -> ExitCode {
@@ -78,8 +92,10 @@ fn main() -> ExitCode {
         Command::Play(a) => roles::play::run(a),
         Command::Pretrain(a) => roles::pretrain::run(a),
         Command::Export(a) => roles::export::run(a),
+        Command::RunPolicy(a) => roles::run_policy::run(a),
         Command::CheckRobot(a) => roles::check_robot::run(a),
         Command::Credentials(c) => roles::credentials::run(c),
+        Command::Report(a) => roles::report::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -48,7 +48,7 @@ pub use binding::RobotBinding;
 pub use data_policy::DataPolicy;
 pub use error::{ActorError, RobotError};
 pub use exploration::{Exploration, ExplorationConfig};
-pub use robot::Robot;
+pub use robot::{Robot, RobotInfo};
 pub use scripted_gait::{GaitConfig, ScriptedGait};
 pub use step_batch::{StepBatch, Transition};
 pub use task::{RewardState, SimTask, Task};

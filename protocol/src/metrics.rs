@@ -247,8 +247,9 @@ pub struct MetricsMessage {
     pub id: String,
     /// The process's global step (environment steps for actors, updates for learners).
     pub step: u64,
-    /// Wall-clock time of the report, ms since the Unix epoch.
-    pub(crate) unix_ms: u64,
+    /// Wall-clock time of the report, ms since the Unix epoch (the launcher's
+    /// `metrics.jsonl` and TensorBoard files keep it as the report's time).
+    pub unix_ms: u64,
     /// The scalars, by fixed name.
     pub scalars: BTreeMap<String, f64>,
 }

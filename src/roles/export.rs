@@ -3,10 +3,12 @@
 //! The folder holds `policy.safetensors` (the tensors as the learner publishes them),
 //! `policy.json` (the architecture, the robot's policy-observation and action layouts, the
 //! spec digest, the forward pass in words, and a self-test: observations with the actions
-//! rwm's libtorch runner gives for them) and `policy.py`, a numpy-only forward pass (the
-//! Python client's `rwm_client/policy.py`). `python policy.py FOLDER` checks the numpy
-//! forward pass against the self-test and times one step; the forward pass is also
-//! described in protocol/PROTOCOL.md, for a port to C++ or anything else.
+//! rwm's libtorch runner gives for them), `policy.py`, a numpy-only forward pass (the
+//! Python client's `rwm_client/policy.py`), and `policy.onnx`, the same forward pass as an
+//! ONNX graph ([`crate::onnx`]) for onnxruntime or any other ONNX runtime on the robot.
+//! `python policy.py FOLDER` checks the numpy forward pass against the self-test and times
+//! one step; the forward pass is also described in protocol/PROTOCOL.md, for a port to C++
+//! or anything else.
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -14,6 +16,8 @@ use anyhow::{bail, Context};
 use rand::{Rng, SeedableRng};
 use rwm_nets::policy::{PolicyConfig, PolicyRunner};
 use rwm_protocol::VectorLayout;
+
+use crate::onnx::{policy_onnx, FloatTensor, ModelInfo, OPSET};
 
 /// The numpy forward pass written into every exported folder.
 const POLICY_PY: &str = include_str!("../../protocol/python/rwm_client/policy.py");
@@ -74,14 +78,21 @@ pub(crate) fn run(args: ExportArgs) -> anyhow::Result<()> {
         );
     }
 
+    let named: std::collections::BTreeMap<String, FloatTensor> = rwm_nets::weights::safetensors_to_tensors(&tensors)?
+        .into_iter()
+        .map(|(n, t)| {
+            let dims = t.size().iter().map(|&d| d as usize).collect();
+            let data = Vec::<f32>::try_from(t.to_kind(tch::Kind::Float).reshape([-1]))?;
+            Ok((n, FloatTensor { dims, data }))
+        })
+        .collect::<anyhow::Result<_>>()?;
+
     // Self-test observations around the normalizer's statistics (1 and 3 std), and two far
     // outside them, where the clip of the normalized input matters.
-    let stats: std::collections::BTreeMap<String, Vec<f32>> = rwm_nets::weights::safetensors_to_tensors(&tensors)?
-        .into_iter()
-        .filter(|(n, _)| n == "obs_norm.mean" || n == "obs_norm.var")
-        .map(|(n, t)| Ok((n, Vec::<f32>::try_from(t.reshape([-1]))?)))
-        .collect::<anyhow::Result<_>>()?;
-    let (mean, var) = (&stats["obs_norm.mean"], &stats["obs_norm.var"]);
+    let stat = |name: &str| {
+        named.get(name).map(|t| t.data.as_slice()).with_context(|| format!("{} has no {name}", dir.display()))
+    };
+    let (mean, var) = (stat("obs_norm.mean")?, stat("obs_norm.var")?);
     let mut rng = rand::rngs::StdRng::seed_from_u64(args.seed);
     let mut obs = Vec::with_capacity(SELF_TEST_ROWS * config.obs_dim);
     for row in 0..SELF_TEST_ROWS {
@@ -108,6 +119,17 @@ pub(crate) fn run(args: ExportArgs) -> anyhow::Result<()> {
     }
     let libtorch_step_ms = t.elapsed().as_secs_f64() * 1e3 / n as f64;
 
+    let spec_digest = rwm_protocol::spec::spec_digest(&spec);
+    let info = ModelInfo {
+        metadata: vec![
+            ("format".into(), "rwm-policy-1".into()),
+            ("robot".into(), spec.robot.clone()),
+            ("task".into(), spec.task.clone()),
+            ("spec_digest".into(), spec_digest.clone()),
+        ],
+    };
+    let onnx = policy_onnx(&config, &named, &info).with_context(|| format!("writing {} as ONNX", dir.display()))?;
+
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let manifest = serde_json::json!({
         "format": "rwm-policy-1",
@@ -115,19 +137,21 @@ pub(crate) fn run(args: ExportArgs) -> anyhow::Result<()> {
         "robot": spec.robot,
         "task": spec.task,
         "urdf_digest": spec.urdf_digest,
-        "spec_digest": rwm_protocol::spec::spec_digest(&spec),
+        "spec_digest": spec_digest,
         "dt": spec.dt,
         "policy_observation": layout_json(spec.policy_observation.as_ref()),
         "action": layout_json(spec.action.as_ref()),
         "action_clip": [-1.0, 1.0],
         "normalized_observation_clip": 10.0,
         "forward": "x = clip((o - obs_norm.mean) / sqrt(obs_norm.var + 1e-8), -10, 10); for each hidden layer i: x = act(actor.layer<i>.weight @ x + actor.layer<i>.bias); mu = last layer without act; the robot executes clip(mu, -1, 1) (or mu + exp(log_std) * N(0, I) to explore)",
+        "onnx": {"file": "policy.onnx", "input": "obs", "outputs": {"mu": "the mean action, unclipped", "action": "clip(mu, -1, 1)"}, "opset": OPSET},
         "source": dir.display().to_string(),
         "self_test": self_test_json(&obs, config.obs_dim, &actions, config.act_dim),
     });
     std::fs::write(args.out.join("policy.json"), serde_json::to_string_pretty(&manifest)?)?;
     std::fs::write(args.out.join("policy.safetensors"), &tensors)?;
     std::fs::write(args.out.join("policy.py"), POLICY_PY)?;
+    std::fs::write(args.out.join("policy.onnx"), onnx)?;
     println!(
         "{}",
         serde_json::json!({
@@ -144,7 +168,7 @@ pub(crate) fn run(args: ExportArgs) -> anyhow::Result<()> {
 }
 
 /// The folder holding policy.json + policy.safetensors for a policy, checkpoint or run folder.
-fn policy_folder(path: &Path) -> anyhow::Result<PathBuf> {
+pub(crate) fn policy_folder(path: &Path) -> anyhow::Result<PathBuf> {
     for candidate in [path.to_path_buf(), path.join("policy"), path.join("checkpoints").join("best_policy")] {
         if candidate.join("policy.json").is_file() && candidate.join("policy.safetensors").is_file() {
             return Ok(candidate);

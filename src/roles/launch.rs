@@ -7,6 +7,9 @@
 //! declares itself alive, shows progress from their metrics, and on Ctrl-C (or
 //! `--duration`) stops them in dependency order: actors first, then the learner, the
 //! recorder last, so that every transition sent is on disk in a finished MCAP file.
+//! Every metrics report it hears goes into the run folder as it arrives
+//! (`metrics.jsonl` and TensorBoard files in `tb/`, see `run_metrics`), and at the end it
+//! writes the run's plots (`rwm report`).
 use std::collections::{BTreeMap, BTreeSet};
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
@@ -24,6 +27,7 @@ use zenoh::sample::SampleKind;
 use zenoh::Wait;
 
 use crate::config::{ClusterConfig, RobotConfig, CONFIG_FILE};
+use crate::run_metrics::RunMetrics;
 use crate::shell::StopFlag;
 
 /// `rwm launch` flags (each overrides the config file).
@@ -236,13 +240,17 @@ pub(crate) fn run(args: LaunchArgs) -> anyhow::Result<()> {
     net.validate()?;
     let session = session::open(&net)?;
     let state = Arc::new(Mutex::new(ClusterState::default()));
+    let (run_metrics, _) = RunMetrics::create(&run_dir)?;
+    let run_metrics = Arc::new(Mutex::new(run_metrics));
     let st = state.clone();
+    let rm = run_metrics.clone();
     let keys_m = keys.clone();
     let _metrics = session
         .declare_subscriber(keys.all_metrics())
         .callback(move |s| {
             if let Ok(m) = MetricsMessage::from_bytes(&s.payload().to_bytes()) {
                 if let Some((role, id)) = keys_m.role_and_id(s.key_expr().as_str()) {
+                    rm.lock().unwrap_or_else(|p| p.into_inner()).record(role.as_str(), id, &m);
                     st.lock().unwrap_or_else(|p| p.into_inner()).metrics.insert((role, id.to_owned()), m);
                 }
             }
@@ -283,13 +291,15 @@ pub(crate) fn run(args: LaunchArgs) -> anyhow::Result<()> {
         a
     };
     eprintln!(
-        "rwm: cluster {:?} on {}, {} / {} (run folder {}, configuration {})",
+        "rwm: cluster {:?} on {}, {} / {} (run folder {}, configuration {}); metrics to {} and TensorBoard (`tensorboard --logdir {}`)",
         config.cluster,
         endpoint,
         config.robot.name,
         config.robot.task,
         run_dir.display(),
-        config_file.display()
+        config_file.display(),
+        run_dir.join(crate::run_metrics::METRICS_FILE).display(),
+        run_dir.join(crate::run_metrics::TENSORBOARD_DIR).display()
     );
 
     let mut children: Vec<ChildProc> = Vec::new();
@@ -336,12 +346,13 @@ pub(crate) fn run(args: LaunchArgs) -> anyhow::Result<()> {
                 credentials_dir.display()
             );
         }
-        supervise(&state, &mut children, &stop, &config, &exe, &logs)
+        supervise(&state, &run_metrics, &mut children, &stop, &config, &exe, &logs)
     })();
 
     shutdown(&mut children);
     drop(_token);
     let _ = session.close().wait();
+    run_metrics.lock().unwrap_or_else(|p| p.into_inner()).flush();
     let outcome = result?;
     let recorder = read_last_json(&logs.join("recorder.log"));
     if let Some(s) = &recorder {
@@ -363,9 +374,24 @@ pub(crate) fn run(args: LaunchArgs) -> anyhow::Result<()> {
     }
     let fig5 = run_dir.join("checkpoints").join(rwm_learner::runner::IMAGINATION_VS_REALITY);
     print_imagination_vs_reality(&fig5);
+    let report = match crate::report::write(&run_dir) {
+        Ok(w) => {
+            eprintln!(
+                "rwm: the run's plots: {} (`rwm report {}` writes them again)",
+                w.index.display(),
+                run_dir.display()
+            );
+            Some(w.index.display().to_string())
+        }
+        Err(e) => {
+            eprintln!("rwm: writing the run's plots failed: {e:#}");
+            None
+        }
+    };
     let summary = serde_json::json!({
         "outcome": outcome,
         "imagination_vs_reality": fig5.exists().then(|| fig5.display().to_string()),
+        "report": report,
         "recorder": recorder,
         "learner": learner,
         "final_evaluation": evaluation.as_ref().ok().and_then(|e| e.as_ref()),
@@ -540,6 +566,7 @@ fn backoff(n: usize) -> Duration {
 
 fn supervise(
     state: &Mutex<ClusterState>,
+    run_metrics: &Mutex<RunMetrics>,
     children: &mut Vec<ChildProc>,
     stop: &StopFlag,
     config: &ClusterConfig,
@@ -633,6 +660,8 @@ fn supervise(
             }
             j += 1;
         }
+        // Reports arrive every second; this flushes the last ones when they stop coming.
+        run_metrics.lock().unwrap_or_else(|p| p.into_inner()).flush_if_due();
         if last_line.elapsed() >= Duration::from_secs(if tty { 1 } else { 10 }) {
             let line = progress_line(&state.lock().unwrap_or_else(|p| p.into_inner()), started.elapsed());
             if tty {

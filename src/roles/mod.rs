@@ -18,3 +18,5 @@ pub(crate) mod play;
 pub(crate) mod pretrain;
 pub(crate) mod recorder;
 pub(crate) mod recording;
+pub(crate) mod report;
+pub(crate) mod run_policy;

@@ -114,7 +114,7 @@ def test_an_exported_quadruped_policy_gives_rwms_actions_without_rwm(rwm_bin, tm
     )
     summary = json.loads(done.stdout.strip().splitlines()[-1])
     assert (summary["obs_dim"], summary["act_dim"]) == (48, 12)
-    assert sorted(os.listdir(out)) == ["policy.json", "policy.py", "policy.safetensors"]
+    assert sorted(os.listdir(out)) == ["policy.json", "policy.onnx", "policy.py", "policy.safetensors"]
     # The exported folder alone, with numpy: no rwm_client on the path.
     check = subprocess.run(
         ["python3" if not os.environ.get("RWM_PYTHON") else os.environ["RWM_PYTHON"], str(out / "policy.py"), str(out)],
