@@ -5,17 +5,15 @@ use clap::{Parser, Subcommand};
 
 mod actor_policy;
 mod config;
-mod fault_injection;
 mod foxglove;
 mod inbox;
 mod onnx;
 mod report;
-mod robot_runner;
+mod robot_side;
 mod roles;
 mod run_metrics;
 mod shell;
 mod tensorboard;
-mod watchdog;
 
 /// rwm: learn a neural simulator of a robot from its own data and train policies
 /// inside it (Robotic World Model + MBPO-PPO), as a cluster of processes over zenoh.

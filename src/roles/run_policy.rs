@@ -1,10 +1,10 @@
 //! `rwm run-policy`: an exported policy driving one robot at its control rate, with the
-//! watchdog between them ([`crate::robot_runner`], [`crate::watchdog`]), then a JSON
+//! watchdog between them ([`crate::robot_side::runner`], [`crate::robot_side::watchdog`]), then a JSON
 //! summary: steps, faults by kind, held steps, and the step latency (p50, p99).
 //!
 //! The robot link (`--connect`) is the built-in simulator of `--robot` / `--task` /
 //! `--binding`, one robot paced at the control rate, so the runner can be tried without
-//! hardware; `--inject` puts faults in on purpose ([`crate::fault_injection`]) to watch the
+//! hardware; `--inject` puts faults in on purpose ([`crate::robot_side::fault_injection`]) to watch the
 //! watchdog hold the default pose and recover. A real robot plugs in as an implementation
 //! of `rwm_actors::Robot` whose step blocks to the robot's own tick (the trait's
 //! documentation says what its step does); the runner then does not pace it.
@@ -15,8 +15,8 @@ use anyhow::{bail, Context};
 use rwm_actors::Robot;
 use rwm_nets::policy::{PolicyConfig, PolicyRunner};
 
-use crate::fault_injection::{FaultyPolicy, FaultyRobot, Injection, Schedule};
-use crate::robot_runner::{Clock, MonotonicClock, RobotRunner, RunnerConfig};
+use crate::robot_side::fault_injection::{FaultyPolicy, FaultyRobot, Injection, Schedule};
+use crate::robot_side::runner::{Clock, MonotonicClock, RobotRunner, RunnerConfig};
 use crate::shell::{RobotArgs, StopFlag};
 
 /// The robot a policy runs against.
@@ -230,7 +230,7 @@ pub(crate) fn run(args: RunPolicyArgs) -> anyhow::Result<()> {
     let latency = runner.latencies().to_json();
     let counts = runner.counts();
     let (episodes, failures, reward) = runner.episodes();
-    let faults: u64 = crate::watchdog::Fault::ALL.iter().map(|&f| counts.of(f)).sum();
+    let faults: u64 = crate::robot_side::watchdog::Fault::ALL.iter().map(|&f| counts.of(f)).sum();
     eprintln!(
         "rwm run-policy: {} steps in {:.1} s, {faults} fault steps, {} held steps, {} recoveries; step latency p50 {} ms, p99 {} ms (forward pass p50 {} ms, p99 {} ms)",
         runner.steps(),

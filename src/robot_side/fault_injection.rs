@@ -16,8 +16,8 @@ use std::time::Duration;
 use rwm_actors::RobotInfo;
 use rwm_actors::{Robot, RobotError, StepBatch};
 
-use crate::robot_runner::{Clock, Forward, RunnerConfig};
-use crate::watchdog::Fault;
+use crate::robot_side::runner::{Clock, Forward, RunnerConfig};
+use crate::robot_side::watchdog::Fault;
 
 /// One injected fault: its kind and the steps it covers.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -175,7 +175,7 @@ impl<P: Forward, C: Clock> Forward for FaultyPolicy<P, C> {
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
-    use crate::robot_runner::RobotRunner;
+    use crate::robot_side::runner::RobotRunner;
 
     /// Time moved by hand.
     #[derive(Debug, Default)]

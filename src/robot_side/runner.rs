@@ -1,5 +1,5 @@
 //! The robot-side runner: a trained policy driving a [`Robot`] at its control rate, with
-//! the [`crate::watchdog`] between them.
+//! the [`crate::robot_side::watchdog`] between them.
 //!
 //! One control step: read the robot's policy observation, check that it is finite, run the
 //! policy's forward pass (the mean action mu(o), as deployed), check the action, check that
@@ -19,7 +19,7 @@ use std::time::{Duration, Instant};
 
 use rwm_actors::{Robot, StepBatch};
 
-use crate::watchdog::{Event, Fault, FaultCounts, Faults, Watchdog};
+use crate::robot_side::watchdog::{Event, Fault, FaultCounts, Faults, Watchdog};
 
 /// Time as the runner sees it: a monotonic reading and a wait until a reading.
 pub(crate) trait Clock {
