@@ -18,8 +18,9 @@ pub(crate) struct PlayArgs {
     #[command(flatten)]
     pub(crate) robot: RobotArgs,
     /// The policy: a PPO checkpoint folder (`policy.json`, `policy.safetensors`,
-    /// `ppo.json`), as `rwm train-model-free --save` writes it, or a learner checkpoint
-    /// `ckpt-*` (its `policy/` folder is used).
+    /// `ppo.json`), as `rwm train-model-free --save` writes it, a learner checkpoint
+    /// `ckpt-*` (its `policy/` folder is used), or a run folder (its best evaluated policy,
+    /// `checkpoints/best_policy`).
     #[arg(long)]
     pub(crate) policy: PathBuf,
     /// Episodes, each the task's evaluation episode, all at once.
@@ -48,13 +49,13 @@ pub(crate) struct PlayArgs {
 
 /// The PPO checkpoint folder `path` names.
 fn policy_folder(path: &Path) -> anyhow::Result<PathBuf> {
-    for candidate in [path.to_path_buf(), path.join("policy")] {
+    for candidate in [path.to_path_buf(), path.join("policy"), path.join("checkpoints").join("best_policy")] {
         if candidate.join("policy.safetensors").exists() && candidate.join("ppo.json").exists() {
             return Ok(candidate);
         }
     }
     anyhow::bail!(
-        "{} holds no policy: pass a folder written by `rwm train-model-free --save` or a learner checkpoint ckpt-*",
+        "{} holds no policy: pass a folder written by `rwm train-model-free --save`, a learner checkpoint ckpt-* or a run folder runs/<t>",
         path.display()
     )
 }
