@@ -6,8 +6,13 @@
 //! percentile, longest) and how many episodes are long enough for a forecast window, the
 //! mean forward (base-frame v_x) and planar speed when the observation has
 //! `base_lin_vel`, and per foot, the fraction of steps in contact and the number of
-//! touch-downs. A foot's contact is its `foot_contact` flag, or for a robot that reports
-//! `foot_height` instead (g1), a height below 1 cm, the threshold of g1's feet air time.
+//! touch-downs (also per second of robot time). A foot's contact is its `foot_contact` flag,
+//! or for a robot that reports `foot_height` instead (g1), a height below 1 cm, the
+//! threshold of g1's feet air time. For a velocity command (`command_lin_vel_xy`), the same
+//! while the command asks for more than [`MOVING_COMMAND`] m/s, and how the steps
+//! alternate then: the share of touch-downs whose foot is not the one that touched down
+//! last in the episode (1 for a walk, 0.5 or less for a hop on one leg with the other
+//! foot dabbing).
 use std::collections::HashMap;
 
 use rwm_protocol::log::Dataset;
@@ -15,6 +20,9 @@ use rwm_protocol::VectorLayout;
 
 /// Foot height below which a foot counts as down (m), as g1's `foot_down_height`.
 const FOOT_DOWN_HEIGHT: f32 = 0.01;
+
+/// Planar command speed (m/s) above which a robot is asked to walk, not to stand.
+const MOVING_COMMAND: f64 = 0.3;
 
 /// How each foot's contact is read from the privileged vector.
 #[derive(Debug, Clone, Copy)]
@@ -58,12 +66,18 @@ pub(crate) fn summarize(data: &Dataset, seconds: Option<f64>, window_steps: u64)
         .map(|(at, n)| (FootSignal::Flag(at), n))
         .or_else(|| field(&spec.privileged, "foot_height").map(|(at, n)| (FootSignal::Height(at), n)));
     let n_feet = feet.map_or(0, |(_, n)| n);
+    let cmd_dim = spec.cmd_dim();
+    let command_xy = field(&spec.command, "command_lin_vel_xy").filter(|&(_, n)| n >= 2).map(|(at, _)| at);
+    let (mut moving_rows, mut moving_touch_downs) = (0u64, vec![0u64; n_feet]);
+    // Touch-downs while moving after the episode's first, and those by another foot than the last.
+    let (mut successive, mut alternating) = (0u64, 0u64);
     let (mut rows, mut terminated, mut ended, mut ended_steps) = (0u64, 0u64, 0u64, 0u64);
     let (mut vx_sum, mut vxy_sum) = (0f64, 0f64);
     let mut in_contact = vec![0u64; n_feet];
     let mut touch_downs = vec![0u64; n_feet];
-    // Per (actor, env, episode): its rows and the last contact of each foot.
-    let mut episodes: HashMap<(&str, u32, u64), (u64, Vec<bool>)> = HashMap::new();
+    // Per (actor, env, episode): its rows, the last contact of each foot, the foot that
+    // touched down last.
+    let mut episodes: HashMap<(&str, u32, u64), (u64, Vec<bool>, Option<usize>)> = HashMap::new();
     for b in &data.batches {
         for i in 0..b.count as usize {
             rows += 1;
@@ -74,10 +88,15 @@ pub(crate) fn summarize(data: &Dataset, seconds: Option<f64>, window_steps: u64)
             }
             // Rows, not the last step + 1: a dataset cut from a longer recording holds
             // only part of the episodes at its edges, and a window needs the rows.
-            let (length, previous) = episodes
+            let (length, previous, last_foot) = episodes
                 .entry((b.actor_id.as_str(), b.env[i], b.episode[i]))
-                .or_insert_with(|| (0, vec![true; n_feet]));
+                .or_insert_with(|| (0, vec![true; n_feet], None));
             *length += 1;
+            let moving = command_xy.is_some_and(|at| {
+                let c = &b.command[i * cmd_dim..(i + 1) * cmd_dim];
+                f64::from(c[at]).hypot(f64::from(c[at + 1])) > MOVING_COMMAND
+            });
+            moving_rows += moving as u64;
             if let Some(v) = lin_vel {
                 let (vx, vy) = (b.next_obs[i * o + v] as f64, b.next_obs[i * o + v + 1] as f64);
                 vx_sum += vx;
@@ -88,13 +107,24 @@ pub(crate) fn summarize(data: &Dataset, seconds: Option<f64>, window_steps: u64)
                 for f in 0..n_feet {
                     let down = signal.down(privileged, f);
                     in_contact[f] += down as u64;
-                    touch_downs[f] += (down && !previous[f]) as u64;
+                    let touch_down = down && !previous[f];
+                    touch_downs[f] += touch_down as u64;
                     previous[f] = down;
+                    if touch_down {
+                        if moving {
+                            moving_touch_downs[f] += 1;
+                            if let Some(last) = *last_foot {
+                                successive += 1;
+                                alternating += (last != f) as u64;
+                            }
+                        }
+                        *last_foot = Some(f);
+                    }
                 }
             }
         }
     }
-    let mut sorted: Vec<u64> = episodes.values().map(|(length, _)| *length).collect();
+    let mut sorted: Vec<u64> = episodes.values().map(|(length, _, _)| *length).collect();
     sorted.sort_unstable();
     let long_enough: Vec<u64> = sorted.iter().copied().filter(|&l| l >= window_steps).collect();
     let robot_minutes = rows as f64 * spec.dt / 60.0;
@@ -120,7 +150,14 @@ pub(crate) fn summarize(data: &Dataset, seconds: Option<f64>, window_steps: u64)
         "mean_forward_speed_m_s": per_row(vx_sum),
         "mean_planar_speed_m_s": per_row(vxy_sum),
         "foot_contact_fraction": in_contact.iter().map(|&k| k as f64 / rows.max(1) as f64).collect::<Vec<_>>(),
+        "foot_touch_downs_per_s": touch_downs.iter().map(|&k| k as f64 / (rows as f64 * spec.dt).max(1e-9)).collect::<Vec<_>>(),
         "foot_touch_downs": touch_downs,
+        "moving_command_m_s": command_xy.map(|_| MOVING_COMMAND),
+        "moving_transitions": command_xy.map(|_| moving_rows),
+        "moving_foot_touch_downs_per_s": command_xy.map(|_| {
+            moving_touch_downs.iter().map(|&k| k as f64 / (moving_rows as f64 * spec.dt).max(1e-9)).collect::<Vec<_>>()
+        }),
+        "moving_alternating_touch_down_share": (command_xy.is_some() && successive > 0).then(|| alternating as f64 / successive as f64),
     })
 }
 
@@ -184,5 +221,48 @@ mod tests {
         assert!((s["mean_planar_speed_m_s"].as_f64().unwrap() - 0.5).abs() < 1e-6);
         assert!((s["foot_contact_fraction"][0].as_f64().unwrap() - 4.0 / 6.0).abs() < 1e-9);
         assert_eq!(s["foot_touch_downs"][0], 2);
+    }
+
+    /// Two feet, one episode, the command moving (0.5 m/s) but for the last two rows:
+    /// left down, right down, left down, left down again (a hop), then, standing, right.
+    #[test]
+    fn touch_downs_per_second_and_how_they_alternate_while_moving() {
+        let spec = rwm_protocol::RobotSpec {
+            actor_id: "a".into(),
+            robot: "r".into(),
+            task: "t".into(),
+            dt: 0.5,
+            privileged: layout(&[("foot_height", 0, 2)]),
+            command: layout(&[("command_lin_vel_xy", 0, 2), ("command_ang_vel_z", 2, 1)]),
+            ..Default::default()
+        };
+        // (left, right) heights per row; both start down, so the first row lifts them.
+        let up = 0.05;
+        let heights = [(up, up), (0.0, up), (0.0, 0.0), (up, 0.0), (0.0, up), (up, up), (0.0, up), (up, up), (up, 0.0)];
+        let n = heights.len();
+        let moving = n - 2;
+        let batch = TransitionBatch {
+            actor_id: "a".into(),
+            count: n as u32,
+            env: vec![0; n],
+            episode: vec![0; n],
+            step: (0..n as u32).collect(),
+            next_privileged: heights.iter().flat_map(|&(l, r)| [l, r]).collect(),
+            command: (0..n).flat_map(|i| if i < moving { [0.3, 0.4, 0.0] } else { [0.0, 0.1, 0.5] }).collect(),
+            terminated: vec![false; n],
+            truncated: vec![false; n],
+            ..Default::default()
+        };
+        let mut data = Dataset::default();
+        data.specs.insert("a".into(), spec);
+        data.batches.push(batch);
+        let s = summarize(&data, None, 1);
+        assert_eq!(s["foot_touch_downs"], serde_json::json!([3, 2]));
+        assert_eq!(s["foot_touch_downs_per_s"], serde_json::json!([3.0 / 4.5, 2.0 / 4.5]));
+        assert_eq!(s["moving_transitions"], moving);
+        // While moving: left at rows 1, 4, 6 and right at row 2: L R L L.
+        assert_eq!(s["moving_foot_touch_downs_per_s"], serde_json::json!([3.0 / 3.5, 1.0 / 3.5]));
+        let share = s["moving_alternating_touch_down_share"].as_f64().unwrap();
+        assert!((share - 2.0 / 3.0).abs() < 1e-12, "R after L, L after R, then L after L: {share}");
     }
 }
