@@ -24,6 +24,9 @@ const FOOT_DOWN_HEIGHT: f32 = 0.01;
 /// Planar command speed (m/s) above which a robot is asked to walk, not to stand.
 const MOVING_COMMAND: f64 = 0.3;
 
+/// Per episode: its rows, the last contact of each foot, and the foot that touched down last.
+type EpisodeFeet = (u64, Vec<bool>, Option<usize>);
+
 /// How each foot's contact is read from the privileged vector.
 #[derive(Debug, Clone, Copy)]
 enum FootSignal {
@@ -75,9 +78,7 @@ pub(crate) fn summarize(data: &Dataset, seconds: Option<f64>, window_steps: u64)
     let (mut vx_sum, mut vxy_sum) = (0f64, 0f64);
     let mut in_contact = vec![0u64; n_feet];
     let mut touch_downs = vec![0u64; n_feet];
-    // Per (actor, env, episode): its rows, the last contact of each foot, the foot that
-    // touched down last.
-    let mut episodes: HashMap<(&str, u32, u64), (u64, Vec<bool>, Option<usize>)> = HashMap::new();
+    let mut episodes: HashMap<(&str, u32, u64), EpisodeFeet> = HashMap::new();
     for b in &data.batches {
         for i in 0..b.count as usize {
             rows += 1;
