@@ -65,18 +65,7 @@ pub(crate) fn run(args: ExportArgs) -> anyhow::Result<()> {
     let robot = rwm_actors::robot_by_name(&robot_name, task.as_deref(), 1, 0)
         .with_context(|| format!("building robot {robot_name:?} for its layouts"))?;
     let spec = rwm_actors::spec_of(&robot, "export");
-    if spec.policy_obs_dim() != config.obs_dim || spec.act_dim() != config.act_dim {
-        bail!(
-            "the policy in {} takes {} inputs and gives {} actions, but {} / {} has {} and {}: pass the --robot and --task it was trained for",
-            dir.display(),
-            config.obs_dim,
-            config.act_dim,
-            spec.robot,
-            spec.task,
-            spec.policy_obs_dim(),
-            spec.act_dim()
-        );
-    }
+    check_widths(&config, &spec, &dir)?;
 
     let named: std::collections::BTreeMap<String, FloatTensor> = rwm_nets::weights::safetensors_to_tensors(&tensors)?
         .into_iter()
@@ -164,6 +153,22 @@ pub(crate) fn run(args: ExportArgs) -> anyhow::Result<()> {
             "check": format!("python3 {}/policy.py {}", args.out.display(), args.out.display()),
         })
     );
+    Ok(())
+}
+
+/// Refuses a robot whose policy observation or action is not as wide as the policy's.
+pub(crate) fn check_widths(config: &PolicyConfig, spec: &rwm_protocol::RobotSpec, dir: &Path) -> anyhow::Result<()> {
+    let (obs, act) = (spec.policy_obs_dim(), spec.act_dim());
+    if (obs, act) != (config.obs_dim, config.act_dim) {
+        bail!(
+            "the policy in {} takes {} inputs and gives {} actions, but {} / {} has {obs} and {act}: pass the --robot and --task it was trained for",
+            dir.display(),
+            config.obs_dim,
+            config.act_dim,
+            spec.robot,
+            spec.task
+        );
+    }
     Ok(())
 }
 

@@ -47,17 +47,16 @@ pub(crate) struct PlayArgs {
     pub(crate) scene_env: usize,
 }
 
-/// The PPO checkpoint folder `path` names.
+/// The PPO checkpoint folder `path` names: the folder `rwm export` would take, with the
+/// PPO settings `Ppo::load` needs beside the policy.
 fn policy_folder(path: &Path) -> anyhow::Result<PathBuf> {
-    for candidate in [path.to_path_buf(), path.join("policy"), path.join("checkpoints").join("best_policy")] {
-        if candidate.join("policy.safetensors").exists() && candidate.join("ppo.json").exists() {
-            return Ok(candidate);
-        }
-    }
-    anyhow::bail!(
-        "{} holds no policy: pass a folder written by `rwm train-model-free --save`, a learner checkpoint ckpt-* or a run folder runs/<t>",
-        path.display()
-    )
+    let folder = super::export::policy_folder(path)?;
+    anyhow::ensure!(
+        folder.join("ppo.json").is_file(),
+        "{} holds a policy but no ppo.json (an `rwm export` folder?): pass a folder written by `rwm train-model-free --save`, a learner checkpoint ckpt-* or a run folder runs/<t>",
+        folder.display()
+    );
+    Ok(folder)
 }
 
 /// Plays the policy and prints its evaluation as one JSON line.

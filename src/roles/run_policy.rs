@@ -122,18 +122,7 @@ fn check_robot(policy: &LoadedPolicy, spec: &rwm_protocol::RobotSpec, dir: &Path
             );
         }
     }
-    let (obs, act) = (spec.policy_obs_dim(), spec.act_dim());
-    if (obs, act) != (policy.config.obs_dim, policy.config.act_dim) {
-        bail!(
-            "the policy in {} takes {} inputs and gives {} actions, but {} / {} has {obs} and {act}: pass the --robot and --task it was trained for",
-            dir.display(),
-            policy.config.obs_dim,
-            policy.config.act_dim,
-            spec.robot,
-            spec.task
-        );
-    }
-    Ok(())
+    super::export::check_widths(&policy.config, spec, dir)
 }
 
 /// A positive, finite number of milliseconds as a duration.
