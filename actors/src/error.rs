@@ -198,4 +198,7 @@ pub enum ActorError {
     /// A configuration value is out of range.
     #[error("invalid configuration: {0}")]
     Config(String),
+    /// A physics engine outside this process could not start or stopped.
+    #[error("physics engine: {0}")]
+    Engine(String),
 }

@@ -50,6 +50,7 @@ pub use error::{ActorError, RobotError};
 pub use exploration::{Exploration, ExplorationConfig};
 pub use robot::{Robot, RobotInfo};
 pub use scripted_gait::{GaitConfig, ScriptedGait};
+pub use sim::{Engine, MujocoSetup};
 pub use step_batch::{StepBatch, Transition};
 pub use task::{RewardState, SimTask, Task};
 pub use urdf::{LoadOptions, RobotModel};
@@ -193,19 +194,32 @@ pub fn robot_with_binding(
     num_envs: usize,
     seed: u64,
 ) -> Result<VecEnv, ActorError> {
+    robot_with_engine(name_or_path, task, binding, num_envs, seed, &Engine::Rapier)
+}
+
+/// [`robot_with_binding`] on the physics engine `engine` (rapier, or MuJoCo for a
+/// sim-to-sim check of a trained policy).
+pub fn robot_with_engine(
+    name_or_path: &str,
+    task: Option<&str>,
+    binding: Option<&RobotBinding>,
+    num_envs: usize,
+    seed: u64,
+    engine: &Engine,
+) -> Result<VecEnv, ActorError> {
     let options = RobotBinding::load_options(binding);
     let (model, default_task) = robot_model_by_name(name_or_path, options)?;
     if let Some(b) = binding {
         if let Some(t) = task.filter(|t| *t != b.task) {
             return Err(b.error("task", format!("binds {:?}, but the task asked for is {t:?}", b.task)));
         }
-        return VecEnv::new(&model, sim_task_with_binding(b)?, num_envs, seed);
+        return VecEnv::with_engine(&model, sim_task_with_binding(b)?, num_envs, seed, engine);
     }
     let task_name = match (task, default_task) {
         (Some(t), _) | (None, Some(t)) => t,
         (None, None) => return Err(ActorError::TaskRequired { path: name_or_path.to_string(), known: TASKS.to_vec() }),
     };
-    VecEnv::new(&model, sim_task_by_name(task_name)?, num_envs, seed)
+    VecEnv::with_engine(&model, sim_task_by_name(task_name)?, num_envs, seed, engine)
 }
 
 #[cfg(test)]

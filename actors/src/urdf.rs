@@ -82,6 +82,10 @@ pub struct RobotModel {
     pub(crate) body_links: Vec<String>,
     /// Bodies, colliders and joints ready to insert into a physics world.
     pub(crate) rapier: UrdfRobot,
+    /// The URDF text, for an engine that imports the file itself (MuJoCo).
+    pub(crate) urdf_text: std::sync::Arc<str>,
+    /// The folder relative mesh paths are resolved in.
+    pub(crate) mesh_dir: PathBuf,
 }
 
 /// Options for turning a URDF into rigid bodies.
@@ -210,6 +214,8 @@ impl RobotModel {
             joints,
             body_links,
             rapier,
+            urdf_text: text.into(),
+            mesh_dir: mesh_dir.to_path_buf(),
         })
     }
 

@@ -25,7 +25,8 @@ use rand::SeedableRng;
 
 use crate::error::{ActorError, RobotError};
 use crate::robot::{Robot, RobotInfo};
-use crate::sim::{BaseState, LinkPose, LinkShape, WorldBinding};
+use crate::sim::mujoco::{mujoco_worlds, DrivenJoint};
+use crate::sim::{BaseState, Engine, LinkPose, LinkShape, Physics, WorldBinding};
 use crate::sim::{PdActuator, SimConfig, SimWorld};
 use crate::step_batch::{StepBatch, Transition};
 use crate::task::{BodySensors, RewardState, Sensors, SimTask};
@@ -70,7 +71,7 @@ impl<'a> Shared<'a> {
 
 /// The state and buffers of one environment.
 struct Env {
-    world: SimWorld,
+    world: Box<dyn Physics>,
     rng: StdRng,
     episode: u64,
     step: u32,
@@ -202,9 +203,7 @@ impl Env {
         for (act, &target) in shared.actuation.iter().zip(&self.targets) {
             self.world.set_joint_drive(act.joint, target, &act.pd);
         }
-        for _ in 0..shared.substeps {
-            self.world.step();
-        }
+        self.world.advance(shared.substeps);
 
         let mut next_obs = std::mem::take(&mut self.row_next_obs);
         let mut next_privileged = std::mem::take(&mut self.row_next_privileged);
@@ -294,6 +293,17 @@ pub struct VecEnv {
 impl VecEnv {
     /// `num_envs` copies of `model` running `task`, seeded by `seed`, all reset.
     pub fn new(model: &RobotModel, task: Box<dyn SimTask>, num_envs: usize, seed: u64) -> Result<Self, ActorError> {
+        Self::with_engine(model, task, num_envs, seed, &Engine::Rapier)
+    }
+
+    /// [`VecEnv::new`] on the physics engine `engine`.
+    pub fn with_engine(
+        model: &RobotModel,
+        task: Box<dyn SimTask>,
+        num_envs: usize,
+        seed: u64,
+        engine: &Engine,
+    ) -> Result<Self, ActorError> {
         if num_envs == 0 {
             return Err(ActorError::Config("num_envs is 0; give at least 1 environment".into()));
         }
@@ -347,15 +357,29 @@ impl VecEnv {
         for act in &actuation {
             armature[act.joint] = act.armature;
         }
+        let binding = WorldBinding {
+            joints: &joint_names,
+            points: task.tracked_points(),
+            floating_base: floating.map(|f| f.base_link.as_str()),
+            contact_links: floating.map_or(&[], |f| f.contact_links.as_slice()),
+        };
+        let mut worlds: Vec<Box<dyn Physics>> = match engine {
+            Engine::Rapier => {
+                let mut worlds: Vec<Box<dyn Physics>> = Vec::with_capacity(num_envs);
+                for _ in 0..num_envs {
+                    worlds.push(Box::new(SimWorld::bind(model, &binding, &config)?));
+                }
+                worlds
+            }
+            Engine::Mujoco(setup) => {
+                let driven: Vec<DrivenJoint> =
+                    actuation.iter().map(|a| DrivenJoint { joint: a.joint, pd: a.pd, armature: a.armature }).collect();
+                let worlds = mujoco_worlds(setup, model, &binding, &driven, &config, num_envs)?;
+                worlds.into_iter().map(|w| Box::new(w) as Box<dyn Physics>).collect()
+            }
+        };
         let mut envs = Vec::with_capacity(num_envs);
-        for i in 0..num_envs {
-            let binding = WorldBinding {
-                joints: &joint_names,
-                points: task.tracked_points(),
-                floating_base: floating.map(|f| f.base_link.as_str()),
-                contact_links: floating.map_or(&[], |f| f.contact_links.as_slice()),
-            };
-            let mut world = SimWorld::bind(model, &binding, &config)?;
+        for (i, mut world) in worlds.drain(..).enumerate() {
             world.set_joint_armature(&armature);
             envs.push(Env {
                 world,
@@ -410,6 +434,9 @@ impl VecEnv {
         let shared = Shared::new(vec_env.task.as_ref(), &vec_env.actuation, &vec_env.info, None);
         for env in vec_env.envs.iter_mut() {
             env.reset(&shared);
+        }
+        if let Some((i, why)) = vec_env.engine_failure() {
+            return Err(ActorError::Engine(format!("environment {i}: {why}")));
         }
         vec_env.update_policy_observations();
         Ok(vec_env)
@@ -522,6 +549,11 @@ impl VecEnv {
         self.update_policy_observations();
     }
 
+    /// The first environment whose engine stopped answering, and why.
+    fn engine_failure(&self) -> Option<(usize, String)> {
+        self.envs.iter().enumerate().find_map(|(i, e)| e.world.failure().map(|why| (i, why)))
+    }
+
     fn update_policy_observations(&mut self) {
         let dim = self.info.layouts.policy_observation.dim;
         for (env, out) in self.envs.iter().zip(self.policy_obs.chunks_exact_mut(dim)) {
@@ -581,6 +613,9 @@ impl Robot for VecEnv {
             });
         }
 
+        if let Some((i, why)) = self.engine_failure() {
+            return Err(RobotError::Backend(format!("environment {i}: {why}")));
+        }
         for (i, env) in self.envs.iter().enumerate() {
             out.push(&Transition {
                 env: i as u32,

@@ -7,7 +7,9 @@
 //! (the last `judged_seconds`), a step after an early termination counting 0; the score of
 //! an evaluation is the mean over episodes. The other measures are means over the judged
 //! steps the episodes were still running. Falls are episodes that terminated early.
-use rwm_actors::{robot_with_binding, ActorError, Robot, RobotBinding, RobotError, StepBatch, VecEnv};
+use rwm_actors::{
+    robot_with_binding, robot_with_engine, ActorError, Engine, Robot, RobotBinding, RobotError, StepBatch, VecEnv,
+};
 use rwm_nets::policy::ActorCritic;
 use serde::{Deserialize, Serialize};
 use tch::Tensor;
@@ -69,6 +71,8 @@ pub struct WatchOptions {
     /// Episodes of this length (s) instead of the task's evaluation episode (at most the
     /// task's episode); the judged window is the task's, or the whole episode if shorter.
     pub seconds: Option<f64>,
+    /// The physics engine the episodes run on (default: rapier, the one rwm trains in).
+    pub engine: Engine,
 }
 
 /// What an evaluation found.
@@ -182,7 +186,7 @@ pub fn evaluate_policy_watched(
         None => robot_with_binding(robot, None, binding, 1, cfg.seed)?.task().evaluation(),
     };
     let episodes = if cfg.episodes == 0 { spec.episodes } else { cfg.episodes }.max(1);
-    let mut env = robot_with_binding(robot, task, binding, episodes, cfg.seed)?;
+    let mut env = robot_with_engine(robot, task, binding, episodes, cfg.seed, &options.engine)?;
     let info = env.info().clone();
     let bad = |why: String| EvalError::Spec { task: info.task.clone(), why };
     if let Some(seconds) = options.seconds {

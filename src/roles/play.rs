@@ -3,12 +3,16 @@
 //! report), on episodes drawn from a seed of the user's choosing. With `--record`, every
 //! step goes to MCAP as a recorder would write it, so `rwm eval dataset` can say how the
 //! robot moved (touch-downs per foot, falls, speed), and one episode goes to a scene file
-//! that Foxglove shows as the robot moving (see [`crate::foxglove`]).
+//! that Foxglove shows as the robot moving (see [`crate::foxglove`]). With `--engine
+//! mujoco` (or `both`) the same episodes run in MuJoCo (PyPI `mujoco`, the same URDF, gains,
+//! effort limits and armature, the task's observation built from MuJoCo's state): the
+//! sim-to-sim check a policy gets before hardware.
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use rwm_learner::policy_eval::{evaluate_policy_watched, PolicyEvalConfig, WatchOptions};
-use rwm_learner::ppo::Ppo;
+use rwm_actors::{Engine, MujocoSetup};
+use rwm_learner::policy_eval::{evaluate_policy_watched, PolicyEvalConfig, PolicyEvaluation, WatchOptions};
+use rwm_nets::policy::{ActorCritic, PolicyConfig};
 
 use crate::shell::RobotArgs;
 
@@ -17,10 +21,10 @@ use crate::shell::RobotArgs;
 pub(crate) struct PlayArgs {
     #[command(flatten)]
     pub(crate) robot: RobotArgs,
-    /// The policy: a PPO checkpoint folder (`policy.json`, `policy.safetensors`,
-    /// `ppo.json`), as `rwm train-model-free --save` writes it, a learner checkpoint
-    /// `ckpt-*` (its `policy/` folder is used), or a run folder (its best evaluated policy,
-    /// `checkpoints/best_policy`).
+    /// The policy: a PPO checkpoint folder (`policy.json`, `policy.safetensors`), as
+    /// `rwm train-model-free --save` writes it, a learner checkpoint `ckpt-*` (its
+    /// `policy/` folder is used), a run folder (its best evaluated policy,
+    /// `checkpoints/best_policy`), or an `rwm export` folder.
     #[arg(long)]
     pub(crate) policy: PathBuf,
     /// Episodes, each the task's evaluation episode, all at once.
@@ -45,28 +49,86 @@ pub(crate) struct PlayArgs {
     /// The episode `--record` draws in `scene.mcap` (0 to `--episodes` - 1).
     #[arg(long, default_value_t = 0)]
     pub(crate) scene_env: usize,
+    /// The physics engine: `rapier` (what rwm trains in), `mujoco` (PyPI `mujoco`,
+    /// installed into rwm's cache on first use) or `both`, one after the other on the same
+    /// episodes.
+    #[arg(long, value_enum, default_value_t = EngineChoice::Rapier)]
+    pub(crate) engine: EngineChoice,
+    /// MuJoCo's physics rate (Hz); each control step integrates the task's control period.
+    #[arg(long, default_value_t = MujocoSetup::default().physics_hz)]
+    pub(crate) mujoco_hz: f64,
 }
 
-/// The PPO checkpoint folder `path` names: the folder `rwm export` would take, with the
-/// PPO settings `Ppo::load` needs beside the policy.
-fn policy_folder(path: &Path) -> anyhow::Result<PathBuf> {
-    let folder = super::export::policy_folder(path)?;
+/// `rwm play --engine`.
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum EngineChoice {
+    /// rapier, the simulator rwm trains and evaluates in.
+    Rapier,
+    /// MuJoCo on the same robot file, gains and task.
+    Mujoco,
+    /// Both, on the same episodes: rapier's evaluation, then MuJoCo's.
+    Both,
+}
+
+/// The actor-critic in a policy folder: policy.json (the architecture, or `rwm export`'s
+/// manifest holding it) and policy.safetensors.
+fn load_policy(folder: &Path) -> anyhow::Result<(tch::nn::VarStore, ActorCritic, PolicyConfig)> {
+    let path = folder.join("policy.json");
+    let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+    let json: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("{} is not JSON", path.display()))?;
+    let architecture = match json.get("format").and_then(|f| f.as_str()) {
+        Some("rwm-policy-1") => json["architecture"].to_string(),
+        Some(other) => anyhow::bail!(
+            "{} is of format {other:?}; this rwm reads rwm-policy-1: export the policy again with this rwm",
+            path.display()
+        ),
+        None => text,
+    };
+    let config = PolicyConfig::from_json(&architecture).with_context(|| format!("reading {}", path.display()))?;
+    let mut vs = tch::nn::VarStore::new(tch::Device::Cpu);
+    let policy = ActorCritic::new(&vs.root(), &config);
+    let weights = folder.join("policy.safetensors");
+    let tensors = std::fs::read(&weights).with_context(|| format!("reading {}", weights.display()))?;
+    rwm_nets::weights::load_safetensors(&mut vs, &tensors).with_context(|| format!("loading {}", weights.display()))?;
+    Ok((vs, policy, config))
+}
+
+/// The engines `choice` names, each with its name for the output.
+fn engines(choice: EngineChoice, mujoco_hz: f64) -> anyhow::Result<Vec<(&'static str, Engine)>> {
     anyhow::ensure!(
-        folder.join("ppo.json").is_file(),
-        "{} holds a policy but no ppo.json (an `rwm export` folder?): pass a folder written by `rwm train-model-free --save`, a learner checkpoint ckpt-* or a run folder runs/<t>",
-        folder.display()
+        mujoco_hz.is_finite() && mujoco_hz > 0.0,
+        "--mujoco-hz {mujoco_hz} must be a positive rate (Hz), such as 200"
     );
-    Ok(folder)
+    let mujoco = || -> anyhow::Result<Engine> {
+        let setup = MujocoSetup::installed("rwm play")?;
+        Ok(Engine::Mujoco(MujocoSetup { physics_hz: mujoco_hz, ..setup }))
+    };
+    Ok(match choice {
+        EngineChoice::Rapier => vec![("rapier", Engine::Rapier)],
+        EngineChoice::Mujoco => vec![("mujoco", mujoco()?)],
+        EngineChoice::Both => vec![("rapier", Engine::Rapier), ("mujoco", mujoco()?)],
+    })
 }
 
 /// Plays the policy and prints its evaluation as one JSON line.
 pub(crate) fn run(args: PlayArgs) -> anyhow::Result<()> {
     anyhow::ensure!(args.episodes >= 1, "--episodes {} must be at least 1", args.episodes);
     tch::set_num_threads(1);
-    let folder = policy_folder(&args.policy)?;
-    let ppo = Ppo::load(&folder, tch::Device::Cpu).with_context(|| format!("loading {}", folder.display()))?;
+    let folder = super::export::policy_folder(&args.policy)?;
+    let (_vs, policy, config) = load_policy(&folder)?;
     let binding = args.robot.load_binding()?;
     let (robot, task) = (args.robot.robot.as_str(), args.robot.task.as_deref());
+    {
+        let probe = rwm_actors::robot_with_binding(robot, task, binding.as_ref(), 1, args.seed)
+            .with_context(|| format!("building robot {robot:?}"))?;
+        super::export::check_widths(&config, &rwm_actors::spec_of(&probe, "play"), &folder)?;
+    }
+    anyhow::ensure!(
+        args.record.is_none() || args.engine != EngineChoice::Both,
+        "--record draws one engine's episodes: give --engine rapier or --engine mujoco with it"
+    );
+    let engines = engines(args.engine, args.mujoco_hz)?;
     let cfg = PolicyEvalConfig { episodes: args.episodes, seed: args.seed };
     anyhow::ensure!(
         args.scene_env < args.episodes,
@@ -86,27 +148,31 @@ pub(crate) fn run(args: PlayArgs) -> anyhow::Result<()> {
         None => (None, None),
     };
     let mut record_error: Option<anyhow::Error> = None;
-    let command = args.command.as_ref().map(|c| c.iter().map(|&v| v as f32).collect());
-    let options = WatchOptions { command, seconds: args.seconds };
-    let evaluation =
-        evaluate_policy_watched(robot, task, binding.as_ref(), ppo.policy(), &cfg, &options, &mut |env, rows| {
-            if let Some(rec) = recording.as_mut() {
-                rec.push(rows);
-                if let Err(e) = rec.flush_iteration() {
-                    record_error.get_or_insert(e);
+    let command: Option<Vec<f32>> = args.command.as_ref().map(|c| c.iter().map(|&v| v as f32).collect());
+    let mut evaluations: Vec<(&str, PolicyEvaluation)> = Vec::new();
+    for (name, engine) in engines {
+        let options = WatchOptions { command: command.clone(), seconds: args.seconds, engine };
+        let evaluation =
+            evaluate_policy_watched(robot, task, binding.as_ref(), &policy, &cfg, &options, &mut |env, rows| {
+                if let Some(rec) = recording.as_mut() {
+                    rec.push(rows);
+                    if let Err(e) = rec.flush_iteration() {
+                        record_error.get_or_insert(e);
+                    }
                 }
-            }
-            if let Some(s) = scene.as_mut() {
-                if let Err(e) = s.record(env, rows) {
-                    record_error.get_or_insert(e);
+                if let Some(s) = scene.as_mut() {
+                    if let Err(e) = s.record(env, rows) {
+                        record_error.get_or_insert(e);
+                    }
                 }
-            }
-        })
-        .context("playing the policy in the true simulator")?;
+            })
+            .with_context(|| format!("playing the policy in {name}"))?;
+        eprintln!("rwm play ({name}): {}", evaluation.describe());
+        evaluations.push((name, evaluation));
+    }
     if let Some(e) = record_error {
         return Err(e.context("recording the episodes"));
     }
-    eprintln!("rwm play: {}", evaluation.describe());
     if let (Some(rec), Some(dir)) = (recording, &args.record) {
         let (files, transitions) = rec.finish()?;
         eprintln!("rwm play: {transitions} transitions in {files} MCAP file(s) under {}", dir.join("mcap").display());
@@ -119,12 +185,20 @@ pub(crate) fn run(args: PlayArgs) -> anyhow::Result<()> {
             path.display()
         );
     }
-    let summary = serde_json::json!({
+    // The first engine's evaluation is `evaluation`; with `both`, MuJoCo's is `mujoco`.
+    let mut summary = serde_json::json!({
         "policy": folder.display().to_string(),
         "seed": args.seed,
         "command": args.command,
-        "evaluation": evaluation,
+        "engine": evaluations.first().map(|(n, _)| *n),
     });
+    for (i, (name, evaluation)) in evaluations.iter().enumerate() {
+        let key = if i == 0 { "evaluation" } else { name };
+        summary[key] = serde_json::to_value(evaluation)?;
+    }
+    if args.engine != EngineChoice::Rapier {
+        summary["mujoco_hz"] = serde_json::json!(args.mujoco_hz);
+    }
     println!("{summary}");
     Ok(())
 }

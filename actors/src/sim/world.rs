@@ -127,7 +127,7 @@ impl BaseState {
 }
 
 /// Rotates `v` by the unit quaternion `q = [x, y, z, w]`: v' = v + 2 w (u x v) + 2 u x (u x v).
-fn rotate(q: [f32; 4], v: [f32; 3]) -> [f32; 3] {
+pub(crate) fn rotate(q: [f32; 4], v: [f32; 3]) -> [f32; 3] {
     let u = [q[0], q[1], q[2]];
     let w = q[3];
     let cross =

@@ -3,17 +3,16 @@
 //! (PyPI `mujoco`) timed in the same run on the same URDF files, gains and effort limits
 //! (`actors/benches/mujoco_sim.py`), so that the ratio is measured, not remembered.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 use std::time::Instant;
 
 use anyhow::{bail, Context};
-use rwm_actors::{Robot, StepBatch, VecEnv};
+use rwm_actors::sim::MUJOCO_VERSION;
+use rwm_actors::{MujocoSetup, Robot, StepBatch, VecEnv};
 
 /// The MuJoCo side, written next to the robot description it reads.
 const MUJOCO_SCRIPT: &str = include_str!("../../../actors/benches/mujoco_sim.py");
-/// The MuJoCo release the figures in docs/results.md were measured with.
-const MUJOCO_VERSION: &str = "4.1.0";
 
 /// What the simulated robots are commanded.
 #[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
@@ -182,14 +181,14 @@ fn mujoco(args: &SimArgs, robots: &[(String, String, Option<f64>)]) -> anyhow::R
     std::fs::write(&spec, serde_json::to_vec(&entries)?)?;
     let script = dir.path().join("mujoco_sim.py");
     std::fs::write(&script, MUJOCO_SCRIPT)?;
-    let site = mujoco_site()?;
+    let setup = MujocoSetup::installed("rwm bench sim")?;
     println!("  MuJoCo {MUJOCO_VERSION} (PyPI `mujoco`, implicitfast integrator, 1 core), same URDF files, gains and default pose:");
     let output = Command::new("python3")
         .arg(&script)
         .arg(&spec)
         .arg(args.envs.to_string())
         .arg(args.steps.to_string())
-        .env("PYTHONPATH", &site)
+        .envs(setup.pythonpath.iter().map(|p| ("PYTHONPATH", p)))
         .output()
         .context("running python3 for the MuJoCo side")?;
     if !output.status.success() {
@@ -213,32 +212,4 @@ fn mujoco(args: &SimArgs, robots: &[(String, String, Option<f64>)]) -> anyhow::R
         );
     }
     Ok(())
-}
-
-/// The folder holding PyPI `mujoco`, installed there on first use.
-fn mujoco_site() -> anyhow::Result<PathBuf> {
-    let cache = std::env::var_os("RWM_CACHE").map(PathBuf::from).unwrap_or_else(|| {
-        let base = std::env::var_os("XDG_CACHE_HOME")
-            .map(PathBuf::from)
-            .unwrap_or_else(|| PathBuf::from(std::env::var_os("HOME").unwrap_or_default()).join(".cache"));
-        base.join("rwm")
-    });
-    let site = cache.join(format!("mujoco-{MUJOCO_VERSION}"));
-    if site.join("mujoco").is_dir() {
-        return Ok(site);
-    }
-    eprintln!("rwm bench sim: installing mujoco=={MUJOCO_VERSION} from PyPI into {} (once)", site.display());
-    let partial = cache.join(format!("mujoco-{MUJOCO_VERSION}.partial"));
-    let _ = std::fs::remove_dir_all(&partial);
-    let status = Command::new("python3")
-        .args(["-m", "pip", "install", "--quiet", "--no-input", "--disable-pip-version-check", "--target"])
-        .arg(&partial)
-        .arg(format!("mujoco=={MUJOCO_VERSION}"))
-        .status()
-        .context("running python3 -m pip (install python3-pip)")?;
-    if !status.success() {
-        bail!("pip could not install mujoco=={MUJOCO_VERSION} into {}", partial.display());
-    }
-    std::fs::rename(&partial, &site)?;
-    Ok(site)
 }
