@@ -302,3 +302,63 @@ fn play_scores_a_quadruped_checkpoint_as_the_learner_does() {
     let tf = mcap::MessageStream::new(&scene).unwrap().filter(|m| m.as_ref().unwrap().channel.topic == "/tf").count();
     assert_eq!(tf, steps, "one transform message per step of the episode");
 }
+
+/// Sim-to-sim: an exported policy runs on the same episodes in rapier and in MuJoCo, each
+/// scored by the task's own evaluation; rapier's score is the library's.
+#[test]
+fn play_scores_an_exported_policy_in_mujoco_beside_rapier() {
+    let dir = tempfile::tempdir().unwrap();
+    let saved = dir.path().join("policy");
+    let out = std::process::Command::new(RWM)
+        .args(["train-model-free", "--robot", "anymal", "--iterations", "1", "--envs", "4", "--save"])
+        .arg(&saved)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let exported = dir.path().join("exported");
+    let out = std::process::Command::new(RWM)
+        .args(["export", "--robot", "anymal", "--policy"])
+        .arg(&saved)
+        .arg("--out")
+        .arg(&exported)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let play = |extra: &[&str]| {
+        std::process::Command::new(RWM)
+            .args(["play", "--robot", "anymal", "--episodes", "2", "--seed", "5", "--seconds", "2", "--policy"])
+            .arg(&exported)
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    let out = play(&["--engine", "both"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let printed = last_json(&String::from_utf8_lossy(&out.stdout));
+    tch::set_num_threads(1);
+    let ppo = rwm_learner::ppo::Ppo::load(&saved, tch::Device::Cpu).unwrap();
+    let eval = rwm_learner::policy_eval::PolicyEvalConfig { episodes: 2, seed: 5 };
+    let options = rwm_learner::policy_eval::WatchOptions { seconds: Some(2.0), ..Default::default() };
+    let library = rwm_learner::policy_eval::evaluate_policy_watched(
+        "anymal",
+        None,
+        None,
+        ppo.policy(),
+        &eval,
+        &options,
+        &mut |_, _| {},
+    )
+    .unwrap();
+    assert_eq!(printed["engine"], "rapier", "{printed}");
+    assert_eq!(printed["evaluation"]["score"].as_f64(), Some(library.score), "{printed}");
+    let mujoco = &printed["mujoco"];
+    let scores: Vec<f64> = mujoco["episode_scores"].as_array().unwrap().iter().map(|s| s.as_f64().unwrap()).collect();
+    assert_eq!(scores.len(), 2, "{printed}");
+    assert!(scores.iter().all(|s| (0.0..=1.0).contains(s)), "{printed}");
+    assert_eq!(mujoco["task"], "anymal_velocity", "{printed}");
+    assert_eq!(printed["mujoco_hz"].as_f64(), Some(200.0), "{printed}");
+    // A recording holds one engine's episodes.
+    let out = play(&["--engine", "both", "--record", dir.path().join("rec").to_str().unwrap()]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--engine rapier or --engine mujoco"));
+}
