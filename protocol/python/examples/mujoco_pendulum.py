@@ -9,6 +9,7 @@ PD position control, 50 Hz control over 200 Hz physics, observation
 [observation, last action], 500-step episodes, termination beyond 25 rad/s.
 
     python examples/mujoco_pendulum.py --connect tcp/127.0.0.1:7447 --steps 3000
+    python examples/mujoco_pendulum.py --connect quic/HOST:7447 --credentials actor-ID --id ID   # rwm launch --tls
 
 Until the cluster publishes a policy it acts with uniform noise in [-1, 1]; then with the
 cluster's policy, run in numpy (rwm_client.Policy).
@@ -114,12 +115,13 @@ class Pendulums:
         return {k: np.asarray(v) for k, v in out.items()}
 
 
-def run(connect, cluster, actor_id, envs, steps, steps_per_batch, seed=0, urdf=URDF, wait_policy_s=0.0):
+def run(connect, cluster, actor_id, envs, steps, steps_per_batch, seed=0, urdf=URDF, wait_policy_s=0.0, credentials=None):
     """Steps the pendulums `steps` control steps as actor `actor_id` (after waiting up to
-    `wait_policy_s` for the cluster's policy); returns a summary dict."""
+    `wait_policy_s` for the cluster's policy); returns a summary dict. `credentials`: the
+    folder `rwm credentials issue --role actor --id <actor_id>` wrote, for a quic/ endpoint."""
     rng = np.random.default_rng(seed)
     sim = Pendulums(urdf, envs, seed)
-    with Cluster(connect, cluster) as c:
+    with Cluster(connect, cluster, credentials=credentials) as c:
         actor = Actor(c, actor_id, pendulum_spec(urdf, envs))
         if wait_policy_s > 0:
             actor.wait_policy(wait_policy_s)
@@ -165,8 +167,13 @@ def main():
     p.add_argument("--seed", type=int, default=0, help="seed of the start states and the exploration")
     p.add_argument("--wait-policy-s", type=float, default=0.0, help="wait this long for the cluster's policy before stepping (0: explore until one arrives)")
     p.add_argument("--urdf", default=URDF, help="the pendulum's URDF (must be the cluster's file: its digest is checked)")
+    p.add_argument(
+        "--credentials",
+        help="TLS folder for a quic/ endpoint (rwm launch --tls): what `rwm credentials issue --role actor --id ID` wrote; --id must be that ID",
+    )
     a = p.parse_args()
-    print(json.dumps(run(a.connect, a.cluster, a.id, a.envs, a.steps, a.steps_per_batch, a.seed, a.urdf, a.wait_policy_s)))
+    summary = run(a.connect, a.cluster, a.id, a.envs, a.steps, a.steps_per_batch, a.seed, a.urdf, a.wait_policy_s, a.credentials)
+    print(json.dumps(summary))
 
 
 if __name__ == "__main__":

@@ -1,6 +1,13 @@
-"""A zenoh session to one rwm cluster: its keys, its spec, who is alive, live metrics."""
+"""A zenoh session to one rwm cluster: its keys, its spec, who is alive, live metrics.
+
+On loopback a cluster speaks plain TCP (`tcp/HOST:PORT`). Off loopback (`rwm launch --tls`)
+every link is mutual TLS over QUIC (`quic/HOST:PORT`): the client presents a certificate
+signed by the cluster's CA and checks that the router's certificate is signed by it too and
+names the address dialed (see docs/security.md and protocol/PROTOCOL.md, "Transport").
+"""
 
 import json
+import os
 import re
 import threading
 
@@ -52,13 +59,93 @@ class Keys:
         return f"{self.prefix}/metrics/**"
 
 
+class Credentials:
+    """One process's TLS credentials: the cluster CA's certificate (`ca`), which the router's
+    certificate must be signed by, and this process's certificate and private key (`cert`,
+    `key`), signed by the same CA. Paths to PEM files."""
+
+    def __init__(self, ca, cert, key):
+        # Absolute, so that a later chdir cannot change which files zenoh reads.
+        self.ca, self.cert, self.key = (os.path.abspath(os.fspath(p)) for p in (ca, cert, key))
+
+    @classmethod
+    def in_dir(cls, folder):
+        """The `ca.pem`, `cert.pem` and `key.pem` of a folder that `rwm credentials issue`
+        wrote (what the Rust processes' `--credentials` takes)."""
+        folder = os.fspath(folder)
+        return cls(os.path.join(folder, "ca.pem"), os.path.join(folder, "cert.pem"), os.path.join(folder, "key.pem"))
+
+    def check(self):
+        """Raises FileNotFoundError naming the first file that is missing, and how to make it."""
+        for what, path in (("CA certificate", self.ca), ("certificate", self.cert), ("private key", self.key)):
+            if not os.path.isfile(path):
+                raise FileNotFoundError(
+                    f"the TLS {what} {path} is missing: pass the folder that "
+                    "`rwm credentials issue --dir CA_DIR --role actor --id ID` printed (it holds ca.pem, cert.pem, key.pem)"
+                )
+        return self
+
+    def __repr__(self):
+        return f"Credentials(ca={self.ca!r}, cert={self.cert!r}, key={self.key!r})"
+
+
+def _as_credentials(credentials):
+    """None, a Credentials, or a folder path as `rwm credentials issue` writes it."""
+    if credentials is None or isinstance(credentials, Credentials):
+        return credentials
+    return Credentials.in_dir(credentials)
+
+
+def tls_settings(credentials):
+    """The zenoh configuration keys (path -> JSON5 value) for mutual TLS with `credentials`,
+    the same as the Rust processes set (protocol/src/session.rs, `NetConfig::to_zenoh`)."""
+    path = json.dumps
+    return {
+        # The router's certificate must be signed by the cluster CA (not the system's roots).
+        "transport/link/tls/root_ca_certificate": path(credentials.ca),
+        # Mutual: the router takes only peers whose certificate the cluster CA signed, and its
+        # access control gives this session the rights of the certificate's <role>/<id>.
+        "transport/link/tls/enable_mtls": "true",
+        "transport/link/tls/connect_certificate": path(credentials.cert),
+        "transport/link/tls/connect_private_key": path(credentials.key),
+        # A client never listens; set as the Rust side does, so both configurations read alike.
+        "transport/link/tls/listen_certificate": path(credentials.cert),
+        "transport/link/tls/listen_private_key": path(credentials.key),
+        # zenoh's default, which the Rust client relies on: the router's certificate must name
+        # the host dialed (`rwm launch --tls-host`), so a certificate the CA signed for another
+        # machine cannot stand in for the cluster's router. Written out so it cannot drift.
+        "transport/link/tls/verify_name_on_connect": "true",
+    }
+
+
+def check_endpoint(connect, credentials):
+    """Refuses a TLS endpoint without credentials and credentials on a plain endpoint, as
+    the Rust processes do (`NetConfig::validate`), naming the fix."""
+    tls = connect.startswith("quic/")
+    if tls and credentials is None:
+        raise ValueError(
+            f"endpoint {connect!r} is TLS but no credentials were given: pass credentials=DIR, the folder "
+            "`rwm credentials issue --dir CA_DIR --role actor --id ID` wrote (issue it before `rwm launch --tls --tls-dir CA_DIR`)"
+        )
+    if not tls and credentials is not None:
+        raise ValueError(f"endpoint {connect!r} is not TLS but credentials were given: use quic/HOST:PORT")
+
+
 class Cluster:
     """A client session to the cluster whose router listens at `connect` (e.g. tcp/127.0.0.1:7447),
-    retrying for `timeout_s` seconds while it is not up yet."""
+    retrying for `timeout_s` seconds while it is not up yet.
 
-    def __init__(self, connect="tcp/127.0.0.1:7447", cluster="default", timeout_s=30.0):
+    A cluster started with `rwm launch --tls` listens on `quic/HOST:PORT`; pass `credentials`,
+    the folder `rwm credentials issue` printed (or a Credentials), to join it with mutual TLS.
+    """
+
+    def __init__(self, connect="tcp/127.0.0.1:7447", cluster="default", timeout_s=30.0, credentials=None):
         self.keys = Keys(cluster)
         self.name = cluster
+        self.credentials = _as_credentials(credentials)
+        check_endpoint(connect, self.credentials)
+        if self.credentials is not None:
+            self.credentials.check()
         conf = zenoh.Config()
         conf.insert_json5("mode", '"client"')
         conf.insert_json5("connect/endpoints", json.dumps([connect]))
@@ -66,13 +153,21 @@ class Cluster:
         # Keep retrying a router that is still starting, as rwm's own clients do.
         conf.insert_json5("connect/timeout_ms", json.dumps({"client": int(timeout_s * 1000), "peer": -1, "router": -1}))
         conf.insert_json5("connect/exit_on_failure", json.dumps({"client": True, "peer": False, "router": False}))
+        if self.credentials is not None:
+            for key, value in tls_settings(self.credentials).items():
+                conf.insert_json5(key, value)
         self.connect = connect
         try:
             self.session = zenoh.open(conf)
         except Exception as e:  # zenoh raises its own ZError
-            raise ConnectionError(
-                f"could not reach the cluster at {connect}: is `rwm launch` (or a router) running there? ({e})"
-            ) from e
+            hint = "is `rwm launch` (or a router) running there?"
+            if self.credentials is not None:
+                # A failed TLS handshake looks like a timeout to the client: name every cause.
+                hint += (
+                    " With TLS also check that the credentials come from the cluster's CA folder (`--tls-dir`),"
+                    " and that the launcher's certificate names the host dialed (`rwm launch --tls-host HOST`)"
+                )
+            raise ConnectionError(f"could not reach the cluster at {connect}: {hint} ({e})") from e
 
     def _get(self, selector, timeout):
         out = []

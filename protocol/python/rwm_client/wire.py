@@ -59,6 +59,8 @@ _FIELD = {
         (17, "truncated", BOOL, True),
         (18, "command", FLOAT, True),
         (19, "epoch", U64),
+        (20, "acked", U64),
+        (21, "resent", BOOL),
     ],
     "Weights": [
         (1, "protocol_version", U32),

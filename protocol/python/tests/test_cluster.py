@@ -11,10 +11,9 @@ import json
 import os
 import signal
 import subprocess
-import time
 
 import numpy as np
-from conftest import free_port
+from conftest import free_port, wait
 from mcap.reader import make_reader
 
 import mujoco_pendulum
@@ -24,18 +23,6 @@ from rwm_client import wire
 from rwm_client.cluster import Cluster
 
 YEAR_2020_NS = 1_577_836_800 * 10**9
-
-
-def wait(what, predicate, timeout, proc=None):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        value = predicate()
-        if value:
-            return value
-        if proc is not None and proc.poll() is not None:
-            raise AssertionError(f"the cluster exited ({proc.returncode}) while waiting for {what}")
-        time.sleep(0.2)
-    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
 
 def test_a_mujoco_actor_in_python_is_recorded_and_trained_on_and_runs_the_clusters_policy(rwm_bin, tmp_path):

@@ -41,7 +41,7 @@ def test_a_batch_survives_the_round_trip_with_every_column():
         "action": np.array([1, -1, 0.5], np.float32), "reward": np.array([0.1, -0.2, 0], np.float32),
         "next_obs": np.arange(9, dtype=np.float32), "next_privileged": np.ones(6, np.float32),
         "terminated": np.array([False, True, False]), "truncated": np.array([False, False, True]),
-        "command": np.zeros(0, np.float32),
+        "command": np.zeros(0, np.float32), "epoch": 1_797_000_000_000_000_001, "acked": 2**40, "resent": True,
     }
     back = wire.decode_checked("TransitionBatch", wire.encode("TransitionBatch", batch))
     for k, v in batch.items():
@@ -121,3 +121,25 @@ def test_broken_or_oversized_policies_are_refused():
         Policy(dict(config, hidden=[4] * 9), t)
     with pytest.raises(PolicyError, match="actor.layer0"):
         Policy(dict(config, obs_dim=4), t)
+
+
+def test_every_message_the_client_knows_has_the_fields_of_rwm_proto():
+    """wire.SCHEMAS is written by hand: hold it to protocol/proto/rwm.proto, field by field
+    (a field missing here is skipped when decoding, as TransitionBatch's acked and resent were)."""
+    import os
+    import re
+
+    from conftest import ROOT
+
+    text = open(os.path.join(ROOT, "protocol", "proto", "rwm.proto")).read()
+    text = re.sub(r"//[^\n]*", "", text)
+    kinds = {"uint32": wire.U32, "uint64": wire.U64, "bool": wire.BOOL, "double": wire.DOUBLE, "float": wire.FLOAT, "string": wire.STRING, "bytes": wire.BYTES}
+    proto = {}
+    for name, body in re.findall(r"message\s+(\w+)\s*\{([^}]*)\}", text):
+        fields = re.findall(r"(repeated\s+)?(\w+)\s+(\w+)\s*=\s*(\d+)\s*;", body)
+        proto[name] = [
+            (int(number), field, kinds.get(kind, wire.MESSAGE), bool(repeated), None if kind in kinds else kind)
+            for repeated, kind, field, number in fields
+        ]
+    for message, fields in wire.SCHEMAS.items():
+        assert sorted(fields) == sorted(proto[message]), message
