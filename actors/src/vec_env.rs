@@ -284,6 +284,9 @@ pub struct VecEnv {
     /// Shape: `[num_envs, pobs_dim]`.
     policy_obs: Vec<f32>,
     threads: usize,
+    /// The worker threads of [`Robot::step`] when `threads` > 1: kept from step to step, so
+    /// that a step does not spawn threads.
+    pool: Option<rayon::ThreadPool>,
     /// The robot's links, in the order of [`VecEnv::link_poses`].
     link_names: Vec<String>,
     /// See [`VecEnv::set_fixed_command`].
@@ -428,6 +431,7 @@ impl VecEnv {
             actuation,
             envs,
             threads: 1,
+            pool: None,
             link_names: model.body_links.clone(),
             fixed_command: None,
         };
@@ -450,6 +454,20 @@ impl VecEnv {
             0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
             n => n,
         };
+        let reuse = self.pool.as_ref().is_some_and(|p| p.current_num_threads() == self.threads);
+        if !reuse {
+            // A pool that cannot start (no threads left to this process) leaves stepping on
+            // the calling thread, which gives the same results.
+            self.pool = (self.threads > 1)
+                .then(|| rayon::ThreadPoolBuilder::new().num_threads(self.threads).build())
+                .and_then(|built| match built {
+                    Ok(pool) => Some(pool),
+                    Err(e) => {
+                        tracing::warn!(threads = self.threads, "no worker threads ({e}); stepping on one thread");
+                        None
+                    }
+                });
+        }
     }
 
     /// The OS threads [`Robot::step`] uses.
@@ -594,23 +612,26 @@ impl Robot for VecEnv {
         }
 
         let shared = Shared::new(self.task.as_ref(), &self.actuation, &self.info, self.fixed_command.as_deref());
-        let threads = self.threads.min(n);
-        if threads <= 1 {
-            for (env, action) in self.envs.iter_mut().zip(actions.chunks_exact(act_dim.max(1))) {
-                env.step(&shared, action);
+        match &self.pool {
+            Some(pool) if n > 1 => {
+                use rayon::prelude::*;
+                let per_thread = n.div_ceil(pool.current_num_threads());
+                let shared = &shared;
+                pool.install(|| {
+                    self.envs.par_chunks_mut(per_thread).zip(actions.par_chunks(per_thread * act_dim)).for_each(
+                        |(envs, actions)| {
+                            for (env, action) in envs.iter_mut().zip(actions.chunks_exact(act_dim.max(1))) {
+                                env.step(shared, action);
+                            }
+                        },
+                    );
+                });
             }
-        } else {
-            let per_thread = n.div_ceil(threads);
-            std::thread::scope(|scope| {
-                for (envs, actions) in self.envs.chunks_mut(per_thread).zip(actions.chunks(per_thread * act_dim)) {
-                    let shared = &shared;
-                    scope.spawn(move || {
-                        for (env, action) in envs.iter_mut().zip(actions.chunks_exact(act_dim.max(1))) {
-                            env.step(shared, action);
-                        }
-                    });
+            _ => {
+                for (env, action) in self.envs.iter_mut().zip(actions.chunks_exact(act_dim.max(1))) {
+                    env.step(&shared, action);
                 }
-            });
+            }
         }
 
         if let Some((i, why)) = self.engine_failure() {
