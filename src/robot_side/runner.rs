@@ -128,13 +128,13 @@ pub(crate) struct StepReport {
     pub(crate) step: Duration,
 }
 
-/// Step times, summarized as percentiles.
+/// Step times, summarized as percentiles, in constant memory however long the robot runs.
 #[derive(Debug, Clone, Default)]
 pub(crate) struct Latencies {
-    /// Forward-pass times (s).
-    forward: Vec<f64>,
-    /// Whole-step times (s).
-    step: Vec<f64>,
+    /// Forward-pass times.
+    forward: Histogram,
+    /// Whole-step times.
+    step: Histogram,
 }
 
 impl Latencies {
@@ -147,19 +147,72 @@ impl Latencies {
 
     /// `{"forward": {"p50", "p99", "max", "n"}, "step": {...}}` in milliseconds.
     pub(crate) fn to_json(&self) -> serde_json::Value {
-        serde_json::json!({"forward": summary_ms(&self.forward), "step": summary_ms(&self.step)})
+        serde_json::json!({"forward": self.forward.summary_ms(), "step": self.step.summary_ms()})
     }
 }
 
-/// p50, p99 and max of `samples` (s) in ms, nearest rank; nulls when there are none.
-fn summary_ms(samples: &[f64]) -> serde_json::Value {
-    let mut sorted = samples.to_vec();
-    sorted.sort_by(f64::total_cmp);
-    let rank = |q: f64| -> Option<f64> {
-        let n = sorted.len();
-        (n > 0).then(|| sorted[((q * n as f64).ceil() as usize).clamp(1, n) - 1] * 1e3)
-    };
-    serde_json::json!({"p50": rank(0.5), "p99": rank(0.99), "max": rank(1.0), "n": sorted.len()})
+/// Smallest time a histogram bin resolves (s); shorter times count in the first bin.
+const HISTOGRAM_FLOOR_S: f64 = 1e-6;
+/// Ratio between the edges of neighbouring bins: a percentile is within 0.5 % of the
+/// sample it stands for.
+const HISTOGRAM_RATIO: f64 = 1.01;
+/// Bins from 1 us to 100 s (longer times count in the last bin; the max is kept exactly).
+const HISTOGRAM_BINS: usize = 1852;
+
+/// Times in geometric bins: what a runner needs for p50 and p99 over days of steps.
+#[derive(Debug, Clone, Default)]
+struct Histogram {
+    /// Counts per bin (allocated at the first sample).
+    bins: Vec<u64>,
+    n: u64,
+    max: f64,
+}
+
+impl Histogram {
+    fn push(&mut self, seconds: f64) {
+        if !seconds.is_finite() {
+            return;
+        }
+        if self.bins.is_empty() {
+            self.bins = vec![0; HISTOGRAM_BINS];
+        }
+        let bin = if seconds <= HISTOGRAM_FLOOR_S {
+            0
+        } else {
+            ((seconds / HISTOGRAM_FLOOR_S).ln() / HISTOGRAM_RATIO.ln()) as usize
+        };
+        self.bins[bin.min(HISTOGRAM_BINS - 1)] += 1;
+        self.n += 1;
+        self.max = self.max.max(seconds);
+    }
+
+    /// The time bin `bin` stands for: its geometric middle (s).
+    fn centre(bin: usize) -> f64 {
+        HISTOGRAM_FLOOR_S * HISTOGRAM_RATIO.powf(bin as f64 + 0.5)
+    }
+
+    /// Nearest-rank quantile `q` (s); `None` without samples.
+    fn quantile(&self, q: f64) -> Option<f64> {
+        if self.n == 0 {
+            return None;
+        }
+        let rank = ((q * self.n as f64).ceil() as u64).clamp(1, self.n);
+        let mut seen = 0;
+        for (bin, &count) in self.bins.iter().enumerate() {
+            seen += count;
+            if seen >= rank {
+                return Some(Self::centre(bin).min(self.max));
+            }
+        }
+        Some(self.max)
+    }
+
+    /// p50, p99 and max in ms, and the number of samples; nulls when there are none.
+    fn summary_ms(&self) -> serde_json::Value {
+        let ms = |s: Option<f64>| s.map(|s| s * 1e3);
+        let max = (self.n > 0).then_some(self.max);
+        serde_json::json!({"p50": ms(self.quantile(0.5)), "p99": ms(self.quantile(0.99)), "max": ms(max), "n": self.n})
+    }
 }
 
 /// The runner: a robot, a policy, a clock and the watchdog.
@@ -630,10 +683,29 @@ mod tests {
     }
 
     #[test]
-    fn percentiles_are_nearest_rank_in_milliseconds() {
-        let samples: Vec<f64> = (1..=200).map(|i| f64::from(i) * 1e-3).collect();
-        let s = summary_ms(&samples);
-        assert_eq!((s["p50"].as_f64(), s["p99"].as_f64(), s["max"].as_f64()), (Some(100.0), Some(198.0), Some(200.0)));
-        assert!(summary_ms(&[])["p50"].is_null());
+    fn percentiles_are_nearest_rank_in_milliseconds_within_half_a_percent() {
+        let mut h = Histogram::default();
+        assert!(h.summary_ms()["p50"].is_null());
+        for i in 1..=200 {
+            h.push(f64::from(i) * 1e-3);
+        }
+        let s = h.summary_ms();
+        let near = |key: &str, want: f64| {
+            let got = s[key].as_f64().unwrap();
+            assert!((got - want).abs() <= 0.005 * want, "{key}: {got} ms, nearest rank {want} ms");
+        };
+        near("p50", 100.0);
+        near("p99", 198.0);
+        assert_eq!((s["max"].as_f64(), s["n"].as_u64()), (Some(200.0), Some(200)));
+        // A million more steps cost no memory: the bins are allocated once.
+        for _ in 0..1_000_000 {
+            h.push(0.5e-3);
+        }
+        assert_eq!(h.bins.len(), HISTOGRAM_BINS);
+        let p50 = h.summary_ms()["p50"].as_f64().unwrap();
+        assert!((p50 - 0.5).abs() < 0.0025, "{p50}");
+        // Beyond the bins' range: the last bin, the max exact.
+        h.push(1e4);
+        assert_eq!(h.summary_ms()["max"].as_f64(), Some(1e7));
     }
 }
