@@ -34,6 +34,47 @@ struct OpenFile {
     writer: mcap::Writer<BufWriter<File>>,
     channels: HashMap<String, u16>,
     message_bytes: u64,
+    /// Length of the file at its last successful flush: where its last whole record ends.
+    synced_len: u64,
+}
+
+/// The end of an MCAP file without a summary: a DataEnd record (no CRC), a Footer record
+/// pointing at no summary, and the closing magic (MCAP spec, "Records": opcodes 0x0F, 0x02).
+const BARE_END: [u8; 9 + 4 + 9 + 20 + 8] = {
+    let mut end = [0u8; 50];
+    end[0] = 0x0F; // DataEnd, content: data_section_crc u32
+    end[1] = 4;
+    end[13] = 0x02; // Footer, content: summary_start u64, summary_offset_start u64, summary_crc u32
+    end[14] = 20;
+    let magic = [0x89, b'M', b'C', b'A', b'P', b'0', b'\r', b'\n'];
+    let mut i = 0;
+    while i < 8 {
+        end[42 + i] = magic[i];
+        i += 1;
+    }
+    end
+};
+
+/// Cuts an unfinished file back to its last whole record at `synced_len` and closes it with
+/// a bare end, so that any MCAP reader reads what was synced and stops without an error;
+/// a file with nothing synced is removed. Best effort: on a full disk the cut frees the
+/// space the end needs, and a file that cannot be mended is left as it is.
+fn cut_back(path: &std::path::Path, synced_len: u64) -> bool {
+    if synced_len == 0 {
+        return std::fs::remove_file(path).is_ok();
+    }
+    let mended = std::fs::OpenOptions::new().write(true).open(path).and_then(|file| {
+        use std::io::{Seek, SeekFrom, Write};
+        file.set_len(synced_len)?;
+        let mut file = file;
+        file.seek(SeekFrom::Start(synced_len))?;
+        file.write_all(&BARE_END)?;
+        file.sync_data()
+    });
+    if let Err(e) = &mended {
+        tracing::warn!(path = %path.display(), "could not close the unfinished recording: {e}");
+    }
+    mended.is_ok()
 }
 
 /// Writes specs and transition batches to a rotating set of MCAP files.
@@ -120,19 +161,30 @@ impl LogWriter {
             File::open(&f.path)
                 .and_then(|file| file.sync_data())
                 .with_context(|| format!("syncing {} to disk", f.path.display()))?;
+            f.synced_len = std::fs::metadata(&f.path).map(|m| m.len()).unwrap_or(f.synced_len);
         }
         Ok(())
     }
 
-    /// Leaves the current file unfinished after a failed write or flush (a full or lost
-    /// disk): nothing more is written to it, what was flushed before stays readable up to
-    /// its last whole chunk, and the next message opens a new file.
+    /// Gives up the current file after a failed write or flush (a full or lost disk):
+    /// nothing more is written to it; it is cut back to what its last flush synced and
+    /// closed so that every MCAP reader reads it without an error (removed if nothing was
+    /// synced), and the next message opens a new file. What was written after that flush is
+    /// not in the file: the caller must take it again (see [`Self::synced_len`]).
     pub fn abandon_current(&mut self) {
         if let Some(f) = self.current.take() {
             // The unwritten tail of the buffer is dropped, not written after a broken chunk.
             let (_file, _unwritten) = f.writer.into_inner().into_parts();
-            self.finished.push(f.path);
+            cut_back(&f.path, f.synced_len);
+            if f.synced_len > 0 {
+                self.finished.push(f.path);
+            }
         }
+    }
+
+    /// Bytes of the current file that its last flush made durable (0 without a file).
+    pub fn synced_len(&self) -> u64 {
+        self.current.as_ref().map_or(0, |f| f.synced_len)
     }
 
     /// Opens a new file with every spec seen so far and syncs it: whether the folder takes
@@ -165,7 +217,15 @@ impl LogWriter {
 
     fn close_current(&mut self) -> anyhow::Result<()> {
         if let Some(mut f) = self.current.take() {
-            f.writer.finish().with_context(|| format!("finishing {}", f.path.display()))?;
+            if let Err(e) = f.writer.finish() {
+                // A summary cut short by a full disk would break the file: end it where it
+                // was last synced instead.
+                let (_file, _unwritten) = f.writer.into_inner().into_parts();
+                if f.synced_len > 0 && cut_back(&f.path, f.synced_len) {
+                    self.finished.push(f.path.clone());
+                }
+                return Err(e).with_context(|| format!("finishing {}", f.path.display()));
+            }
             drop(f.writer);
             self.finished.push(f.path);
         }
@@ -188,7 +248,7 @@ impl LogWriter {
                 .library(concat!("rwm-protocol ", env!("CARGO_PKG_VERSION")))
                 .create(BufWriter::with_capacity(1 << 20, out))
                 .with_context(|| format!("cannot start MCAP file {}", path.display()))?;
-            let mut file = OpenFile { path, writer, channels: HashMap::new(), message_bytes: 0 };
+            let mut file = OpenFile { path, writer, channels: HashMap::new(), message_bytes: 0, synced_len: 0 };
             for (topic, bytes) in &self.specs {
                 write_message(&mut file, topic, RobotSpec::NAME, 0, log_time_ns, log_time_ns, bytes)?;
             }
@@ -226,4 +286,56 @@ fn write_message(
         .with_context(|| format!("writing to {}", file.path.display()))?;
     file.message_bytes += data.len() as u64;
     Ok(())
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use prost::Message;
+
+    fn batch(seq: u64) -> (TransitionBatch, Vec<u8>) {
+        let b = TransitionBatch { actor_id: "a0".into(), seq, count: 1, ..Default::default() };
+        let bytes = b.encode_to_vec();
+        (b, bytes)
+    }
+
+    fn messages(path: &std::path::Path) -> Vec<u32> {
+        let bytes = std::fs::read(path).unwrap();
+        mcap::MessageStream::new(&bytes)
+            .unwrap()
+            .map(|m| m.unwrap())
+            .filter(|m| m.channel.topic == "t")
+            .map(|m| m.sequence)
+            .collect()
+    }
+
+    #[test]
+    fn an_abandoned_file_ends_at_its_last_flush_and_reads_without_error() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut w = LogWriter::new(LogWriterConfig::new(dir.path())).unwrap();
+        for seq in 0..3 {
+            let (b, bytes) = batch(seq);
+            w.write_batch("t", &b, &bytes, 1).unwrap();
+        }
+        w.flush().unwrap();
+        let synced = w.synced_len();
+        assert!(synced > 0);
+        // Written after the flush, then the disk fails: these are not kept.
+        for seq in 3..5 {
+            let (b, bytes) = batch(seq);
+            w.write_batch("t", &b, &bytes, 1).unwrap();
+        }
+        let path = w.current_file().unwrap().to_owned();
+        w.abandon_current();
+        assert_eq!(messages(&path), vec![0, 1, 2], "what the flush synced, every record whole");
+        assert_eq!(std::fs::metadata(&path).unwrap().len(), synced + BARE_END.len() as u64);
+        // A file abandoned before any flush leaves nothing behind.
+        let (b, bytes) = batch(5);
+        w.write_batch("t", &b, &bytes, 1).unwrap();
+        let empty = w.current_file().unwrap().to_owned();
+        w.abandon_current();
+        assert!(!empty.exists(), "{} was removed", empty.display());
+        assert_eq!(w.finish().unwrap(), vec![path]);
+    }
 }
