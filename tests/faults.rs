@@ -373,8 +373,33 @@ fn a_full_disk_holds_the_batches_until_space_is_back() {
     let (outr, errr) = (&seen.recorder_out, &seen.recorder_err);
     assert!(errr.contains("cannot write the recording") && errr.contains("holding"), "it says so: {errr}");
     assert!(last_json(outr)["write_failures"].as_u64().unwrap() >= 1, "{outr}");
-    let data = rwm_protocol::log::read_dataset(&[dir]).unwrap();
+    let data = rwm_protocol::log::read_dataset(&[dir.clone()]).unwrap();
     assert!(data.files.len() >= 2, "the held file and the one after: {:?}", data.files);
+    // Every file reads to its end with a plain MCAP reader (no partial chunk, no empty
+    // file), and holds each batch once over the folder, not only once after rwm's dedupe.
+    let mut raw = Vec::new();
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        let path = entry.unwrap().path();
+        let bytes = std::fs::read(&path).unwrap();
+        let listing: Vec<(String, u64)> = std::fs::read_dir(&dir)
+            .unwrap()
+            .map(|e| e.unwrap())
+            .map(|e| (e.file_name().to_string_lossy().into_owned(), e.metadata().unwrap().len()))
+            .collect();
+        assert!(!bytes.is_empty(), "{} is empty: {listing:?}\n{errr}", path.display());
+        for message in mcap::MessageStream::new(&bytes).unwrap() {
+            let message = message.unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            if message.channel.topic.ends_with("/transitions") {
+                raw.push(message.sequence);
+            }
+        }
+    }
+    raw.sort_unstable();
+    let batches = seen.report["batches_sent"].as_u64().unwrap();
+    assert_eq!(raw, (0..batches as u32).collect::<Vec<_>>(), "each batch once in the folder");
+    // The recorder's summary counts across the hold.
+    let transitions: u64 = data.batches.iter().map(|b| u64::from(b.count)).sum();
+    assert_eq!(last_json(outr)["transitions"].as_u64(), Some(transitions), "{outr}");
 }
 
 #[allow(unsafe_code)]

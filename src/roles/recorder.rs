@@ -73,13 +73,15 @@ const QUEUE_BYTES: usize = 512 << 20;
 const RESUME_EVERY: Duration = Duration::from_secs(1);
 
 /// The MCAP writer and what it has made durable. A write or flush that fails (a full or
-/// lost disk) does not end the recorder: it holds, leaving its file unfinished (readable up
-/// to its last flushed chunk) and confirming nothing more, so that actors keep every batch
-/// it did not sync and resend it; every [`RESUME_EVERY`] it tries a new file, and writes
-/// again once one syncs.
+/// lost disk) does not end the recorder: it holds, cutting its file back to its last sync
+/// (closed, so that any MCAP reader reads it) and confirming nothing more, so that actors
+/// keep every batch it did not sync and resend it; every [`RESUME_EVERY`] it tries a new
+/// file, and writes again once one syncs.
 struct Store {
     writer: LogWriter,
     seqs: Sequences,
+    /// `seqs` as of the last flush that synced: what the folder holds for sure.
+    synced_seqs: Sequences,
     /// Actors with batches written since the last flush.
     unsynced: std::collections::BTreeSet<String>,
     /// Since when the folder takes no writes, and when it was last tried.
@@ -100,10 +102,10 @@ impl Store {
             RESUME_EVERY.as_secs()
         );
         self.writer.abandon_current();
-        // What this recorder saw but did not sync must be taken again when it is resent;
-        // what it did sync the actors' `acked` forgives, and a batch in both files is
-        // read once (by actor, epoch and seq).
-        self.seqs = Sequences::default();
+        // The file is cut back to its last sync: what this recorder wrote after it must be
+        // taken again when it is resent, and what it synced stays counted, so a resent copy
+        // of it is a duplicate (written once) and the counts run on across the hold.
+        self.seqs = self.synced_seqs.clone();
         self.unsynced.clear();
         self.holding = Some((Instant::now(), Instant::now()));
     }
@@ -199,6 +201,7 @@ pub(crate) fn run_until(mut args: RecordArgs, stop: StopFlag) -> anyhow::Result<
     let mut store = Store {
         writer,
         seqs: Sequences::default(),
+        synced_seqs: Sequences::default(),
         unsynced: Default::default(),
         holding: None,
         failures: 0,
@@ -328,6 +331,7 @@ pub(crate) fn run_until(mut args: RecordArgs, stop: StopFlag) -> anyhow::Result<
             match store.writer.flush() {
                 Err(e) => store.fail(&e),
                 Ok(()) => {
+                    store.synced_seqs.clone_from(&store.seqs);
                     // Progress counts only what is on disk: an actor may forget batches below it.
                     let mut p = progress.lock().unwrap_or_else(|p| p.into_inner());
                     for actor in std::mem::take(&mut store.unsynced) {

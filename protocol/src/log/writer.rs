@@ -241,18 +241,34 @@ impl LogWriter {
                 self.config.dir.join(format!("{}-{}-{:04}.mcap", self.config.prefix, self.stamp, self.file_index));
             self.file_index += 1;
             let out = File::create(&path).with_context(|| format!("cannot create {}", path.display()))?;
-            let writer = mcap::WriteOptions::new()
+            let started = mcap::WriteOptions::new()
                 .compression(Some(mcap::Compression::Zstd))
                 .chunk_size(Some(self.config.chunk_bytes))
                 .profile("rwm")
                 .library(concat!("rwm-protocol ", env!("CARGO_PKG_VERSION")))
                 .create(BufWriter::with_capacity(1 << 20, out))
-                .with_context(|| format!("cannot start MCAP file {}", path.display()))?;
-            let mut file = OpenFile { path, writer, channels: HashMap::new(), message_bytes: 0, synced_len: 0 };
-            for (topic, bytes) in &self.specs {
-                write_message(&mut file, topic, RobotSpec::NAME, 0, log_time_ns, log_time_ns, bytes)?;
+                .with_context(|| format!("cannot start MCAP file {}", path.display()))
+                .and_then(|writer| {
+                    let mut file = OpenFile {
+                        path: path.clone(),
+                        writer,
+                        channels: HashMap::new(),
+                        message_bytes: 0,
+                        synced_len: 0,
+                    };
+                    for (topic, bytes) in &self.specs {
+                        write_message(&mut file, topic, RobotSpec::NAME, 0, log_time_ns, log_time_ns, bytes)?;
+                    }
+                    Ok(file)
+                });
+            match started {
+                Ok(file) => self.current = Some(file),
+                Err(e) => {
+                    // A file that could not even start (a full disk) is not left behind empty.
+                    let _ = std::fs::remove_file(&path);
+                    return Err(e);
+                }
             }
-            self.current = Some(file);
         }
         Ok(self.current.as_mut().expect("opened above"))
     }
