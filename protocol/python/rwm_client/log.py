@@ -17,7 +17,7 @@ import os
 import struct
 import warnings
 
-from mcap.exceptions import EndOfFile
+from mcap.exceptions import EndOfFile, RecordLengthLimitExceeded
 from mcap.reader import NonSeekingReader
 
 from . import wire
@@ -48,8 +48,10 @@ def messages(name):
     with open(name, "rb") as f:
         try:
             yield from NonSeekingReader(f).iter_messages(log_time_order=False)
-        except (EndOfFile, struct.error) as e:
-            # A record cut off by the end of the file (struct.error: inside its fixed fields).
+        except (EndOfFile, struct.error, RecordLengthLimitExceeded) as e:
+            # A record cut off by the end of the file (struct.error: inside its fixed fields),
+            # or the chunk a killed recorder was writing: its length is still the writer's
+            # placeholder (2^64 - 1), patched only when the chunk ends.
             warnings.warn(
                 f"{name} ends early ({type(e).__name__}: {e}): read up to its last complete chunk",
                 TruncatedRecording,
