@@ -373,7 +373,7 @@ fn a_full_disk_holds_the_batches_until_space_is_back() {
     let (outr, errr) = (&seen.recorder_out, &seen.recorder_err);
     assert!(errr.contains("cannot write the recording") && errr.contains("holding"), "it says so: {errr}");
     assert!(last_json(outr)["write_failures"].as_u64().unwrap() >= 1, "{outr}");
-    let data = rwm_protocol::log::read_dataset(&[dir.clone()]).unwrap();
+    let data = rwm_protocol::log::read_dataset(std::slice::from_ref(&dir)).unwrap();
     assert!(data.files.len() >= 2, "the held file and the one after: {:?}", data.files);
     // Every file reads to its end with a plain MCAP reader (no partial chunk, no empty
     // file), and holds each batch once over the folder, not only once after rwm's dedupe.

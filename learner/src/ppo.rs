@@ -410,6 +410,16 @@ impl Ppo {
         &self.config
     }
 
+    /// Puts back the policy weights `bytes` (safetensors, as [`Self::save`] writes them):
+    /// what an update that diverged is undone with. The optimizer starts afresh, its moments
+    /// having taken the diverged step.
+    pub fn restore_weights(&mut self, bytes: &[u8]) -> Result<(), PpoError> {
+        rwm_nets::weights::load_safetensors(&mut self.vs, bytes)
+            .map_err(|e| PpoError::Checkpoint { path: "policy weights in memory".into(), message: e.to_string() })?;
+        self.optimizer = nn::Adam::default().build(&self.vs, self.learning_rate)?;
+        Ok(())
+    }
+
     /// The actor-critic.
     pub fn policy(&self) -> &ActorCritic {
         &self.policy

@@ -11,13 +11,19 @@
 //! An episode ends, and the next row of its environment opens a new one, when the row
 //! is terminated or truncated, when the `episode` counter changes, or when `step` does
 //! not follow the last stored step (a lost batch), so a window is always a true,
-//! gap-free piece of one trajectory. When more than `capacity` transitions are held,
-//! the oldest episodes are evicted whole (an episode longer than the capacity on its own
-//! loses its oldest steps instead).
+//! gap-free piece of one trajectory.
+//!
+//! Each actor holds a share of D: when more than `capacity` transitions are held, the
+//! actor holding the most loses its oldest episode whole (its only episode, when it holds
+//! one, loses its oldest steps instead). One actor that floods D therefore evicts its own
+//! data, not the others': of k actors, each keeps all it sent or about capacity / k
+//! transitions. An actor that left (`ReplayBuffer::retire_actor`) closes its episodes
+//! and its data joins one shared pool of departed actors, so the per-actor bookkeeping
+//! lasts only as long as the actor sends while its data stays useful.
 //!
 //! Pure Rust: no tch, no zenoh.
 
-use std::collections::{HashMap, VecDeque};
+use std::collections::{BTreeMap, BTreeSet, HashMap};
 
 use rand::Rng;
 use rwm_protocol::{Contexts, TransitionBatch, PROTOCOL_VERSION};
@@ -172,16 +178,30 @@ impl Episode {
     }
 }
 
+/// Who holds an episode: the actor that sent it, or the pool of actors that left.
+type Owner = Option<String>;
+
+/// One owner's part of D.
+#[derive(Debug, Clone, Default)]
+struct Share {
+    /// Ids of its episodes (the smallest is the oldest).
+    episodes: BTreeSet<u64>,
+    /// Transitions in them.
+    transitions: usize,
+}
+
 /// The replay buffer D.
 #[derive(Debug, Clone)]
 pub struct ReplayBuffer {
     capacity: usize,
     dims: Option<Dims>,
-    /// Oldest first; `episodes[i]` has id `first_id + i`.
-    episodes: VecDeque<Episode>,
-    first_id: u64,
+    /// Every stored episode by id; ids grow with each new episode, so the smallest is the oldest.
+    episodes: BTreeMap<u64, Episode>,
+    next_id: u64,
     /// actor -> env -> id of the episode rows are appended to.
     open: HashMap<String, HashMap<u32, u64>>,
+    /// What each actor (`None`: the actors that left) holds.
+    shares: HashMap<Owner, Share>,
     transitions: usize,
     evicted_total: u64,
 }
@@ -192,9 +212,10 @@ impl ReplayBuffer {
         Self {
             capacity: capacity_transitions.max(1),
             dims: None,
-            episodes: VecDeque::new(),
-            first_id: 0,
+            episodes: BTreeMap::new(),
+            next_id: 0,
             open: HashMap::new(),
+            shares: HashMap::new(),
             transitions: 0,
             evicted_total: 0,
         }
@@ -223,7 +244,35 @@ impl ReplayBuffer {
 
     /// Windows of `len` transitions that [`Self::sample_windows`] can draw from.
     pub fn windows_available(&self, len: usize) -> usize {
-        self.episodes.iter().map(|e| e.windows(len, false)).sum()
+        self.episodes.values().map(|e| e.windows(len, false)).sum()
+    }
+
+    /// Transitions each actor holds (`None`: the actors that left, together).
+    pub(crate) fn shares(&self) -> impl Iterator<Item = (Option<&str>, usize)> {
+        self.shares.iter().map(|(owner, share)| (owner.as_deref(), share.transitions))
+    }
+
+    /// Actors with an open episode or data of their own in D.
+    #[cfg(test)]
+    pub(crate) fn actors(&self) -> usize {
+        let mut ids: BTreeSet<&str> = self.open.keys().map(String::as_str).collect();
+        ids.extend(self.shares.keys().filter_map(|o| o.as_deref()));
+        ids.len()
+    }
+
+    /// `actor` left: its open episodes end (a row it sends later starts a new episode) and
+    /// its data joins the pool of departed actors, which eviction treats as one actor.
+    pub(crate) fn retire_actor(&mut self, actor: &str) {
+        self.open.remove(actor);
+        let Some(share) = self.shares.remove(&Some(actor.to_owned())) else { return };
+        for id in &share.episodes {
+            if let Some(e) = self.episodes.get_mut(id) {
+                e.closed = true;
+            }
+        }
+        let pool = self.shares.entry(None).or_default();
+        pool.transitions += share.transitions;
+        pool.episodes.extend(share.episodes);
     }
 
     /// Appends the rows of `batch`; returns how many were added. `obs_dim`, `act_dim` and
@@ -247,32 +296,41 @@ impl ReplayBuffer {
             None if n > 0 => self.dims = Some(dims),
             None => return Ok(0),
         }
+        if n == 0 {
+            return Ok(0);
+        }
         let d = dims;
+        let owner: Owner = Some(batch.actor_id.clone());
         let open = self.open.entry(batch.actor_id.clone()).or_default();
+        let share = self.shares.entry(owner).or_default();
         for i in 0..n {
             let (env, episode, step) = (batch.env[i], batch.episode[i], batch.step[i]);
             let continues = open
                 .get(&env)
-                .and_then(|&id| id.checked_sub(self.first_id))
-                .and_then(|index| self.episodes.get(index as usize))
+                .and_then(|id| self.episodes.get(id))
                 .is_some_and(|e| !e.closed && e.episode == episode && Some(step) == e.last_step.checked_add(1));
             if !continues {
-                open.insert(env, self.first_id + self.episodes.len() as u64);
-                self.episodes.push_back(Episode {
-                    episode,
-                    last_step: step,
-                    closed: false,
-                    obs: Vec::new(),
-                    action: Vec::new(),
-                    next_obs: Vec::new(),
-                    next_privileged: Vec::new(),
-                    terminated: Vec::new(),
-                    done: Vec::new(),
-                    command: Vec::new(),
-                });
+                let id = self.next_id;
+                self.next_id += 1;
+                open.insert(env, id);
+                share.episodes.insert(id);
+                self.episodes.insert(
+                    id,
+                    Episode {
+                        episode,
+                        last_step: step,
+                        closed: false,
+                        obs: Vec::new(),
+                        action: Vec::new(),
+                        next_obs: Vec::new(),
+                        next_privileged: Vec::new(),
+                        terminated: Vec::new(),
+                        done: Vec::new(),
+                        command: Vec::new(),
+                    },
+                );
             }
-            let Some(index) = open.get(&env).map(|&id| (id - self.first_id) as usize) else { continue };
-            let Some(e) = self.episodes.get_mut(index) else { continue };
+            let Some(e) = open.get(&env).and_then(|id| self.episodes.get_mut(id)) else { continue };
             let rows = |w: usize| i * w..(i + 1) * w;
             e.obs.extend_from_slice(&batch.obs[rows(d.obs)]);
             e.action.extend_from_slice(&batch.action[rows(d.act)]);
@@ -283,10 +341,15 @@ impl ReplayBuffer {
             e.terminated.push(if terminated { 1.0 } else { 0.0 });
             e.done.push(terminated || truncated);
             e.last_step = step;
+            share.transitions += 1;
             if terminated || truncated {
                 e.closed = true;
                 open.remove(&env);
             }
+        }
+        // An actor between episodes keeps no entry: ids that come and go leave nothing behind.
+        if open.is_empty() {
+            self.open.remove(&batch.actor_id);
         }
         self.transitions += n;
         self.evict();
@@ -366,7 +429,7 @@ impl ReplayBuffer {
         }
         let moments = |width: usize, rows: &dyn Fn(&Episode) -> &[f32]| {
             let (mut sum, mut sq) = (vec![0f64; width], vec![0f64; width]);
-            for e in &self.episodes {
+            for e in self.episodes.values() {
                 for row in rows(e).chunks_exact(width.max(1)) {
                     for ((s, q), &x) in sum.iter_mut().zip(sq.iter_mut()).zip(row) {
                         *s += x as f64;
@@ -394,17 +457,18 @@ impl ReplayBuffer {
         rng: &mut R,
     ) -> Result<Vec<(&Episode, usize)>, ReplayError> {
         // cumulative[i] = windows in episodes[..=i]
-        let mut cumulative = Vec::with_capacity(self.episodes.len());
+        let episodes: Vec<&Episode> = self.episodes.values().collect();
+        let mut cumulative = Vec::with_capacity(episodes.len());
         let mut total = 0usize;
-        for e in &self.episodes {
+        for e in &episodes {
             total += e.windows(len, open_end);
             cumulative.push(total);
         }
         if total == 0 {
             return Err(ReplayError::NotEnoughData {
                 len,
-                episodes: self.episodes.len(),
-                longest: self.episodes.iter().map(Episode::len).max().unwrap_or(0),
+                episodes: episodes.len(),
+                longest: episodes.iter().map(|e| e.len()).max().unwrap_or(0),
             });
         }
         let mut out = Vec::with_capacity(count);
@@ -412,31 +476,56 @@ impl ReplayBuffer {
             let u = rng.random_range(0..total);
             let i = cumulative.partition_point(|&c| c <= u);
             let before = if i == 0 { 0 } else { cumulative[i - 1] };
-            out.push((&self.episodes[i], u - before));
+            out.push((episodes[i], u - before));
         }
         Ok(out)
     }
 
-    /// Evicts the oldest episodes while over capacity; an episode that alone exceeds the
-    /// capacity loses its oldest transitions instead.
+    /// Evicts while over capacity, always from the owner holding the most (ties: the one
+    /// whose oldest episode is oldest): its oldest episode goes whole, or, when it holds a
+    /// single episode longer than the excess, that episode loses its oldest transitions.
     fn evict(&mut self) {
         let Some(d) = self.dims else { return };
         while self.transitions > self.capacity {
             let excess = self.transitions - self.capacity;
-            if self.episodes.len() > 1 {
-                if let Some(e) = self.episodes.pop_front() {
-                    self.transitions -= e.len();
-                    self.evicted_total += e.len() as u64;
+            let Some(top) = self
+                .shares
+                .iter()
+                .max_by_key(|(_, s)| (s.transitions, std::cmp::Reverse(s.episodes.first().copied())))
+                .map(|(owner, _)| owner.clone())
+            else {
+                return;
+            };
+            let second = self.shares.iter().filter(|(o, _)| **o != top).map(|(_, s)| s.transitions).max().unwrap_or(0);
+            let Some(share) = self.shares.get_mut(&top) else { return };
+            let Some(&oldest) = share.episodes.first() else { return };
+            let Some(e) = self.episodes.get_mut(&oldest) else { return };
+            if share.episodes.len() == 1 && e.len() > excess {
+                // Down to the next owner's level at most, so that the two then take turns.
+                let n = excess.min(share.transitions.saturating_sub(second).max(1));
+                e.drop_front(n, &d);
+                share.transitions -= n;
+                self.transitions -= n;
+                self.evicted_total += n as u64;
+                continue;
+            }
+            let gone = e.len();
+            self.episodes.remove(&oldest);
+            share.episodes.remove(&oldest);
+            share.transitions -= gone;
+            self.transitions -= gone;
+            self.evicted_total += gone as u64;
+            let owner = top;
+            if let Some(actor) = &owner {
+                if let Some(envs) = self.open.get_mut(actor) {
+                    envs.retain(|_, id| *id != oldest);
+                    if envs.is_empty() {
+                        self.open.remove(actor);
+                    }
                 }
-                let gone = self.first_id;
-                self.first_id += 1;
-                for envs in self.open.values_mut() {
-                    envs.retain(|_, id| *id != gone);
-                }
-            } else if let Some(e) = self.episodes.front_mut() {
-                e.drop_front(excess, &d);
-                self.transitions -= excess;
-                self.evicted_total += excess as u64;
+            }
+            if self.shares.get(&owner).is_some_and(|s| s.episodes.is_empty()) {
+                self.shares.remove(&owner);
             }
         }
     }
@@ -620,6 +709,67 @@ mod tests {
         assert_eq!(buffer.episodes(), 3);
         assert_eq!(buffer.windows_available(6), 0);
         assert_eq!(buffer.windows_available(5), 2);
+    }
+
+    /// `steps` rows of one open episode of `env`, steps `from..from + steps`.
+    fn run(actor: &str, env: u32, episode: u64, from: u32, steps: u32) -> TransitionBatch {
+        let rows: Vec<_> = (from..from + steps).map(|t| (env, episode, t, false, false)).collect();
+        batch(actor, &rows)
+    }
+
+    fn share(buffer: &ReplayBuffer, actor: Option<&str>) -> usize {
+        buffer.shares().find(|(a, _)| *a == actor).map_or(0, |(_, n)| n)
+    }
+
+    /// Regression: eviction took the oldest episodes of any actor, so one actor sending
+    /// fast pushed every other actor's data out of D.
+    #[test]
+    fn a_flooding_actor_evicts_its_own_data_first() {
+        let mut buffer = ReplayBuffer::new(100);
+        buffer.add_batch(&run("quiet", 0, 0, 0, 30), 2, 1, 1).unwrap();
+        // 1,000 transitions in episodes of 10, all after the quiet actor's 30.
+        for episode in 0..100 {
+            let rows: Vec<_> = (0..10).map(|t| (0, episode, t, t == 9, false)).collect();
+            buffer.add_batch(&batch("flood", &rows), 2, 1, 1).unwrap();
+        }
+        assert!(buffer.transitions() <= 100);
+        assert_eq!(share(&buffer, Some("quiet")), 30, "below its share, the quiet actor keeps everything");
+        assert_eq!(share(&buffer, Some("flood")), buffer.transitions() - 30);
+        // The quiet actor's open episode still grows where it was.
+        buffer.add_batch(&run("quiet", 0, 0, 30, 1), 2, 1, 1).unwrap();
+        assert_eq!(buffer.windows_available(31), 1);
+
+        // Past its share, the quiet actor loses only down to the flood's level.
+        buffer.add_batch(&run("quiet", 0, 0, 31, 69), 2, 1, 1).unwrap();
+        let (quiet, flood) = (share(&buffer, Some("quiet")), share(&buffer, Some("flood")));
+        assert!(quiet + flood <= 100 && quiet >= 45 && flood >= 40, "quiet {quiet}, flood {flood}");
+        let mut rng = StdRng::seed_from_u64(5);
+        let w = buffer.sample_windows(100, 5, &mut rng).unwrap();
+        for b in 0..100 {
+            check_window(&w, b);
+        }
+    }
+
+    /// An actor that left keeps its data in D, in the pool of departed actors, and leaves
+    /// no bookkeeping of its own; the pool is evicted like one actor.
+    #[test]
+    fn a_retired_actor_leaves_its_data_to_the_departed_pool() {
+        let mut buffer = ReplayBuffer::new(100);
+        buffer.add_batch(&run("a0", 0, 0, 0, 10), 2, 1, 1).unwrap();
+        buffer.add_batch(&run("gone", 0, 0, 0, 60), 2, 1, 1).unwrap();
+        assert_eq!(buffer.actors(), 2);
+        buffer.retire_actor("gone");
+        assert_eq!(buffer.actors(), 1);
+        assert_eq!((share(&buffer, None), share(&buffer, Some("gone"))), (60, 0));
+        // Its episode is closed: a row it sends later starts a new one.
+        buffer.add_batch(&run("gone", 0, 0, 60, 1), 2, 1, 1).unwrap();
+        assert_eq!((buffer.episodes(), share(&buffer, Some("gone"))), (3, 1));
+        assert_eq!(buffer.windows_available(61), 0);
+        // Over capacity, the pool (the largest holder) loses first.
+        buffer.add_batch(&run("a0", 0, 0, 10, 30), 2, 1, 1).unwrap();
+        assert_eq!(buffer.transitions(), 100);
+        assert_eq!((share(&buffer, Some("a0")), share(&buffer, Some("gone"))), (40, 1), "only the pool lost");
+        assert_eq!(share(&buffer, None), 59);
     }
 
     #[test]

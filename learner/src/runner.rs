@@ -8,17 +8,21 @@
 //! with the clock, and publishes the [`Out`]s that come back.
 //!
 //! One turn of Algorithm 1 (steps 1, 3 and 4 arrive as messages between turns):
-//! 1. *collect*: the actors run pi on the robot; their transitions go into D;
+//! 1. *collect*: the actors run pi on the robot; their transitions go into D, each actor
+//!    under its own key's id and with its own share of D (`runner/actors.rs`);
 //! 2. *world model*: once D holds enough, p trains on windows of D (dual-autoregressive);
 //!    p goes out every `publish_model_every` steps, the first pi after `warmup_model_steps`;
-//! 3. *imagine*: imaginers take start histories from D and roll pi out inside p;
-//! 4. their rollouts come back; stale and malformed ones are dropped and counted;
-//! 5. *policy*: once one fresh rollout per live imaginer is in, PPO updates pi (p trains
-//!    beside it on the second core) and the new pi goes out;
+//! 3. *imagine*: imaginers take start histories from D (requests bounded in size and per
+//!    turn) and roll pi out inside p;
+//! 4. their rollouts come back; stale, malformed and untrusted ones (`runner/trust.rs`)
+//!    are dropped and counted;
+//! 5. *policy*: once one fresh rollout from each of as many imaginers as are live is in,
+//!    PPO updates pi (p trains beside it on the second core) and the new pi goes out; an
+//!    update that diverges is skipped and pi restored;
 //!
 //! then, on the clock: pi is evaluated in the true simulator (the best one is kept for
 //! the final evaluation), a checkpoint is written, metrics are reported.
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -35,11 +39,19 @@ use rand::rngs::StdRng;
 use rand::SeedableRng;
 use rwm_nets::policy::PolicyConfig;
 use rwm_nets::world_model::WorldModelConfig;
+use tch::Tensor;
 
 use crate::policy_eval::{evaluate_policy, EvalError, PolicyEvalConfig, PolicyEvaluation};
-use crate::ppo::{Ppo, PpoConfig, RolloutBatch, UpdateStats};
+use crate::ppo::{Ppo, PpoConfig, PpoError, RolloutBatch, UpdateStats};
 use crate::replay::ReplayBuffer;
 use crate::world_model_training::{TrainConfig, TrainStats, WorldModelTrainer};
+
+mod actors;
+mod trust;
+
+use actors::{actor_of_key, imaginer_of_key, ActorRefusal, Roster, MAX_ACTORS};
+pub use trust::{ImaginerLimits, RolloutRefusal};
+use trust::{RealScale, Refusal, RolloutBounds, TrustCounters, MAX_PENDING_ROLLOUTS};
 
 /// The learner's settings (the `[learner]` section of the cluster configuration).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -129,10 +141,17 @@ const CONFIRM_SEED: u64 = 2_000_003;
 /// folder (one JSON object per line).
 pub const IMAGINATION_VS_REALITY: &str = "imagination_vs_reality.jsonl";
 
-/// At most this many start histories in one context request.
+/// At most this many start histories in one context request (fewer once the learner
+/// knows its imaginers, [`Runner::limit_imaginers`]).
 pub const MAX_CONTEXTS: usize = 65_536;
 /// At most this many floats in one context reply (256 MB).
 pub(crate) const MAX_CONTEXT_FLOATS: usize = 64 << 20;
+/// At most this many context requests are answered between two turns: a flood of
+/// requests (each a few bytes, or none) waits in the process's bounded queue instead of
+/// holding up training.
+pub(crate) const MAX_CONTEXT_REQUESTS_PER_TURN: usize = 64;
+/// Start histories are sampled between two turns up to this many largest requests' worth.
+const CONTEXT_REQUESTS_SAMPLED_PER_TURN: usize = 4;
 
 /// Judges a policy in the true simulator.
 pub trait PolicyEvaluator: Send {
@@ -202,9 +221,21 @@ struct Intake {
     window: u64,
     bad: u64,
     last_bad_log: Option<f64>,
+    /// Batches of another spec, by actor (at most [`MAX_ACTORS`] actors named).
     refused: BTreeMap<String, u64>,
-    /// When each actor was last heard from.
-    heard: BTreeMap<String, f64>,
+    /// Batches of another spec from actors beyond those named in `refused`.
+    refused_unnamed: u64,
+    /// The actors the learner keeps state for.
+    roster: Roster,
+}
+
+/// Context requests answered since the last turn, against [`MAX_CONTEXT_REQUESTS_PER_TURN`]
+/// and [`CONTEXT_REQUESTS_SAMPLED_PER_TURN`].
+#[derive(Debug, Default)]
+struct ContextTurn {
+    requests: usize,
+    /// Start histories sampled.
+    histories: usize,
 }
 
 /// The last results, for the metrics.
@@ -286,6 +317,9 @@ pub struct Runner {
     checkpoint_dir: PathBuf,
     resumed_from: Option<PathBuf>,
     live_imaginers: usize,
+    /// Most start histories per request (the cluster's imaginers', else [`MAX_CONTEXTS`]).
+    max_contexts: usize,
+    context_turn: ContextTurn,
     model_steps_beside_ppo: u64,
     intake: Intake,
     latest: Latest,
@@ -320,6 +354,8 @@ impl Runner {
             checkpoint_dir: checkpoint_dir.to_owned(),
             resumed_from,
             live_imaginers: 0,
+            max_contexts: MAX_CONTEXTS,
+            context_turn: ContextTurn::default(),
             model_steps_beside_ppo: 0,
             intake: Intake::default(),
             latest: Latest::default(),
@@ -351,6 +387,19 @@ impl Runner {
         self.intake.ingested
     }
 
+    /// Transition batches refused before their contents were looked at, for `why`.
+    #[cfg(test)]
+    pub(crate) fn actor_refusals(&self, why: ActorRefusal) -> u64 {
+        self.intake.roster.refused.get(&why).copied().unwrap_or(0)
+    }
+
+    /// Tells what the cluster's imaginers are configured to ask for and send: context
+    /// requests and rollouts beyond it are refused, naming the settings.
+    pub fn limit_imaginers(&mut self, limits: ImaginerLimits) {
+        self.max_contexts = limits.histories_per_request.clamp(1, MAX_CONTEXTS);
+        self.mbpo.limit_imaginers(limits);
+    }
+
     /// The weights to publish right away: a resumed runner's current versions, so that late
     /// joiners get the same versions as before the restart.
     pub fn republish(&self) -> anyhow::Result<Vec<Out>> {
@@ -373,14 +422,30 @@ impl Runner {
         }
     }
 
-    /// Step 1: a transition batch that arrived on `key`. Batches that do not decode, do not
-    /// fit the cluster's spec or hold non-finite values are counted and dropped.
+    /// Step 1: a transition batch that arrived on `key`. Batches that do not decode, name
+    /// another actor than the key's, come from an actor beyond the ones the learner tracks
+    /// (`actors::MAX_ACTORS`), do not fit the cluster's spec or hold non-finite values are
+    /// counted and dropped.
     pub fn on_transitions(&mut self, key: &str, bytes: &[u8], now: f64) -> Vec<Out> {
         match TransitionBatch::from_bytes(bytes) {
             // A resend is for recorders that missed it; this learner trained on it live or
             // gets it from the recording when it restarts.
             Ok(batch) if batch.resent => Vec::new(),
-            Ok(batch) => self.admit(key, &batch, now),
+            Ok(batch) => {
+                // A key that names no actor is a direct caller's (tests, tools): its payload
+                // names the actor.
+                if actor_of_key(key).is_some_and(|id| id != batch.actor_id) {
+                    return self.refuse_actor(key, ActorRefusal::ActorId, now);
+                }
+                if let Err(why) = self.intake.roster.check(&batch.actor_id) {
+                    return self.refuse_actor(key, why, now);
+                }
+                let (out, taken) = self.admit(key, &batch, now);
+                if taken {
+                    self.intake.roster.hear(&batch.actor_id, now);
+                }
+                out
+            }
             Err(e) => {
                 self.count_bad(key, &e, now);
                 Vec::new()
@@ -388,60 +453,106 @@ impl Runner {
         }
     }
 
+    fn refuse_actor(&mut self, key: &str, why: ActorRefusal, now: f64) -> Vec<Out> {
+        self.intake.roster.refuse(why);
+        self.count_bad(key, &why, now);
+        Vec::new()
+    }
+
+    /// An actor left (its liveliness token went): the learner forgets it; its data stay
+    /// in D among the departed actors'.
+    pub fn actor_left(&mut self, actor: &str) {
+        if self.intake.roster.forget(actor) {
+            self.mbpo.replay.retire_actor(actor);
+        }
+    }
+
     /// Refills D from recorded transitions (a restarted learner reads its run's MCAP files),
     /// with the same checks as [`Runner::on_transitions`]: batches of another spec are
-    /// skipped, malformed ones counted. Returns the transitions added.
+    /// skipped, malformed ones counted. Returns the transitions added. The recorded actors
+    /// are not live ones: their data join the departed actors' share of D.
     pub fn refill(&mut self, dataset: &Dataset) -> usize {
         let before = self.intake.ingested;
+        let mut actors = BTreeSet::new();
         for batch in &dataset.batches {
             if batch.spec_digest == self.digest {
                 self.admit("replay refill", batch, 0.0);
+                actors.insert(batch.actor_id.as_str());
             }
+        }
+        for actor in actors {
+            self.mbpo.replay.retire_actor(actor);
         }
         // Recorded transitions are not this run's intake rate.
         self.intake.window = 0;
         (self.intake.ingested - before) as usize
     }
 
-    fn admit(&mut self, key: &str, batch: &TransitionBatch, now: f64) -> Vec<Out> {
+    /// Checks `batch` and takes it into D; also says whether it was taken.
+    fn admit(&mut self, key: &str, batch: &TransitionBatch, now: f64) -> (Vec<Out>, bool) {
         if batch.spec_digest != self.digest {
-            let n = self.intake.refused.entry(batch.actor_id.clone()).or_default();
-            *n += 1;
-            return if *n == 1 { vec![Out::Refused(batch.actor_id.clone())] } else { Vec::new() };
+            return (self.refuse_spec(&batch.actor_id), false);
         }
         if let Err(e) = batch.check_against(&self.spec) {
             self.count_bad(key, &e, now);
-            return Vec::new();
+            return (Vec::new(), false);
         }
         if !batch.all_finite() {
             self.count_bad(key, &"a transition batch with NaN or infinite values", now);
-            return Vec::new();
+            return (Vec::new(), false);
         }
         if self.cfg.ingest_only {
             self.intake.ingested += batch.count as u64;
             self.intake.window += batch.count as u64;
-            self.intake.heard.insert(batch.actor_id.clone(), now);
-            return Vec::new();
+            return (Vec::new(), true);
         }
         match self.mbpo.add_transitions(batch) {
             Ok(n) => {
                 self.intake.ingested += n as u64;
                 self.intake.window += n as u64;
-                self.intake.heard.insert(batch.actor_id.clone(), now);
+                (Vec::new(), true)
             }
-            Err(e) => self.count_bad(key, &e, now),
+            Err(e) => {
+                self.count_bad(key, &e, now);
+                (Vec::new(), false)
+            }
         }
-        Vec::new()
     }
 
-    /// Step 4: a rollout that arrived on `key`; stale ones are counted by the core,
-    /// malformed ones here.
+    /// Counts a batch of another spec; the first one of an actor is told (the shell asks
+    /// the actor's spec to say how it differs), for at most [`MAX_ACTORS`] actors.
+    fn refuse_spec(&mut self, actor: &str) -> Vec<Out> {
+        if let Some(n) = self.intake.refused.get_mut(actor) {
+            *n += 1;
+            return Vec::new();
+        }
+        if self.intake.refused.len() >= MAX_ACTORS {
+            self.intake.refused_unnamed += 1;
+            return Vec::new();
+        }
+        self.intake.refused.insert(actor.to_owned(), 1);
+        vec![Out::Refused(actor.to_owned())]
+    }
+
+    /// Step 4: a rollout that arrived on `key` (`.../imaginer/<id>/rollouts` names the
+    /// imaginer; another key is the imaginer's id itself); stale and untrusted ones are
+    /// counted by the core, and malformed and untrusted ones here as bad messages.
     pub fn on_rollout(&mut self, key: &str, bytes: &[u8], now: f64) -> RolloutVerdict {
         match Rollout::from_bytes(bytes) {
             Ok(r) => {
-                let verdict = self.mbpo.add_rollout(r);
-                if verdict == RolloutVerdict::Invalid {
-                    self.count_bad(key, &"a rollout whose columns do not fit the policy", now);
+                let verdict = self.mbpo.add_rollout_of(imaginer_of_key(key), r);
+                match verdict {
+                    RolloutVerdict::Invalid => {
+                        self.count_bad(key, &"a rollout whose columns do not fit the policy", now)
+                    }
+                    // A second rollout for one policy version is an imaginer that waited
+                    // long enough for the next policy (`imaginers.policy_wait_s`), not a
+                    // bad message.
+                    RolloutVerdict::Refused(why) if why != RolloutRefusal::OverShare => {
+                        let what = self.mbpo.last_refusal().map_or_else(|| why.to_string(), |r| r.to_string());
+                        self.count_bad(key, &what, now)
+                    }
+                    _ => {}
                 }
                 verdict
             }
@@ -454,11 +565,25 @@ impl Runner {
 
     /// Step 3: the reply to a `replay/contexts` request (its payload, if it had one).
     /// History 0 asks for the learner's own M; another M is refused, naming the setting.
+    /// Ask [`Runner::may_answer_contexts`] first: requests are answered in a bounded
+    /// number and size between two turns.
     pub fn on_context_request(&mut self, payload: Option<&[u8]>) -> Result<Contexts, String> {
         let t = Instant::now();
+        self.context_turn.requests += 1;
         let reply = self.contexts(payload);
+        if let Ok(c) = &reply {
+            self.context_turn.histories += c.count as usize;
+        }
         self.busy.contexts += t.elapsed().as_secs_f64();
         reply
+    }
+
+    /// Whether another context request may be answered before the next turn: at most
+    /// [`MAX_CONTEXT_REQUESTS_PER_TURN`] requests, and start histories up to four of the
+    /// largest requests allowed, so that a flood of requests cannot hold up training.
+    pub fn may_answer_contexts(&self) -> bool {
+        self.context_turn.requests < MAX_CONTEXT_REQUESTS_PER_TURN
+            && self.context_turn.histories < CONTEXT_REQUESTS_SAMPLED_PER_TURN.saturating_mul(self.max_contexts)
     }
 
     fn contexts(&mut self, payload: Option<&[u8]>) -> Result<Contexts, String> {
@@ -477,12 +602,14 @@ impl Runner {
         };
         let count = req.count as usize;
         let width = self.spec.obs_dim() + self.spec.act_dim() + self.spec.priv_dim();
-        if count == 0
-            || count > MAX_CONTEXTS
-            || count.saturating_mul(history).saturating_mul(width) > MAX_CONTEXT_FLOATS
-        {
+        let most = self.max_contexts;
+        if count == 0 || count > most || count.saturating_mul(history).saturating_mul(width) > MAX_CONTEXT_FLOATS {
+            let whose = match most < MAX_CONTEXTS {
+                true => "what this cluster's imaginers use (imaginers.envs and a quarter more)",
+                false => "the learner's limit",
+            };
             return Err(format!(
-                "{count} start histories of {history} steps were asked for: between 1 and {MAX_CONTEXTS}, and at most \
+                "{count} start histories of {history} steps were asked for: between 1 and {most}, {whose}, and at most \
                  {MAX_CONTEXT_FLOATS} floats in all"
             ));
         }
@@ -502,6 +629,11 @@ impl Runner {
     pub fn turn(&mut self, now: f64) -> anyhow::Result<(Vec<Out>, bool)> {
         let mut out = Vec::new();
         let mut trained = false;
+        self.context_turn = ContextTurn::default();
+        for actor in self.intake.roster.forget_idle(now) {
+            tracing::info!(actor, "forgetting an actor silent for {} s; its data stay in D", actors::ACTOR_IDLE_S);
+            self.mbpo.replay.retire_actor(&actor);
+        }
         if !self.cfg.ingest_only {
             // Step 5: PPO on the fresh rollouts, the world model training beside it.
             if self.mbpo.update_due() {
@@ -637,7 +769,21 @@ impl Runner {
             "imagined_transitions": c.imagined_transitions, "checkpoint": checkpoint,
             "last_eval_score": self.latest.eval.as_ref().map(|(_, e)| e.score),
             "best_eval_score": self.latest.best_score,
+            "trust": self.trust_summary(),
         }))
+    }
+
+    /// What was refused or skipped, by reason, and who holds D (the summary's `trust`).
+    pub(crate) fn trust_summary(&self) -> serde_json::Value {
+        let t = self.mbpo.trust();
+        let r = &self.intake.roster;
+        let shares: BTreeMap<&str, usize> =
+            self.mbpo.replay().shares().map(|(actor, n)| (actor.unwrap_or("(departed)"), n)).collect();
+        serde_json::json!({
+            "rollouts_refused": t.rollouts_refused, "updates_skipped": t.updates_skipped,
+            "transitions_refused": r.refused, "refused_unnamed_actors": self.intake.refused_unnamed,
+            "actors_tracked": r.len(), "actors_forgotten": r.forgotten, "replay_by_actor": shares,
+        })
     }
 
     /// The metrics report at `now`.
@@ -645,7 +791,7 @@ impl Runner {
         let span = (now - self.schedule.last_report).max(1e-3);
         self.schedule.last_report = now;
         let rate = std::mem::take(&mut self.intake.window) as f64 / span;
-        let active = self.intake.heard.values().filter(|&&t| now - t < 5.0).count();
+        let active = self.intake.roster.active(now);
         let c = self.mbpo.counters().clone();
         let b = std::mem::take(&mut self.busy);
         let mut v: Vec<(String, f64)> = [
@@ -653,7 +799,7 @@ impl Runner {
             (names::INGESTED, self.intake.ingested as f64),
             (names::ACTORS, active as f64),
             (names::BAD_MESSAGES, self.intake.bad as f64),
-            (names::REFUSED, self.intake.refused.values().sum::<u64>() as f64),
+            (names::REFUSED, (self.intake.refused.values().sum::<u64>() + self.intake.refused_unnamed) as f64),
             (names::REPLAY_TRANSITIONS, self.mbpo.replay().transitions() as f64),
             (names::LEARNER_POLICY_VERSION, c.policy_version as f64),
             (names::LEARNER_MODEL_VERSION, c.model_version as f64),
@@ -816,6 +962,8 @@ pub enum RolloutVerdict {
     Stale,
     /// Its shape does not fit the policy: dropped.
     Invalid,
+    /// Well-formed but beyond what an honest imaginer sends, or over its share: dropped.
+    Refused(RolloutRefusal),
 }
 
 /// Counters that survive a restart (the checkpoint manifest).
@@ -854,12 +1002,31 @@ pub struct Mbpo {
     replay: ReplayBuffer,
     trainer: WorldModelTrainer,
     ppo: Ppo,
-    pending: Vec<Rollout>,
+    /// Rollouts waiting for an update, with the imaginer that sent each.
+    pending: Vec<(String, Rollout)>,
     counters: Counters,
     rng: StdRng,
     live_imaginers: Option<usize>,
     /// Model training steps when p was last published.
     published_at_step: u64,
+    /// dt x sum_i |w_i| of the cluster's task (`None`: a task this learner cannot build).
+    task_reward_scale: Option<f64>,
+    /// The largest magnitudes of the real transitions taken in.
+    real_scale: RealScale,
+    imaginer_limits: Option<ImaginerLimits>,
+    /// The policies of the last `max_policy_lag` versions before the current one, to check
+    /// the rollouts they made (empty while the lag is 0).
+    earlier_policies: VecDeque<EarlierPolicy>,
+    trust: TrustCounters,
+    /// What the last refused rollout had wrong.
+    last_refusal: Option<Refusal>,
+}
+
+/// A published policy kept to check the rollouts made with it after a newer one went out.
+struct EarlierPolicy {
+    version: u64,
+    _vs: tch::nn::VarStore,
+    policy: ActorCritic,
 }
 
 impl Mbpo {
@@ -878,6 +1045,10 @@ impl Mbpo {
         policy.init_std = cfg.policy_init_std;
         policy.actor_output_gain = cfg.policy_output_gain;
         let ppo = Ppo::new(&policy, &cfg.ppo, device)?;
+        // The scale of one step's reward: every term at magnitude 1 (trust.rs).
+        let task_reward_scale = rwm_actors::task_for_spec(spec)
+            .ok()
+            .map(|task| task.dt() * task.reward_terms().iter().map(|t| f64::from(t.weight.abs())).sum::<f64>());
         Ok(Mbpo {
             replay: ReplayBuffer::new(cfg.replay_capacity),
             rng: StdRng::seed_from_u64(cfg.seed),
@@ -889,7 +1060,28 @@ impl Mbpo {
             counters: Counters::default(),
             live_imaginers: None,
             published_at_step: 0,
+            task_reward_scale,
+            real_scale: RealScale::default(),
+            imaginer_limits: None,
+            earlier_policies: VecDeque::new(),
+            trust: TrustCounters::default(),
+            last_refusal: None,
         })
+    }
+
+    /// What was refused or skipped.
+    pub(crate) fn trust(&self) -> &TrustCounters {
+        &self.trust
+    }
+
+    /// Tells what the cluster's imaginers make: larger rollouts are refused.
+    pub(crate) fn limit_imaginers(&mut self, limits: ImaginerLimits) {
+        self.imaginer_limits = Some(limits);
+    }
+
+    /// The ranges a rollout must keep now (they widen with the real data's).
+    pub(crate) fn rollout_bounds(&self) -> RolloutBounds {
+        RolloutBounds::new(self.task_reward_scale, &self.real_scale, self.imaginer_limits.as_ref())
     }
 
     /// The settings.
@@ -924,6 +1116,9 @@ impl Mbpo {
     pub fn add_transitions(&mut self, batch: &TransitionBatch) -> anyhow::Result<usize> {
         let n = self.replay.add_batch(batch, self.spec.obs_dim(), self.spec.act_dim(), self.spec.priv_dim())?;
         self.counters.real_transitions += n as u64;
+        if batch.all_finite() {
+            self.real_scale.observe(batch);
+        }
         Ok(n)
     }
 
@@ -1005,9 +1200,27 @@ impl Mbpo {
         self.counters.policy_version += 1;
         let oldest = self.counters.policy_version.saturating_sub(self.cfg.max_policy_lag);
         let before = self.pending.len();
-        self.pending.retain(|r| r.policy_version >= oldest);
+        self.pending.retain(|(_, r)| r.policy_version >= oldest);
         self.counters.stale_rollouts += (before - self.pending.len()) as u64;
-        self.policy_weights()
+        let weights = self.policy_weights()?;
+        if self.cfg.max_policy_lag > 0 {
+            // Rollouts of this version may still come once a newer one is out.
+            let cfg = PolicyConfig::from_json(&weights.architecture_json)?;
+            let mut vs = tch::nn::VarStore::new(self.ppo.device());
+            let policy = ActorCritic::new(&vs.root(), &cfg);
+            rwm_nets::weights::load_safetensors(&mut vs, &weights.safetensors)?;
+            self.earlier_policies.push_back(EarlierPolicy { version: weights.version, _vs: vs, policy });
+            self.earlier_policies.retain(|p| p.version >= oldest);
+        }
+        Ok(weights)
+    }
+
+    /// The policy of `version`, to check its rollouts: the current one, or one kept.
+    fn policy_of(&self, version: u64) -> Option<&ActorCritic> {
+        match version == self.counters.policy_version {
+            true => Some(self.ppo.policy()),
+            false => self.earlier_policies.iter().find(|p| p.version == version).map(|p| &p.policy),
+        }
     }
 
     /// The current policy weights message.
@@ -1023,13 +1236,23 @@ impl Mbpo {
         Ok(c)
     }
 
-    /// Step 4: an imagined rollout from an imaginer (stale when older than
-    /// `max_policy_lag` versions).
+    /// Step 4: an imagined rollout from the imaginer it names; see [`Self::add_rollout_of`].
     pub fn add_rollout(&mut self, rollout: Rollout) -> RolloutVerdict {
+        let imaginer = rollout.imaginer_id.clone();
+        self.add_rollout_of(&imaginer, rollout)
+    }
+
+    /// Step 4: an imagined rollout from `imaginer` (stale when older than `max_policy_lag`
+    /// versions): it must fit the policy, keep the bounds of `runner/trust.rs` and be the
+    /// first of its imaginer for its policy version.
+    pub fn add_rollout_of(&mut self, imaginer: &str, rollout: Rollout) -> RolloutVerdict {
         let current = self.counters.policy_version;
+        // A lagged version this learner does not hold (made before a restart) cannot be
+        // checked: it is as stale as an older one.
         if current == 0
             || rollout.policy_version > current
             || rollout.policy_version + self.cfg.max_policy_lag < current
+            || self.policy_of(rollout.policy_version).is_none()
         {
             self.counters.stale_rollouts += 1;
             return RolloutVerdict::Stale;
@@ -1037,8 +1260,45 @@ impl Mbpo {
         if !self.fits(&rollout) {
             return RolloutVerdict::Invalid;
         }
-        self.pending.push(rollout);
-        RolloutVerdict::Accepted
+        match self.trusted(imaginer, &rollout) {
+            Ok(()) => {
+                self.pending.push((imaginer.to_owned(), rollout));
+                RolloutVerdict::Accepted
+            }
+            Err(refusal) => {
+                let why = refusal.why;
+                self.trust.refuse(why);
+                self.last_refusal = Some(refusal);
+                RolloutVerdict::Refused(why)
+            }
+        }
+    }
+
+    /// What the last refused rollout had wrong, values included.
+    pub(crate) fn last_refusal(&self) -> Option<&Refusal> {
+        self.last_refusal.as_ref()
+    }
+
+    /// The checks of `runner/trust.rs`, cheapest first; the policy's outputs are recomputed last.
+    fn trusted(&self, imaginer: &str, r: &Rollout) -> Result<(), Refusal> {
+        if !r.imaginer_id.is_empty() && r.imaginer_id != imaginer {
+            let detail = format!("the payload names {:?}, the key {imaginer:?}", r.imaginer_id);
+            return Err(Refusal::new(RolloutRefusal::ImaginerId, detail));
+        }
+        if self.pending.iter().any(|(id, p)| id == imaginer && p.policy_version == r.policy_version) {
+            let detail = format!("imaginer {imaginer:?} has a rollout of policy {} waiting", r.policy_version);
+            return Err(Refusal::new(RolloutRefusal::OverShare, detail));
+        }
+        if self.pending.len() >= MAX_PENDING_ROLLOUTS {
+            let detail = format!("{MAX_PENDING_ROLLOUTS} rollouts wait for an update already");
+            return Err(Refusal::new(RolloutRefusal::OverShare, detail));
+        }
+        self.rollout_bounds().check_ranges(r)?;
+        let Some(policy) = self.policy_of(r.policy_version) else {
+            let detail = format!("policy version {} is not held", r.policy_version);
+            return Err(Refusal::new(RolloutRefusal::Unverified, detail));
+        };
+        trust::check_against_policy(r, policy)
     }
 
     /// Whether every column of `r` has its `[T, E, ...]` length, its values are finite, and
@@ -1061,13 +1321,14 @@ impl Mbpo {
         let finite = |v: &[f32]| v.iter().all(|x| x.is_finite());
         n > 0
             && lengths.iter().all(|(got, want)| got == want)
-            && self.pending.first().is_none_or(|first| first.steps == r.steps)
+            && self.pending.first().is_none_or(|(_, first)| first.steps == r.steps)
             && [&r.policy_obs, &r.action, &r.log_prob, &r.value, &r.reward, &r.timeout_value].iter().all(|v| finite(v))
     }
 
     /// Tells how many imaginers are alive: an update then needs one fresh rollout per live
     /// imaginer, at most [`MbpoConfig::rollouts_per_update`], so that a pool that lost a
     /// worker (each worker makes one rollout per policy version) goes on without waiting.
+    /// The rollouts of one update come from as many different imaginers.
     pub fn set_live_imaginers(&mut self, count: usize) {
         self.live_imaginers = Some(count);
     }
@@ -1078,27 +1339,94 @@ impl Mbpo {
         self.live_imaginers.map_or(wanted, |live| wanted.min(live.max(1)))
     }
 
-    /// Whether enough fresh rollouts are in for a PPO update.
+    /// Whether fresh rollouts from enough different imaginers are in for a PPO update.
     pub(crate) fn update_due(&self) -> bool {
-        self.pending.len() >= self.rollouts_needed()
+        let imaginers: BTreeSet<&str> = self.pending.iter().map(|(id, _)| id.as_str()).collect();
+        imaginers.len() >= self.rollouts_needed()
     }
 
     /// Step 5: PPO on the pending rollouts; the caller publishes [`Self::publish_policy`].
+    /// An update that diverges is skipped (`None`), the policy as it was before.
     pub fn update_policy(&mut self) -> anyhow::Result<Option<(UpdateStats, RolloutSummary)>> {
         let Some((batch, summary)) = self.take_due_batch()? else {
             return Ok(None);
         };
-        let stats = self.ppo.update(&batch)?;
-        self.count_update(batch.len());
-        Ok(Some((stats, summary)))
+        let before = self.ppo.weights_bytes()?;
+        let result = self.ppo.update(&batch);
+        Ok(self.settle_update(result, &batch, &before)?.map(|stats| (stats, summary)))
     }
 
-    /// The pending rollouts as one PPO batch with their averages, if an update is due.
+    /// The outcome of a PPO update on `batch` that started from the weights `before`: a
+    /// finite one is counted; a non-finite loss, or a policy whose outputs are no longer
+    /// finite, is skipped and counted, and the policy restored, so that no input makes the
+    /// learner stop. Other errors are the learner's own and returned.
+    fn settle_update(
+        &mut self,
+        result: Result<UpdateStats, PpoError>,
+        batch: &RolloutBatch,
+        before: &[u8],
+    ) -> anyhow::Result<Option<UpdateStats>> {
+        let why = match result {
+            Ok(stats) if self.policy_is_finite(batch) => {
+                self.count_update(batch.len());
+                return Ok(Some(stats));
+            }
+            Ok(_) => "the updated policy's outputs are not finite".to_owned(),
+            Err(e @ PpoError::NonFinite { .. }) => e.to_string(),
+            Err(e) => return Err(e.into()),
+        };
+        self.trust.updates_skipped += 1;
+        self.restore_policy(before).context("restoring the policy after a diverged PPO update")?;
+        tracing::warn!(
+            "skipped a PPO update ({} so far): {why}; policy version {} stays as it was",
+            self.trust.updates_skipped,
+            self.counters.policy_version
+        );
+        Ok(None)
+    }
+
+    /// Whether the policy's mean, log-probabilities and values are finite on (the start of)
+    /// `batch`: a NaN in any weight shows in every output.
+    fn policy_is_finite(&self, batch: &RolloutBatch) -> bool {
+        let rows = batch.len().min(1024);
+        let device = self.ppo.device();
+        let obs =
+            Tensor::from_slice(&batch.policy_obs[..rows * batch.obs_dim]).view([rows as i64, batch.obs_dim as i64]);
+        let actions =
+            Tensor::from_slice(&batch.actions[..rows * batch.act_dim]).view([rows as i64, batch.act_dim as i64]);
+        tch::no_grad(|| {
+            let e = self.ppo.policy().evaluate(&obs.to(device), &actions.to(device));
+            [&e.mean, &e.log_prob, &e.value, &self.ppo.policy().std()]
+                .iter()
+                .all(|t| t.isfinite().all().to_kind(tch::Kind::Int64).int64_value(&[]) == 1)
+        })
+    }
+
+    /// Puts the policy weights `bytes` back (the optimizer's moments start from zero, as
+    /// after a restart).
+    fn restore_policy(&mut self, bytes: &[u8]) -> anyhow::Result<()> {
+        self.ppo.restore_weights(bytes)?;
+        Ok(())
+    }
+
+    /// The rollouts of the next update as one PPO batch with their averages, if an update
+    /// is due: the first pending rollout of each imaginer, as many as the update needs
+    /// (the others wait for the next update, or go stale).
     fn take_due_batch(&mut self) -> anyhow::Result<Option<(RolloutBatch, RolloutSummary)>> {
         if !self.update_due() {
             return Ok(None);
         }
-        let rollouts = std::mem::take(&mut self.pending);
+        let needed = self.rollouts_needed();
+        let mut imaginers = BTreeSet::new();
+        let (mut rollouts, mut rest) = (Vec::new(), Vec::new());
+        for (id, r) in std::mem::take(&mut self.pending) {
+            if rollouts.len() < needed && imaginers.insert(id.clone()) {
+                rollouts.push(r);
+            } else {
+                rest.push((id, r));
+            }
+        }
+        self.pending = rest;
         let batch = self.to_batch(&rollouts)?;
         let summary = RolloutSummary {
             mean_reward: batch.rewards.iter().map(|&r| r as f64).sum::<f64>() / batch.rewards.len().max(1) as f64,
@@ -1129,23 +1457,25 @@ impl Mbpo {
             return Ok((None, Vec::new()));
         };
         let trains = self.prepare_model_training()?;
+        let before = self.ppo.weights_bytes()?;
         let Mbpo { ppo, trainer, replay, rng, cfg, .. } = self;
-        let (stats, model_steps) = std::thread::scope(|scope| -> anyhow::Result<_> {
+        let (result, model_steps) = std::thread::scope(|scope| -> anyhow::Result<_> {
             let update = scope.spawn(|| ppo.update(&batch));
             let mut steps = Vec::new();
             while trains && steps.len() < max_model_steps && !update.is_finished() {
                 let windows = replay.sample_windows(cfg.world_model.batch, cfg.world_model.window_len(), rng)?;
                 steps.push(trainer.train_step(&windows)?);
             }
-            let stats = update.join().map_err(|_| anyhow::anyhow!("the PPO update thread panicked"))??;
-            Ok((stats, steps))
+            let result = update.join().map_err(|_| anyhow::anyhow!("the PPO update thread panicked"))?;
+            Ok((result, steps))
         })?;
-        self.count_update(batch.len());
-        Ok((Some((stats, summary)), model_steps))
+        let update = self.settle_update(result, &batch, &before)?.map(|stats| (stats, summary));
+        Ok((update, model_steps))
     }
 
     /// Rollouts side by side: `[T, E1 + E2 + ..., ...]` (all have the same T).
     fn to_batch(&self, rollouts: &[Rollout]) -> anyhow::Result<RolloutBatch> {
+        anyhow::ensure!(!rollouts.is_empty(), "no rollouts to train on");
         let (p, a) = (self.spec.policy_obs_dim(), self.spec.act_dim());
         let steps = rollouts[0].steps as usize;
         anyhow::ensure!(rollouts.iter().all(|r| r.steps as usize == steps), "rollouts of different lengths");

@@ -2,16 +2,18 @@
 //! `rwm_learner::runner::Runner` (which holds Algorithm 1 and its schedule).
 //!
 //! In (zenoh callbacks -> queues bounded in bytes -> this loop -> the runner): transition batches
-//! from every actor, rollouts from every imaginer, `replay/contexts` queries, imaginer
-//! liveliness. Out (what the runner returns -> zenoh): `weights/world_model` and
-//! `weights/policy` (versioned, Block congestion control), metrics, and the
-//! `cluster/spec` queryable so that mismatching actors are refused at start.
+//! from every actor, rollouts from every imaginer, `replay/contexts` queries (bounded in
+//! number too, and answered a bounded number per turn), imaginer and actor liveliness.
+//! Out (what the runner returns -> zenoh): `weights/world_model` and `weights/policy`
+//! (versioned, Block congestion control), metrics, and the `cluster/spec` queryable so
+//! that mismatching actors are refused at start. Nothing the loop does waits on another
+//! process: the spec of a refused actor is asked for on a thread of its own.
 use std::collections::BTreeSet;
 use std::path::PathBuf;
-use std::sync::{Arc, Mutex};
+use std::sync::{mpsc, Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use rwm_learner::runner::{LearnerConfig, Out, Runner, TrueSimulator};
+use rwm_learner::runner::{ImaginerLimits, LearnerConfig, Out, Runner, TrueSimulator};
 use rwm_nets::device::DeviceChoice;
 use rwm_protocol::spec::mismatch;
 use rwm_protocol::{session, Role, Wire};
@@ -27,6 +29,14 @@ use crate::shell::{declare_alive, default_id, query_spec, ClusterRobotArgs, Metr
 const QUEUE_BYTES: usize = 512 << 20;
 /// The most bytes of context requests queued (each is a few bytes; a flood is refused).
 const QUERY_QUEUE_BYTES: usize = 1 << 20;
+/// A context request counts as at least this many bytes in its queue, so that the queue
+/// also holds at most 256 requests (an empty request is otherwise 0 bytes, and a flood of
+/// them was admitted without limit).
+const QUERY_MIN_BYTES: usize = 4 << 10;
+/// Refused actors whose spec waits to be asked for; more are only counted.
+const REFUSED_QUEUE: usize = 16;
+/// Departed actors (liveliness gone) waiting for the loop; more are forgotten when idle.
+const DEPARTED_QUEUE: usize = 1024;
 
 /// `rwm learner` flags. With `--config` every setting comes from that file (what `rwm
 /// launch` does); without it, from the flags below and the defaults of the typed
@@ -110,6 +120,12 @@ pub(crate) fn run(args: LearnerArgs) -> anyhow::Result<()> {
         Box::new(evaluator),
         &args.checkpoint_dir,
     )?;
+    // Context requests and rollouts beyond what this cluster's imaginers make are refused.
+    runner.limit_imaginers(ImaginerLimits {
+        envs: config.imaginers.envs,
+        steps: config.imaginers.steps,
+        histories_per_request: config.imaginers.histories_per_request(),
+    });
     let sources: Vec<PathBuf> = args.replay_from.iter().filter(|p| p.exists()).cloned().collect();
     if !sources.is_empty() {
         let dataset = rwm_protocol::log::read_dataset(&sources)?;
@@ -160,7 +176,7 @@ pub(crate) fn run(args: LearnerArgs) -> anyhow::Result<()> {
         .declare_queryable(keys.replay_contexts())
         .callback(move |q| {
             // Refused, not waited on, when the queue is full: the imaginer asks again.
-            let n = q.payload().map_or(0, |p| p.len());
+            let n = q.payload().map_or(0, |p| p.len()).max(QUERY_MIN_BYTES);
             let _ = tx_q.try_send(q, n);
         })
         .wait()
@@ -191,6 +207,37 @@ pub(crate) fn run(args: LearnerArgs) -> anyhow::Result<()> {
         })
         .wait()
         .map_err(|e| anyhow::anyhow!("subscribing to imaginer liveliness: {e}"))?;
+    // Actors whose liveliness token went: the runner forgets them (their data stay in D).
+    let departed: Arc<Mutex<Vec<String>>> = Arc::default();
+    let (gone, keys_a) = (departed.clone(), keys.clone());
+    let _actors_alive = session
+        .liveliness()
+        .declare_subscriber(keys.alive_of(Role::Actor))
+        .callback(move |s| {
+            if let (SampleKind::Delete, Some((_, actor))) = (s.kind(), keys_a.role_and_id(s.key_expr().as_str())) {
+                let mut g = gone.lock().unwrap_or_else(|p| p.into_inner());
+                if g.len() < DEPARTED_QUEUE {
+                    g.push(actor.to_owned());
+                }
+            }
+        })
+        .wait()
+        .map_err(|e| anyhow::anyhow!("subscribing to actor liveliness: {e}"))?;
+    // Why an actor is refused takes a query of its spec (up to 1 s): on this thread, not
+    // the loop's, so that forged actor ids cannot stall training.
+    let (refused_tx, refused_rx) = mpsc::sync_channel::<String>(REFUSED_QUEUE);
+    let (session_r, keys_r, spec_r) = (session.clone(), keys.clone(), cluster_spec.clone());
+    let explainer = std::thread::Builder::new()
+        .name("refused-actors".into())
+        .spawn(move || {
+            while let Ok(actor) = refused_rx.recv() {
+                let why = query_spec(&session_r, keys_r.actor_spec(&actor), Duration::from_secs(1))
+                    .and_then(|spec| mismatch(&spec_r, &spec))
+                    .unwrap_or_else(|| "its spec digest differs from the cluster's".to_owned());
+                tracing::warn!(actor, "refusing transitions: {why}");
+            }
+        })
+        .map_err(|e| anyhow::anyhow!("starting the refused-actors thread: {e}"))?;
     let _alive = declare_alive(&session, &keys, Role::Learner, &id)?;
     let metrics = Metrics::new(&session, &keys, Role::Learner, &id)?;
     tracing::info!(id, robot = cluster_spec.robot, task = cluster_spec.task, "learner started");
@@ -210,10 +257,9 @@ pub(crate) fn run(args: LearnerArgs) -> anyhow::Result<()> {
                     metrics.publish(step, &v);
                 }
                 Out::Refused(actor) => {
-                    let why = query_spec(&session, keys.actor_spec(&actor), Duration::from_secs(1))
-                        .and_then(|spec| mismatch(&cluster_spec, &spec))
-                        .unwrap_or_else(|| "its spec digest differs from the cluster's".to_owned());
-                    tracing::warn!(actor, "refusing transitions: {why}");
+                    if let Err(mpsc::TrySendError::Full(actor)) = refused_tx.try_send(actor) {
+                        tracing::warn!(actor, "refusing transitions: its spec digest differs from the cluster's");
+                    }
                 }
                 Out::Checkpoint(path) => tracing::debug!(checkpoint = %path.display(), "checkpoint written"),
                 Out::BestPolicy(path) => tracing::info!(path = %path.display(), "kept the best evaluated policy"),
@@ -235,6 +281,10 @@ pub(crate) fn run(args: LearnerArgs) -> anyhow::Result<()> {
             Vec::new()
         });
         runner.set_live_imaginers(imaginers.lock().unwrap_or_else(|p| p.into_inner()).len());
+        let left = std::mem::take(&mut *departed.lock().unwrap_or_else(|p| p.into_inner()));
+        for actor in left {
+            runner.actor_left(&actor);
+        }
         answer_contexts(&rx_q, &mut runner);
         let (out, trained) = runner.turn(now)?;
         send(out)?;
@@ -247,6 +297,10 @@ pub(crate) fn run(args: LearnerArgs) -> anyhow::Result<()> {
     let mut summary = runner.finish()?;
     summary["learner"] = serde_json::Value::String(id);
     println!("{summary}");
+    drop(refused_tx);
+    if explainer.join().is_err() {
+        tracing::warn!("the refused-actors thread panicked");
+    }
     drop(_alive);
     let _ = session.close().wait();
     Ok(())
@@ -266,8 +320,11 @@ fn pump_messages(
     (got, out)
 }
 
+/// Answers queued context requests, as many as the runner takes before its next turn
+/// (the rest wait in the bounded queue).
 fn answer_contexts(rx: &InboxReceiver<zenoh::query::Query>, runner: &mut Runner) {
-    while let Some(q) = rx.try_recv() {
+    while runner.may_answer_contexts() {
+        let Some(q) = rx.try_recv() else { break };
         let payload = q.payload().map(|p| p.to_bytes().into_owned());
         let reply = runner.on_context_request(payload.as_deref());
         let sent = match reply {

@@ -210,9 +210,9 @@ fn malformed_and_hostile_messages_are_counted_not_fatal() {
     let mut other = robot.batch(2);
     other.spec_digest = "another".into();
     other.actor_id = "cartpole-0".into();
-    let out = runner.on_transitions(KEY, &other.to_bytes(), 0.0);
+    let out = runner.on_transitions(&actor_key("cartpole-0"), &other.to_bytes(), 0.0);
     assert!(matches!(&out[..], [Out::Refused(a)] if a == "cartpole-0"), "{out:?}");
-    assert!(runner.on_transitions(KEY, &other.to_bytes(), 0.0).is_empty());
+    assert!(runner.on_transitions(&actor_key("cartpole-0"), &other.to_bytes(), 0.0).is_empty());
 
     // Context requests: no payload, garbage, a wrong M, 4e9 histories.
     runner.on_transitions(KEY, &robot.batch(100).to_bytes(), 0.0);
@@ -385,6 +385,263 @@ fn publishing_follows_the_clock_and_the_catalogue() {
     assert!(real.abs() < 0.1 && imagined.abs() < 0.1 && real != 0.0, "{line}");
 }
 
+/// A runner with its first policy out, for imaginers `live`.
+fn with_policy(seed: i64, live: usize) -> (tempfile::TempDir, Pendulum, Runner, Imagination) {
+    tch::manual_seed(seed);
+    let dir = tempfile::tempdir().unwrap();
+    let mut robot = Pendulum::new();
+    let mut runner = Runner::new(config(), evaluation(), &robot.spec, evaluator(), dir.path()).unwrap();
+    runner.set_live_imaginers(live);
+    runner.on_transitions(KEY, &robot.batch(100).to_bytes(), 0.0);
+    let mut imagination = Imagination { model: None, policy: None };
+    warm_up(&mut runner, &mut imagination, 0.0);
+    (dir, robot, runner, imagination)
+}
+
+/// An honest rollout, decoded, to forge from.
+fn honest(imagination: &Imagination, runner: &mut Runner) -> Rollout {
+    Rollout::from_bytes(&imagination.rollout(runner)).unwrap()
+}
+
+/// Each check of a rollout refuses what breaks it, and takes the honest rollout it was
+/// forged from: rewards beyond the task's per-step bound, policy observations far outside
+/// the real data, log-probabilities or values that are not the acting policy's, an
+/// imaginer id that is not the key's, a rollout larger than the cluster's imaginers make.
+#[test]
+fn rollouts_beyond_the_bounds_or_not_of_the_acting_policy_are_refused() {
+    let (_dir, _robot, mut runner, imagination) = with_policy(6, 1);
+    runner.limit_imaginers(ImaginerLimits { envs: 32, steps: 12, histories_per_request: 40 });
+    // The pendulum: 100 x dt 0.02 x (1 + 0.001 + 0.01 + 0.01), or 100 x its real rewards.
+    let b = runner.mbpo().rollout_bounds().reward;
+    assert_eq!(b, 2.042f32.max(100.0 * runner.mbpo().real_scale.reward), "{:?}", runner.mbpo().rollout_bounds());
+    assert!((2.04..2.5).contains(&b), "{b}");
+    let key = "rwm/t/imaginer/i0/rollouts";
+    type Forge = Box<dyn Fn(&mut Rollout)>;
+    let forgeries: [(&str, Forge, RolloutRefusal); 8] = [
+        ("rewards of 1e20", Box::new(|r| r.reward.iter_mut().for_each(|x| *x = 1e20)), RolloutRefusal::Reward),
+        ("one reward past the bound", Box::new(move |r| r.reward[7] = 1.05 * b), RolloutRefusal::Reward),
+        ("a policy observation of 1e20", Box::new(|r| r.policy_obs[3] = 1e20), RolloutRefusal::Observation),
+        (
+            "log-probs shifted by 1",
+            Box::new(|r| r.log_prob.iter_mut().for_each(|x| *x += 1.0)),
+            RolloutRefusal::LogProb,
+        ),
+        ("actions the log-probs are not of", Box::new(|r| r.action[0] += 3.0), RolloutRefusal::LogProb),
+        ("values shifted by 1", Box::new(|r| r.value.iter_mut().for_each(|x| *x += 1.0)), RolloutRefusal::Value),
+        ("a forged bootstrap value", Box::new(|r| *r.timeout_value.last_mut().unwrap() += 10.0), RolloutRefusal::Value),
+        ("another imaginer's id", Box::new(|r| r.imaginer_id = "i1".into()), RolloutRefusal::ImaginerId),
+    ];
+    fn refuse(runner: &mut Runner, what: &str, r: &Rollout, why: RolloutRefusal) {
+        let bad = runner.bad_messages();
+        let verdict = runner.on_rollout("rwm/t/imaginer/i0/rollouts", &r.clone().to_bytes(), 0.0);
+        assert_eq!(verdict, RolloutVerdict::Refused(why), "{what}");
+        assert_eq!(runner.bad_messages(), bad + 1, "{what} is counted");
+        assert!(runner.mbpo().trust().refused(why) > 0, "{what}");
+    }
+    for (what, forge, why) in forgeries {
+        let mut r = honest(&imagination, &mut runner);
+        forge(&mut r);
+        refuse(&mut runner, what, &r, why);
+    }
+    // Honest halves, but 64 environments where the cluster's imaginers make 32.
+    let wide = widen(&honest(&imagination, &mut runner), &honest(&imagination, &mut runner));
+    refuse(&mut runner, "more environments than the cluster's imaginers", &wide, RolloutRefusal::Size);
+    // A reward just inside the bound, and the honest rollout itself, are taken.
+    let mut r = honest(&imagination, &mut runner);
+    r.imaginer_id = "i0".into();
+    r.reward[7] = 0.95 * b;
+    assert_eq!(runner.on_rollout(key, &r.to_bytes(), 0.0), RolloutVerdict::Accepted);
+    // A second rollout of i0 for this policy version waits for no update: over its share,
+    // counted but not a bad message (an imaginer that waited for the next policy).
+    let bad = runner.bad_messages();
+    let again = honest(&imagination, &mut runner).to_bytes();
+    assert_eq!(runner.on_rollout(key, &again, 0.0), RolloutVerdict::Refused(RolloutRefusal::OverShare));
+    assert_eq!(runner.bad_messages(), bad);
+    let summary = runner.finish().unwrap();
+    assert_eq!(summary["trust"]["rollouts_refused"]["reward"], 2, "{summary}");
+    assert_eq!(summary["trust"]["rollouts_refused"]["over_share"], 1, "{summary}");
+}
+
+/// Rollouts `a` and `b` (same T) side by side: `[T, Ea + Eb, ...]`.
+fn widen(a: &Rollout, b: &Rollout) -> Rollout {
+    let (t, ea, eb) = (a.steps as usize, a.envs as usize, b.envs as usize);
+    let join = |x: &[f32], y: &[f32], w: usize| -> Vec<f32> {
+        (0..t)
+            .flat_map(|s| x[s * ea * w..(s + 1) * ea * w].iter().chain(&y[s * eb * w..(s + 1) * eb * w]))
+            .copied()
+            .collect()
+    };
+    let joinb = |x: &[bool], y: &[bool]| -> Vec<bool> {
+        (0..t).flat_map(|s| x[s * ea..(s + 1) * ea].iter().chain(&y[s * eb..(s + 1) * eb])).copied().collect()
+    };
+    let p = a.last_policy_obs.len() / ea;
+    let mut last = a.last_policy_obs.clone();
+    last.extend_from_slice(&b.last_policy_obs);
+    Rollout {
+        envs: (ea + eb) as u32,
+        policy_obs: join(&a.policy_obs, &b.policy_obs, p),
+        action: join(&a.action, &b.action, a.action.len() / (t * ea)),
+        log_prob: join(&a.log_prob, &b.log_prob, 1),
+        value: join(&a.value, &b.value, 1),
+        reward: join(&a.reward, &b.reward, 1),
+        terminated: joinb(&a.terminated, &b.terminated),
+        truncated: joinb(&a.truncated, &b.truncated),
+        timeout_value: join(&a.timeout_value, &b.timeout_value, 1),
+        last_policy_obs: last,
+        ..a.clone()
+    }
+}
+
+/// Regression: five rollouts of rewards of 1e20, one per policy version, made the learner
+/// exit five times in 45 s. Now each is refused and the honest imaginer's updates go on.
+#[test]
+fn rewards_of_1e20_once_per_policy_version_leave_the_policy_to_the_honest_imaginer() {
+    let (_dir, _robot, mut runner, mut imagination) = with_policy(7, 1);
+    for round in 0..5u64 {
+        let mut forged = honest(&imagination, &mut runner);
+        forged.reward.iter_mut().for_each(|r| *r = 1e20);
+        let verdict = runner.on_rollout("rwm/t/imaginer/evil/rollouts", &forged.to_bytes(), 0.1);
+        assert_eq!(verdict, RolloutVerdict::Refused(RolloutRefusal::Reward));
+        assert_eq!(imagination.send(&mut runner, "rwm/t/imaginer/i0/rollouts", 0.1), RolloutVerdict::Accepted);
+        let (out, _) = runner.turn(0.2).unwrap();
+        imagination.take(&out);
+        assert_eq!(policy_versions(&out), [round + 2]);
+    }
+    assert_eq!(runner.mbpo().trust().refused(RolloutRefusal::Reward), 5);
+    assert_eq!(runner.mbpo().trust().updates_skipped, 0);
+    assert_eq!(runner.mbpo().counters().imagined_transitions, 5 * 32 * 12, "only the honest rollouts");
+}
+
+/// An update takes one rollout from each of as many imaginers as it needs: one imaginer
+/// cannot make an update of two alone, whatever it sends.
+#[test]
+fn one_imaginer_gets_at_most_its_share_of_an_update() {
+    let (_dir, _robot, mut runner, imagination) = with_policy(8, 2);
+    assert_eq!(imagination.send(&mut runner, "i0", 0.1), RolloutVerdict::Accepted);
+    for _ in 0..3 {
+        assert_eq!(imagination.send(&mut runner, "i0", 0.1), RolloutVerdict::Refused(RolloutRefusal::OverShare));
+    }
+    assert!(policy_versions(&runner.turn(0.2).unwrap().0).is_empty(), "i0 alone is not two imaginers");
+    assert_eq!(imagination.send(&mut runner, "i1", 0.2), RolloutVerdict::Accepted);
+    assert_eq!(policy_versions(&runner.turn(0.3).unwrap().0), [2]);
+    assert_eq!(runner.mbpo().counters().imagined_transitions, 2 * 32 * 12, "one rollout of each");
+    assert_eq!(runner.mbpo().trust().refused(RolloutRefusal::OverShare), 3);
+}
+
+fn actor_key(id: &str) -> String {
+    format!("rwm/t/actor/{id}/transitions")
+}
+
+/// Regression: the learner took a batch on `actor/x/transitions` that named actor a0, so
+/// any actor could splice rows into another's trajectories in D.
+#[test]
+fn a_batch_naming_another_actor_than_its_key_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut robot = Pendulum::new();
+    let mut runner = Runner::new(config(), evaluation(), &robot.spec, evaluator(), dir.path()).unwrap();
+    let batch = robot.batch(4).to_bytes();
+    assert!(runner.on_transitions(&actor_key("x"), &batch, 0.0).is_empty());
+    assert_eq!((runner.ingested(), runner.bad_messages()), (0, 1));
+    assert_eq!(runner.actor_refusals(ActorRefusal::ActorId), 1);
+    runner.on_transitions(&actor_key("a0"), &batch, 0.0);
+    assert_eq!((runner.ingested(), runner.bad_messages()), (32, 1), "the same batch on its own key is taken");
+}
+
+/// The learner tracks at most MAX_ACTORS actors: another id is refused until one is
+/// forgotten (silent for ACTOR_IDLE_S, or its liveliness gone); a forgotten actor's data
+/// stay in D. Forged ids of another spec are told by name at most MAX_ACTORS times.
+#[test]
+fn actor_ids_are_capped_and_silent_actors_forgotten() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut robot = Pendulum::new();
+    let mut runner = Runner::new(config(), evaluation(), &robot.spec, evaluator(), dir.path()).unwrap();
+    let mut one = robot.batch(1);
+    for i in 0..actors::MAX_ACTORS {
+        one.actor_id = format!("f{i}");
+        runner.on_transitions(&actor_key(&one.actor_id), &one.to_bytes(), 1.0);
+    }
+    assert_eq!(runner.ingested(), 8 * actors::MAX_ACTORS as u64);
+    let mut real = robot.batch(2);
+    real.actor_id = "real".into();
+    runner.on_transitions(&actor_key("real"), &real.to_bytes(), 2.0);
+    assert_eq!(runner.actor_refusals(ActorRefusal::TooManyActors), 1);
+    one.actor_id = "f0".into();
+    runner.on_transitions(&actor_key("f0"), &one.to_bytes(), 30.0);
+    assert_eq!(runner.ingested(), 8 * (actors::MAX_ACTORS as u64 + 1), "a known actor goes on");
+    // f0 leaves; the rest fall silent for more than a minute.
+    runner.actor_left("f0");
+    runner.turn(62.0).unwrap();
+    let trust = runner.trust_summary();
+    assert_eq!(trust["actors_tracked"], 0, "{trust}");
+    assert_eq!(trust["actors_forgotten"], actors::MAX_ACTORS, "{trust}");
+    assert_eq!(trust["replay_by_actor"]["(departed)"], 8 * (actors::MAX_ACTORS + 1), "their data stay in D");
+    runner.on_transitions(&actor_key("real"), &real.to_bytes(), 63.0);
+    assert_eq!(runner.ingested(), 8 * (actors::MAX_ACTORS as u64 + 3), "room for a new actor");
+
+    // Another spec: the first MAX_ACTORS ids are told by name, the rest only counted.
+    let mut other = robot.batch(1);
+    other.spec_digest = "another".into();
+    let mut told = 0;
+    for i in 0..actors::MAX_ACTORS + 10 {
+        other.actor_id = format!("w{i}");
+        told += runner.on_transitions(&actor_key(&other.actor_id), &other.to_bytes(), 64.0).len();
+    }
+    assert_eq!(told, actors::MAX_ACTORS);
+    assert_eq!(runner.trust_summary()["refused_unnamed_actors"], 10);
+}
+
+/// A flooding actor takes D's room from itself, not from the others: with room for 2,000
+/// transitions, the actor that sent 400 keeps them all while another sends 8,000.
+#[test]
+fn a_flooding_actor_does_not_push_the_others_out_of_the_replay() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = config();
+    cfg.mbpo.replay_capacity = 2000;
+    cfg.mbpo.min_transitions = 1_000_000;
+    let mut robot = Pendulum::new();
+    let mut runner = Runner::new(cfg, evaluation(), &robot.spec, evaluator(), dir.path()).unwrap();
+    runner.on_transitions(&actor_key("a0"), &robot.batch(50).to_bytes(), 0.0);
+    let mut flood = robot.batch(100);
+    flood.actor_id = "flood".into();
+    for _ in 0..10 {
+        runner.on_transitions(&actor_key("flood"), &flood.to_bytes(), 0.0);
+    }
+    let trust = runner.trust_summary();
+    assert_eq!(trust["replay_by_actor"]["a0"], 400, "{trust}");
+    assert_eq!(trust["replay_by_actor"]["flood"], 1600, "{trust}");
+}
+
+/// Context requests: at most what the cluster's imaginers use (`imaginers.envs` and a
+/// quarter more), and a bounded number and size answered between two turns.
+#[test]
+fn context_requests_are_bounded_in_size_and_per_turn() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut robot = Pendulum::new();
+    let mut runner = Runner::new(config(), evaluation(), &robot.spec, evaluator(), dir.path()).unwrap();
+    runner.on_transitions(KEY, &robot.batch(100).to_bytes(), 0.0);
+    runner.limit_imaginers(ImaginerLimits { envs: 32, steps: 12, histories_per_request: 40 });
+    let ask = |count: u32| ContextRequest { count, history: 0, ..Default::default() }.to_bytes();
+    let too_many = runner.on_context_request(Some(&ask(41))).unwrap_err();
+    assert!(too_many.contains("between 1 and 40") && too_many.contains("imaginers.envs"), "{too_many}");
+    runner.turn(0.0).unwrap();
+    // Four of the largest requests, then the turn must come first.
+    for _ in 0..4 {
+        assert!(runner.may_answer_contexts());
+        assert_eq!(runner.on_context_request(Some(&ask(40))).unwrap().count, 40);
+    }
+    assert!(!runner.may_answer_contexts(), "four largest requests per turn");
+    runner.turn(0.1).unwrap();
+    // Requests that sample nothing count too.
+    let mut answered = 0;
+    while runner.may_answer_contexts() {
+        assert!(runner.on_context_request(None).is_err());
+        answered += 1;
+    }
+    assert_eq!(answered, MAX_CONTEXT_REQUESTS_PER_TURN);
+    runner.turn(0.2).unwrap();
+    assert!(runner.may_answer_contexts());
+}
+
 /// The core alone: the PPO update beside world-model training.
 mod mbpo_core {
     use super::*;
@@ -446,6 +703,62 @@ mod mbpo_core {
         }
     }
 
+    /// `r` with the log-probabilities, values and bootstrap values of `m`'s policy, as an
+    /// honest imaginer sends it.
+    fn signed(m: &Mbpo, mut r: Rollout) -> Rollout {
+        let (t, e) = (r.steps as i64, r.envs as i64);
+        let obs = tch::Tensor::from_slice(&r.policy_obs).view([t * e, 2]);
+        let actions = tch::Tensor::from_slice(&r.action).view([t * e, 1]);
+        let eval = tch::no_grad(|| m.ppo().policy().evaluate(&obs, &actions));
+        r.log_prob = Vec::<f32>::try_from(&eval.log_prob).unwrap();
+        r.value = Vec::<f32>::try_from(&eval.value).unwrap();
+        let last = tch::Tensor::from_slice(&r.last_policy_obs).view([e, 2]);
+        let v = Vec::<f32>::try_from(&tch::no_grad(|| m.ppo().policy().value(&last))).unwrap();
+        let row = ((t - 1) * e) as usize;
+        r.timeout_value[row..].copy_from_slice(&v);
+        r
+    }
+
+    /// Regression: five rollouts of rewards of 1e20 made the learner exit with "PPO update
+    /// diverged: loss is inf". An update whose loss is not finite is skipped and counted,
+    /// the policy restored, and the next honest update goes on.
+    #[test]
+    fn a_diverging_update_is_skipped_and_the_policy_restored() {
+        tch::manual_seed(5);
+        let cfg = MbpoConfig {
+            min_transitions: 100,
+            gru_hidden: 8,
+            head_hidden: 8,
+            rollouts_per_update: 1,
+            ..MbpoConfig::default()
+        };
+        let mut m = Mbpo::new(cfg, &spec(), tch::Device::Cpu).unwrap();
+        m.add_transitions(&transitions()).unwrap();
+        m.publish_policy().unwrap();
+        let before = m.ppo().weights_bytes().unwrap();
+        // Past the checks (as a bug in them would let it): the update itself must hold.
+        let mut huge = signed(&m, rollout(1, 16, 8));
+        huge.reward = vec![1e20; 16 * 8];
+        m.pending.push(("i0".into(), huge));
+        let (update, _) = m.update_policy_beside_model_training(4).unwrap();
+        assert!(update.is_none(), "a diverged update is not one");
+        assert_eq!(m.trust().updates_skipped, 1);
+        assert_eq!(m.ppo().weights_bytes().unwrap(), before, "the policy is as before");
+        assert!(m.pending.is_empty(), "its rollouts are gone");
+        assert_eq!(m.counters().policy_updates, 0);
+        // The sequential update holds the same way.
+        let mut huge = signed(&m, rollout(1, 16, 8));
+        huge.reward = vec![1e20; 16 * 8];
+        m.pending.push(("i0".into(), huge));
+        assert!(m.update_policy().unwrap().is_none());
+        assert_eq!(m.trust().updates_skipped, 2);
+        // An honest rollout trains the restored policy.
+        assert_eq!(m.add_rollout_of("i0", signed(&m, rollout(1, 16, 8))), RolloutVerdict::Accepted);
+        assert!(m.update_policy().unwrap().is_some());
+        assert_ne!(m.ppo().weights_bytes().unwrap(), before);
+        assert_eq!(m.counters().policy_updates, 1);
+    }
+
     /// `max_log_std` reaches the world model: its learnable upper log-sigma bound starts there.
     #[test]
     fn the_configured_sigma_bound_starts_the_model_there() {
@@ -478,7 +791,13 @@ mod mbpo_core {
         let first = m.publish_policy().unwrap();
         assert_eq!(first.version, 1);
         let before = m.ppo().weights_bytes().unwrap();
-        assert_eq!(m.add_rollout(rollout(1, 64, 16)), RolloutVerdict::Accepted);
+        let unsigned = rollout(1, 64, 16);
+        assert_eq!(
+            m.add_rollout_of("i0", unsigned.clone()),
+            RolloutVerdict::Refused(RolloutRefusal::LogProb),
+            "log-probabilities the policy did not give"
+        );
+        assert_eq!(m.add_rollout_of("i0", signed(&m, unsigned)), RolloutVerdict::Accepted);
         let (update, model_steps) = m.update_policy_beside_model_training(1000).unwrap();
         let (_, summary) = update.expect("an update was due");
         assert_eq!(summary.transitions, 64 * 16);
