@@ -305,10 +305,20 @@ fn request_contexts(session: &zenoh::Session, keys: &rwm_protocol::Keys, id: &st
                 Ok(c) => return Some(c),
                 Err(e) => tracing::warn!("start histories that do not decode: {e}"),
             },
-            Err(e) => tracing::debug!(
-                "learner has no start histories yet: {}",
-                String::from_utf8_lossy(&e.payload().to_bytes())
-            ),
+            Err(e) => {
+                let why = String::from_utf8_lossy(&e.payload().to_bytes()).into_owned();
+                // A request the learner refuses (more environments than the cluster's
+                // configuration) never succeeds: say so once, loudly.
+                static SAID: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+                if why.contains("were asked for") && !SAID.swap(true, std::sync::atomic::Ordering::Relaxed) {
+                    tracing::warn!(
+                        "the learner refuses this imaginer's requests: {why}; start it with the cluster's \
+                         --config, or --envs and --steps no larger than its imaginers.envs and imaginers.steps"
+                    );
+                } else {
+                    tracing::debug!("learner has no start histories for this request: {why}");
+                }
+            }
         }
     }
     None
