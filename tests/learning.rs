@@ -271,16 +271,22 @@ fn play_scores_a_saved_policy_as_the_learner_does_and_records_it() {
 
 /// `rwm play` on a quadruped checkpoint prints the learner's own evaluation of it on the
 /// same seed, and `--record` draws the chosen episode for Foxglove (`scene.mcap`).
-#[test]
-fn play_scores_a_quadruped_checkpoint_as_the_learner_does() {
-    let dir = tempfile::tempdir().unwrap();
-    let saved = dir.path().join("policy");
+/// A quadruped policy after one PPO iteration on 4 environments, saved in `dir/policy`.
+fn one_iteration_quadruped_policy(dir: &std::path::Path) -> std::path::PathBuf {
+    let saved = dir.join("policy");
     let out = std::process::Command::new(RWM)
         .args(["train-model-free", "--robot", "anymal", "--iterations", "1", "--envs", "4", "--save"])
         .arg(&saved)
         .output()
         .unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    saved
+}
+
+#[test]
+fn play_scores_a_quadruped_checkpoint_as_the_learner_does() {
+    let dir = tempfile::tempdir().unwrap();
+    let saved = one_iteration_quadruped_policy(dir.path());
     let played = dir.path().join("played");
     let out = std::process::Command::new(RWM)
         .args(["play", "--robot", "anymal", "--episodes", "3", "--seed", "21", "--scene-env", "2", "--policy"])
@@ -308,13 +314,7 @@ fn play_scores_a_quadruped_checkpoint_as_the_learner_does() {
 #[test]
 fn play_scores_an_exported_policy_in_mujoco_beside_rapier() {
     let dir = tempfile::tempdir().unwrap();
-    let saved = dir.path().join("policy");
-    let out = std::process::Command::new(RWM)
-        .args(["train-model-free", "--robot", "anymal", "--iterations", "1", "--envs", "4", "--save"])
-        .arg(&saved)
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let saved = one_iteration_quadruped_policy(dir.path());
     let exported = dir.path().join("exported");
     let out = std::process::Command::new(RWM)
         .args(["export", "--robot", "anymal", "--policy"])

@@ -2,6 +2,7 @@
 files laid out as rwm's recorder writes them."""
 
 import os
+import signal
 import socket
 import sys
 import time
@@ -38,6 +39,16 @@ def free_udp_port():
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def stop(launcher, timeout=120):
+    """Stops an `rwm launch` with SIGINT, as Ctrl-C does, killing it if it outlives `timeout` s."""
+    launcher.send_signal(signal.SIGINT)
+    try:
+        launcher.wait(timeout=timeout)
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
 
 
 def wait(what, predicate, timeout, proc=None):

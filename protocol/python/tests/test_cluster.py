@@ -9,11 +9,10 @@ actions outside rwm.
 
 import json
 import os
-import signal
 import subprocess
 
 import numpy as np
-from conftest import free_port, wait
+from conftest import free_port, stop, wait
 from mcap.reader import make_reader
 
 import mujoco_pendulum
@@ -65,12 +64,9 @@ def test_a_mujoco_actor_in_python_is_recorded_and_trained_on_and_runs_the_cluste
             assert second["recorder_confirmed"], second
             assert second["policy_version"] >= 1 and second["policy_steps"] > 0, second
     finally:
-        launcher.send_signal(signal.SIGINT)
         try:
-            launcher.wait(timeout=120)
+            stop(launcher)
         finally:
-            if launcher.poll() is None:
-                launcher.kill()
             log_file.close()
     assert launcher.returncode == 0, open(tmp_path / "launch.log").read()[-3000:]
 

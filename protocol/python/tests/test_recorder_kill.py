@@ -8,7 +8,7 @@ import signal
 import subprocess
 import time
 
-from conftest import free_port, wait
+from conftest import free_port, stop, wait
 
 from rwm_client import log
 
@@ -52,12 +52,7 @@ def test_after_a_recorder_kill_the_python_reader_returns_every_batch_once(rwm_bi
             # The actor resends what the killed one never confirmed; the next records it.
             time.sleep(8.0)
         finally:
-            launcher.send_signal(signal.SIGINT)
-            try:
-                launcher.wait(timeout=120)
-            finally:
-                if launcher.poll() is None:
-                    launcher.kill()
+            stop(launcher)
     assert launcher.returncode == 0, log_path.read_text()[-3000:]
 
     specs, batches = log.read(str(run_dir / "mcap"))

@@ -9,14 +9,13 @@ the address it dialed.
 import contextlib
 import json
 import shutil
-import signal
 import subprocess
 import types
 
 import numpy as np
 import pytest
 import zenoh
-from conftest import RECORDER_LAYOUT, free_udp_port, recording_layout, wait
+from conftest import RECORDER_LAYOUT, free_udp_port, recording_layout, stop, wait
 
 import mujoco_pendulum
 from rwm_client import log
@@ -57,12 +56,7 @@ def tls_cluster(rwm_bin, tmp_path, issue):
                 endpoint=f"quic/127.0.0.1:{port}", port=port, cluster=cluster, ca=ca, issued=issued, run_dir=run_dir, proc=launcher
             )
         finally:
-            launcher.send_signal(signal.SIGINT)
-            try:
-                launcher.wait(timeout=120)
-            finally:
-                if launcher.poll() is None:
-                    launcher.kill()
+            stop(launcher)
     assert launcher.returncode == 0, log_path.read_text()[-3000:]
 
 
