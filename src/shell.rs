@@ -31,6 +31,11 @@ pub(crate) struct NetArgs {
     /// `rwm credentials issue` or `rwm launch --tls`), for a quic/HOST:PORT endpoint.
     #[arg(long)]
     pub(crate) credentials: Option<std::path::PathBuf>,
+    /// The launch's secret file, for a cluster not on TLS: by default the one `rwm launch`
+    /// wrote on this machine for the port of --connect (under ~/.cache/rwm/secrets/, readable
+    /// by its user only); give it to join from elsewhere (`--insecure` clusters).
+    #[arg(long)]
+    pub(crate) secret_file: Option<std::path::PathBuf>,
 }
 
 impl NetArgs {
@@ -40,6 +45,9 @@ impl NetArgs {
         let mut net = NetConfig::connect(&self.connect);
         net.multicast = self.multicast;
         net.tls = self.credentials.as_deref().map(rwm_protocol::session::Credentials::in_dir);
+        if let Some(f) = &self.secret_file {
+            net.secret = rwm_protocol::session::Secret::Given(rwm_protocol::secret::read(f)?);
+        }
         net.validate()?;
         Ok((keys, net))
     }
@@ -62,10 +70,13 @@ impl StopFlag {
         let _ = FLAG.set(flag.clone());
         Ok(StopFlag(flag))
     }
-    /// A flag no signal sets (for tests).
-    #[cfg(test)]
+    /// A flag no signal sets (for tests, and to stop one thread of a process).
     pub(crate) fn manual() -> StopFlag {
         StopFlag(Arc::new(AtomicBool::new(false)))
+    }
+    /// Asks for a stop, as a signal would.
+    pub(crate) fn set(&self) {
+        self.0.store(true, Ordering::SeqCst);
     }
     /// Whether a stop was asked for.
     pub(crate) fn is_set(&self) -> bool {

@@ -261,3 +261,92 @@ fn an_actor_on_a_second_machine_joins_over_tls() {
     let steps: u32 = data.batches.iter().filter(|b| b.actor_id == "robot-b").map(|b| b.count).sum();
     assert_eq!(steps, 600, "300 steps x 2 environments from the second machine, all recorded");
 }
+
+/// A stolen child key cannot pose as the launcher: a router listening with an actor's
+/// certificate (signed by the cluster's CA, so the handshake's chain is sound) is refused by
+/// every client, because a child's certificate names no host and is for client
+/// authentication only; a router with the launcher's certificate on the same CA is reached.
+#[test]
+fn a_child_certificate_posing_as_the_router_is_refused() {
+    let ca = tempfile::tempdir().unwrap();
+    let ca_s = ca.path().display().to_string();
+    credentials(&["init", "--dir", &ca_s, "--cluster", "pose"]);
+    let stolen = credentials(&["issue", "--dir", &ca_s, "--role", "actor", "--id", "stolen"]);
+    let robot = credentials(&["issue", "--dir", &ca_s, "--role", "actor", "--id", "robot"]);
+    let launcher = credentials(&["issue", "--dir", &ca_s, "--role", "launcher", "--id", "launcher"]);
+    let router = |creds: &str| {
+        let port = rwm_protocol::session::free_local_port().unwrap();
+        let endpoint = format!("quic/127.0.0.1:{port}");
+        let mut net = NetConfig::listen(&endpoint);
+        net.tls = Some(Credentials::in_dir(Path::new(creds)));
+        (rwm_protocol::session::open(&net).unwrap(), endpoint)
+    };
+    let (_impostor, at) = router(&stolen);
+    assert!(client(&at, Some(Path::new(&robot))).is_err(), "a client took an actor's certificate as its router's");
+    let (_real, at) = router(&launcher);
+    client(&at, Some(Path::new(&robot))).expect("the launcher's certificate is a router's");
+}
+
+/// A certificate issued while the cluster runs joins it: the launcher sees it in its TLS
+/// folder, opens its router again with the new access control, and the new actor's
+/// transitions are recorded; the actor that was there before goes on being recorded.
+#[test]
+fn a_certificate_issued_after_launch_joins() {
+    let port = rwm_protocol::session::free_local_port().unwrap();
+    let cluster = format!("late-{port}");
+    let keys = Keys::new(&cluster).unwrap();
+    let ca = tempfile::tempdir().unwrap();
+    let ca_s = ca.path().display().to_string();
+    credentials(&["init", "--dir", &ca_s, "--cluster", &cluster]);
+    let watcher = credentials(&["issue", "--dir", &ca_s, "--role", "observer", "--id", "watcher"]);
+    let run = tempfile::tempdir().unwrap();
+    let launch = std::process::Command::new(RWM)
+        .args(["launch", "--tls", "--tls-dir", &ca_s, "--listen", &format!("tcp/127.0.0.1:{port}")])
+        .args(["--cluster", &cluster, "--actors", "1", "--ingest-only", "--imaginers", "0", "--duration", "45"])
+        .args(["--run-dir", run.path().to_str().unwrap()])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let endpoint = format!("quic/127.0.0.1:{port}");
+    let observer = {
+        let end = std::time::Instant::now() + Duration::from_secs(30);
+        loop {
+            match client(&endpoint, Some(Path::new(&watcher))) {
+                Ok(s) => break s,
+                Err(e) => assert!(std::time::Instant::now() < end, "the observer never got in: {e}"),
+            }
+        }
+    };
+    let (metrics, _m) = collect_metrics(&observer, &keys);
+    let metric = |id: &str, name: &str| {
+        let key = keys.metrics(Role::Actor, id);
+        metrics.lock().unwrap().iter().rev().filter(|(k, _)| *k == key).find_map(|(_, m)| m.scalars.get(name).copied())
+    };
+    let end = std::time::Instant::now() + Duration::from_secs(40);
+    while metric("actor-0", names::BATCHES_SENT).is_none_or(|v| v < 3.0) {
+        assert!(std::time::Instant::now() < end, "no actor metrics over TLS");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+
+    let late = credentials(&["issue", "--dir", &ca_s, "--role", "actor", "--id", "late"]);
+    let actor = std::process::Command::new(RWM)
+        .args(["actor", "--connect", &endpoint, "--cluster", &cluster, "--credentials", &late])
+        .args(["--id", "late", "--robot", "pendulum", "--envs", "2", "--realtime", "--max-steps", "200"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let (ok, out, err) = finish(actor, Duration::from_secs(60));
+    assert!(ok, "{err}");
+    assert_eq!(last_json(&out)["recorder_confirmed"], true, "{out}\n{err}");
+    let (ok, out, err) = finish(launch, Duration::from_secs(90));
+    assert!(ok, "{err}");
+    assert!(err.contains("admitted actor/late"), "{err}");
+    assert_eq!(last_json(&out)["outcome"]["reason"], "time budget reached", "{out}");
+    let data = rwm_protocol::log::read_dataset(&[run.path().join("mcap")]).unwrap();
+    let steps: u32 = data.batches.iter().filter(|b| b.actor_id == "late").map(|b| b.count).sum();
+    assert_eq!(steps, 400, "200 steps x 2 environments from the certificate issued after launch");
+    let last = |id: &str| data.batches.iter().filter(|b| b.actor_id == id).map(|b| b.sent_unix_ns).max().unwrap();
+    assert!(last("actor-0") > last("late"), "the first actor was not recorded after the router reopened");
+}

@@ -10,7 +10,8 @@
 //! - [`metrics`]: the JSON metrics every process publishes, with fixed names.
 //! - [`session`]: opening a zenoh session on explicit endpoints (multicast off by default),
 //!   mutual TLS off loopback; [`access`]: who may publish and answer on which key. These two
-//!   are the transport, behind the `transport` feature: the rest has no zenoh in it.
+//!   are the transport, behind the `transport` feature: the rest has no zenoh in it;
+//!   [`secret`]: a launch's shared secret, for a cluster that is not on TLS.
 //! - [`log`]: MCAP files: the recorder's rotating writer and the dataset reader.
 #![warn(missing_docs)]
 
@@ -22,6 +23,8 @@ pub mod keys;
 pub mod log;
 pub(crate) mod messages;
 pub mod metrics;
+#[cfg(feature = "transport")]
+pub mod secret;
 #[cfg(feature = "transport")]
 pub mod session;
 pub mod spec;

@@ -62,7 +62,32 @@ pub struct NetConfig {
     /// A router's access control ([`crate::access::access_control`]), applied to its TLS
     /// peers by their certificates.
     pub access_control: Option<serde_json::Value>,
+    /// The launch's secret this process proves on a link that is not TLS ([`crate::secret`]).
+    pub secret: Secret,
+    /// A router's user/password dictionary: it then takes only sessions that prove the
+    /// secret in it ([`crate::secret::LaunchSecret`]).
+    pub secret_dictionary: Option<PathBuf>,
 }
+
+/// Which secret a process proves on a link that is not TLS.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub enum Secret {
+    /// None (a router of its own, or a TLS link).
+    #[default]
+    None,
+    /// This one (`--secret-file`).
+    Given(String),
+    /// The one a launch on this machine wrote for the port dialed ([`crate::secret::find`]),
+    /// looked up again at each try while the cluster is starting.
+    Find,
+}
+
+/// How long one try to reach the router lasts when the secret is looked up, so that a
+/// cluster whose secret appears while a client waits is joined soon after.
+const SECRET_TRY: Duration = Duration::from_secs(2);
+
+/// How long a client keeps trying to reach its router.
+const CONNECT_WITHIN: Duration = Duration::from_secs(30);
 
 /// The host of endpoint `e` (`proto/host:port`, IPv6 hosts in brackets), brackets removed.
 pub fn endpoint_host(e: &str) -> &str {
@@ -90,9 +115,11 @@ impl NetConfig {
     pub fn listen(endpoint: &str) -> Self {
         NetConfig { listen: vec![endpoint.to_owned()], ..Default::default() }
     }
-    /// A client connecting to `endpoint`.
+    /// A client connecting to `endpoint`, with the secret of the launch listening there if
+    /// this machine has one ([`Secret::Find`]; none on TLS).
     pub fn connect(endpoint: &str) -> Self {
-        NetConfig { connect: vec![endpoint.to_owned()], ..Default::default() }
+        let secret = if endpoint.starts_with("quic/") { Secret::None } else { Secret::Find };
+        NetConfig { connect: vec![endpoint.to_owned()], secret, ..Default::default() }
     }
 
     /// Checks the endpoints' form, that TLS endpoints have credentials (and only they), and
@@ -139,8 +166,22 @@ impl NetConfig {
         Ok(())
     }
 
-    /// The zenoh configuration.
+    /// The zenoh configuration, trying to connect for `CONNECT_WITHIN`.
     pub fn to_zenoh(&self) -> anyhow::Result<zenoh::Config> {
+        self.to_zenoh_trying(CONNECT_WITHIN)
+    }
+
+    /// The secret to prove now, if any.
+    fn current_secret(&self) -> Option<String> {
+        match &self.secret {
+            Secret::None => None,
+            Secret::Given(s) => Some(s.clone()),
+            Secret::Find => self.connect.first().and_then(|e| crate::secret::find(e)),
+        }
+    }
+
+    /// The zenoh configuration; a client tries to reach its router for `within`.
+    fn to_zenoh_trying(&self, within: Duration) -> anyhow::Result<zenoh::Config> {
         self.validate()?;
         let mut c = zenoh::Config::default();
         let set = |c: &mut zenoh::Config, key: &str, value: String| {
@@ -152,7 +193,7 @@ impl NetConfig {
         set(&mut c, "listen/endpoints", serde_json::to_string(&self.listen)?)?;
         set(&mut c, "connect/endpoints", serde_json::to_string(&self.connect)?)?;
         // Clients: keep retrying the router for a while instead of failing at once.
-        set(&mut c, "connect/timeout_ms", "{ client: 30000, peer: -1, router: -1 }".to_owned())?;
+        set(&mut c, "connect/timeout_ms", format!("{{ client: {}, peer: -1, router: -1 }}", within.as_millis()))?;
         set(&mut c, "connect/exit_on_failure", "{ client: true, peer: false, router: false }".to_owned())?;
         if let Some(t) = &self.tls {
             let path = |p: &Path| serde_json::to_string(&p.display().to_string());
@@ -164,6 +205,13 @@ impl NetConfig {
             set(&mut c, "transport/link/tls/connect_certificate", path(&t.cert)?)?;
             set(&mut c, "transport/link/tls/connect_private_key", path(&t.key)?)?;
         }
+        if let Some(secret) = &self.current_secret() {
+            set(&mut c, "transport/auth/usrpwd/user", serde_json::to_string(crate::secret::USER)?)?;
+            set(&mut c, "transport/auth/usrpwd/password", serde_json::to_string(secret)?)?;
+        }
+        if let Some(d) = &self.secret_dictionary {
+            set(&mut c, "transport/auth/usrpwd/dictionary_file", serde_json::to_string(&d.display().to_string())?)?;
+        }
         set(&mut c, "transport/link/rx/max_message_size", MAX_MESSAGE_BYTES.to_string())?;
         if let Some(acl) = &self.access_control {
             set(&mut c, "access_control", acl.to_string())?;
@@ -174,12 +222,35 @@ impl NetConfig {
     }
 }
 
-/// Opens a session; names the endpoints on failure.
+/// Opens a session; names the endpoints on failure. A client that looks its secret up
+/// ([`Secret::Find`]) tries in short rounds, each with the secret as it is on disk then
+/// (so that it joins a launch that is still writing it), and every other round without one
+/// (a file left by a killed launch must not keep it from a router that asks for none: zenoh
+/// refuses a session whose user/password handshake the other side does not answer).
 pub fn open(net: &NetConfig) -> anyhow::Result<zenoh::Session> {
-    let config = net.to_zenoh()?;
-    let session = zenoh::open(config).wait().map_err(anyhow::Error::from_boxed).with_context(|| {
+    let start = std::time::Instant::now();
+    let rounds = net.listen.is_empty() && net.secret == Secret::Find;
+    let mut round = 0;
+    let result = loop {
+        let within = if rounds { SECRET_TRY } else { CONNECT_WITHIN };
+        let mut this = net.clone();
+        if rounds && (round % 2 == 1 || this.current_secret().is_none()) {
+            this.secret = Secret::None;
+        }
+        let r = zenoh::open(this.to_zenoh_trying(within)?).wait().map_err(anyhow::Error::from_boxed);
+        if r.is_ok() || !rounds || start.elapsed() + SECRET_TRY > CONNECT_WITHIN {
+            break r;
+        }
+        round += 1;
+    };
+    let session = result.with_context(|| {
         if net.listen.is_empty() {
-            format!("could not reach the cluster at {:?}: is `rwm launch` (or a router) running there?", net.connect)
+            let secret = match (&net.tls, net.current_secret()) {
+                (Some(_), _) => "",
+                (None, Some(_)) => " (if it was launched again since, its secret changed: reconnect)",
+                (None, None) => " (a cluster `rwm launch` started takes only processes with its secret: from another user or machine pass --secret-file)",
+            };
+            format!("could not reach the cluster at {:?}: is `rwm launch` (or a router) running there?{secret}", net.connect)
         } else {
             format!("could not listen on {:?}: is the port already taken?", net.listen)
         }

@@ -48,8 +48,9 @@ pub(crate) struct IssueArgs {
     #[arg(long)]
     pub(crate) id: String,
     /// Host names or IP addresses the process is reached at (repeatable; the launcher's
-    /// must include the address in the clients' `--connect`). Default: 127.0.0.1,
-    /// ::1, localhost.
+    /// must include the address in the clients' `--connect`). The launcher's default:
+    /// 127.0.0.1, ::1, localhost. Other roles get, without --host, a certificate for
+    /// client authentication only, which no client takes from a router.
     #[arg(long)]
     pub(crate) host: Vec<String>,
 }
@@ -78,7 +79,8 @@ pub(crate) fn init_ca(dir: &Path, cluster: &str) -> anyhow::Result<()> {
     if cert_path.exists() || key_path.exists() {
         bail!("{} already holds a CA: issue from it, or choose another --dir", dir.display());
     }
-    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    // Private: it holds the CA key and every issued key.
+    rwm_protocol::secret::private_dir(dir)?;
     let mut params = CertificateParams::new(Vec::<String>::new())?;
     params.distinguished_name.push(DnType::CommonName, format!("rwm cluster {cluster} CA"));
     params.is_ca = IsCa::Ca(BasicConstraints::Unconstrained);
@@ -108,11 +110,20 @@ pub(crate) fn issue(dir: &Path, role: &str, id: &str, hosts: &[String]) -> anyho
             .with_context(|| format!("cannot read {}/ca.key", dir.display()))?,
     )?;
     let issuer = Issuer::from_ca_cert_pem(&ca_pem, ca_key).context("reading the CA certificate")?;
-    let hosts: Vec<String> =
-        if hosts.is_empty() { ["127.0.0.1", "::1", "localhost"].map(String::from).to_vec() } else { hosts.to_vec() };
+    // Only a router's certificate may serve: a child's names no host and is for client
+    // authentication alone, so a stolen child key cannot pose as the launcher.
+    let serves = role == "launcher" || !hosts.is_empty();
+    let hosts: Vec<String> = match (serves, hosts.is_empty()) {
+        (true, true) => ["127.0.0.1", "::1", "localhost"].map(String::from).to_vec(),
+        _ => hosts.to_vec(),
+    };
     let mut params = CertificateParams::new(hosts).context("a --host is neither an IP address nor a DNS name")?;
     params.distinguished_name.push(DnType::CommonName, common_name(role, id));
-    params.extended_key_usages = vec![ExtendedKeyUsagePurpose::ServerAuth, ExtendedKeyUsagePurpose::ClientAuth];
+    params.extended_key_usages = if serves {
+        vec![ExtendedKeyUsagePurpose::ServerAuth, ExtendedKeyUsagePurpose::ClientAuth]
+    } else {
+        vec![ExtendedKeyUsagePurpose::ClientAuth]
+    };
     params.key_usages = vec![KeyUsagePurpose::DigitalSignature, KeyUsagePurpose::KeyEncipherment];
     let key = KeyPair::generate()?;
     let cert = params.signed_by(&key, &issuer)?;
@@ -179,12 +190,26 @@ mod tests {
         x509.verify_signature(Some(ca.public_key())).expect("signed by the cluster CA");
         let mode = std::fs::metadata(&creds.key).unwrap().permissions();
         assert_eq!(std::os::unix::fs::PermissionsExt::mode(&mode) & 0o077, 0, "the key is private");
+        let serve = |x: &x509_parser::certificate::X509Certificate<'_>| {
+            let eku = x.extended_key_usage().unwrap().unwrap().value;
+            let sans = x.subject_alternative_name().unwrap().map_or(0, |s| s.value.general_names.len());
+            (eku.server_auth, eku.client_auth, sans)
+        };
+        assert_eq!(serve(&x509), (false, true, 0), "a child's certificate cannot serve as a router's");
+        let router = issue(dir.path(), "launcher", "launcher", &[]).unwrap();
+        let router = pem_der(&std::fs::read_to_string(router.join("cert.pem")).unwrap());
+        assert_eq!(serve(&x509_parser::parse_x509_certificate(&router).unwrap().1), (true, true, 3));
+        let fresh = dir.path().join("fresh");
+        init_ca(&fresh, "t").unwrap();
+        let dir_mode = std::fs::metadata(&fresh).unwrap().permissions();
+        assert_eq!(std::os::unix::fs::PermissionsExt::mode(&dir_mode) & 0o077, 0, "the CA folder is private");
         assert!(issue(dir.path(), "admin", "x", &[]).unwrap_err().to_string().contains("--role"));
         assert!(issue(dir.path(), "actor", "a/b", &[]).is_err(), "an id with a slash is refused");
         assert_eq!(issue(dir.path(), "actor", "a0", &[]).unwrap(), out, "issued once, then kept");
         issue(dir.path(), "learner", "learner", &[]).unwrap();
         let m = members(dir.path()).unwrap();
-        assert_eq!(m, [("actor".into(), "a0".into()), ("learner".into(), "learner".into())]);
+        let own = |r: &str, i: &str| (r.to_owned(), i.to_owned());
+        assert_eq!(m, [own("actor", "a0"), own("launcher", "launcher"), own("learner", "learner")]);
     }
 
     fn pem_der(pem: &str) -> Vec<u8> {

@@ -30,6 +30,8 @@ use crate::config::{ClusterConfig, RobotConfig, CONFIG_FILE};
 use crate::run_metrics::RunMetrics;
 use crate::shell::StopFlag;
 
+mod router;
+
 /// `rwm launch` flags (each overrides the config file).
 #[derive(clap::Args, Debug, Clone)]
 pub(crate) struct LaunchArgs {
@@ -109,6 +111,30 @@ pub(crate) struct LaunchArgs {
     /// write every key of the cluster
     #[arg(long)]
     pub(crate) insecure: bool,
+}
+
+/// The cluster's TLS folder when `--tls-dir` is not given: made once, outside every run
+/// folder, so that the CA key is not copied with a run's logs and later launches admit the
+/// certificates issued from it (`$XDG_CONFIG_HOME/rwm/tls/<cluster>`, else
+/// `~/.config/rwm/tls/<cluster>`).
+fn default_tls_dir(cluster: &str) -> PathBuf {
+    let base = std::env::var_os("XDG_CONFIG_HOME")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(std::env::var_os("HOME").unwrap_or_default()).join(".config"));
+    base.join("rwm").join("tls").join(cluster)
+}
+
+/// Where the launcher's own client session reaches its router: the listen endpoint, with a
+/// wildcard address replaced by loopback.
+fn own_endpoint(endpoint: &str) -> String {
+    let host = session::endpoint_host(endpoint);
+    let Some((proto, _)) = endpoint.split_once('/') else { return endpoint.to_owned() };
+    let port = endpoint.rsplit_once(':').map_or("", |(_, p)| p);
+    match host {
+        "0.0.0.0" => format!("{proto}/127.0.0.1:{port}"),
+        "::" => format!("{proto}/[::1]:{port}"),
+        _ => endpoint.to_owned(),
+    }
 }
 
 /// The role and id of every child the launcher starts.
@@ -219,26 +245,47 @@ pub(crate) fn run(args: LaunchArgs) -> anyhow::Result<()> {
         .with_context(|| format!("cannot write {}", config_file.display()))?;
 
     let endpoint = if args.tls { tls_endpoint(&config.endpoint) } else { config.endpoint.clone() };
-    let credentials_dir = args.tls_dir.clone().unwrap_or_else(|| run_dir.join("credentials"));
+    let credentials_dir = match &args.tls_dir {
+        Some(d) => d.clone(),
+        None => default_tls_dir(&config.cluster),
+    };
     let mut net = NetConfig::listen(&endpoint);
     net.insecure = args.insecure;
+    net.validate_endpoints()?;
     let imaginer_count = if config.learner.ingest_only { 0 } else { config.imaginers.count };
+    // The launcher's own declarations go on a client session of its router, so that the
+    // router can be opened again (new certificates) without them.
+    let mut own = NetConfig::connect(&own_endpoint(&endpoint));
+    let mut launch_secret = None;
     if args.tls {
-        use super::credentials::{init_ca, issue, members};
+        use super::credentials::{init_ca, issue};
+        rwm_protocol::secret::private_dir(&credentials_dir)?;
         if !credentials_dir.join("ca.pem").exists() {
             init_ca(&credentials_dir, &config.cluster)?;
+            eprintln!("rwm: made the cluster CA in {} (kept for later launches)", credentials_dir.display());
         }
+        // The router's certificate names this launch's hosts, so it is issued anew each time.
+        let launcher_dir = credentials_dir.join("launcher-launcher");
+        let _ = std::fs::remove_dir_all(&launcher_dir);
         let hosts = launcher_hosts(&endpoint, &args.tls_host);
-        let own = issue(&credentials_dir, "launcher", "launcher", &hosts)?;
-        net.tls = Some(session::Credentials::in_dir(&own));
+        let launcher = session::Credentials::in_dir(&issue(&credentials_dir, "launcher", "launcher", &hosts)?);
+        net.tls = Some(launcher.clone());
+        own.tls = Some(launcher);
+        own.secret = session::Secret::None;
         // Every child's certificate before the router starts: its access control lists them.
         for (role, id) in children_ids(config.actors.count, imaginer_count) {
             issue(&credentials_dir, role, &id, &[])?;
         }
-        net.access_control = Some(rwm_protocol::access::access_control(&keys, &members(&credentials_dir)?));
+    } else {
+        let s = rwm_protocol::secret::LaunchSecret::create(&endpoint)?;
+        net.secret_dictionary = Some(s.dictionary.clone());
+        own.secret = session::Secret::Given(s.secret.clone());
+        launch_secret = Some(s);
     }
-    net.validate()?;
-    let session = session::open(&net)?;
+    let router = Arc::new(Mutex::new(router::Router::open(net, &keys, args.tls.then(|| credentials_dir.clone()))?));
+    let session = session::open(&own)?;
+    let watching = StopFlag::manual();
+    let admissions = args.tls.then(|| router::watch(router.clone(), watching.clone(), stop.clone()));
     let state = Arc::new(Mutex::new(ClusterState::default()));
     let (run_metrics, _) = RunMetrics::create(&run_dir)?;
     let run_metrics = Arc::new(Mutex::new(run_metrics));
@@ -342,8 +389,13 @@ pub(crate) fn run(args: LaunchArgs) -> anyhow::Result<()> {
         );
         if args.tls {
             eprintln!(
-                "rwm: TLS on: processes with a certificate from {0} issued before this launch may join, with `--credentials {0}/<role>-<id>`; to admit new ones, `rwm credentials issue --dir {0}` and launch again with --tls-dir {0}",
+                "rwm: TLS on: processes with a certificate from {0} may join, with `--credentials {0}/<role>-<id>`; `rwm credentials issue --dir {0}` admits a new one within seconds",
                 credentials_dir.display()
+            );
+        } else if let Some(s) = &launch_secret {
+            eprintln!(
+                "rwm: processes join with this launch's secret, readable by this user only in {} (from elsewhere: --secret-file)",
+                s.file.display()
             );
         }
         supervise(&state, &run_metrics, &mut children, &stop, &config, &exe, &logs)
@@ -352,6 +404,12 @@ pub(crate) fn run(args: LaunchArgs) -> anyhow::Result<()> {
     shutdown(&mut children);
     drop(_token);
     let _ = session.close().wait();
+    watching.set();
+    if let Some(w) = admissions {
+        let _ = w.join();
+    }
+    router.lock().unwrap_or_else(|p| p.into_inner()).close();
+    drop(launch_secret);
     run_metrics.lock().unwrap_or_else(|p| p.into_inner()).flush();
     let outcome = result?;
     let recorder = read_last_json(&logs.join("recorder.log"));

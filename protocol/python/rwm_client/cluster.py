@@ -1,6 +1,7 @@
 """A zenoh session to one rwm cluster: its keys, its spec, who is alive, live metrics.
 
-On loopback a cluster speaks plain TCP (`tcp/HOST:PORT`). Off loopback (`rwm launch --tls`)
+On loopback a cluster speaks plain TCP (`tcp/HOST:PORT`) and takes only sessions that prove
+its launch's secret, which `rwm launch` writes for this user only (see `find_secret`). Off loopback (`rwm launch --tls`)
 every link is mutual TLS over QUIC (`quic/HOST:PORT`): the client presents a certificate
 signed by the cluster's CA and checks that the router's certificate is signed by it too and
 names the address dialed (see docs/security.md and protocol/PROTOCOL.md, "Transport").
@@ -10,6 +11,7 @@ import json
 import os
 import re
 import threading
+import time
 
 import zenoh
 
@@ -118,6 +120,44 @@ def tls_settings(credentials):
     }
 
 
+SECRET_USER = "rwm"
+
+
+def secrets_dir():
+    """Where `rwm launch` writes its secret: `$RWM_CACHE/secrets`, else
+    `$XDG_CACHE_HOME/rwm/secrets`, else `~/.cache/rwm/secrets` (protocol/src/secret.rs)."""
+    cache = os.environ.get("RWM_CACHE")
+    if not cache:
+        base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+        cache = os.path.join(base, "rwm")
+    return os.path.join(cache, "secrets")
+
+
+def read_secret(path):
+    """The secret in a secret file, naming the file when it holds none."""
+    with open(path) as f:
+        secret = f.read().strip()
+    if not secret or ":" in secret or "\n" in secret:
+        raise ValueError(f"the secret file {path} does not hold one secret (hex digits on one line)")
+    return secret
+
+
+def find_secret(connect):
+    """The secret of the launch listening on `connect`'s port on this machine (the file
+    `<secrets_dir>/<proto>-<port>`), or None when there is none this user may read."""
+    proto, _, rest = connect.partition("/")
+    port = rest.rpartition(":")[2]
+    try:
+        return read_secret(os.path.join(secrets_dir(), f"{proto}-{port}"))
+    except (OSError, ValueError):
+        return None
+
+
+def secret_settings(secret):
+    """The zenoh configuration keys for proving `secret` (zenoh's user/password handshake)."""
+    return {"transport/auth/usrpwd/user": json.dumps(SECRET_USER), "transport/auth/usrpwd/password": json.dumps(secret)}
+
+
 def check_endpoint(connect, credentials):
     """Refuses a TLS endpoint without credentials and credentials on a plain endpoint, as
     the Rust processes do (`NetConfig::validate`), naming the fix."""
@@ -137,15 +177,40 @@ class Cluster:
 
     A cluster started with `rwm launch --tls` listens on `quic/HOST:PORT`; pass `credentials`,
     the folder `rwm credentials issue` printed (or a Credentials), to join it with mutual TLS.
+    One started without TLS takes only sessions with its launch's secret: found on this machine
+    for the launching user, or given as `secret_file` (the file the launcher names).
     """
 
-    def __init__(self, connect="tcp/127.0.0.1:7447", cluster="default", timeout_s=30.0, credentials=None):
+    def __init__(self, connect="tcp/127.0.0.1:7447", cluster="default", timeout_s=30.0, credentials=None, secret_file=None):
         self.keys = Keys(cluster)
         self.name = cluster
         self.credentials = _as_credentials(credentials)
         check_endpoint(connect, self.credentials)
         if self.credentials is not None:
             self.credentials.check()
+        given = read_secret(secret_file) if secret_file is not None else None
+        # Without TLS the secret is looked up again at each short try, so that a launch still
+        # writing it is joined soon after, and every other try goes without one, so that a file
+        # left by a killed launch does not keep it from a router that asks for none (as rwm's
+        # own clients do, protocol/src/session.rs `open`).
+        find = self.credentials is None and given is None
+        self.connect = connect
+        deadline = time.monotonic() + timeout_s
+        attempt = 0
+        while True:
+            left = max(deadline - time.monotonic(), 0.1)
+            round_s = min(2.0, left) if find else left
+            secret = (find_secret(connect) if attempt % 2 == 0 else None) if find else given
+            attempt += 1
+            try:
+                self.session = zenoh.open(self._config(connect, round_s, secret))
+                break
+            except Exception as e:  # zenoh raises its own ZError
+                if find and time.monotonic() + 0.1 < deadline:
+                    continue
+                raise ConnectionError(f"could not reach the cluster at {connect}: {self._hint(secret)} ({e})") from e
+
+    def _config(self, connect, timeout_s, secret):
         conf = zenoh.Config()
         conf.insert_json5("mode", '"client"')
         conf.insert_json5("connect/endpoints", json.dumps([connect]))
@@ -156,18 +221,25 @@ class Cluster:
         if self.credentials is not None:
             for key, value in tls_settings(self.credentials).items():
                 conf.insert_json5(key, value)
-        self.connect = connect
-        try:
-            self.session = zenoh.open(conf)
-        except Exception as e:  # zenoh raises its own ZError
-            hint = "is `rwm launch` (or a router) running there?"
-            if self.credentials is not None:
-                # A failed TLS handshake looks like a timeout to the client: name every cause.
-                hint += (
-                    " With TLS also check that the credentials come from the cluster's CA folder (`--tls-dir`),"
-                    " and that the launcher's certificate names the host dialed (`rwm launch --tls-host HOST`)"
-                )
-            raise ConnectionError(f"could not reach the cluster at {connect}: {hint} ({e})") from e
+        elif secret is not None:
+            for key, value in secret_settings(secret).items():
+                conf.insert_json5(key, value)
+        return conf
+
+    def _hint(self, secret):
+        hint = "is `rwm launch` (or a router) running there?"
+        if self.credentials is not None:
+            # A failed TLS handshake looks like a timeout to the client: name every cause.
+            hint += (
+                " With TLS also check that the credentials come from the cluster's CA folder (`--tls-dir`),"
+                " and that the launcher's certificate names the host dialed (`rwm launch --tls-host HOST`)"
+            )
+        elif secret is None:
+            hint += (
+                " A cluster `rwm launch` started takes only sessions with its secret: from another user or"
+                " machine pass secret_file= (the file the launcher names)"
+            )
+        return hint
 
     def _get(self, selector, timeout):
         out = []
