@@ -380,6 +380,11 @@ fn a_flood_of_context_requests_leaves_the_learner_bounded() {
     times.sort_unstable();
     let longest = times.windows(2).map(|w| w[1] - w[0]).max().unwrap_or(u64::MAX);
     assert!(times.len() >= 6 && longest < 2_000, "reports at {times:?}");
+    eprintln!(
+        "resident memory {:.1} -> {:.1} MB, longest gap between reports {longest} ms",
+        before as f64 / 1e6,
+        after as f64 / 1e6
+    );
     let _ = stop(a0);
     let summary = stop(lrn);
     assert!(summary["bad_messages"].as_u64().is_some(), "{summary}");

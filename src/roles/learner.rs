@@ -16,7 +16,7 @@ use std::time::{Duration, Instant};
 use rwm_learner::runner::{ImaginerLimits, LearnerConfig, Out, Runner, TrueSimulator};
 use rwm_nets::device::DeviceChoice;
 use rwm_protocol::spec::mismatch;
-use rwm_protocol::{session, Role, Wire};
+use rwm_protocol::{session, Contexts, Role, Wire};
 use zenoh::qos::CongestionControl;
 use zenoh::sample::SampleKind;
 use zenoh::Wait;
@@ -35,6 +35,9 @@ const QUERY_QUEUE_BYTES: usize = 1 << 20;
 const QUERY_MIN_BYTES: usize = 4 << 10;
 /// Refused actors whose spec waits to be asked for; more are only counted.
 const REFUSED_QUEUE: usize = 16;
+/// Context replies sampled and waiting to be encoded and sent: each is at most the largest
+/// request this cluster's imaginers may make, so this bounds their memory too.
+const REPLY_QUEUE: usize = 4;
 /// Departed actors (liveliness gone) waiting for the loop; more are forgotten when idle.
 const DEPARTED_QUEUE: usize = 1024;
 
@@ -238,6 +241,23 @@ pub(crate) fn run(args: LearnerArgs) -> anyhow::Result<()> {
             }
         })
         .map_err(|e| anyhow::anyhow!("starting the refused-actors thread: {e}"))?;
+    // A context reply is encoded and sent on this thread, not the loop's: the loop only
+    // samples the start histories (a copy out of D), so a large reply cannot stall training.
+    let (reply_tx, reply_rx) = mpsc::sync_channel::<(zenoh::query::Query, Result<Contexts, String>)>(REPLY_QUEUE);
+    let replier = std::thread::Builder::new()
+        .name("context-replies".into())
+        .spawn(move || {
+            while let Ok((q, reply)) = reply_rx.recv() {
+                let sent = match reply {
+                    Ok(mut c) => q.reply(q.key_expr().clone(), c.to_bytes()).wait(),
+                    Err(e) => q.reply_err(e).wait(),
+                };
+                if let Err(e) = sent {
+                    tracing::debug!("answering a context request: {e}");
+                }
+            }
+        })
+        .map_err(|e| anyhow::anyhow!("starting the context-replies thread: {e}"))?;
     let _alive = declare_alive(&session, &keys, Role::Learner, &id)?;
     let metrics = Metrics::new(&session, &keys, Role::Learner, &id)?;
     tracing::info!(id, robot = cluster_spec.robot, task = cluster_spec.task, "learner started");
@@ -285,11 +305,11 @@ pub(crate) fn run(args: LearnerArgs) -> anyhow::Result<()> {
         for actor in left {
             runner.actor_left(&actor);
         }
-        answer_contexts(&rx_q, &mut runner);
+        answer_contexts(&rx_q, &mut runner, &reply_tx);
         let (out, trained) = runner.turn(now)?;
         send(out)?;
         // The imaginers ask for start histories right after a new policy: answer at once.
-        answer_contexts(&rx_q, &mut runner);
+        answer_contexts(&rx_q, &mut runner, &reply_tx);
         if !trained && !got.0 {
             std::thread::sleep(Duration::from_millis(20));
         }
@@ -300,6 +320,10 @@ pub(crate) fn run(args: LearnerArgs) -> anyhow::Result<()> {
     drop(refused_tx);
     if explainer.join().is_err() {
         tracing::warn!("the refused-actors thread panicked");
+    }
+    drop(reply_tx);
+    if replier.join().is_err() {
+        tracing::warn!("the context-replies thread panicked");
     }
     drop(_alive);
     let _ = session.close().wait();
@@ -321,18 +345,21 @@ fn pump_messages(
 }
 
 /// Answers queued context requests, as many as the runner takes before its next turn
-/// (the rest wait in the bounded queue).
-fn answer_contexts(rx: &InboxReceiver<zenoh::query::Query>, runner: &mut Runner) {
+/// (the rest wait in the bounded queue), handing each reply to the context-replies thread;
+/// while that thread is [`REPLY_QUEUE`] replies behind, the requests wait instead.
+fn answer_contexts(
+    rx: &InboxReceiver<zenoh::query::Query>,
+    runner: &mut Runner,
+    replies: &mpsc::SyncSender<(zenoh::query::Query, Result<Contexts, String>)>,
+) {
     while runner.may_answer_contexts() {
         let Some(q) = rx.try_recv() else { break };
         let payload = q.payload().map(|p| p.to_bytes().into_owned());
         let reply = runner.on_context_request(payload.as_deref());
-        let sent = match reply {
-            Ok(mut c) => q.reply(q.key_expr().clone(), c.to_bytes()).wait(),
-            Err(e) => q.reply_err(e).wait(),
-        };
-        if let Err(e) = sent {
-            tracing::debug!("answering a context request: {e}");
+        if let Err(mpsc::TrySendError::Full((q, _))) = replies.try_send((q, reply)) {
+            // Behind: say so to this one rather than hold a reply the loop cannot send.
+            let _ = q.reply_err("the learner is busy answering context requests: ask again").wait();
+            break;
         }
     }
 }
