@@ -86,6 +86,20 @@ pub(crate) struct RecorderConfig {
     pub(crate) max_file_mb: u64,
     /// Flush chunks at least this often, in ms (default: 1000).
     pub(crate) flush_ms: u64,
+    /// Record at most this many transitions per second of each actor on average, so that
+    /// one actor sending flat out cannot fill the disk and the queue and crowd out the
+    /// others; a batch over it is not confirmed and waits at its actor, which is told and
+    /// resends it later (0: no bound). Default: 20000, six times the fastest actor of the
+    /// shipped configurations: measured over 20 s each, the default cluster and both
+    /// `anymal-2core` ones record 400 transitions/s (8 robots at 50 Hz), `anymal-paper`
+    /// 3,200 (64 robots at 50 Hz) and `g1-paper` 1,790 on 2 cores (3,200 nominal). Actors
+    /// run flat out (`actors.realtime = false`) may go beyond it: raise it for them.
+    pub(crate) max_actor_rate: u64,
+    /// The burst an actor may send at once, in seconds of `max_actor_rate` (default: 5,
+    /// longer than an actor's 3 s resend period, so that a bounded actor's resends keep
+    /// it at the bound, and room for 30 s of a 3,200 transitions/s actor resent after a
+    /// recorder restart).
+    pub(crate) actor_burst_s: f64,
 }
 
 /// The imagination pool (and the defaults of `rwm imaginer`).
@@ -158,7 +172,7 @@ impl Default for ActorsConfig {
 }
 impl Default for RecorderConfig {
     fn default() -> Self {
-        RecorderConfig { max_file_mb: 256, flush_ms: 1000 }
+        RecorderConfig { max_file_mb: 256, flush_ms: 1000, max_actor_rate: 20_000, actor_burst_s: 5.0 }
     }
 }
 impl Default for ImaginersConfig {
@@ -313,6 +327,13 @@ impl ClusterConfig {
                 bail!("setting `{name}` is {value}: it must be a number of seconds, 0 or more");
             }
         }
+        let burst = self.recorder.actor_burst_s;
+        if self.recorder.max_actor_rate > 0 && !(burst.is_finite() && burst > 0.0) {
+            bail!(
+                "setting `recorder.actor_burst_s` is {burst}: it must be a number of seconds above 0, e.g. 5 \
+                 (or set `recorder.max_actor_rate` to 0 for no bound)"
+            );
+        }
         Ok(self)
     }
 
@@ -398,6 +419,9 @@ mod tests {
         let mut c = ClusterConfig::default();
         c.evaluation.max_share = 1.5;
         assert!(err(c).contains("`evaluation.max_share` is 1.5"));
+        let mut c = ClusterConfig::default();
+        c.recorder.actor_burst_s = 0.0;
+        assert!(err(c).contains("`recorder.actor_burst_s` is 0"));
         let mut c = ClusterConfig::default();
         c.robot.task = "anymal_velocity".into();
         let e = err(c);

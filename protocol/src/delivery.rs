@@ -82,13 +82,21 @@ impl Unconfirmed {
 
     /// The same, and up to `spill_limit` bytes more in a new file in folder `dir`.
     pub fn with_spill(limit: usize, dir: &Path, name: &str, spill_limit: usize) -> anyhow::Result<Self> {
-        std::fs::create_dir_all(dir).with_context(|| format!("cannot create the spill folder {}", dir.display()))?;
+        use std::os::unix::fs::{DirBuilderExt, OpenOptionsExt};
+        // Private: the batches are the robot's data. A folder made here is this user's alone.
+        std::fs::DirBuilder::new()
+            .recursive(true)
+            .mode(0o700)
+            .create(dir)
+            .with_context(|| format!("cannot create the spill folder {}", dir.display()))?;
         let path = dir.join(format!("{name}.unconfirmed"));
+        // A file left by an earlier run keeps its old mode when opened, so it goes first.
+        let _ = std::fs::remove_file(&path);
         let file = File::options()
             .read(true)
             .write(true)
-            .create(true)
-            .truncate(true)
+            .create_new(true)
+            .mode(0o600)
             .open(&path)
             .with_context(|| format!("cannot create the spill file {}", path.display()))?;
         let mut u = Self::new(limit);
@@ -199,6 +207,19 @@ impl Unconfirmed {
         &mut self,
         now: Instant,
         after: Duration,
+        send: impl FnMut(Vec<u8>) -> anyhow::Result<()>,
+    ) -> anyhow::Result<usize> {
+        self.resend_due_at_most(now, after, usize::MAX, send)
+    }
+
+    /// The same, sending at most the oldest `most` batches (at least one): a recorder that
+    /// bounds this sender's rate takes only so much per resend period, and the rest would
+    /// only load the network and the recorder; it goes in a later period.
+    pub fn resend_due_at_most(
+        &mut self,
+        now: Instant,
+        after: Duration,
+        most: usize,
         mut send: impl FnMut(Vec<u8>) -> anyhow::Result<()>,
     ) -> anyhow::Result<usize> {
         let stalled = self.batches.front().is_some_and(|b| now.duration_since(b.at) >= after);
@@ -207,7 +228,8 @@ impl Unconfirmed {
             return Ok(0);
         }
         self.last_resend = Some(now);
-        for b in &self.batches {
+        let most = most.max(1);
+        for b in self.batches.iter().take(most) {
             let mut bytes = match &b.held {
                 Held::Memory(bytes) => bytes.clone(),
                 Held::Spilled { offset, len } => {
@@ -223,7 +245,7 @@ impl Unconfirmed {
             send(bytes)?;
             self.resent += 1;
         }
-        Ok(self.batches.len())
+        Ok(self.batches.len().min(most))
     }
 }
 
@@ -280,6 +302,27 @@ mod tests {
         assert!(u.is_empty() && u.bytes() == 0);
     }
 
+    /// A resend bounded to the oldest batches sends those, and the rest a period later.
+    #[test]
+    fn a_bounded_resend_sends_the_oldest_first() {
+        let t0 = Instant::now();
+        let mut u = Unconfirmed::new(1 << 20);
+        for seq in 0..5 {
+            u.push(seq, encoded(seq), t0);
+        }
+        let after = Duration::from_secs(3);
+        let mut sent = Vec::new();
+        let n = u
+            .resend_due_at_most(t0 + after, after, 2, |b| {
+                sent.push(TransitionBatch::from_bytes(&b).unwrap().seq);
+                Ok(())
+            })
+            .unwrap();
+        assert_eq!((n, sent, u.resent()), (2, vec![0, 1], 2));
+        u.confirm(2);
+        assert_eq!(resend(&mut u, t0 + after * 2, after).len(), 3, "the rest in the next period");
+    }
+
     #[test]
     fn the_bound_is_in_bytes() {
         let mut u = Unconfirmed::new(100);
@@ -304,15 +347,20 @@ mod tests {
             TransitionBatch { seq, actor_id: "a".into(), sent_unix_ns: 7 + seq, ..Default::default() }.to_bytes()
         };
         let one = batch(1).len();
-        let mut u = Unconfirmed::with_spill(2 * one, dir.path(), "a-1", 3 * one).unwrap();
+        let spill = dir.path().join("spill");
+        let mut u = Unconfirmed::with_spill(2 * one, &spill, "a-1", 3 * one).unwrap();
+        let mode =
+            |p: &std::path::Path| std::os::unix::fs::PermissionsExt::mode(&std::fs::metadata(p).unwrap().permissions());
+        assert_eq!(mode(&spill) & 0o077, 0, "the folder it made is private");
         for seq in 1..=5 {
             assert!(!u.is_full(), "room for batch {seq}");
             u.push(seq, batch(seq), t0);
         }
         assert!(u.is_full(), "2 in memory and 3 in the file fill both bounds");
         assert_eq!((u.bytes(), u.spilled_bytes(), u.spilled()), (2 * one, 3 * one, 3));
-        let path = dir.path().join("a-1.unconfirmed");
+        let path = spill.join("a-1.unconfirmed");
         assert_eq!(std::fs::metadata(&path).unwrap().len(), 3 * one as u64);
+        assert_eq!(mode(&path) & 0o077, 0, "the file is private");
         let again = resend(&mut u, t0 + Duration::from_secs(4), Duration::from_secs(3));
         assert_eq!(again.len(), 5);
         for (i, bytes) in again.iter().enumerate() {

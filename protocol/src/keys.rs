@@ -137,6 +137,13 @@ impl Keys {
     pub fn all_recorder_progress(&self) -> String {
         format!("{}/recorder/*/progress", self.prefix)
     }
+    /// The entry `<actor>/rate_bound` of a recorder's progress map, there while that
+    /// actor's batches are refused over the recorder's per-actor rate bound; its value is
+    /// the bound in transitions/s. An actor id holds no `/`, so no actor is taken for it,
+    /// and a reader that looks up only its own id is not disturbed by it.
+    pub fn progress_rate_bound(actor: &str) -> String {
+        format!("{actor}/rate_bound")
+    }
     /// `metrics/<role>/<id>`: JSON scalars.
     pub fn metrics(&self, role: Role, id: &str) -> String {
         format!("{}/metrics/{role}/{id}", self.prefix)

@@ -49,6 +49,9 @@ pub mod names {
     pub const HOLDING: &str = "recorder/holding";
     /// Writes or flushes that failed (each starts a holding period).
     pub const WRITE_FAILURES: &str = "recorder/write_failures";
+    /// Batches not confirmed because their actor was over the recorder's rate bound (its
+    /// actor keeps them and resends them).
+    pub const REFUSED_OVER_RATE: &str = "recorder/refused_over_rate";
 
     // Learner: data.
     /// Transitions the learner has ingested.

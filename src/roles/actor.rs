@@ -90,7 +90,8 @@ pub(crate) struct ActorArgs {
     /// does not survive a crash of the actor
     #[arg(long, default_value_t = 0)]
     pub(crate) spill_mb: usize,
-    /// Folder of the spill file (default: the system's temporary folder)
+    /// Folder of the spill file (default: ~/.cache/rwm/spill, readable by this user only;
+    /// the file itself is always 0600)
     #[arg(long)]
     pub(crate) spill_dir: Option<PathBuf>,
     /// Fill batches with synthetic values instead of stepping physics (for
@@ -226,12 +227,14 @@ pub(crate) fn run_until(mut args: ActorArgs, stop: StopFlag) -> anyhow::Result<(
     // runs only: an unlogged actor has nobody to confirm).
     let delivery = args.wait_recorder_s > 0.0 && args.unconfirmed_mb > 0;
     let mut unconfirmed = if delivery && args.spill_mb > 0 {
-        let dir = args.spill_dir.clone().unwrap_or_else(std::env::temp_dir);
+        let dir = args.spill_dir.clone().unwrap_or_else(|| rwm_protocol::secret::cache_dir().join("spill"));
         Unconfirmed::with_spill(args.unconfirmed_mb << 20, &dir, &format!("{id}-{epoch}"), args.spill_mb << 20)?
     } else {
         Unconfirmed::new(args.unconfirmed_mb << 20)
     };
     let watch = ProgressWatch::start(&session, &keys, &id);
+    let mut rate_notice = RateNotice::new(started);
+    let per_batch = args.envs * args.steps_per_batch;
     let mut paced_from = started;
 
     while !stop.is_set() && args.max_steps.is_none_or(|m| steps < m) {
@@ -278,7 +281,7 @@ pub(crate) fn run_until(mut args: ActorArgs, stop: StopFlag) -> anyhow::Result<(
             transitions_sent += n;
             batch = TransitionBatch::default();
             if delivery {
-                keep_delivering(&mut unconfirmed, &watch, &publisher)?;
+                keep_delivering(&mut unconfirmed, &watch, &publisher, per_batch)?;
                 // The bound is reached: hold the robot (no more steps) until a recorder
                 // confirms; batches are never dropped.
                 if unconfirmed.is_full() {
@@ -290,7 +293,8 @@ pub(crate) fn run_until(mut args: ActorArgs, stop: StopFlag) -> anyhow::Result<(
                         "no recorder confirms the batches sent: the robot stops until one does (--unconfirmed-mb, --spill-mb)"
                     );
                     while unconfirmed.is_full() && !stop.is_set() {
-                        keep_delivering(&mut unconfirmed, &watch, &publisher)?;
+                        rate_notice.check(&watch, &id, transitions_sent, paused.elapsed());
+                        keep_delivering(&mut unconfirmed, &watch, &publisher, per_batch)?;
                         std::thread::sleep(Duration::from_millis(20));
                     }
                     tracing::info!(
@@ -299,6 +303,7 @@ pub(crate) fn run_until(mut args: ActorArgs, stop: StopFlag) -> anyhow::Result<(
                         "confirmations came back: the robot goes on"
                     );
                     paced_from += paused.elapsed();
+                    rate_notice.held += paused.elapsed();
                 }
             }
         }
@@ -309,6 +314,7 @@ pub(crate) fn run_until(mut args: ActorArgs, stop: StopFlag) -> anyhow::Result<(
             }
         }
         if last_report.elapsed() >= Duration::from_secs(1) {
+            rate_notice.check(&watch, &id, transitions_sent, Duration::ZERO);
             let rate = (window_steps * args.envs as u64) as f64 / window_start.elapsed().as_secs_f64();
             (window_start, window_steps) = (Instant::now(), 0);
             let mut scalars = vec![
@@ -332,11 +338,12 @@ pub(crate) fn run_until(mut args: ActorArgs, stop: StopFlag) -> anyhow::Result<(
     let deadline = Instant::now() + Duration::from_secs(10);
     while watch.confirmed() < seq && Instant::now() < deadline {
         if delivery {
-            keep_delivering(&mut unconfirmed, &watch, &publisher)?;
+            keep_delivering(&mut unconfirmed, &watch, &publisher, per_batch)?;
         }
         std::thread::sleep(Duration::from_millis(20));
     }
     let confirmed = watch.confirmed() >= seq;
+    let batches_confirmed = watch.confirmed();
     drop(watch);
     metrics.publish(
         steps * args.envs as u64,
@@ -351,7 +358,7 @@ pub(crate) fn run_until(mut args: ActorArgs, stop: StopFlag) -> anyhow::Result<(
     }
     println!(
         "{}",
-        serde_json::json!({"actor": id, "batches_sent": seq, "transitions_sent": transitions_sent, "recorder_confirmed": confirmed, "spilled_batches": unconfirmed.spilled(), "resent_batches": unconfirmed.resent(), "policy_safe_holds": policy.safe_holds(), "seconds": started.elapsed().as_secs_f64()})
+        serde_json::json!({"actor": id, "batches_sent": seq, "transitions_sent": transitions_sent, "recorder_confirmed": confirmed, "batches_confirmed": batches_confirmed, "recorder_rate_bound": rate_notice.bound, "spilled_batches": unconfirmed.spilled(), "resent_batches": unconfirmed.resent(), "policy_safe_holds": policy.safe_holds(), "seconds": started.elapsed().as_secs_f64()})
     );
     drop(_alive);
     let _ = session.close().wait();
@@ -361,14 +368,24 @@ pub(crate) fn run_until(mut args: ActorArgs, stop: StopFlag) -> anyhow::Result<(
 /// After this long without a confirmation the unconfirmed batches are sent again.
 const RESEND_AFTER: Duration = Duration::from_secs(3);
 
-/// Takes up the latest confirmation and resends what stalled.
+/// While a recorder bounds this actor's rate, a resend holds at most this many seconds
+/// of the bound (more than a recorder's burst of 5 s by default): the recorder takes no
+/// more in a resend period, and the rest would only load the link and the recorder.
+const BOUNDED_RESEND_S: u64 = 10;
+
+/// Takes up the latest confirmation and resends what stalled (`per_batch`: transitions in
+/// a full batch).
 fn keep_delivering(
     unconfirmed: &mut Unconfirmed,
     watch: &ProgressWatch,
     publisher: &zenoh::pubsub::Publisher<'_>,
+    per_batch: usize,
 ) -> anyhow::Result<()> {
     unconfirmed.confirm(watch.confirmed());
-    unconfirmed.resend_due(Instant::now(), RESEND_AFTER, |bytes| {
+    let most = watch
+        .rate_bound()
+        .map_or(usize::MAX, |(_, bound)| (bound.saturating_mul(BOUNDED_RESEND_S) as usize).div_ceil(per_batch.max(1)));
+    unconfirmed.resend_due_at_most(Instant::now(), RESEND_AFTER, most, |bytes| {
         publisher.put(bytes).wait().map_err(|e| anyhow::anyhow!("resending a batch: {e}"))
     })?;
     Ok(())
@@ -378,6 +395,9 @@ fn keep_delivering(
 /// disk), polled in the background so that the control loop never waits on a query.
 struct ProgressWatch {
     confirmed: Arc<std::sync::atomic::AtomicU64>,
+    /// A recorder that refuses this actor's batches over its rate bound, and the bound
+    /// (transitions/s), as of the latest poll.
+    rate_bound: Arc<Mutex<Option<(String, u64)>>>,
     stop: Arc<std::sync::atomic::AtomicBool>,
     thread: Option<std::thread::JoinHandle<()>>,
 }
@@ -388,10 +408,13 @@ impl ProgressWatch {
         let confirmed = Arc::new(std::sync::atomic::AtomicU64::new(0));
         let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
         let (session, key, id) = (session.clone(), keys.all_recorder_progress(), id.to_owned());
-        let (c, s) = (confirmed.clone(), stop.clone());
+        let rate_bound: Arc<Mutex<Option<(String, u64)>>> = Arc::default();
+        let (c, s, b) = (confirmed.clone(), stop.clone(), rate_bound.clone());
+        let bound_entry = Keys::progress_rate_bound(&id);
         let thread = std::thread::spawn(move || {
             while !s.load(Ordering::Relaxed) {
                 if let Ok(replies) = session.get(&key).timeout(Duration::from_millis(500)).wait() {
+                    let mut bounded = None;
                     while let Ok(reply) = replies.recv() {
                         let Ok(sample) = reply.result() else { continue };
                         let progress: std::collections::BTreeMap<String, u64> =
@@ -399,16 +422,78 @@ impl ProgressWatch {
                         if let Some(&p) = progress.get(&id) {
                             c.fetch_max(p, Ordering::Relaxed);
                         }
+                        if let Some(&bound) = progress.get(&bound_entry) {
+                            // The reply comes under `recorder/<id>/progress`.
+                            let key = sample.key_expr().as_str();
+                            let recorder = key.rsplit('/').nth(1).unwrap_or("?").to_owned();
+                            bounded = Some((recorder, bound));
+                        }
                     }
+                    *b.lock().unwrap_or_else(|p| p.into_inner()) = bounded;
                 }
                 std::thread::sleep(Duration::from_millis(200));
             }
         });
-        Self { confirmed, stop, thread: Some(thread) }
+        Self { confirmed, stop, rate_bound, thread: Some(thread) }
     }
 
     fn confirmed(&self) -> u64 {
         self.confirmed.load(std::sync::atomic::Ordering::Relaxed)
+    }
+
+    /// The recorder that bounds this actor's rate now, and its bound in transitions/s.
+    fn rate_bound(&self) -> Option<(String, u64)> {
+        self.rate_bound.lock().unwrap_or_else(|p| p.into_inner()).clone()
+    }
+}
+
+/// How often the warning that a recorder bounds this actor's rate is repeated while it does.
+const RATE_WARN_EVERY: Duration = Duration::from_secs(30);
+
+/// The warning that a recorder refuses this actor's batches over its rate bound: the
+/// batches are safe (kept and resent), but the actor runs slower than it could, and the
+/// one who runs it should know why and what raises the bound.
+struct RateNotice {
+    warned: Option<Instant>,
+    /// When the rate of the next warning is measured from, and the transitions sent then.
+    since: (Instant, u64),
+    /// Time the robot stood still for want of confirmations, excluded from the rate.
+    held: Duration,
+    held_at_since: Duration,
+    /// The last bound a recorder named (for the exit report).
+    bound: Option<u64>,
+}
+
+impl RateNotice {
+    fn new(started: Instant) -> Self {
+        Self { warned: None, since: (started, 0), held: Duration::ZERO, held_at_since: Duration::ZERO, bound: None }
+    }
+
+    /// Warns if a recorder bounds this actor now and the last warning is [`RATE_WARN_EVERY`]
+    /// old; `holding` is how long the robot has been standing still so far in a hold that
+    /// is not over yet (not counted in `held`).
+    fn check(&mut self, watch: &ProgressWatch, id: &str, transitions_sent: u64, holding: Duration) {
+        let Some((recorder, bound)) = watch.rate_bound() else { return };
+        self.bound = Some(bound);
+        if self.warned.is_some_and(|t| t.elapsed() < RATE_WARN_EVERY) {
+            return;
+        }
+        let held = self.held + holding;
+        let stepping = self.since.0.elapsed().saturating_sub(held.saturating_sub(self.held_at_since));
+        let rate = (transitions_sent - self.since.1) as f64 / stepping.as_secs_f64().max(1e-3);
+        tracing::warn!(
+            id,
+            recorder,
+            bound,
+            rate = rate.round(),
+            "recorder {recorder:?} records at most {bound} transitions/s of each actor and this one sends {:.0} \
+             transitions/s: its batches over the bound are not confirmed, they wait here and are resent (none is \
+             lost), and the robot stops while --unconfirmed-mb is full. Raise the bound with `rwm record \
+             --max-actor-rate` (`recorder.max_actor_rate` in the cluster configuration), or send less",
+            rate
+        );
+        self.warned = Some(Instant::now());
+        (self.since, self.held_at_since) = ((Instant::now(), transitions_sent), held);
     }
 }
 

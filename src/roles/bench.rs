@@ -233,7 +233,11 @@ fn data_plane(
             .context("starting a child process")
     };
     let recorder =
-        spawn(&["record", "--id", "bench-rec", "--dir", &dir.display().to_string()], ("recorder", "bench-rec"))?;
+        // What is measured is the data plane flat out: no bound on an actor's rate.
+        spawn(
+            &["record", "--id", "bench-rec", "--max-actor-rate", "0", "--dir", &dir.display().to_string()],
+            ("recorder", "bench-rec"),
+        )?;
     wait_for(&session, &keys, Role::Recorder)?;
     let max_steps = "1000000000".to_owned();
     let mut children = Vec::new();

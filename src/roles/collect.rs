@@ -89,7 +89,8 @@ pub(crate) fn run(args: CollectArgs) -> anyhow::Result<()> {
             .spawn()
             .context("starting a child process")
     };
-    let recorder_args: Vec<String> = ["record", "--id", "collect-recorder", "--dir"]
+    // The actor runs flat out on purpose: no bound on its rate.
+    let recorder_args: Vec<String> = ["record", "--id", "collect-recorder", "--max-actor-rate", "0", "--dir"]
         .iter()
         .map(|s| s.to_string())
         .chain([mcap_dir.display().to_string()])

@@ -6,6 +6,10 @@
 //! numbers, and appends the *received bytes* to the current MCAP file. Chunks are
 //! flushed every `--flush-ms`, so a killed recorder loses at most that much and
 //! leaves a file that `mcap recover` (or rwm's reader) can read up to its last chunk.
+//! Each actor's batches are bounded in rate ([`rate`]): a batch over its actor's bound is
+//! not confirmed, so the actor keeps it and resends it later.
+mod rate;
+
 use std::path::PathBuf;
 use std::sync::mpsc::RecvTimeoutError;
 use std::sync::{Arc, Mutex};
@@ -20,6 +24,7 @@ use zenoh::Wait;
 use crate::config::{ClusterConfig, RecorderConfig};
 use crate::inbox::inbox;
 use crate::shell::{declare_alive, default_id, BadMessages, Metrics, NetArgs, StopFlag};
+use rate::{ActorRates, Admit, RateBound};
 
 /// `rwm record` flags.
 #[derive(clap::Args, Debug, Clone)]
@@ -40,6 +45,15 @@ pub(crate) struct RecordArgs {
     /// loses (`recorder.flush_ms`).
     #[arg(long, default_value_t = RecorderConfig::default().flush_ms, conflicts_with = "config")]
     pub(crate) flush_ms: u64,
+    /// Record at most this many transitions per second of each actor, on average (0: no
+    /// bound); an actor over it is told, and its batches over it wait at the actor
+    /// (`recorder.max_actor_rate`).
+    #[arg(long, default_value_t = RecorderConfig::default().max_actor_rate, conflicts_with = "config")]
+    pub(crate) max_actor_rate: u64,
+    /// The burst an actor may send at once, in seconds of --max-actor-rate
+    /// (`recorder.actor_burst_s`).
+    #[arg(long, default_value_t = RecorderConfig::default().actor_burst_s, conflicts_with = "config")]
+    pub(crate) actor_burst_s: f64,
     /// This recorder's id (default: recorder-<pid>).
     #[arg(long)]
     pub(crate) id: Option<String>,
@@ -148,7 +162,13 @@ pub(crate) fn run_until(mut args: RecordArgs, stop: StopFlag) -> anyhow::Result<
     if let Some(path) = &args.config {
         let c = ClusterConfig::load(path)?.recorder;
         (args.max_file_mb, args.flush_ms) = (c.max_file_mb, c.flush_ms);
+        (args.max_actor_rate, args.actor_burst_s) = (c.max_actor_rate, c.actor_burst_s);
     }
+    let names = match &args.config {
+        Some(_) => ("`recorder.max_actor_rate`", "`recorder.actor_burst_s`"),
+        None => ("--max-actor-rate", "--actor-burst-s"),
+    };
+    let mut rates = ActorRates::new(RateBound::new(args.max_actor_rate, args.actor_burst_s, names.0, names.1)?);
     let (keys, net) = args.net.resolve()?;
     let id = args.id.clone().unwrap_or_else(|| default_id("recorder"));
     rwm_protocol::keys::check_chunk("recorder id", &id)?;
@@ -290,6 +310,35 @@ pub(crate) fn run_until(mut args: RecordArgs, stop: StopFlag) -> anyhow::Result<
                     );
                     continue;
                 }
+                // Only a batch that would be written spends its actor's rate: a resent copy of
+                // one on disk is a duplicate, whatever the rate.
+                let new = matches!(
+                    store.seqs.peek(&batch.actor_id, batch.epoch, batch.seq),
+                    Verdict::InOrder | Verdict::Gap { .. } | Verdict::Filled
+                );
+                if new {
+                    let admit = rates.admit(
+                        &batch.actor_id,
+                        batch.epoch,
+                        batch.seq,
+                        batch.count as u64,
+                        batch.acked,
+                        Instant::now(),
+                    );
+                    if let Admit::Refuse { first } = admit {
+                        if first {
+                            let bound = rates.bound().map_or(0.0, |b| b.per_s);
+                            tracing::warn!(
+                                actor = batch.actor_id,
+                                "actor {} sends more than the bound of {bound} transitions/s per actor: its \
+                                 batches over it are not confirmed (it keeps them and resends them, and is told \
+                                 so); if it is an honest actor, raise --max-actor-rate (`recorder.max_actor_rate`)",
+                                batch.actor_id
+                            );
+                        }
+                        continue;
+                    }
+                }
                 let seqs = &mut store.seqs;
                 let was_shared = seqs.actors().get(&batch.actor_id).is_some_and(|s| s.shared);
                 let verdict = seqs.observe(&batch.actor_id, batch.epoch, batch.seq, batch.count as u64, batch.acked);
@@ -341,6 +390,15 @@ pub(crate) fn run_until(mut args: RecordArgs, stop: StopFlag) -> anyhow::Result<
             }
         }
         if last_report.elapsed() >= Duration::from_secs(1) {
+            // Tell the actors over the bound, beside their progress (keys with a `/` are no
+            // actor ids, so older readers of the map skip them).
+            if let Some(bound) = rates.bound() {
+                let mut p = progress.lock().unwrap_or_else(|p| p.into_inner());
+                p.retain(|k, _| !k.contains('/'));
+                for actor in rates.over_bound(Instant::now()) {
+                    p.insert(rwm_protocol::Keys::progress_rate_bound(actor), bound.per_s as u64);
+                }
+            }
             let rate = window_transitions as f64 / window_start.elapsed().as_secs_f64();
             (window_start, window_transitions) = (Instant::now(), 0);
             let (seqs, writer) = (&store.seqs, &store.writer);
@@ -357,6 +415,7 @@ pub(crate) fn run_until(mut args: RecordArgs, stop: StopFlag) -> anyhow::Result<
                     (names::REFUSED, refused as f64),
                     (names::HOLDING, f64::from(u8::from(store.holding.is_some()))),
                     (names::WRITE_FAILURES, store.failures as f64),
+                    (names::REFUSED_OVER_RATE, rates.refused_batches() as f64),
                 ],
             );
             last_report = Instant::now();
@@ -384,6 +443,7 @@ pub(crate) fn run_until(mut args: RecordArgs, stop: StopFlag) -> anyhow::Result<
         "duplicates": seqs.duplicates(),
         "bad_messages": bad.count(),
         "write_failures": failures,
+        "rate_bound": rates.summary(),
         "seconds": started.elapsed().as_secs_f64(),
         "files": files.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
         "actors": seqs.actors().iter().map(|(a, s)| (a.clone(), serde_json::json!({"batches": s.written, "transitions": s.transitions, "missing": s.missing, "shared_id": s.shared}))).collect::<serde_json::Map<_, _>>(),

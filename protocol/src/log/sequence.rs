@@ -77,6 +77,11 @@ impl ActorSequence {
         true
     }
 
+    /// True if `seq` is in a hole (missing, so a copy of it would be written).
+    fn in_hole(&self, seq: u64) -> bool {
+        self.holes.range(..=seq).next_back().is_some_and(|(_, &end)| seq < end)
+    }
+
     /// Forgets the holes below `acked` (the sender says they are on disk at some recorder);
     /// returns how many batches that was.
     fn forgive_below(&mut self, acked: u64) -> u64 {
@@ -165,6 +170,24 @@ impl Sequences {
         verdict
     }
 
+    /// What [`Sequences::observe`] would say of batch `seq` of `actor`'s `epoch`, counting
+    /// nothing: a recorder that may refuse the batch for another reason (its actor's rate)
+    /// asks first, so that a refused batch is not taken as seen and its resend is written.
+    pub fn peek(&self, actor: &str, epoch: u64, seq: u64) -> Verdict {
+        let (next, hole) = match self.epochs.get(&(actor.to_owned(), epoch)) {
+            Some(s) => (s.next, s.in_hole(seq)),
+            None => (0, false),
+        };
+        if seq < next {
+            return if hole { Verdict::Filled } else { Verdict::Duplicate };
+        }
+        match seq - next {
+            0 => Verdict::InOrder,
+            jump if jump > MAX_SEQ_JUMP => Verdict::Implausible { jump },
+            missing => Verdict::Gap { missing },
+        }
+    }
+
     /// Batches missing now over all actors.
     pub fn missing(&self) -> u64 {
         self.actors.values().map(|s| s.missing).sum()
@@ -223,6 +246,21 @@ mod tests {
         assert_eq!((s.actors()["a"].prefix, s.missing()), (501, 0));
         assert_eq!(s.observe("a", 7, 501, 1, 501), Verdict::InOrder);
         assert_eq!(s.actors()["a"].prefix, 502);
+    }
+
+    /// `peek` says what `observe` then says, and changes nothing.
+    #[test]
+    fn peek_tells_the_verdict_without_counting() {
+        let mut s = Sequences::default();
+        let cases = [(0, 0), (0, 1), (0, 1), (0, 4), (0, 3), (0, 3), (9, 0), (0, MAX_SEQ_JUMP + 10), (0, 2)];
+        for (epoch, seq) in cases {
+            let before = (s.missing(), s.duplicates(), s.transitions());
+            let peeked = s.peek("a", epoch, seq);
+            assert_eq!(before, (s.missing(), s.duplicates(), s.transitions()), "peek counts nothing");
+            assert_eq!(peeked, s.observe("a", epoch, seq, 1, 0), "epoch {epoch} seq {seq}");
+        }
+        assert_eq!(s.peek("new", 0, 0), Verdict::InOrder);
+        assert_eq!(s.peek("new", 0, 5), Verdict::Gap { missing: 5 });
     }
 
     /// A forged far-ahead number is dropped, and the actor's real batches go on in order.

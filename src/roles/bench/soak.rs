@@ -76,7 +76,8 @@ pub(crate) fn run(a: &SoakArgs) -> anyhow::Result<()> {
     let seconds = a.minutes * 60.0;
     std::fs::create_dir_all(&run_dir)?;
     let config = run_dir.join("soak.toml");
-    std::fs::write(&config, format!("[actors]\nenvs = {}\n", a.envs))?;
+    // Flat out, an actor may pass the recorder's rate bound, which is not what is measured.
+    std::fs::write(&config, format!("[actors]\nenvs = {}\n\n[recorder]\nmax_actor_rate = 0\n", a.envs))?;
     let mut launch = Command::new(std::env::current_exe()?)
         .args(["launch", "--config", &config.display().to_string(), "--robot", &a.robot])
         .args(["--listen", &format!("tcp/127.0.0.1:{port}")])

@@ -27,8 +27,14 @@ const REOPEN_WITHIN: Duration = Duration::from_secs(10);
 pub(crate) struct Router {
     net: NetConfig,
     session: Option<zenoh::Session>,
-    /// With TLS: the cluster's keys, its TLS folder, and the members admitted.
-    tls: Option<(Keys, PathBuf, Vec<(String, String)>)>,
+    tls: Option<Admitted>,
+}
+
+/// With TLS: the cluster's keys, its TLS folder, and the members admitted.
+struct Admitted {
+    keys: Keys,
+    dir: PathBuf,
+    members: Vec<(String, String)>,
 }
 
 impl Router {
@@ -39,7 +45,7 @@ impl Router {
             Some(dir) => {
                 let m = members(&dir)?;
                 net.access_control = Some(rwm_protocol::access::access_control(keys, &m));
-                Some((keys.clone(), dir, m))
+                Some(Admitted { keys: keys.clone(), dir, members: m })
             }
             None => None,
         };
@@ -50,13 +56,13 @@ impl Router {
     /// Opens the router again if certificates were issued in the TLS folder since it
     /// opened; returns the members admitted (none without TLS or without news).
     pub(crate) fn admit_new(&mut self) -> anyhow::Result<Vec<(String, String)>> {
-        let Some((keys, dir, admitted)) = &mut self.tls else { return Ok(Vec::new()) };
-        let now = members(dir)?;
-        let new: Vec<(String, String)> = now.iter().filter(|m| !admitted.contains(m)).cloned().collect();
+        let Some(tls) = &mut self.tls else { return Ok(Vec::new()) };
+        let now = members(&tls.dir)?;
+        let new: Vec<(String, String)> = now.iter().filter(|m| !tls.members.contains(m)).cloned().collect();
         if new.is_empty() {
             return Ok(new);
         }
-        self.net.access_control = Some(rwm_protocol::access::access_control(keys, &now));
+        self.net.access_control = Some(rwm_protocol::access::access_control(&tls.keys, &now));
         if let Some(old) = self.session.take() {
             old.close().wait().map_err(|e| anyhow::anyhow!("closing the router to reload its access control: {e}"))?;
         }
@@ -72,7 +78,7 @@ impl Router {
             }
         };
         self.session = Some(session);
-        *admitted = now;
+        tls.members = now;
         Ok(new)
     }
 
