@@ -78,8 +78,15 @@ pub const BUILTIN_ROBOTS: [BuiltinRobot; 5] = [
 ];
 
 /// Names of the tasks [`task_by_name`] knows.
-pub const TASKS: [&str; 6] =
-    ["pendulum_swingup", "cartpole_swingup", "anymal_velocity", "g1_velocity", "g1_velocity_table_s6", "arm_reach"];
+pub const TASKS: [&str; 7] = [
+    "pendulum_swingup",
+    "cartpole_swingup",
+    "anymal_velocity",
+    "g1_velocity",
+    "g1_velocity_table_s6",
+    "g1_velocity_gait",
+    "arm_reach",
+];
 
 /// The task called `name` with its default settings, as a simulator task.
 pub(crate) fn sim_task_by_name(name: &str) -> Result<Box<dyn SimTask>, ActorError> {

@@ -163,7 +163,9 @@ impl Env {
             self.effort[j] = act.pd.effort(target, self.q[j], self.qdot[j]);
         }
         self.world.point_positions(&mut self.points);
-        let sensors = Sensors { q: &self.q, qdot: &self.qdot, effort: &self.effort, points: &self.points };
+        // At a reset the episode starts (0 s); after a step it is step + 1 control steps old.
+        let time_s = if contacts { (self.step + 1) as f32 * task.dt() as f32 } else { 0.0 };
+        let sensors = Sensors { q: &self.q, qdot: &self.qdot, effort: &self.effort, points: &self.points, time_s };
         if task.floating_base().is_none() {
             task.observe(&sensors, obs, privileged);
             return false;

@@ -277,6 +277,25 @@ pub const G1_ISAAC_LAB_TERMS: [RewardTerm; 12] = [
     RewardTerm { name: "termination", weight: -200.0 },
 ];
 
+/// Reward terms of `g1_velocity_gait`, in [`RewardOutput::terms`] order: Isaac Lab's G1 set
+/// and MuJoCo Playground's G1 `feet_phase` term (weight 1.0), which pays each foot for
+/// following the gait clock's swing height.
+pub const G1_GAIT_TERMS: [RewardTerm; 13] = [
+    RewardTerm { name: "track_lin_vel_xy", weight: 1.0 },
+    RewardTerm { name: "track_ang_vel_z", weight: 1.0 },
+    RewardTerm { name: "lin_vel_z", weight: -0.2 },
+    RewardTerm { name: "ang_vel_xy", weight: -0.05 },
+    RewardTerm { name: "joint_torque", weight: -2e-6 },
+    RewardTerm { name: "joint_acc", weight: -1e-7 },
+    RewardTerm { name: "action_rate", weight: -0.005 },
+    RewardTerm { name: "feet_air_time_biped", weight: 0.75 },
+    RewardTerm { name: "feet_slide", weight: -0.1 },
+    RewardTerm { name: "flat_orientation", weight: -1.0 },
+    RewardTerm { name: "joint_deviation", weight: -0.1 },
+    RewardTerm { name: "termination", weight: -200.0 },
+    RewardTerm { name: "feet_phase", weight: 1.0 },
+];
+
 /// Which reward terms and commands a G1 task uses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum G1Rewards {
@@ -284,6 +303,9 @@ pub enum G1Rewards {
     IsaacLab,
     /// The paper's Table S6 G1 column ([`G1_TABLE_S6_TERMS`]): task `g1_velocity_table_s6`.
     TableS6,
+    /// Isaac Lab's set with a gait clock in the state and Playground's `feet_phase`
+    /// ([`G1_GAIT_TERMS`]): task `g1_velocity_gait`.
+    Gait,
 }
 
 impl G1Rewards {
@@ -292,6 +314,7 @@ impl G1Rewards {
         match self {
             G1Rewards::IsaacLab => &G1_ISAAC_LAB_TERMS,
             G1Rewards::TableS6 => &G1_TABLE_S6_TERMS,
+            G1Rewards::Gait => &G1_GAIT_TERMS,
         }
     }
 
@@ -300,12 +323,18 @@ impl G1Rewards {
         match self {
             G1Rewards::IsaacLab => "g1_velocity",
             G1Rewards::TableS6 => "g1_velocity_table_s6",
+            G1Rewards::Gait => "g1_velocity_gait",
         }
+    }
+
+    /// Whether the world-model state ends in the gait clock (sin, cos of 2 pi phi).
+    pub fn has_clock(self) -> bool {
+        self == G1Rewards::Gait
     }
 
     /// The reward set of task `name`, if it is a G1 velocity task.
     pub fn of_task(name: &str) -> Option<Self> {
-        [G1Rewards::IsaacLab, G1Rewards::TableS6].into_iter().find(|r| r.task_name() == name)
+        [G1Rewards::IsaacLab, G1Rewards::TableS6, G1Rewards::Gait].into_iter().find(|r| r.task_name() == name)
     }
 }
 
@@ -324,6 +353,8 @@ pub mod obs {
     pub const JOINT_VEL: Range<usize> = 38..67;
     /// Joint torques (N m).
     pub const JOINT_TORQUE: Range<usize> = 67..96;
+    /// `g1_velocity_gait` only: the gait clock, sin and cos of 2 pi phi.
+    pub const CLOCK: Range<usize> = 96..98;
 }
 
 /// Index ranges of the privileged vector.
@@ -449,6 +480,14 @@ pub struct G1Config {
     pub air_time_min_command: f32,
     /// Target swing height of the foot clearance (default: 0.08 m).
     pub clearance_height: f32,
+    /// `g1_velocity_gait`: gait clock frequency (default: 1.25 Hz, the low end of
+    /// Playground's G1 range: each foot swings for 0.4 s, Isaac Lab's air-time threshold).
+    pub gait_hz: f32,
+    /// `g1_velocity_gait`: peak swing height of `feet_phase` (default: 0.08 m).
+    pub gait_swing_height: f32,
+    /// `g1_velocity_gait`: `feet_phase` = exp(-sum_f (h_f - h*_f)^2 / this) (default:
+    /// 0.01 m^2, Playground's).
+    pub gait_phase_scale: f32,
     /// Std of the foot clearance (default: 0.05).
     pub clearance_std: f32,
     /// Factor on the foot speed inside tanh (default: 2.0).
@@ -498,6 +537,9 @@ impl Default for G1Config {
             biped_alternation: true,
             air_time_min_command: 0.1,
             clearance_height: 0.08,
+            gait_hz: 1.25,
+            gait_swing_height: 0.08,
+            gait_phase_scale: 0.01,
             clearance_std: 0.05,
             clearance_tanh: 2.0,
             randomize: true,
@@ -525,20 +567,29 @@ const REWARD_STATE_LEN: usize = ALTERNATED.end;
 
 /// The layouts of `g1_velocity` (paper Tables S2-S6).
 pub fn g1_layouts() -> TaskLayouts {
+    g1_layouts_of(G1Rewards::IsaacLab)
+}
+
+/// The layouts of the G1 task with reward set `rewards`: with a gait clock, the state and
+/// the policy observation end in it.
+pub fn g1_layouts_of(rewards: G1Rewards) -> TaskLayouts {
     let n = G1_NUM_JOINTS;
-    let observation = Layout::new(&[
+    let mut state = vec![
         ("base_lin_vel", 3, "m/s"),
         ("base_ang_vel", 3, "rad/s"),
         ("projected_gravity", 3, "1"),
         ("joint_pos", n, "rad"),
         ("joint_vel", n, "rad/s"),
         ("joint_torque", n, "N m"),
-    ]);
+    ];
+    let clock = rewards.has_clock().then_some(("gait_clock", 2, "1"));
+    state.extend(clock);
+    let observation = Layout::new(&state);
     let action = Layout::new(&[("joint_pos_target", n, "1")]);
     let privileged = Layout::new(&[("body_contact", 26, "1"), ("foot_height", 2, "m"), ("foot_velocity", 2, "m/s")]);
     let command = Layout::new(&[("command_lin_vel_xy", 2, "m/s"), ("command_ang_vel_z", 1, "rad/s")]);
     let mut layouts = TaskLayouts::new(observation, action, privileged, command, privileged::BODY_CONTACT.collect());
-    layouts.policy_observation = Layout::new(&[
+    let mut policy = vec![
         ("base_lin_vel", 3, "m/s"),
         ("base_ang_vel", 3, "rad/s"),
         ("projected_gravity", 3, "1"),
@@ -547,7 +598,9 @@ pub fn g1_layouts() -> TaskLayouts {
         ("joint_pos", n, "rad"),
         ("joint_vel", n, "rad/s"),
         ("last_joint_pos_target", n, "1"),
-    ]);
+    ];
+    policy.extend(clock);
+    layouts.policy_observation = Layout::new(&policy);
     layouts
 }
 
@@ -573,6 +626,7 @@ impl G1Config {
         Some(match G1Rewards::of_task(name)? {
             G1Rewards::IsaacLab => Self::default(),
             G1Rewards::TableS6 => Self::table_s6(),
+            G1Rewards::Gait => Self { rewards: G1Rewards::Gait, ..Self::default() },
         })
     }
 
@@ -650,12 +704,30 @@ impl G1Velocity {
         let floating =
             FloatingBaseRole { base_link: config.base_link.clone(), contact_links: config.contact_links.clone() };
         let soles = config.feet.iter().map(|foot| TrackedPoint { link: foot.clone(), local: config.sole }).collect();
-        Self { layouts: g1_layouts(), config, joints, floating, soles }
+        Self { layouts: g1_layouts_of(config.rewards), config, joints, floating, soles }
     }
 
     /// The settings.
     pub fn config(&self) -> &G1Config {
         &self.config
+    }
+
+    /// Playground's `feet_phase` from the gait clock (sin, cos of 2 pi phi) and the sole
+    /// heights (left, right): the left foot swings while phi is in [0, 1/2), the right half a
+    /// period later, each to h*(phi_f) = H sin(2 pi phi_f) (0 in stance), and the reward is
+    /// exp(-sum_f (h_f - h*_f)^2 / scale). The phase is read back from the clock, so that the
+    /// world model's predicted clock prices a step in imagination as the simulator does.
+    pub fn feet_phase(&self, clock: &[f32], heights: &[f32]) -> f32 {
+        let c = &self.config;
+        let phase = clock[0].atan2(clock[1]).rem_euclid(2.0 * PI) / (2.0 * PI);
+        let error: f32 = (0..2)
+            .map(|f| {
+                let phi = (phase + 0.5 * f as f32).fract();
+                let target = if phi < 0.5 { c.gait_swing_height * (2.0 * PI * phi).sin() } else { 0.0 };
+                (heights[f] - target).powi(2)
+            })
+            .sum();
+        (-error / c.gait_phase_scale).exp()
     }
 }
 
@@ -766,6 +838,8 @@ impl Task for G1Velocity {
         let torque = sum_sq(&next_obs[obs::JOINT_TORQUE]);
         let orientation = g[0] * g[0] + g[1] * g[1];
         let fallen = (body_contacts > 0.0) as u8 as f32;
+        let feet_phase =
+            if c.rewards.has_clock() && moving { self.feet_phase(&next_obs[obs::CLOCK], heights) } else { 0.0 };
         state.values[PREV_ACTION].copy_from_slice(&action[..G1_NUM_JOINTS]);
         let terminated = next_obs.iter().any(|x| !x.is_finite());
         match c.rewards {
@@ -804,6 +878,24 @@ impl Task for G1Velocity {
                 ];
                 weighted_reward(self.dt(), &G1_TABLE_S6_TERMS, &values, terminated)
             }
+            G1Rewards::Gait => {
+                let values = [
+                    track_lin,
+                    track_ang,
+                    lin_vel_z,
+                    ang_vel_xy,
+                    torque,
+                    joint_acc,
+                    action_rate,
+                    biped_air_time,
+                    feet_slide,
+                    orientation,
+                    deviation,
+                    fallen,
+                    feet_phase,
+                ];
+                weighted_reward(self.dt(), &G1_GAIT_TERMS, &values, terminated)
+            }
         }
     }
 
@@ -814,6 +906,9 @@ impl Task for G1Velocity {
         out[9..12].copy_from_slice(command);
         out[12..12 + 2 * n].copy_from_slice(&obs[obs::JOINT_POS.start..obs::JOINT_VEL.end]);
         out[12 + 2 * n..12 + 3 * n].copy_from_slice(last_action);
+        if self.config.rewards.has_clock() {
+            out[12 + 3 * n..14 + 3 * n].copy_from_slice(&obs[obs::CLOCK]);
+        }
     }
 
     fn policy_observation_noise(&self) -> Vec<f32> {
@@ -898,6 +993,10 @@ impl SimTask for G1Velocity {
             let speed = body.point_velocities.get(f).map_or(0.0, |v| v[0].hypot(v[1]));
             privileged[privileged::FOOT_HEIGHT.start + f] = height;
             privileged[privileged::FOOT_VELOCITY.start + f] = speed;
+        }
+        if self.config.rewards.has_clock() {
+            let angle = 2.0 * PI * (self.config.gait_hz * sensors.time_s).fract();
+            obs[obs::CLOCK].copy_from_slice(&[angle.sin(), angle.cos()]);
         }
     }
 
@@ -1036,14 +1135,19 @@ mod tests {
         for (name, terms, vx) in [
             ("g1_velocity", &G1_ISAAC_LAB_TERMS[..], [0.0, 1.0]),
             ("g1_velocity_table_s6", &G1_TABLE_S6_TERMS[..], [-1.0, 1.0]),
+            ("g1_velocity_gait", &G1_GAIT_TERMS[..], [0.0, 1.0]),
         ] {
             let t = G1Velocity::new(G1Config::for_task(name).unwrap());
             assert_eq!(t.name(), name);
+            let clock = if name == "g1_velocity_gait" { 2 } else { 0 };
+            assert_eq!((t.layouts().observation.dim, t.layouts().policy_observation.dim), (96 + clock, 99 + clock));
             assert_eq!(t.reward_terms(), terms);
             assert_eq!(t.config().command_ranges[0], vx);
             assert!(terms.len() <= super::super::MAX_REWARD_TERMS);
             let mut state = t.new_reward_state();
-            let out = t.reward(&mut state, &resting(), &[0.0; 29], &resting(), &[0.0; 30], &[0.5, 0.0, 0.0]);
+            let mut rest = resting();
+            rest.resize(t.layouts().observation.dim, 0.0);
+            let out = t.reward(&mut state, &rest, &[0.0; 29], &rest, &[0.0; 30], &[0.5, 0.0, 0.0]);
             assert!(out.reward.is_finite() && out.terms.iter().all(|x| x.is_finite()), "{name}: {out:?}");
             let mut rng = <rand::rngs::StdRng as rand::SeedableRng>::seed_from_u64(1);
             for _ in 0..200 {
@@ -1052,6 +1156,45 @@ mod tests {
             }
         }
         assert!(G1Config::for_task("g1_run").is_none());
+    }
+
+    /// The gait clock: the state's clock turns at 1.25 Hz from 0 at the start of an episode
+    /// and ends the policy observation; `feet_phase` pays most for the left sole at the swing
+    /// height a quarter period in with the right one down, less for both down, least for the
+    /// feet swapped, and the clock read back from sin and cos gives the same phase.
+    #[test]
+    fn the_gait_clock_turns_and_feet_phase_pays_the_foot_it_names() {
+        let t = G1Velocity::new(G1Config { randomize: false, ..G1Config::for_task("g1_velocity_gait").unwrap() });
+        let mut e = env(t.config().clone(), 1, 0);
+        let first = e.policy_observations()[99..101].to_vec();
+        assert!((first[0] - 0.0).abs() < 1e-6 && (first[1] - 1.0).abs() < 1e-6, "phase 0 at the start: {first:?}");
+        let mut rows = StepBatch::new(&e.info().layouts);
+        for _ in 0..10 {
+            e.step(&[0.0; 29], &mut rows).unwrap();
+        }
+        // 10 steps of 20 ms: phi = 0.2 s x 1.25 Hz = 0.25, a quarter turn.
+        let quarter = &e.policy_observations()[99..101];
+        assert!((quarter[0] - 1.0).abs() < 1e-4 && quarter[1].abs() < 1e-4, "{quarter:?}");
+        let clock = [1.0, 0.0];
+        let swing = t.feet_phase(&clock, &[0.08, 0.0]);
+        let both_down = t.feet_phase(&clock, &[0.0, 0.0]);
+        let swapped = t.feet_phase(&clock, &[0.0, 0.08]);
+        assert!((swing - 1.0).abs() < 1e-6, "{swing}");
+        assert!(swing > both_down && both_down > swapped, "{swing} {both_down} {swapped}");
+        assert!((both_down - (-0.0064f32 / 0.01).exp()).abs() < 1e-5, "{both_down}");
+        // Three quarters in, it is the right foot's turn.
+        assert!((t.feet_phase(&[-1.0, 0.0], &[0.0, 0.08]) - 1.0).abs() < 1e-6);
+        // Standing still, the term pays nothing; walking on the clock it does.
+        let mut next = resting();
+        next.extend_from_slice(&clock);
+        let mut privileged = vec![0.0; 30];
+        privileged[privileged::FOOT_HEIGHT].copy_from_slice(&[0.08, 0.0]);
+        let phase_of = |command: [f32; 3]| {
+            let out = t.reward(&mut t.new_reward_state(), &next, &[0.0; 29], &next, &privileged, &command);
+            term_in(&G1_GAIT_TERMS, &out, "feet_phase")
+        };
+        assert_eq!(phase_of([0.0, 0.0, 0.0]), 0.0);
+        assert!((phase_of([0.5, 0.0, 0.0]) - 0.02).abs() < 1e-6, "weight 1 x dt");
     }
 
     /// Isaac Lab's gait terms (without the alternation condition) on hand-made foot states:

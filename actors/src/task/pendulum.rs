@@ -301,7 +301,13 @@ mod tests {
     fn observation_puts_upright_at_theta_zero() {
         let t = PendulumSwingup::default();
         let (mut obs, mut privileged) = ([0.0; 4], [0.0]);
-        let sensors = Sensors { q: &[PI], qdot: &[1.5], effort: &[-2.0], points: &[[0.0, 0.1, 1.5], [0.0, 0.1, 2.5]] };
+        let sensors = Sensors {
+            q: &[PI],
+            qdot: &[1.5],
+            effort: &[-2.0],
+            points: &[[0.0, 0.1, 1.5], [0.0, 0.1, 2.5]],
+            time_s: 0.0,
+        };
         t.observe(&sensors, &mut obs, &mut privileged);
         assert!((obs[COS] - 1.0).abs() < 1e-6 && obs[SIN].abs() < 1e-6);
         assert_eq!((obs[VEL], obs[TORQUE], privileged[0]), (1.5, -2.0, 1.0));

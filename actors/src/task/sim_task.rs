@@ -51,6 +51,8 @@ pub struct Sensors<'a> {
     pub(crate) effort: &'a [f32],
     /// World positions (m) of [`SimTask::tracked_points`].
     pub(crate) points: &'a [[f32; 3]],
+    /// Time since the episode started (s): a gait clock's input.
+    pub(crate) time_s: f32,
 }
 
 /// A floating-base robot's bodies as a task reads them.
