@@ -48,8 +48,8 @@ pub(crate) struct IssueArgs {
     #[arg(long)]
     pub(crate) id: String,
     /// Host names or IP addresses the process is reached at (repeatable; the launcher's
-    /// must include the address in the clients' `--connect`). The launcher's default:
-    /// 127.0.0.1, ::1, localhost. Other roles get, without --host, a certificate for
+    /// must include the address in the clients' `--connect`). Default: 127.0.0.1, ::1,
+    /// localhost. Only the launcher's certificate names hosts: every other role's is for
     /// client authentication only, which no client takes from a router.
     #[arg(long)]
     pub(crate) host: Vec<String>,
@@ -110,9 +110,14 @@ pub(crate) fn issue(dir: &Path, role: &str, id: &str, hosts: &[String]) -> anyho
             .with_context(|| format!("cannot read {}/ca.key", dir.display()))?,
     )?;
     let issuer = Issuer::from_ca_cert_pem(&ca_pem, ca_key).context("reading the CA certificate")?;
-    // Only a router's certificate may serve: a child's names no host and is for client
+    // Only the router's certificate may serve: a child's names no host and is for client
     // authentication alone, so a stolen child key cannot pose as the launcher.
-    let serves = role == "launcher" || !hosts.is_empty();
+    let serves = role == "launcher";
+    if !serves && !hosts.is_empty() {
+        bail!(
+            "--host is for the launcher's certificate only: a {role} never listens, and a certificate that names a host could pose as the cluster's router"
+        );
+    }
     let hosts: Vec<String> = match (serves, hosts.is_empty()) {
         (true, true) => ["127.0.0.1", "::1", "localhost"].map(String::from).to_vec(),
         _ => hosts.to_vec(),
@@ -203,6 +208,8 @@ mod tests {
         init_ca(&fresh, "t").unwrap();
         let dir_mode = std::fs::metadata(&fresh).unwrap().permissions();
         assert_eq!(std::os::unix::fs::PermissionsExt::mode(&dir_mode) & 0o077, 0, "the CA folder is private");
+        let host = issue(dir.path(), "actor", "a9", &["10.0.0.9".to_owned()]).unwrap_err().to_string();
+        assert!(host.contains("--host is for the launcher"), "{host}");
         assert!(issue(dir.path(), "admin", "x", &[]).unwrap_err().to_string().contains("--role"));
         assert!(issue(dir.path(), "actor", "a/b", &[]).is_err(), "an id with a slash is refused");
         assert_eq!(issue(dir.path(), "actor", "a0", &[]).unwrap(), out, "issued once, then kept");
