@@ -99,6 +99,13 @@
 //!   its height is below 1 cm, since the G1 privileged vector has no foot contact flags.
 //!   Single stance (`feet_air_time_biped`) needs no gait clock: it is read from the
 //!   predicted foot heights and the per-foot timers, in the simulator and in imagination.
+//! - `g1_velocity_gait` ([`G1_GAIT_TERMS`]) is `g1_velocity` with a gait clock, after MuJoCo
+//!   Playground's G1 joystick task: the world-model state ends in (sin 2 pi phi, cos 2 pi phi),
+//!   phi = [`G1Config::gait_hz`] times the episode's time (98 entries; the policy observation
+//!   ends in it too, 101), and `feet_phase` (weight 1.0, while |c_xy| > 0.1) pays each sole
+//!   for its height along the clock's swing ([`G1Velocity::feet_phase`]). Because the phase is
+//!   read back from the state, the world model predicts the clock and imagination pays the
+//!   term from its own forecast.
 //! - Reward state (per environment): `[a_{t-1} (29), air time of each foot (2, s), stance
 //!   time of each foot (2, s), the foot that touched down last (1), whether each foot's
 //!   last touch-down alternated (2)]`.
