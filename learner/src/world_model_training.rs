@@ -91,6 +91,27 @@ pub struct TrainConfig {
     /// reparameterized draw of eq. 2; `mean` trains the deterministic rollout that
     /// imagination with `deterministic_model` and the evaluation suite run).
     pub feedback: Feedback,
+    /// Weigh the termination head's terminal windows by n_neg / n_pos of each batch (at
+    /// most [`MAX_TERMINATION_WEIGHT`]), so that rare terminations count as much as the rest
+    /// together (default: false, the paper's unweighted BCE). On data with few falls an
+    /// unweighted head learns to predict that nothing ever ends, and a policy trained in the
+    /// model then never learns what a fall costs (RWM-U, offline).
+    pub balanced_termination: bool,
+}
+
+/// The largest weight [`TrainConfig::balanced_termination`] gives a terminal window.
+pub const MAX_TERMINATION_WEIGHT: f64 = 1000.0;
+
+/// L_term: BCE of the termination logits `[B]` against d `[B]` (0 or 1), averaged over the
+/// batch; `balanced`: each terminal window weighs n_neg / n_pos of this batch, in [1,
+/// [`MAX_TERMINATION_WEIGHT`]].
+pub fn termination_loss(logits: &Tensor, targets: &Tensor, balanced: bool) -> Tensor {
+    let pos_weight = balanced.then(|| {
+        let positives = targets.sum(Kind::Float);
+        let negatives = (targets.ones_like() - targets).sum(Kind::Float);
+        (negatives / positives.clamp_min(1.0)).clamp(1.0, MAX_TERMINATION_WEIGHT).detach()
+    });
+    logits.binary_cross_entropy_with_logits::<&Tensor>(targets, None, pos_weight.as_ref(), Reduction::Mean)
 }
 
 impl Default for TrainConfig {
@@ -106,6 +127,7 @@ impl Default for TrainConfig {
             log_std_bound_weight: 0.01,
             max_grad_norm: None,
             feedback: Feedback::Sample,
+            balanced_termination: false,
         }
     }
 }
@@ -373,11 +395,10 @@ impl WorldModelTrainer {
             let l_o = l_o + l_members;
             let (l_contact, l_regression) = self.privileged_loss(&pred, &priv_target, batch);
             // L_term = BCE(termination logit, d)
-            let l_term = pred.termination_logit.binary_cross_entropy_with_logits::<Tensor>(
+            let l_term = self::termination_loss(
+                &pred.termination_logit,
                 &w.terminated.select(1, j),
-                None,
-                None,
-                Reduction::Mean,
+                self.cfg.balanced_termination,
             );
             obs_loss = obs_loss + l_o * weight;
             contact_loss = contact_loss + l_contact * weight;

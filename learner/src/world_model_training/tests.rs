@@ -207,3 +207,38 @@ fn ensemble_heads_agree_on_the_data_and_disagree_off_it() {
     assert!(on_data < at_init, "training should make the heads agree on the data: {at_init} -> {on_data}");
     assert!(off_data > 3.0 * on_data, "heads should disagree off the data: on {on_data}, off {off_data}");
 }
+
+/// A head that sees a noisy feature of a rare event (2 % of the samples) learns to say
+/// "never" under the unweighted BCE and finds most of the events under the balanced one:
+/// logistic regression on 4,096 samples, the event x > 2.05, the feature x plus noise.
+#[test]
+fn a_balanced_termination_loss_finds_rare_terminations() {
+    tch::manual_seed(3);
+    let n = 4096;
+    let x = Tensor::randn([n], (Kind::Float, tch::Device::Cpu));
+    let feature = &x + Tensor::randn([n], (Kind::Float, tch::Device::Cpu)) * 0.7;
+    let d = x.gt(2.05).to_kind(Kind::Float);
+    let positives = d.sum(Kind::Float).double_value(&[]);
+    assert!((40.0..130.0).contains(&positives), "{positives} events");
+    let recall = |balanced: bool| {
+        let vs = tch::nn::VarStore::new(tch::Device::Cpu);
+        let w = vs.root().zeros("w", &[1]);
+        let b = vs.root().zeros("b", &[1]);
+        let mut opt = tch::nn::OptimizerConfig::build(tch::nn::Adam::default(), &vs, 0.05).unwrap();
+        for _ in 0..400 {
+            let logits = &feature * &w + &b;
+            opt.backward_step(&termination_loss(&logits, &d, balanced));
+        }
+        let said = (&feature * &w + &b).gt(0.0).to_kind(Kind::Float);
+        (&said * &d).sum(Kind::Float).double_value(&[]) / positives
+    };
+    let (plain, balanced) = (recall(false), recall(true));
+    eprintln!("events found: unweighted {plain:.2}, balanced {balanced:.2} of {positives}");
+    assert!(plain < 0.4, "the unweighted head found {plain} of the events");
+    assert!(balanced > 0.8, "the balanced head found only {balanced} of the events");
+    // No terminal window in a batch: the loss is the plain one.
+    let logits = Tensor::from_slice(&[0.3f32, -1.0]);
+    let none = Tensor::from_slice(&[0.0f32, 0.0]);
+    let diff = (termination_loss(&logits, &none, true) - termination_loss(&logits, &none, false)).abs();
+    assert!(diff.double_value(&[]) < 1e-7);
+}
