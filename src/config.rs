@@ -142,6 +142,12 @@ pub(crate) struct ImaginersConfig {
     /// RWM-U's lambda: an imagined step's reward loses lambda times the world model's
     /// ensemble disagreement (default: 0, off; needs `learner.mbpo.ensemble` > 1).
     pub(crate) uncertainty_penalty: f64,
+    /// Charge only the disagreement beyond its mean on the real start histories of each
+    /// request (default: false, the paper's lambda u).
+    pub(crate) uncertainty_relative: bool,
+    /// Stop an imagined episode, as a time-out, once its disagreement exceeds this factor
+    /// times its 95th percentile on the real start histories (default: 0, never; e.g. 2).
+    pub(crate) uncertainty_stop: f64,
 }
 
 impl Default for ClusterConfig {
@@ -189,6 +195,8 @@ impl Default for ImaginersConfig {
             observation_noise: true,
             device: DeviceChoice::Auto,
             uncertainty_penalty: 0.0,
+            uncertainty_relative: false,
+            uncertainty_stop: 0.0,
         }
     }
 }
@@ -208,6 +216,8 @@ impl ImaginersConfig {
             horizon: self.horizon,
             observation_noise: self.observation_noise,
             uncertainty_penalty: self.uncertainty_penalty,
+            uncertainty_relative: self.uncertainty_relative,
+            uncertainty_stop: self.uncertainty_stop,
         }
     }
 }
@@ -317,6 +327,10 @@ impl ClusterConfig {
         if !(lambda.is_finite() && lambda >= 0.0) {
             bail!("setting `imaginers.uncertainty_penalty` is {lambda}: it must be 0 (off) or more, e.g. 1.0 (RWM-U)");
         }
+        let stop = self.imaginers.uncertainty_stop;
+        if !(stop.is_finite() && stop >= 0.0) {
+            bail!("setting `imaginers.uncertainty_stop` is {stop}: it must be 0 (off) or more, e.g. 2.0");
+        }
         for (name, value) in [
             ("duration_s", self.duration_s),
             ("evaluation.every_s", self.evaluation.every_s),
@@ -422,6 +436,9 @@ mod tests {
         let mut c = ClusterConfig::default();
         c.recorder.actor_burst_s = 0.0;
         assert!(err(c).contains("`recorder.actor_burst_s` is 0"));
+        let mut c = ClusterConfig::default();
+        c.imaginers.uncertainty_stop = -1.0;
+        assert!(err(c).contains("`imaginers.uncertainty_stop` is -1"));
         let mut c = ClusterConfig::default();
         c.robot.task = "anymal_velocity".into();
         let e = err(c);

@@ -24,6 +24,8 @@ use rwm_nets::world_model::WorldModel;
 use rwm_protocol::{Contexts, Rollout};
 use tch::{Kind, Tensor};
 
+use crate::uncertainty::DataUncertainty;
+
 /// Imagination settings.
 #[derive(Debug, Clone)]
 pub struct ImaginationConfig {
@@ -41,6 +43,12 @@ pub struct ImaginationConfig {
     /// world model's ensemble disagreement (`StepPrediction::epistemic` in rwm-nets); 0 (the
     /// default) or a model without an ensemble: no penalty.
     pub uncertainty_penalty: f64,
+    /// Charge only u beyond its level on real data ([`DataUncertainty::penalty`];
+    /// default: false, the paper's lambda u).
+    pub uncertainty_relative: bool,
+    /// Stop an imagined episode (as a time-out) once u exceeds this factor times its 95th
+    /// percentile on real data ([`DataUncertainty::out_of_range`]; default: 0, never).
+    pub uncertainty_stop: f64,
 }
 
 impl Default for ImaginationConfig {
@@ -51,6 +59,8 @@ impl Default for ImaginationConfig {
             horizon: 0,
             observation_noise: true,
             uncertainty_penalty: 0.0,
+            uncertainty_relative: false,
+            uncertainty_stop: 0.0,
         }
     }
 }
@@ -72,7 +82,8 @@ pub struct ImaginationStats {
     pub mean_reward: f64,
     /// Imagined episodes ended by predicted termination.
     pub terminations: usize,
-    /// Imagined episodes ended by the horizon.
+    /// Imagined episodes ended by the horizon (or by leaving the data's range, also
+    /// counted in `uncertainty_stops`).
     pub time_outs: usize,
     /// Imagined environment steps.
     pub steps: usize,
@@ -82,6 +93,11 @@ pub struct ImaginationStats {
     /// Mean per step of the ensemble's disagreement u (0 without an ensemble); the
     /// reward above already lost `uncertainty_penalty * u`.
     pub mean_uncertainty: f64,
+    /// u on the real start histories of this rollout's request (`None` without an
+    /// ensemble).
+    pub data_uncertainty: Option<DataUncertainty>,
+    /// Imagined episodes stopped because u left the data's range.
+    pub uncertainty_stops: usize,
 }
 
 /// Per-environment imagination state.
@@ -183,6 +199,8 @@ impl Imagination {
         let hist_act = Tensor::from_slice(&contexts.action).view([count as i64, m as i64, a as i64]).to(device);
         let (pred0, hidden_all) = model.warm_up(&hist_obs, &hist_act);
         let first_obs_all = to_vec(&model.sample(&pred0, cfg.deterministic_model));
+        // The first prediction after a real history has only real inputs: u there is u on the data.
+        let data_u = pred0.epistemic().and_then(|u| DataUncertainty::of(&to_vec(&u)));
         let hidden_all = hidden_all.contiguous();
         let start = Start { task, contexts, o, a, c, m };
 
@@ -212,7 +230,11 @@ impl Imagination {
             ..Default::default()
         };
         out.policy_obs.reserve(t_steps * envs * p);
-        let mut stats = ImaginationStats { terms: vec![0.0; task.reward_terms().len()], ..Default::default() };
+        let mut stats = ImaginationStats {
+            terms: vec![0.0; task.reward_terms().len()],
+            data_uncertainty: data_u,
+            ..Default::default()
+        };
         let mut pobs = vec![0f32; envs * p];
 
         for t in 0..t_steps {
@@ -251,9 +273,15 @@ impl Imagination {
                 *age += 1;
                 let u = uncertainty.as_ref().map_or(0.0, |u| f64::from(u[e]));
                 stats.mean_uncertainty += u;
-                let reward = r.reward - (cfg.uncertainty_penalty * u) as f32;
+                let charge = match &data_u {
+                    Some(d) => d.penalty(u, cfg.uncertainty_penalty, cfg.uncertainty_relative),
+                    None => cfg.uncertainty_penalty * u,
+                };
+                let reward = r.reward - charge as f32;
                 let terminated = r.terminated || term_prob[e] > 0.5;
-                let truncated = !terminated && *age >= horizon;
+                let uncertain = !terminated && data_u.is_some_and(|d| d.out_of_range(u, cfg.uncertainty_stop));
+                let truncated = !terminated && (*age >= horizon || uncertain);
+                stats.uncertainty_stops += usize::from(uncertain);
                 out.reward.push(reward);
                 out.terminated.push(terminated);
                 out.truncated.push(truncated);

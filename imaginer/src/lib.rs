@@ -7,8 +7,12 @@
 //!
 //! - [`imagination`]: warm-up on real histories, then T imagined steps with rewards
 //!   from the same task code the actors use.
+//! - [`uncertainty`]: RWM-U's penalty and early stop, relative to the disagreement the
+//!   ensemble shows on real data.
 #![warn(missing_docs)]
 
 pub(crate) mod imagination;
+pub mod uncertainty;
 
 pub use imagination::{imagine, Imagination, ImaginationConfig, ImaginationStats};
+pub use uncertainty::DataUncertainty;

@@ -11,7 +11,9 @@
 //! output gain and initial std instead of the checkpoint's), DETERMINISTIC (0: sample
 //! o_{t+1}; 1: the predicted mean), SKIP (0: the share of the recording's first batches
 //! left out of the replay), PENALTY (0: RWM-U's lambda on the ensemble's disagreement),
-//! the ensemble is the checkpoint's.
+//! RELATIVE (0; 1: charge only u beyond its level on the real histories), STOP (0: stop an
+//! imagined episode once u exceeds this factor of its 95th percentile on the real
+//! histories); the ensemble is the checkpoint's.
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -40,6 +42,8 @@ fn main() -> anyhow::Result<()> {
         observation_noise: env_or("NOISE", 1u8) == 1,
         deterministic_model: env_or("DETERMINISTIC", 0u8) == 1,
         uncertainty_penalty: env_or("PENALTY", 0.0f64),
+        uncertainty_relative: env_or("RELATIVE", 0u8) == 1,
+        uncertainty_stop: env_or("STOP", 0.0f64),
     };
     let eval_every = env_or("EVAL_EVERY", 25usize);
     tch::set_num_threads(1);

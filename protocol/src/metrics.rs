@@ -150,6 +150,12 @@ pub mod names {
     /// Mean world-model ensemble disagreement u per imagined step of the last rollout
     /// (RWM-U; 0 without an ensemble).
     pub const IMAGINER_UNCERTAINTY: &str = "imaginer/uncertainty";
+    /// Mean ensemble disagreement u on the real start histories of the last rollout's
+    /// request (RWM-U: the level `imaginers.uncertainty_relative` charges beyond).
+    pub const IMAGINER_DATA_UNCERTAINTY: &str = "imaginer/data_uncertainty";
+    /// Imagined episodes of the last rollout stopped because u left the data's range
+    /// (`imaginers.uncertainty_stop`).
+    pub const IMAGINER_UNCERTAINTY_STOPS: &str = "imaginer/uncertainty_stops";
     /// Policy version the imaginer rolls out.
     pub const IMAGINER_POLICY_VERSION: &str = "imaginer/policy_version";
     /// World-model version the imaginer imagines in.
@@ -217,6 +223,8 @@ pub mod names {
                 IMAGINED_REWARD_PER_STEP,
                 IMAGINER_TERMINATIONS,
                 IMAGINER_UNCERTAINTY,
+                IMAGINER_DATA_UNCERTAINTY,
+                IMAGINER_UNCERTAINTY_STOPS,
                 IMAGINER_POLICY_VERSION,
                 IMAGINER_MODEL_VERSION,
             ],

@@ -282,13 +282,15 @@ fn rollout_metrics(
     stats: &ImaginationStats,
     policy_version: u64,
     model_version: u64,
-) -> [(&'static str, f64); 7] {
+) -> [(&'static str, f64); 9] {
     [
         (names::STEPS_PER_SECOND, rate),
         (names::IMAGINER_ROLLOUTS, rollouts as f64),
         (names::IMAGINED_REWARD_PER_STEP, stats.mean_reward),
         (names::IMAGINER_TERMINATIONS, stats.terminations as f64),
         (names::IMAGINER_UNCERTAINTY, stats.mean_uncertainty),
+        (names::IMAGINER_DATA_UNCERTAINTY, stats.data_uncertainty.map_or(0.0, |d| d.level)),
+        (names::IMAGINER_UNCERTAINTY_STOPS, stats.uncertainty_stops as f64),
         (names::IMAGINER_POLICY_VERSION, policy_version as f64),
         (names::IMAGINER_MODEL_VERSION, model_version as f64),
     ]

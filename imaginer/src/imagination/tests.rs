@@ -180,3 +180,56 @@ fn the_uncertainty_penalty_charges_lambda_times_the_ensembles_disagreement() {
     assert_eq!(plain.mean_uncertainty, 0.0);
     assert!(plain.mean_reward.abs() < 0.1, "{plain:?}");
 }
+
+/// RWM-U relative to the data, on a hand-made ensemble (3 untrained heads, which disagree
+/// about as much on real histories as in imagination): the relative penalty charges less
+/// than the paper's lambda u and never more, the data's level is measured; a stop factor
+/// below every u ends every imagined step's episode, as a time-out; a large one none.
+#[test]
+fn the_relative_penalty_and_the_early_stop_follow_the_datas_uncertainty() {
+    let s = setup("pendulum_swingup");
+    let vs = tch::nn::VarStore::new(tch::Device::Cpu);
+    let ensemble = WorldModel::new(&vs.root(), &tiny_model(s.task.as_ref(), 3)).unwrap();
+    // A head that never predicts a termination, so that only the stop ends episodes.
+    tch::no_grad(|| {
+        for (name, t) in vs.variables() {
+            if name.starts_with("termination_head") {
+                let _ = t.shallow_clone().fill_(if name.ends_with("bias") { -10.0 } else { 0.0 });
+            }
+        }
+    });
+    let ctx = contexts(s.task.as_ref(), 10, 4, 7);
+    let run = |relative: bool, stop: f64| {
+        let cfg = ImaginationConfig {
+            steps: 6,
+            deterministic_model: true,
+            uncertainty_penalty: 1e4,
+            uncertainty_relative: relative,
+            uncertainty_stop: stop,
+            ..ImaginationConfig::default()
+        };
+        imagine(&ensemble, &s.policy, s.task.as_ref(), &ctx, 8, &cfg, &mut StdRng::seed_from_u64(8)).unwrap().1
+    };
+    let (paper, relative) = (run(false, 0.0), run(true, 0.0));
+    let data = relative.data_uncertainty.expect("an ensemble measures u on the data");
+    assert!(data.level > 0.0 && data.high >= data.level, "{data:?}");
+    let charge = |st: &ImaginationStats| -st.mean_reward;
+    assert!(charge(&relative) < charge(&paper), "relative {relative:?} paper {paper:?}");
+    assert!(charge(&relative) > -0.1, "a relative charge is never a bonus: {relative:?}");
+    let all = run(false, 1e-9);
+    assert_eq!((all.uncertainty_stops, all.terminations), (6 * 8, 0), "{all:?}");
+    assert_eq!(all.time_outs, all.uncertainty_stops, "a stop is a time-out: {all:?}");
+    assert_eq!(run(false, 1e9).uncertainty_stops, 0);
+    let plain = imagine(
+        &s.model,
+        &s.policy,
+        s.task.as_ref(),
+        &ctx,
+        8,
+        &ImaginationConfig { steps: 6, uncertainty_stop: 1e-9, ..ImaginationConfig::default() },
+        &mut StdRng::seed_from_u64(8),
+    )
+    .unwrap()
+    .1;
+    assert_eq!((plain.data_uncertainty, plain.uncertainty_stops), (None, 0), "no ensemble, no stop");
+}
