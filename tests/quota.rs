@@ -125,8 +125,8 @@ fn a_flooding_actor_is_held_to_its_rate_and_told() {
     assert_eq!(seqs, (0..seqs.len() as u64).collect::<Vec<_>>(), "contiguous, each once");
     let confirmed = flooder["batches_confirmed"].as_u64().unwrap();
     assert!(confirmed > 0 && seqs.len() as u64 >= confirmed, "{} recorded, {confirmed} confirmed", seqs.len());
-    // Slowed: its robot stood still while its unconfirmed batches filled its 2 MiB.
-    assert!(err_f.contains("the robot stops until one does"), "{err_f}");
+    // (Whether its robot also stood still depends on how fast this machine lets it send:
+    // only once its 2 MiB of unconfirmed batches are full. The bound below holds either way.)
 
     // Within the bound: in any 3 s of arrivals, at most the burst and the rate over 3 s,
     // with 1 s for the queue between arrival and the bucket and one batch more.

@@ -193,6 +193,8 @@ pub struct TrainStats {
     pub(crate) coverage_2sigma: f64,
     /// Mean predicted sigma, normalized space.
     pub(crate) mean_std: f64,
+    /// How the ensemble's disagreement tracks the error (`None` without an ensemble).
+    pub epistemic: Option<EpistemicCalibration>,
     /// Windows in the step.
     pub(crate) windows: usize,
     /// Wall-clock seconds of the step.
@@ -237,6 +239,38 @@ struct Rollout {
     within_1: Tensor,
     within_2: Tensor,
     mean_std: Tensor,
+    /// Per forecast step: the ensemble's disagreement u `[B]` and the squared error of the
+    /// main head's mean, averaged over dims `[B]` (empty without an ensemble).
+    epistemic: Vec<(Tensor, Tensor)>,
+}
+
+/// How the ensemble's disagreement u tracks the forecast error on a set of windows
+/// (RWM-U: u is useful as a penalty only if it is high where the model is wrong).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct EpistemicCalibration {
+    /// Mean u over windows and forecast steps (normalized space).
+    pub mean: f64,
+    /// Pearson correlation between u and the squared error of the mean forecast, over
+    /// windows and forecast steps (1: u ranks the errors perfectly, 0: unrelated).
+    pub error_correlation: f64,
+}
+
+/// [`EpistemicCalibration`] of paired u and error values; `None` when empty.
+pub fn epistemic_calibration(u: &[f64], error: &[f64]) -> Option<EpistemicCalibration> {
+    let n = u.len().min(error.len());
+    if n == 0 {
+        return None;
+    }
+    let mean = |v: &[f64]| v[..n].iter().sum::<f64>() / n as f64;
+    let (mu, me) = (mean(u), mean(error));
+    let (mut cov, mut vu, mut ve) = (0.0, 0.0, 0.0);
+    for (x, y) in u[..n].iter().zip(&error[..n]) {
+        cov += (x - mu) * (y - me);
+        vu += (x - mu).powi(2);
+        ve += (y - me).powi(2);
+    }
+    let error_correlation = if vu > 0.0 && ve > 0.0 { cov / (vu * ve).sqrt() } else { 0.0 };
+    Some(EpistemicCalibration { mean: mu, error_correlation })
 }
 
 /// Owns the world model, its VarStore and its optimizer.
@@ -355,6 +389,7 @@ impl WorldModelTrainer {
             (zero(), zero(), zero(), zero());
         let (mut within_1, mut within_2, mut std_sum) = (zero(), zero(), zero());
         let mut errors = Vec::with_capacity(n as usize);
+        let mut epistemic = Vec::new();
         // RWM-U's bootstrap: each extra mean head of an ensemble sees each window with
         // weight 0 or 2 (a resample of the batch, in expectation), so the heads disagree
         // where the data is thin.
@@ -413,6 +448,10 @@ impl WorldModelTrainer {
                 within_1 = &within_1 + distance.le_tensor(&sigma).to_kind(Kind::Float).mean(Kind::Float);
                 within_2 = &within_2 + distance.le_tensor(&(&sigma * 2.0)).to_kind(Kind::Float).mean(Kind::Float);
                 std_sum = &std_sum + sigma.mean(Kind::Float);
+                if let Some(u) = pred.epistemic() {
+                    let error = (&pred.mean_normalized - &target).square().mean_dim(1, false, Kind::Float);
+                    epistemic.push((u, error));
+                }
             });
 
             if k < n {
@@ -441,6 +480,7 @@ impl WorldModelTrainer {
             within_1: within_1 * inv_n,
             within_2: within_2 * inv_n,
             mean_std: std_sum * inv_n,
+            epistemic,
         }
     }
 
@@ -472,6 +512,18 @@ impl WorldModelTrainer {
             coverage_1sigma: value(&r.within_1),
             coverage_2sigma: value(&r.within_2),
             mean_std: value(&r.mean_std),
+            epistemic: {
+                let flat = |i: usize| -> Vec<f64> {
+                    r.epistemic
+                        .iter()
+                        .flat_map(|p| {
+                            let t = if i == 0 { &p.0 } else { &p.1 };
+                            Vec::<f64>::try_from(t.to_kind(Kind::Double).flatten(0, -1)).unwrap_or_default()
+                        })
+                        .collect()
+                };
+                epistemic_calibration(&flat(0), &flat(1))
+            },
             windows,
             seconds,
             windows_per_s: windows as f64 / seconds.max(1e-12),

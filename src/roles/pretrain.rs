@@ -128,12 +128,12 @@ pub(crate) fn run(args: PretrainArgs) -> anyhow::Result<()> {
     let mut rng = StdRng::seed_from_u64(config.learner.mbpo.seed ^ 0x5eed);
     let started = Instant::now();
     let mut report = |mbpo: &Mbpo, step: u64, train_error: f64| -> anyhow::Result<serde_json::Value> {
-        let (held_error, no_change) = if held.windows_available(window) > 0 {
+        let (held_error, no_change, epistemic) = if held.windows_available(window) > 0 {
             let windows = held.sample_windows(args.report_windows, window, &mut rng)?;
             let stats = mbpo.trainer().evaluate(&windows)?;
-            (Some(stats.relative_error), Some(mbpo.trainer().no_change_relative_error(&windows)?))
+            (Some(stats.relative_error), Some(mbpo.trainer().no_change_relative_error(&windows)?), stats.epistemic)
         } else {
-            (None, None)
+            (None, None, None)
         };
         let line = serde_json::json!({
             "step": step,
@@ -141,9 +141,14 @@ pub(crate) fn run(args: PretrainArgs) -> anyhow::Result<()> {
             "train_relative_error": train_error,
             "heldout_relative_error": held_error,
             "heldout_no_change_error": no_change,
+            "heldout_epistemic": epistemic,
+        });
+        // With an ensemble, u beside the error it should predict (RWM-U).
+        let u = epistemic.map_or(String::new(), |c| {
+            format!("  u {:.4} (correlation with the error {:.2})", c.mean, c.error_correlation)
         });
         eprintln!(
-            "step {step:>6}  {:>6.0} s  train error {train_error:.3}  held-out error {}  (no change: {})",
+            "step {step:>6}  {:>6.0} s  train error {train_error:.3}  held-out error {}  (no change: {}){u}",
             started.elapsed().as_secs_f64(),
             held_error.map_or("-".into(), |e| format!("{e:.3}")),
             no_change.map_or("-".into(), |e| format!("{e:.3}")),

@@ -242,3 +242,15 @@ fn a_balanced_termination_loss_finds_rare_terminations() {
     let diff = (termination_loss(&logits, &none, true) - termination_loss(&logits, &none, false)).abs();
     assert!(diff.double_value(&[]) < 1e-7);
 }
+
+/// The calibration of u: the mean, and Pearson's correlation with the error (1 when u grows
+/// with it, -1 against it, 0 when either is constant).
+#[test]
+fn epistemic_calibration_measures_how_u_follows_the_error() {
+    let c = epistemic_calibration(&[0.1, 0.2, 0.3], &[1.0, 2.0, 3.0]).unwrap();
+    assert!((c.mean - 0.2).abs() < 1e-12 && (c.error_correlation - 1.0).abs() < 1e-12, "{c:?}");
+    let against = epistemic_calibration(&[0.3, 0.2, 0.1], &[1.0, 2.0, 3.0]).unwrap();
+    assert!((against.error_correlation + 1.0).abs() < 1e-12);
+    assert_eq!(epistemic_calibration(&[0.1, 0.1], &[1.0, 5.0]).unwrap().error_correlation, 0.0);
+    assert_eq!(epistemic_calibration(&[], &[]), None);
+}
