@@ -32,6 +32,17 @@ fn client(endpoint: &str, creds: Option<&Path>) -> zenoh::Result<zenoh::Session>
     zenoh::open(config).wait()
 }
 
+/// [`client`], tried again until it gets in or 30 s pass (the cluster may still be starting).
+fn client_within_30_s(endpoint: &str, creds: &Path, who: &str) -> zenoh::Session {
+    let end = std::time::Instant::now() + Duration::from_secs(30);
+    loop {
+        match client(endpoint, Some(creds)) {
+            Ok(s) => return s,
+            Err(e) => assert!(std::time::Instant::now() < end, "the {who} never got in: {e}"),
+        }
+    }
+}
+
 #[test]
 fn a_tls_cluster_runs_and_keeps_strangers_and_impostors_out() {
     let port = rwm_protocol::session::free_local_port().unwrap();
@@ -54,15 +65,7 @@ fn a_tls_cluster_runs_and_keeps_strangers_and_impostors_out() {
     let endpoint = format!("quic/127.0.0.1:{port}");
 
     // An observer with its certificate sees the cluster's metrics and every weight put.
-    let observer = {
-        let end = std::time::Instant::now() + Duration::from_secs(30);
-        loop {
-            match client(&endpoint, Some(Path::new(&watcher))) {
-                Ok(s) => break s,
-                Err(e) => assert!(std::time::Instant::now() < end, "the observer never got in: {e}"),
-            }
-        }
-    };
+    let observer = client_within_30_s(&endpoint, Path::new(&watcher), "observer");
     let (metrics, _m) = collect_metrics(&observer, &keys);
     let weights_seen = Arc::new(Mutex::new(0usize));
     let w = weights_seen.clone();
@@ -309,15 +312,7 @@ fn a_certificate_issued_after_launch_joins() {
         .spawn()
         .unwrap();
     let endpoint = format!("quic/127.0.0.1:{port}");
-    let observer = {
-        let end = std::time::Instant::now() + Duration::from_secs(30);
-        loop {
-            match client(&endpoint, Some(Path::new(&watcher))) {
-                Ok(s) => break s,
-                Err(e) => assert!(std::time::Instant::now() < end, "the observer never got in: {e}"),
-            }
-        }
-    };
+    let observer = client_within_30_s(&endpoint, Path::new(&watcher), "observer");
     let (metrics, _m) = collect_metrics(&observer, &keys);
     let metric = |id: &str, name: &str| {
         let key = keys.metrics(Role::Actor, id);

@@ -849,24 +849,23 @@ impl Task for G1Velocity {
             if c.rewards.has_clock() && moving { self.feet_phase(&next_obs[obs::CLOCK], heights) } else { 0.0 };
         state.values[PREV_ACTION].copy_from_slice(&action[..G1_NUM_JOINTS]);
         let terminated = next_obs.iter().any(|x| !x.is_finite());
+        // Isaac Lab's terms; the gait set is the same with feet_phase last.
+        let isaac_lab = [
+            track_lin,
+            track_ang,
+            lin_vel_z,
+            ang_vel_xy,
+            torque,
+            joint_acc,
+            action_rate,
+            biped_air_time,
+            feet_slide,
+            orientation,
+            deviation,
+            fallen,
+        ];
         match c.rewards {
-            G1Rewards::IsaacLab => {
-                let values = [
-                    track_lin,
-                    track_ang,
-                    lin_vel_z,
-                    ang_vel_xy,
-                    torque,
-                    joint_acc,
-                    action_rate,
-                    biped_air_time,
-                    feet_slide,
-                    orientation,
-                    deviation,
-                    fallen,
-                ];
-                weighted_reward(self.dt(), &G1_ISAAC_LAB_TERMS, &values, terminated)
-            }
+            G1Rewards::IsaacLab => weighted_reward(self.dt(), &G1_ISAAC_LAB_TERMS, &isaac_lab, terminated),
             G1Rewards::TableS6 => {
                 let values = [
                     track_lin,
@@ -886,21 +885,9 @@ impl Task for G1Velocity {
                 weighted_reward(self.dt(), &G1_TABLE_S6_TERMS, &values, terminated)
             }
             G1Rewards::Gait => {
-                let values = [
-                    track_lin,
-                    track_ang,
-                    lin_vel_z,
-                    ang_vel_xy,
-                    torque,
-                    joint_acc,
-                    action_rate,
-                    biped_air_time,
-                    feet_slide,
-                    orientation,
-                    deviation,
-                    fallen,
-                    feet_phase,
-                ];
+                let mut values = [0.0; G1_GAIT_TERMS.len()];
+                values[..isaac_lab.len()].copy_from_slice(&isaac_lab);
+                values[isaac_lab.len()] = feet_phase;
                 weighted_reward(self.dt(), &G1_GAIT_TERMS, &values, terminated)
             }
         }
