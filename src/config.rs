@@ -58,6 +58,10 @@ pub(crate) struct RobotConfig {
     /// names, gains and pose (actors/robots/bindings/*.toml); empty: the task's own names
     /// (default: empty).
     pub(crate) binding: String,
+    /// A shifted robot instead of the nominal one (`[robot.shift]`: `friction`,
+    /// `added_mass_kg`, `motor_gain`, `effort` factors and `latency_steps`), a stand-in for a
+    /// real robot whose physics the simulator does not know (default: nominal).
+    pub(crate) shift: rwm_actors::RobotShift,
 }
 
 /// Actors started by the launcher (and the defaults of `rwm actor`).
@@ -168,7 +172,7 @@ impl Default for ClusterConfig {
 }
 impl Default for RobotConfig {
     fn default() -> Self {
-        RobotConfig { name: "pendulum".into(), task: String::new(), binding: String::new() }
+        RobotConfig { name: "pendulum".into(), task: String::new(), binding: String::new(), shift: Default::default() }
     }
 }
 impl Default for ActorsConfig {
@@ -241,13 +245,17 @@ impl RobotConfig {
     /// `envs` copies of this robot running its task, as bound.
     pub(crate) fn build(&self, envs: usize, seed: u64) -> anyhow::Result<rwm_actors::VecEnv> {
         let binding = self.load_binding()?;
-        Ok(rwm_actors::robot_with_binding(&self.name, self.task(), binding.as_ref(), envs, seed)?)
+        let mut env = rwm_actors::robot_with_binding(&self.name, self.task(), binding.as_ref(), envs, seed)?;
+        if !self.shift.is_nominal() {
+            env.set_shift(self.shift).context("in [robot.shift]")?;
+        }
+        Ok(env)
     }
 
     /// The built-in robot whose own task is `task` (for `rwm launch --task` alone).
     pub(crate) fn for_task(task: &str) -> anyhow::Result<RobotConfig> {
         match rwm_actors::BUILTIN_ROBOTS.iter().find(|r| r.default_task == task) {
-            Some(r) => Ok(RobotConfig { name: r.name.into(), task: task.into(), binding: String::new() }),
+            Some(r) => Ok(RobotConfig { name: r.name.into(), task: task.into(), ..RobotConfig::default() }),
             None => bail!(
                 "no built-in robot has the task {task:?} as its own (tasks: {:?}); name the robot with --robot",
                 rwm_actors::TASKS

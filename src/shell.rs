@@ -247,4 +247,9 @@ pub(crate) struct ClusterRobotArgs {
     /// (`robot.binding`; actors/robots/bindings/*.toml).
     #[arg(long, conflicts_with = "config")]
     pub(crate) binding: Option<PathBuf>,
+    /// A shifted robot, the stand-in for a real one (`[robot.shift]`): `nominal`, `real`
+    /// (friction 0.7x, 3 kg on the base, motor gains and effort 0.85x, 1 step of delay), or
+    /// `friction=F,mass=KG,gain=G,effort=E,latency=STEPS`.
+    #[arg(long, default_value = "nominal", conflicts_with = "config")]
+    pub(crate) shift: rwm_actors::RobotShift,
 }

@@ -22,6 +22,7 @@
 //! - [`balance_exploration`] — swaying around the default pose with balance reflexes, the
 //!   humanoid's data-collection policy.
 //! - [`data_policy`] — `DataPolicy`: each task's data-collection policy by task name.
+//! - [`shift`] — `RobotShift`: a robot with other physics, the stand-in for a real one.
 
 #![cfg_attr(test, allow(clippy::unwrap_used))]
 
@@ -34,6 +35,7 @@ pub(crate) mod exploration;
 pub(crate) mod reach_exploration;
 pub(crate) mod robot;
 pub(crate) mod scripted_gait;
+pub(crate) mod shift;
 pub mod sim;
 pub mod step_batch;
 pub mod task;
@@ -50,6 +52,7 @@ pub use error::{ActorError, RobotError};
 pub use exploration::{Exploration, ExplorationConfig};
 pub use robot::{Robot, RobotInfo};
 pub use scripted_gait::{GaitConfig, ScriptedGait};
+pub use shift::RobotShift;
 pub use sim::{Engine, MujocoSetup};
 pub use step_batch::{StepBatch, Transition};
 pub use task::{RewardState, SimTask, Task};

@@ -17,6 +17,10 @@
 //!    command, zero last action, fresh reward state, step 0, episode + 1; otherwise a new
 //!    command every [`SimTask::command_period_steps`].
 //!
+//! A shifted robot ([`VecEnv::set_shift`], [`RobotShift`]) scales the actuators' gains and
+//! effort, the friction and base mass of each episode, and applies each action
+//! `latency_steps` control steps late.
+//!
 //! Each environment has its own RNG seeded from (seed, env index), so the same seed gives
 //! the same trajectories, whatever the number of threads.
 
@@ -25,11 +29,12 @@ use rand::SeedableRng;
 
 use crate::error::{ActorError, RobotError};
 use crate::robot::{Robot, RobotInfo};
+use crate::shift::{RobotShift, NOMINAL_FRICTION};
 use crate::sim::mujoco::{mujoco_worlds, DrivenJoint};
 use crate::sim::{BaseState, Engine, LinkPose, LinkShape, Physics, WorldBinding};
 use crate::sim::{PdActuator, SimConfig, SimWorld};
 use crate::step_batch::{StepBatch, Transition};
-use crate::task::{BodySensors, RewardState, Sensors, SimTask};
+use crate::task::{BodySensors, EpisodePhysics, RewardState, Sensors, SimTask};
 use crate::urdf::RobotModel;
 
 /// One actuated joint: which joint, its PD, and how an action element maps to its target.
@@ -53,12 +58,20 @@ struct Shared<'a> {
     /// The command every episode gets instead of a sampled one (see
     /// [`VecEnv::set_fixed_command`]).
     fixed_command: Option<&'a [f32]>,
+    /// See [`VecEnv::set_shift`].
+    shift: &'a RobotShift,
 }
 
 impl<'a> Shared<'a> {
-    fn new(task: &'a dyn SimTask, actuation: &'a [Actuation], info: &RobotInfo, fixed: Option<&'a [f32]>) -> Self {
+    fn new(
+        task: &'a dyn SimTask,
+        actuation: &'a [Actuation],
+        info: &RobotInfo,
+        fixed: Option<&'a [f32]>,
+        shift: &'a RobotShift,
+    ) -> Self {
         let episode_steps = u32::try_from(info.episode_steps).unwrap_or(u32::MAX);
-        Self { task, actuation, substeps: info.substeps, episode_steps, fixed_command: fixed }
+        Self { task, actuation, substeps: info.substeps, episode_steps, fixed_command: fixed, shift }
     }
 
     /// A new command: the task's sample, replaced by the fixed command if there is one (the
@@ -79,6 +92,12 @@ struct Env {
     obs: Vec<f32>,
     command: Vec<f32>,
     last_action: Vec<f32>,
+    /// The actions of a shifted robot's last `latency_steps` steps, oldest at `delay_head`
+    /// (see [`RobotShift::latency_steps`]). Shape: `[latency_steps * act_dim]`.
+    delayed: Vec<f32>,
+    delay_head: usize,
+    /// The delayed action applied this step. Shape: `[act_dim]`.
+    applied: Vec<f32>,
     reward_state: RewardState,
     // Physics scratch, `[num_joints]` and `[num_points]`.
     q: Vec<f32>,
@@ -120,9 +139,11 @@ impl Env {
     /// Starts a new episode (does not touch the episode counter).
     fn reset(&mut self, shared: &Shared<'_>) {
         let task = shared.task;
-        if let Some(physics) = task.episode_physics(&mut self.rng) {
-            self.world.set_friction(physics.friction);
-            self.world.set_added_base_mass(physics.added_base_mass);
+        let drawn = task.episode_physics(&mut self.rng);
+        if drawn.is_some() || shared.shift.shifts_contacts() {
+            let physics = drawn.unwrap_or(EpisodePhysics { friction: NOMINAL_FRICTION, added_base_mass: 0.0 });
+            self.world.set_friction(physics.friction * shared.shift.friction);
+            self.world.set_added_base_mass(physics.added_base_mass + shared.shift.added_mass_kg);
         }
         task.reset_state(&mut self.rng, &mut self.q, &mut self.qdot);
         self.world.set_joint_state(&self.q, &self.qdot);
@@ -141,6 +162,9 @@ impl Env {
         (self.obs, self.privileged) = (obs, privileged);
         self.command = shared.command(&mut self.rng);
         self.last_action.fill(0.0);
+        // Before its first action a delayed robot holds the default pose (action 0).
+        self.delayed.fill(0.0);
+        self.delay_head = 0;
         self.reward_state = task.new_reward_state();
         self.step = 0;
     }
@@ -192,8 +216,19 @@ impl Env {
         for (slot, &a) in self.row_action.iter_mut().zip(action) {
             *slot = a.clamp(-1.0, 1.0);
         }
-        // Actuators are in action order: action element k drives actuator k.
-        for ((target, act), &a) in self.targets.iter_mut().zip(shared.actuation).zip(&self.row_action) {
+        // Actuators are in action order: action element k drives actuator k. A delayed
+        // robot acts on the action of `latency_steps` steps ago; the row keeps the one sent.
+        let applied = if self.delayed.is_empty() {
+            &self.row_action
+        } else {
+            let act_dim = self.row_action.len();
+            let slot = self.delay_head * act_dim..(self.delay_head + 1) * act_dim;
+            self.applied.copy_from_slice(&self.delayed[slot.clone()]);
+            self.delayed[slot].copy_from_slice(&self.row_action);
+            self.delay_head = (self.delay_head + 1) % (self.delayed.len() / act_dim.max(1));
+            &self.applied
+        };
+        for ((target, act), &a) in self.targets.iter_mut().zip(shared.actuation).zip(applied) {
             *target = act.default_position + act.action_scale * a;
         }
         if let Some(dv) = task.push(&mut self.rng, self.step) {
@@ -293,6 +328,14 @@ pub struct VecEnv {
     link_names: Vec<String>,
     /// See [`VecEnv::set_fixed_command`].
     fixed_command: Option<Vec<f32>>,
+    /// See [`VecEnv::set_shift`].
+    shift: RobotShift,
+    /// The actuators as the task gives them, which a shift scales.
+    nominal_actuation: Vec<Actuation>,
+    seed: u64,
+    /// Whether the engine takes each step's PD gains (rapier) rather than its own, set when
+    /// it was built (the MuJoCo bridge).
+    gains_per_step: bool,
 }
 
 impl VecEnv {
@@ -394,6 +437,9 @@ impl VecEnv {
                 obs: vec![0.0; obs_dim],
                 command: Vec::new(),
                 last_action: vec![0.0; act_dim],
+                delayed: Vec::new(),
+                delay_head: 0,
+                applied: vec![0.0; act_dim],
                 reward_state: task.new_reward_state(),
                 q: vec![0.0; n_joints],
                 qdot: vec![0.0; n_joints],
@@ -436,8 +482,13 @@ impl VecEnv {
             pool: None,
             link_names: model.body_links.clone(),
             fixed_command: None,
+            shift: RobotShift::default(),
+            nominal_actuation: Vec::new(),
+            seed,
+            gains_per_step: matches!(engine, Engine::Rapier),
         };
-        let shared = Shared::new(vec_env.task.as_ref(), &vec_env.actuation, &vec_env.info, None);
+        vec_env.nominal_actuation.clone_from(&vec_env.actuation);
+        let shared = Shared::new(vec_env.task.as_ref(), &vec_env.actuation, &vec_env.info, None, &vec_env.shift);
         for env in vec_env.envs.iter_mut() {
             env.reset(&shared);
         }
@@ -523,6 +574,40 @@ impl VecEnv {
         self.fixed_command = command;
         self.update_policy_observations();
         Ok(())
+    }
+
+    /// Makes these the shifted robot `shift` (see [`RobotShift`]) and starts every
+    /// environment again from its seed, so that the nominal and the shifted robot meet the
+    /// same starts and commands.
+    pub fn set_shift(&mut self, shift: RobotShift) -> Result<(), ActorError> {
+        let shift = shift.checked()?;
+        if !self.gains_per_step && (shift.motor_gain != 1.0 || shift.effort != 1.0) {
+            return Err(ActorError::Config(format!(
+                "the robot shift {shift} changes motor gains or effort, which the MuJoCo bridge fixes when it starts; shift them on rapier (the default engine)"
+            )));
+        }
+        for (act, nominal) in self.actuation.iter_mut().zip(&self.nominal_actuation) {
+            act.pd.kp = nominal.pd.kp * shift.motor_gain;
+            act.pd.kd = nominal.pd.kd * shift.motor_gain;
+            act.pd.effort = nominal.pd.effort * shift.effort;
+        }
+        self.shift = shift;
+        let delayed = shift.latency_steps as usize * self.info.layouts.action.dim;
+        let shared =
+            Shared::new(self.task.as_ref(), &self.actuation, &self.info, self.fixed_command.as_deref(), &self.shift);
+        for (i, env) in self.envs.iter_mut().enumerate() {
+            env.rng = StdRng::seed_from_u64(mix_seed(self.seed, i as u64));
+            env.episode = 0;
+            env.delayed = vec![0.0; delayed];
+            env.reset(&shared);
+        }
+        self.update_policy_observations();
+        Ok(())
+    }
+
+    /// The shift these robots run with (nominal unless [`VecEnv::set_shift`] made them others).
+    pub fn shift(&self) -> &RobotShift {
+        &self.shift
     }
 
     /// The robot's links, in the order of [`VecEnv::link_poses`] and [`VecEnv::link_shapes`].
@@ -613,7 +698,8 @@ impl Robot for VecEnv {
             )));
         }
 
-        let shared = Shared::new(self.task.as_ref(), &self.actuation, &self.info, self.fixed_command.as_deref());
+        let shared =
+            Shared::new(self.task.as_ref(), &self.actuation, &self.info, self.fixed_command.as_deref(), &self.shift);
         match &self.pool {
             Some(pool) if n > 1 => {
                 use rayon::prelude::*;
@@ -670,6 +756,50 @@ mod tests {
             env.step(actions, &mut batch).unwrap();
         }
         batch
+    }
+
+    #[test]
+    fn a_nominal_shift_changes_nothing_and_restarts_from_the_seed() {
+        let mut a = robot_by_name("anymal", None, 3, 5).unwrap();
+        let mut b = robot_by_name("anymal", None, 3, 5).unwrap();
+        b.set_shift(RobotShift::default()).unwrap();
+        let actions = vec![0.3; 3 * a.info().layouts.action.dim];
+        assert!(run(&mut a, &actions, 20).next_obs == run(&mut b, &actions, 20).next_obs);
+    }
+
+    #[test]
+    fn a_delayed_robot_acts_on_the_action_of_latency_steps_ago() {
+        // With 2 steps of latency, actions a_0, a_1, ... move the robot as 0, 0, a_0, a_1, ...
+        // move the nominal one; the rows keep the actions sent.
+        let mut nominal = robot_by_name("pendulum", None, 1, 2).unwrap();
+        let mut delayed = robot_by_name("pendulum", None, 1, 2).unwrap();
+        delayed.set_shift(RobotShift { latency_steps: 2, ..RobotShift::default() }).unwrap();
+        let sent: Vec<f32> = (0..30).map(|t| (t as f32 * 0.4).sin()).collect();
+        let (mut n, mut d) = (StepBatch::new(&nominal.info().layouts), StepBatch::new(&delayed.info().layouts));
+        for t in 0..sent.len() {
+            nominal.step(&[if t < 2 { 0.0 } else { sent[t - 2] }], &mut n).unwrap();
+            delayed.step(&[sent[t]], &mut d).unwrap();
+        }
+        assert!(n.next_obs == d.next_obs, "the delayed robot moves as the nominal one does 2 steps later");
+        assert_eq!(d.action, sent);
+        assert_ne!(n.action, d.action);
+    }
+
+    #[test]
+    fn a_shifted_robot_is_heavier_weaker_and_moves_otherwise() {
+        let mut nominal = robot_by_name("anymal", None, 2, 9).unwrap();
+        let mut shifted = robot_by_name("anymal", None, 2, 9).unwrap();
+        shifted.set_shift(RobotShift::REAL).unwrap();
+        assert_eq!(shifted.shift(), &RobotShift::REAL);
+        let (kp, effort) = (nominal.actuation[0].pd.kp, nominal.actuation[0].pd.effort);
+        assert!((shifted.actuation[0].pd.kp - 0.85 * kp).abs() < 1e-4 * kp);
+        assert!((shifted.actuation[0].pd.effort - 0.85 * effort).abs() < 1e-4 * effort);
+        let actions = vec![0.2; 2 * nominal.info().layouts.action.dim];
+        assert!(run(&mut nominal, &actions, 10).next_obs != run(&mut shifted, &actions, 10).next_obs);
+        // rapier sets a body's mass at its first step.
+        let extra = shifted.robot_mass(0).unwrap() - nominal.robot_mass(0).unwrap();
+        assert!((extra - 3.0).abs() < 1e-3, "{extra} kg added");
+        assert!(shifted.set_shift(RobotShift { motor_gain: -1.0, ..RobotShift::default() }).is_err());
     }
 
     #[test]

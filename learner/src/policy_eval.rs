@@ -73,6 +73,8 @@ pub struct WatchOptions {
     pub seconds: Option<f64>,
     /// The physics engine the episodes run on (default: rapier, the one rwm trains in).
     pub engine: Engine,
+    /// The robot shifted so (default: nominal), e.g. the stand-in for a real robot.
+    pub shift: rwm_actors::RobotShift,
 }
 
 /// What an evaluation found.
@@ -189,6 +191,9 @@ pub fn evaluate_policy_watched(
     let mut env = robot_with_engine(robot, task, binding, episodes, cfg.seed, &options.engine)?;
     let info = env.info().clone();
     let bad = |why: String| EvalError::Spec { task: info.task.clone(), why };
+    if !options.shift.is_nominal() {
+        env.set_shift(options.shift).map_err(|e| bad(e.to_string()))?;
+    }
     if let Some(seconds) = options.seconds {
         if !(seconds.is_finite() && seconds > 0.0) {
             return Err(bad(format!("an episode of {seconds} s: give a positive length")));

@@ -119,6 +119,7 @@ pub(crate) fn run_until(mut args: ActorArgs, stop: StopFlag) -> anyhow::Result<(
             robot: c.robot.name.clone(),
             task: c.robot.task().map(str::to_owned),
             binding: (!c.robot.binding.is_empty()).then(|| PathBuf::from(&c.robot.binding)),
+            shift: c.robot.shift,
         };
     }
     if args.envs == 0 || args.steps_per_batch == 0 {
@@ -133,6 +134,10 @@ pub(crate) fn run_until(mut args: ActorArgs, stop: StopFlag) -> anyhow::Result<(
         args.seed,
     )
     .with_context(|| format!("building robot {:?}", args.robot.robot))?;
+    if !args.robot.shift.is_nominal() {
+        robot.set_shift(args.robot.shift)?;
+        tracing::info!(shift = %args.robot.shift, "a shifted robot");
+    }
     // The check before start: a legged robot whose bound feet do not touch the ground at
     // its default pose, or whose contact links have no collider, would train on wrong inputs.
     if robot.info().task == "anymal_velocity" && !args.skip_check {

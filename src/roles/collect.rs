@@ -40,6 +40,11 @@ pub(crate) struct CollectArgs {
     /// this (default: the trot's own 0.05 everywhere); see `rwm actor --action-noise`.
     #[arg(long)]
     pub(crate) action_noise: Option<f32>,
+    /// A shifted robot, the stand-in for a real one: `nominal`, `real` (friction 0.7x, 3 kg
+    /// on the base, motor gains and effort 0.85x, 1 control step of delay), or
+    /// `friction=F,mass=KG,gain=G,effort=E,latency=STEPS`.
+    #[arg(long, default_value = "nominal")]
+    pub(crate) shift: rwm_actors::RobotShift,
 }
 
 /// Runs the collection and prints the dataset folder and its summary.
@@ -71,8 +76,9 @@ pub(crate) fn run(args: CollectArgs) -> anyhow::Result<()> {
     let net = ["--connect", endpoint.as_str(), "--cluster", cluster.as_str()];
     let steps = args.transitions.div_ceil(args.envs as u64);
     eprintln!(
-        "rwm collect: {} / {task}, {} envs x {steps} control steps, policy: {}, -> {}",
+        "rwm collect: {} ({}) / {task}, {} envs x {steps} control steps, policy: {}, -> {}",
         args.robot.robot,
+        args.shift,
         args.envs,
         policy_name,
         mcap_dir.display()
@@ -127,6 +133,9 @@ pub(crate) fn run(args: CollectArgs) -> anyhow::Result<()> {
     }
     if let Some(b) = &args.robot.binding {
         actor_args.extend(["--binding".into(), b.display().to_string()]);
+    }
+    if !args.shift.is_nominal() {
+        actor_args.extend(["--shift".into(), args.shift.to_string()]);
     }
     actor_args.push("--data-policy".into());
     if let Some(n) = args.action_noise {

@@ -172,7 +172,7 @@ pub(crate) fn resolve(args: &LaunchArgs) -> anyhow::Result<ClusterConfig> {
     };
     match (&args.robot, &args.task) {
         (Some(r), t) => {
-            c.robot = RobotConfig { name: r.clone(), task: t.clone().unwrap_or_default(), binding: String::new() }
+            c.robot = RobotConfig { name: r.clone(), task: t.clone().unwrap_or_default(), ..RobotConfig::default() }
         }
         (None, Some(t)) => c.robot = RobotConfig::for_task(t)?,
         (None, None) => {}

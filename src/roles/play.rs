@@ -57,6 +57,11 @@ pub(crate) struct PlayArgs {
     /// MuJoCo's physics rate (Hz); each control step integrates the task's control period.
     #[arg(long, default_value_t = MujocoSetup::default().physics_hz)]
     pub(crate) mujoco_hz: f64,
+    /// A shifted robot, the stand-in for a real one: `nominal`, `real` (friction 0.7x, 3 kg
+    /// on the base, motor gains and effort 0.85x, 1 control step of delay), or
+    /// `friction=F,mass=KG,gain=G,effort=E,latency=STEPS`.
+    #[arg(long, default_value = "nominal")]
+    pub(crate) shift: rwm_actors::RobotShift,
 }
 
 /// `rwm play --engine`.
@@ -151,7 +156,7 @@ pub(crate) fn run(args: PlayArgs) -> anyhow::Result<()> {
     let command: Option<Vec<f32>> = args.command.as_ref().map(|c| c.iter().map(|&v| v as f32).collect());
     let mut evaluations: Vec<(&str, PolicyEvaluation)> = Vec::new();
     for (name, engine) in engines {
-        let options = WatchOptions { command: command.clone(), seconds: args.seconds, engine };
+        let options = WatchOptions { command: command.clone(), seconds: args.seconds, engine, shift: args.shift };
         let evaluation =
             evaluate_policy_watched(robot, task, binding.as_ref(), &policy, &cfg, &options, &mut |env, rows| {
                 if let Some(rec) = recording.as_mut() {
@@ -167,7 +172,7 @@ pub(crate) fn run(args: PlayArgs) -> anyhow::Result<()> {
                 }
             })
             .with_context(|| format!("playing the policy in {name}"))?;
-        eprintln!("rwm play ({name}): {}", evaluation.describe());
+        eprintln!("rwm play ({name}, {} robot): {}", args.shift, evaluation.describe());
         evaluations.push((name, evaluation));
     }
     if let Some(e) = record_error {
