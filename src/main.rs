@@ -43,6 +43,10 @@ enum Command {
     /// Train the world model on recorded MCAP files; writes a checkpoint `rwm launch
     /// --pretrained` starts the learner from.
     Pretrain(roles::pretrain::PretrainArgs),
+    /// A policy from recordings alone (RWM-U's offline workflow): the world model with its
+    /// ensemble on the recordings, then MOPO-PPO inside it; the simulator only judges the
+    /// result, on the nominal and on a shifted robot.
+    TrainOffline(roles::train_offline::TrainOfflineArgs),
     /// Model-free PPO on the simulator (any built-in robot or URDF + task); prints progress
     /// and a JSON summary.
     TrainModelFree(roles::model_free::ModelFreeArgs),
@@ -89,6 +93,7 @@ fn main() -> ExitCode {
         Command::TrainModelFree(a) => roles::model_free::run(a),
         Command::Play(a) => roles::play::run(a),
         Command::Pretrain(a) => roles::pretrain::run(a),
+        Command::TrainOffline(a) => roles::train_offline::run(a),
         Command::Export(a) => roles::export::run(a),
         Command::RunPolicy(a) => roles::run_policy::run(a),
         Command::CheckRobot(a) => roles::check_robot::run(a),

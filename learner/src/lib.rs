@@ -9,11 +9,13 @@
 //! - [`ppo`]: PPO on rollouts (paper Tables S9, S11).
 //! - [`runner`]: MBPO-PPO (Algorithm 1): the runner with its schedule (what arrives in, what
 //!   must go out back) and the core holding D, p, pi and their versions.
+//! - [`offline`]: MOPO-PPO, the policy learned in a fixed world model from a recording alone.
 //! - [`model_free`]: the baseline: PPO directly on the simulator.
 //! - [`policy_eval`]: task-generic policy evaluation in the true simulator.
 #![warn(missing_docs)]
 
 pub mod model_free;
+pub mod offline;
 pub mod policy_eval;
 pub mod ppo;
 pub mod replay;

@@ -925,6 +925,13 @@ pub struct MbpoConfig {
     pub seed: u64,
 }
 
+impl MbpoConfig {
+    /// Observation mean heads of the world model (more than 1: RWM-U's ensemble).
+    pub fn ensemble(&self) -> usize {
+        self.ensemble
+    }
+}
+
 impl Default for MbpoConfig {
     fn default() -> Self {
         MbpoConfig {

@@ -20,3 +20,4 @@ pub(crate) mod recorder;
 pub(crate) mod recording;
 pub(crate) mod report;
 pub(crate) mod run_policy;
+pub(crate) mod train_offline;

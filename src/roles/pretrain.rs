@@ -63,9 +63,6 @@ pub(crate) struct PretrainArgs {
 
 /// Trains, reporting progress, and writes the checkpoint.
 pub(crate) fn run(args: PretrainArgs) -> anyhow::Result<()> {
-    if !(0.0..1.0).contains(&args.holdout) {
-        bail!("--holdout {} must be in [0, 1): the share of the recording kept out of training", args.holdout);
-    }
     let config = match &args.config {
         Some(path) => ClusterConfig::load(path)?,
         None => {
@@ -75,6 +72,70 @@ pub(crate) fn run(args: PretrainArgs) -> anyhow::Result<()> {
             c.checked()?
         }
     };
+    let datasets: Vec<(PathBuf, u32)> = args.dataset.iter().map(|p| (p.clone(), 1)).collect();
+    let stage = ModelStage {
+        steps: args.steps,
+        budget_s: args.budget_s,
+        holdout: args.holdout,
+        report_every: args.report_every,
+        report_windows: args.report_windows,
+        device: args.device,
+        name: "rwm pretrain",
+    };
+    let mut trained = train_model(&config, &datasets, &stage)?;
+    // Version 1 of p: a learner that resumes from this republishes it; the policy stays 0.
+    trained.mbpo.publish_model()?;
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    let checkpoint = trained.mbpo.save_checkpoint(&args.out)?;
+    let mut summary = trained.summary;
+    summary["checkpoint"] = checkpoint.display().to_string().into();
+    println!("{summary}");
+    Ok(())
+}
+
+/// The world-model stage of `rwm pretrain` and `rwm train-offline`.
+pub(crate) struct ModelStage {
+    /// Training steps at most.
+    pub(crate) steps: u64,
+    /// Wall-time budget, seconds.
+    pub(crate) budget_s: f64,
+    /// Share of each recording (its last batches) held out for the error report.
+    pub(crate) holdout: f64,
+    /// Steps between reports.
+    pub(crate) report_every: u64,
+    /// Held-out windows per report.
+    pub(crate) report_windows: usize,
+    /// Device override.
+    pub(crate) device: Option<DeviceChoice>,
+    /// Who reports (the progress lines' prefix).
+    pub(crate) name: &'static str,
+}
+
+/// A world model trained on recordings, with what it was trained on.
+pub(crate) struct TrainedModel {
+    /// The learner core: p trained, D holding the training part of the recordings.
+    pub(crate) mbpo: Mbpo,
+    /// The robot's spec.
+    pub(crate) spec: rwm_protocol::RobotSpec,
+    /// Transitions of each recording, training and held out: `training_transitions`,
+    /// `heldout_transitions`, `steps`, `wall_s`, the `first` and `last` reports.
+    pub(crate) summary: serde_json::Value,
+}
+
+/// Trains p of `config` on `datasets` (MCAP files or folders, each with a whole-number
+/// weight: the copies of its training part in D, so that a recording of weight 4 is
+/// sampled four times as often per transition), reporting the held-out error.
+pub(crate) fn train_model(
+    config: &ClusterConfig,
+    datasets: &[(PathBuf, u32)],
+    stage: &ModelStage,
+) -> anyhow::Result<TrainedModel> {
+    if !(0.0..1.0).contains(&stage.holdout) {
+        bail!("--holdout {} must be in [0, 1): the share of the recording kept out of training", stage.holdout);
+    }
+    if let Some((p, w)) = datasets.iter().find(|(_, w)| *w == 0) {
+        bail!("recording {} has weight {w}: give each a whole number of copies, at least 1", p.display());
+    }
     tch::set_num_threads(config.learner.threads.clamp(1, 64) as i32);
     tch::manual_seed(config.learner.mbpo.seed as i64);
     let robot = config.robot.build(1, 0)?;
@@ -82,39 +143,59 @@ pub(crate) fn run(args: PretrainArgs) -> anyhow::Result<()> {
     drop(robot);
     let digest = spec_digest(&spec);
 
-    let dataset = rwm_protocol::log::read_dataset(&args.dataset)?;
-    let (ours, others): (Vec<_>, Vec<_>) = dataset.batches.iter().partition(|b| b.spec_digest == digest);
-    if ours.is_empty() {
-        bail!(
-            "none of the {} batches in {:?} is of {} / {} (spec {digest}); record with that robot and task",
-            dataset.batches.len(),
-            args.dataset,
-            spec.robot,
-            spec.task
-        );
+    let mut parts = Vec::new();
+    let (mut files, mut other_specs) = (0, 0);
+    for (path, weight) in datasets {
+        let dataset = rwm_protocol::log::read_dataset(std::slice::from_ref(path))?;
+        files += dataset.files.len();
+        let (ours, others): (Vec<_>, Vec<_>) = dataset.batches.into_iter().partition(|b| b.spec_digest == digest);
+        other_specs += others.len();
+        if ours.is_empty() {
+            bail!(
+                "none of the {} batches in {} is of {} / {} (spec {digest}); record with that robot and task",
+                others.len(),
+                path.display(),
+                spec.robot,
+                spec.task
+            );
+        }
+        parts.push((ours, *weight));
     }
-    let held_from = ours.len() - ((ours.len() as f64 * args.holdout).round() as usize).min(ours.len() - 1);
-    let device = args.device.unwrap_or(config.learner.device).resolve()?;
-    let mut mbpo = Mbpo::new(config.learner.mbpo.clone(), &spec, device)?;
+    let device = stage.device.unwrap_or(config.learner.device).resolve()?;
+    let mut mbpo_config = config.learner.mbpo.clone();
+    // D holds every copy: no recording evicts another's.
+    let copies: usize =
+        parts.iter().map(|(batches, w)| *w as usize * batches.iter().map(|b| b.count as usize).sum::<usize>()).sum();
+    mbpo_config.replay_capacity = mbpo_config.replay_capacity.max(copies);
+    let mut mbpo = Mbpo::new(mbpo_config, &spec, device)?;
     let mut held = ReplayBuffer::new(config.learner.mbpo.replay_capacity);
     let (mut train_n, mut held_n) = (0, 0);
-    for (i, batch) in ours.iter().enumerate() {
-        if !batch.all_finite() || batch.check_against(&spec).is_err() {
-            continue;
-        }
-        if i < held_from {
+    for (ours, weight) in &parts {
+        // The later batches of each recording, by recording order, are held out.
+        let held_from = ours.len() - ((ours.len() as f64 * stage.holdout).round() as usize).min(ours.len() - 1);
+        for (i, batch) in ours.iter().enumerate() {
+            if !batch.all_finite() || batch.check_against(&spec).is_err() {
+                continue;
+            }
+            if i >= held_from {
+                held_n += held.add_batch(batch, spec.obs_dim(), spec.act_dim(), spec.priv_dim())?;
+                continue;
+            }
             train_n += mbpo.add_transitions(batch)?;
-        } else {
-            held_n += held.add_batch(batch, spec.obs_dim(), spec.act_dim(), spec.priv_dim())?;
+            // Further copies as actors of their own, so that each is a whole trajectory.
+            for copy in 1..*weight {
+                let mut again = batch.clone();
+                again.actor_id = format!("{}#{copy}", batch.actor_id);
+                mbpo.add_transitions(&again)?;
+            }
         }
     }
     let window = config.learner.mbpo.world_model.window_len();
     eprintln!(
-        "rwm pretrain: {} / {}: {train_n} training and {held_n} held-out transitions from {} files ({} batches of other specs skipped); window {window}; device {}",
+        "{}: {} / {}: {train_n} training and {held_n} held-out transitions from {files} files ({other_specs} batches of other specs skipped); window {window}; device {}",
+        stage.name,
         spec.robot,
         spec.task,
-        dataset.files.len(),
-        others.len(),
         rwm_nets::device::describe(device)
     );
     if !mbpo.has_enough_data() {
@@ -129,7 +210,7 @@ pub(crate) fn run(args: PretrainArgs) -> anyhow::Result<()> {
     let started = Instant::now();
     let mut report = |mbpo: &Mbpo, step: u64, train_error: f64| -> anyhow::Result<serde_json::Value> {
         let (held_error, no_change, epistemic) = if held.windows_available(window) > 0 {
-            let windows = held.sample_windows(args.report_windows, window, &mut rng)?;
+            let windows = held.sample_windows(stage.report_windows, window, &mut rng)?;
             let stats = mbpo.trainer().evaluate(&windows)?;
             (Some(stats.relative_error), Some(mbpo.trainer().no_change_relative_error(&windows)?), stats.epistemic)
         } else {
@@ -158,28 +239,20 @@ pub(crate) fn run(args: PretrainArgs) -> anyhow::Result<()> {
     let first = report(&mbpo, 0, f64::NAN)?;
     let mut last = first.clone();
     let mut step = 0;
-    while step < args.steps && started.elapsed().as_secs_f64() < args.budget_s {
+    while step < stage.steps && started.elapsed().as_secs_f64() < stage.budget_s {
         let stats = mbpo.train_world_model()?.context("the world model could not train on this data")?;
         step += 1;
-        if step % args.report_every.max(1) == 0 || step == args.steps {
+        if step % stage.report_every.max(1) == 0 || step == stage.steps {
             last = report(&mbpo, step, stats.relative_error)?;
         }
     }
-    // Version 1 of p: a learner that resumes from this republishes it; the policy stays 0.
-    mbpo.publish_model()?;
-    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
-    let checkpoint = mbpo.save_checkpoint(&args.out)?;
-    println!(
-        "{}",
-        serde_json::json!({
-            "checkpoint": checkpoint.display().to_string(),
-            "training_transitions": train_n,
-            "heldout_transitions": held_n,
-            "steps": step,
-            "wall_s": started.elapsed().as_secs_f64(),
-            "first": first,
-            "last": last,
-        })
-    );
-    Ok(())
+    let summary = serde_json::json!({
+        "training_transitions": train_n,
+        "heldout_transitions": held_n,
+        "steps": step,
+        "wall_s": started.elapsed().as_secs_f64(),
+        "first": first,
+        "last": last,
+    });
+    Ok(TrainedModel { mbpo, spec, summary })
 }

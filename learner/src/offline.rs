@@ -1,0 +1,113 @@
+//! MOPO-PPO: a policy learned inside a fixed world model from recorded data alone, the
+//! offline setting of RWM-U (Li, Krause, Hutter, arXiv 2504.16680, section IV; MOPO, Yu et
+//! al. 2020). It is paper Algorithm 1's steps 3-5 without step 1: no robot runs the policy
+//! while it learns, and p, trained on the recording beforehand, stays as it is.
+//!
+//! Each iteration: start histories from the recording (D), one imagined rollout of pi in p
+//! (`rwm_imaginer::Imagination`, reward r - lambda u with u the ensemble's disagreement,
+//! optionally only above u's level on the data, episodes stopped where u leaves the data's
+//! range), one PPO update. The caller sees every iteration and may stop the loop; the
+//! true simulator plays no part here.
+use std::ops::ControlFlow;
+use std::time::Instant;
+
+use anyhow::Context;
+use rand::rngs::StdRng;
+use rand::SeedableRng;
+use rwm_actors::Task;
+use rwm_imaginer::{Imagination, ImaginationConfig, ImaginationStats};
+
+use crate::ppo::UpdateStats;
+use crate::runner::Mbpo;
+
+/// Settings of the policy stage.
+#[derive(Debug, Clone)]
+pub struct OfflineConfig {
+    /// Imagined environments per rollout.
+    pub envs: usize,
+    /// How each rollout is imagined (steps T, horizon, penalty, early stop).
+    pub imagination: ImaginationConfig,
+    /// PPO updates at most.
+    pub iterations: u64,
+    /// Wall-time budget in seconds (the loop stops at the first of this and `iterations`).
+    pub budget_s: f64,
+    /// Seed of the choice of start histories.
+    pub seed: u64,
+    /// Imagined episodes go on from one rollout to the next (false: every rollout starts
+    /// afresh from real histories).
+    pub persistent: bool,
+}
+
+/// One iteration of the policy stage, as the caller sees it.
+#[derive(Debug, Clone)]
+pub struct OfflineIteration {
+    /// 1-based.
+    pub iteration: u64,
+    /// Seconds since the stage started.
+    pub wall_s: f64,
+    /// Imagined transitions so far.
+    pub imagined_transitions: u64,
+    /// The rollout of this iteration.
+    pub imagination: ImaginationStats,
+    /// The PPO update it made.
+    pub update: UpdateStats,
+}
+
+/// Trains `mbpo`'s policy in its world model on start histories from its replay buffer
+/// (the recording), rewarded by `task`, calling `on_iteration` after each PPO update;
+/// returns the iterations made. `mbpo` needs a trained world model and enough data for a
+/// start history.
+pub fn train_policy_in_model(
+    mbpo: &mut Mbpo,
+    task: &dyn Task,
+    cfg: &OfflineConfig,
+    on_iteration: &mut dyn FnMut(&Mbpo, &OfflineIteration) -> anyhow::Result<ControlFlow<()>>,
+) -> anyhow::Result<u64> {
+    anyhow::ensure!(cfg.envs > 0, "the policy stage needs at least one imagined environment");
+    anyhow::ensure!(cfg.imagination.steps > 0, "an imagined rollout needs at least one step");
+    let history = mbpo.config().world_model.history;
+    // One imagination, as the learner's own: every update waits for its rollout.
+    mbpo.set_live_imaginers(1);
+    let _ = mbpo.publish_policy()?;
+    let mut imagination = Imagination::new(cfg.envs);
+    let mut rng = StdRng::seed_from_u64(cfg.seed);
+    let started = Instant::now();
+    let (mut iteration, mut imagined) = (0u64, 0u64);
+    while iteration < cfg.iterations && started.elapsed().as_secs_f64() < cfg.budget_s {
+        if !cfg.persistent {
+            imagination.reset();
+        }
+        let contexts = mbpo.contexts(imagination.histories_wanted(), history)?;
+        let (mut rollout, stats) = imagination.rollout(
+            mbpo.trainer().model(),
+            mbpo.ppo().policy(),
+            task,
+            &contexts,
+            &cfg.imagination,
+            &mut rng,
+        )?;
+        rollout.policy_version = mbpo.counters().policy_version;
+        imagined += stats.steps as u64;
+        let verdict = mbpo.add_rollout(rollout);
+        anyhow::ensure!(
+            matches!(verdict, crate::runner::RolloutVerdict::Accepted),
+            "the learner refused its own imagined rollout ({verdict:?})"
+        );
+        let Some((update, _)) = mbpo.update_policy()? else {
+            anyhow::bail!("no PPO update after a rollout of the current policy");
+        };
+        let _ = mbpo.publish_policy()?;
+        iteration += 1;
+        let report = OfflineIteration {
+            iteration,
+            wall_s: started.elapsed().as_secs_f64(),
+            imagined_transitions: imagined,
+            imagination: stats,
+            update,
+        };
+        if on_iteration(mbpo, &report).context("after a policy update")?.is_break() {
+            break;
+        }
+    }
+    Ok(iteration)
+}
