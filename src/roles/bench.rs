@@ -12,6 +12,8 @@
 //!   model-free PPO each need to reach the swing-up success level (paper Table 1, small);
 //!   with `--task anymal_velocity`, Table 1 on the quadruped (`bench/table1.rs`: collect,
 //!   pretrain, fine-tune, model-free PPO).
+//! - `rwm bench offline` ([`offline`]): policies from logs alone against online training,
+//!   judged on a shifted robot (RWM-U's Table I).
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -21,6 +23,7 @@ use rwm_protocol::session::{free_local_port, open, NetConfig};
 use rwm_protocol::{Keys, Role};
 use zenoh::Wait;
 
+mod offline;
 mod sim;
 mod soak;
 mod table1;
@@ -28,6 +31,10 @@ mod table1;
 /// `rwm bench` subcommands.
 #[derive(clap::Subcommand, Debug, Clone)]
 pub(crate) enum BenchCommand {
+    /// Policies from logs alone (`rwm train-offline` on simulated logs, and on simulated +
+    /// shifted-robot logs) against online MBPO-PPO and model-free PPO, all judged on the
+    /// shifted robot that stands in for the real one (RWM-U's Table I).
+    Offline(offline::OfflineArgs),
     /// Sim control steps/s per core and per thread count for each built-in robot, with
     /// MuJoCo beside it (`--mujoco`).
     Sim(sim::SimArgs),
@@ -132,6 +139,7 @@ pub(crate) enum BenchCommand {
 pub(crate) fn run(cmd: BenchCommand) -> anyhow::Result<()> {
     match cmd {
         BenchCommand::Sim(args) => sim::run(args),
+        BenchCommand::Offline(args) => offline::run(&args),
         BenchCommand::Soak(args) => soak::run(&args),
         BenchCommand::DataPlane { actors, envs, steps_per_batch, seconds } => {
             // Side by side: fire and forget, then with every batch kept until a recorder

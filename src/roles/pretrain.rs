@@ -72,7 +72,8 @@ pub(crate) fn run(args: PretrainArgs) -> anyhow::Result<()> {
             c.checked()?
         }
     };
-    let datasets: Vec<(PathBuf, u32)> = args.dataset.iter().map(|p| (p.clone(), 1)).collect();
+    let datasets: Vec<Recording> =
+        args.dataset.iter().map(|p| Recording { path: p.clone(), weight: 1, limit: None }).collect();
     let stage = ModelStage {
         steps: args.steps,
         budget_s: args.budget_s,
@@ -111,6 +112,17 @@ pub(crate) struct ModelStage {
     pub(crate) name: &'static str,
 }
 
+/// One recording a world model trains on.
+pub(crate) struct Recording {
+    /// MCAP file or folder of them.
+    pub(crate) path: PathBuf,
+    /// Copies of its training part in D: a recording of weight 4 is sampled four times as
+    /// often per transition (at least 1).
+    pub(crate) weight: u32,
+    /// Only its first batches, up to this many transitions (by recording order).
+    pub(crate) limit: Option<u64>,
+}
+
 /// A world model trained on recordings, with what it was trained on.
 pub(crate) struct TrainedModel {
     /// The learner core: p trained, D holding the training part of the recordings.
@@ -122,19 +134,17 @@ pub(crate) struct TrainedModel {
     pub(crate) summary: serde_json::Value,
 }
 
-/// Trains p of `config` on `datasets` (MCAP files or folders, each with a whole-number
-/// weight: the copies of its training part in D, so that a recording of weight 4 is
-/// sampled four times as often per transition), reporting the held-out error.
+/// Trains p of `config` on `datasets`, reporting the held-out error.
 pub(crate) fn train_model(
     config: &ClusterConfig,
-    datasets: &[(PathBuf, u32)],
+    datasets: &[Recording],
     stage: &ModelStage,
 ) -> anyhow::Result<TrainedModel> {
     if !(0.0..1.0).contains(&stage.holdout) {
         bail!("--holdout {} must be in [0, 1): the share of the recording kept out of training", stage.holdout);
     }
-    if let Some((p, w)) = datasets.iter().find(|(_, w)| *w == 0) {
-        bail!("recording {} has weight {w}: give each a whole number of copies, at least 1", p.display());
+    if let Some(r) = datasets.iter().find(|r| r.weight == 0) {
+        bail!("recording {} has weight 0: give each a whole number of copies, at least 1", r.path.display());
     }
     tch::set_num_threads(config.learner.threads.clamp(1, 64) as i32);
     tch::manual_seed(config.learner.mbpo.seed as i64);
@@ -145,10 +155,17 @@ pub(crate) fn train_model(
 
     let mut parts = Vec::new();
     let (mut files, mut other_specs) = (0, 0);
-    for (path, weight) in datasets {
+    for Recording { path, weight, limit } in datasets {
         let dataset = rwm_protocol::log::read_dataset(std::slice::from_ref(path))?;
         files += dataset.files.len();
-        let (ours, others): (Vec<_>, Vec<_>) = dataset.batches.into_iter().partition(|b| b.spec_digest == digest);
+        let (mut ours, others): (Vec<_>, Vec<_>) = dataset.batches.into_iter().partition(|b| b.spec_digest == digest);
+        if let Some(limit) = limit {
+            let mut kept = 0u64;
+            ours.retain(|b| {
+                kept += u64::from(b.count);
+                kept <= *limit
+            });
+        }
         other_specs += others.len();
         if ours.is_empty() {
             bail!(

@@ -24,7 +24,7 @@ use rwm_learner::offline::{train_policy_in_model, OfflineConfig};
 use rwm_learner::policy_eval::{evaluate_policy_watched, PolicyEvalConfig, PolicyEvaluation, WatchOptions};
 use rwm_nets::device::DeviceChoice;
 
-use super::pretrain::{train_model, ModelStage};
+use super::pretrain::{train_model, ModelStage, Recording};
 use crate::config::ClusterConfig;
 
 /// `rwm train-offline` flags.
@@ -38,6 +38,10 @@ pub(crate) struct TrainOfflineArgs {
     /// a recording of weight 4 is sampled four times as often per transition.
     #[arg(long, value_delimiter = ',')]
     pub(crate) weights: Vec<u32>,
+    /// Only the first this many transitions of each --dataset, in order, comma-separated
+    /// (0: all; default: all of each).
+    #[arg(long, value_delimiter = ',')]
+    pub(crate) max_transitions: Vec<u64>,
     /// The cluster configuration (TOML): robot, `[learner.mbpo]` (world model, ensemble,
     /// PPO) and `[imaginers]` (envs, steps, horizon, uncertainty penalty and stop); default
     /// the defaults with --robot/--task.
@@ -129,7 +133,21 @@ pub(crate) fn run(args: TrainOfflineArgs) -> anyhow::Result<()> {
         n if n == args.dataset.len() => args.weights.clone(),
         n => bail!("--weights has {n} values for {} --dataset: give one per recording, in order", args.dataset.len()),
     };
-    let datasets: Vec<(PathBuf, u32)> = args.dataset.iter().cloned().zip(weights).collect();
+    let limits = match args.max_transitions.len() {
+        0 => vec![0; args.dataset.len()],
+        n if n == args.dataset.len() => args.max_transitions.clone(),
+        n => bail!(
+            "--max-transitions has {n} values for {} --dataset: give one per recording, in order (0: all)",
+            args.dataset.len()
+        ),
+    };
+    let datasets: Vec<Recording> = args
+        .dataset
+        .iter()
+        .zip(weights)
+        .zip(limits)
+        .map(|((path, weight), limit)| Recording { path: path.clone(), weight, limit: (limit > 0).then_some(limit) })
+        .collect();
     if config.robot.shift != RobotShift::default() {
         bail!("[robot.shift] is for robots that record; judge a shifted robot with --eval-shift");
     }
