@@ -51,7 +51,12 @@ pub struct OfflineIteration {
     pub imagination: ImaginationStats,
     /// The PPO update it made.
     pub update: UpdateStats,
+    /// Rollouts so far that the learner's checks refused (and that made no update).
+    pub refused_rollouts: u64,
 }
+
+/// Refused rollouts in a row after which the stage stops: the policy or p has diverged.
+const MAX_REFUSED_IN_A_ROW: u64 = 20;
 
 /// Trains `mbpo`'s policy in its world model on start histories from its replay buffer
 /// (the recording), rewarded by `task`, calling `on_iteration` after each PPO update;
@@ -72,7 +77,7 @@ pub fn train_policy_in_model(
     let mut imagination = Imagination::new(cfg.envs);
     let mut rng = StdRng::seed_from_u64(cfg.seed);
     let started = Instant::now();
-    let (mut iteration, mut imagined) = (0u64, 0u64);
+    let (mut iteration, mut imagined, mut refused, mut in_a_row) = (0u64, 0u64, 0u64, 0u64);
     while iteration < cfg.iterations && started.elapsed().as_secs_f64() < cfg.budget_s {
         if !cfg.persistent {
             imagination.reset();
@@ -88,11 +93,19 @@ pub fn train_policy_in_model(
         )?;
         rollout.policy_version = mbpo.counters().policy_version;
         imagined += stats.steps as u64;
+        // The learner's checks of an imaginer's rollout hold here too: one whose values the
+        // critic does not bound (an imagined state far off the data) makes no update.
         let verdict = mbpo.add_rollout(rollout);
-        anyhow::ensure!(
-            matches!(verdict, crate::runner::RolloutVerdict::Accepted),
-            "the learner refused its own imagined rollout ({verdict:?})"
-        );
+        if !matches!(verdict, crate::runner::RolloutVerdict::Accepted) {
+            (refused, in_a_row) = (refused + 1, in_a_row + 1);
+            tracing::warn!(?verdict, detail = ?mbpo.last_refusal(), refused, "an imagined rollout refused; imagining the next");
+            anyhow::ensure!(
+                in_a_row < MAX_REFUSED_IN_A_ROW,
+                "{in_a_row} imagined rollouts in a row refused (last: {verdict:?}): the policy or the world model diverged"
+            );
+            continue;
+        }
+        in_a_row = 0;
         let Some((update, _)) = mbpo.update_policy()? else {
             anyhow::bail!("no PPO update after a rollout of the current policy");
         };
@@ -104,6 +117,7 @@ pub fn train_policy_in_model(
             imagined_transitions: imagined,
             imagination: stats,
             update,
+            refused_rollouts: refused,
         };
         if on_iteration(mbpo, &report).context("after a policy update")?.is_break() {
             break;

@@ -212,7 +212,7 @@ pub(crate) fn run(args: TrainOfflineArgs) -> anyhow::Result<()> {
         let due = args.eval_every_s > 0.0 && last_eval.elapsed().as_secs_f64() >= args.eval_every_s;
         if due || last_line.elapsed().as_secs_f64() >= 10.0 {
             let mut line = format!(
-                "it {:5} {:6.0} s  imagined {:>10}  reward/step {:.4}  u {:.4}  stops {}  falls {}  std {:.3}  kl {:.4}",
+                "it {:5} {:6.0} s  imagined {:>10}  reward/step {:.4}  u {:.4}  stops {}  falls {}  std {:.3}  kl {:.4}  refused {}",
                 it.iteration,
                 it.wall_s,
                 it.imagined_transitions,
@@ -221,7 +221,8 @@ pub(crate) fn run(args: TrainOfflineArgs) -> anyhow::Result<()> {
                 s.uncertainty_stops,
                 s.terminations,
                 it.update.action_std,
-                it.update.approx_kl
+                it.update.approx_kl,
+                it.refused_rollouts
             );
             if due {
                 let e = judge(mbpo.ppo().policy(), 16, eval_seed ^ it.iteration, RobotShift::default())?;
