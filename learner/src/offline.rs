@@ -125,3 +125,80 @@ pub fn train_policy_in_model(
     }
     Ok(iteration)
 }
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use rwm_actors::{robot_by_name, Robot, StepBatch};
+    use rwm_protocol::spec::spec_digest;
+    use rwm_protocol::TransitionBatch;
+
+    use super::*;
+    use crate::runner::MbpoConfig;
+    use crate::world_model_training::TrainConfig;
+
+    /// A small core with p trained a few steps on swinging pendulum transitions.
+    fn trained_core() -> (Mbpo, Box<dyn Task>) {
+        tch::manual_seed(0);
+        let mut env = robot_by_name("pendulum", None, 8, 0).unwrap();
+        let spec = rwm_actors::spec_of(&env, "rec");
+        let cfg = MbpoConfig {
+            world_model: TrainConfig { history: 8, forecast: 4, batch: 16, lr: 1e-3, ..TrainConfig::default() },
+            gru_hidden: 16,
+            head_hidden: 16,
+            policy_hidden: vec![16, 16],
+            min_transitions: 600,
+            ensemble: 3,
+            ..MbpoConfig::default()
+        };
+        let mut mbpo = Mbpo::new(cfg, &spec, tch::Device::Cpu).unwrap();
+        let mut batch = TransitionBatch {
+            protocol_version: rwm_protocol::PROTOCOL_VERSION,
+            actor_id: "rec".into(),
+            spec_digest: spec_digest(&spec),
+            ..Default::default()
+        };
+        let mut rows = StepBatch::new(&env.info().layouts);
+        for t in 0..120 {
+            let actions: Vec<f32> = (0..8).map(|e| ((t as f32) * 0.1 + e as f32).sin()).collect();
+            rows.clear();
+            env.step(&actions, &mut rows).unwrap();
+            rows.append_to(&mut batch);
+        }
+        mbpo.add_transitions(&batch).unwrap();
+        mbpo.prepare_model_training().unwrap();
+        for _ in 0..5 {
+            mbpo.train_world_model().unwrap().unwrap();
+        }
+        mbpo.publish_model().unwrap();
+        (mbpo, rwm_actors::task_by_name("pendulum_swingup").unwrap())
+    }
+
+    #[test]
+    fn each_iteration_is_one_imagined_rollout_and_one_update_and_the_caller_may_stop() {
+        tch::set_num_threads(1);
+        let (mut mbpo, task) = trained_core();
+        let imagination =
+            ImaginationConfig { steps: 6, uncertainty_penalty: 1.0, uncertainty_relative: true, ..Default::default() };
+        let cfg = OfflineConfig { envs: 8, imagination, iterations: 4, budget_s: 600.0, seed: 1, persistent: true };
+        let mut seen = Vec::new();
+        let made = train_policy_in_model(&mut mbpo, task.as_ref(), &cfg, &mut |core, it| {
+            seen.push((it.iteration, it.imagined_transitions, core.counters().policy_version));
+            assert!(it.imagination.mean_uncertainty > 0.0, "3 heads disagree somewhere");
+            Ok(ControlFlow::Continue(()))
+        })
+        .unwrap();
+        assert_eq!(made, 4);
+        // 8 environments x 6 steps per rollout; each update publishes a new policy version.
+        let versions: Vec<u64> = seen.iter().map(|s| s.2).collect();
+        assert_eq!(seen.iter().map(|s| (s.0, s.1)).collect::<Vec<_>>(), vec![(1, 48), (2, 96), (3, 144), (4, 192)]);
+        assert!(versions.windows(2).all(|w| w[1] == w[0] + 1), "{versions:?}");
+
+        let stop = OfflineConfig { iterations: 100, ..cfg };
+        let made = train_policy_in_model(&mut mbpo, task.as_ref(), &stop, &mut |_, it| {
+            Ok(if it.iteration == 2 { ControlFlow::Break(()) } else { ControlFlow::Continue(()) })
+        })
+        .unwrap();
+        assert_eq!(made, 2);
+    }
+}
