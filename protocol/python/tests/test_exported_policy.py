@@ -11,8 +11,14 @@ import pytest
 
 from rwm_client.policy import Policy
 
-# float32 through a 3 x 128 MLP: onnxruntime's Gemm sums in another order than libtorch and numpy.
+# float32 through a 3 x 128 MLP: onnxruntime's Gemm sums in another order than libtorch and
+# numpy, so the difference grows with the output's size (1.3e-5 at |mu| = 9 was seen).
 TOLERANCE = 1e-5
+
+
+def largest_excess(got, want):
+    """The largest difference beyond TOLERANCE x (1 + |want|); at most 0 when they agree."""
+    return float(np.max(np.abs(got - want) - TOLERANCE * (1 + np.abs(want))))
 
 
 @pytest.fixture(scope="module")
@@ -48,7 +54,7 @@ def test_onnxruntime_gives_the_actions_of_rwm_and_of_numpy(exported):
     want = np.asarray(meta["self_test"]["actions"], np.float32)
     mu, action = session.run(None, {"obs": obs})
     assert mu.shape == want.shape
-    assert np.max(np.abs(mu - want)) <= TOLERANCE, np.max(np.abs(mu - want))
+    assert largest_excess(mu, want) <= 0, np.max(np.abs(mu - want))
     np.testing.assert_array_equal(action, np.clip(mu, -1, 1))
 
     policy = Policy.load(str(exported))
@@ -56,7 +62,8 @@ def test_onnxruntime_gives_the_actions_of_rwm_and_of_numpy(exported):
     for rows in (1, 257):
         x = (rng.standard_normal((rows, policy.obs_dim)) * 3).astype(np.float32)
         (mu,) = session.run(["mu"], {"obs": x})
-        assert np.max(np.abs(mu - policy.mean_action(x))) <= TOLERANCE
+        want = policy.mean_action(x)
+        assert largest_excess(mu, want) <= 0, np.max(np.abs(mu - want))
 
 
 def test_run_policy_holds_the_default_pose_under_injected_faults_and_reports_latency(rwm_bin, exported):
