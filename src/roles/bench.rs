@@ -318,6 +318,23 @@ fn wait_for(session: &zenoh::Session, keys: &Keys, role: Role) -> anyhow::Result
     Ok(())
 }
 
+/// Runs `rwm ARGS` as one stage of a comparison (its stderr shown, no stdin); returns its
+/// wall time and its stdout.
+fn run_stage(name: &str, args: &[String]) -> anyhow::Result<(f64, String)> {
+    eprintln!("  [{name}] rwm {}", args.join(" "));
+    let started = Instant::now();
+    let out = Command::new(std::env::current_exe()?)
+        .args(args)
+        .stdin(Stdio::null())
+        .stderr(Stdio::inherit())
+        .output()
+        .with_context(|| format!("running rwm {name}"))?;
+    if !out.status.success() {
+        bail!("rwm {name} failed ({})", out.status);
+    }
+    Ok((started.elapsed().as_secs_f64(), String::from_utf8_lossy(&out.stdout).into_owned()))
+}
+
 fn last_json(stdout: &str) -> Option<serde_json::Value> {
     stdout.lines().rev().find_map(|l| serde_json::from_str::<serde_json::Value>(l).ok().filter(|v| v.is_object()))
 }

@@ -148,7 +148,7 @@ pub(crate) fn run(args: TrainOfflineArgs) -> anyhow::Result<()> {
         .zip(limits)
         .map(|((path, weight), limit)| Recording { path: path.clone(), weight, limit: (limit > 0).then_some(limit) })
         .collect();
-    if config.robot.shift != RobotShift::default() {
+    if !config.robot.shift.is_nominal() {
         bail!("[robot.shift] is for robots that record; judge a shifted robot with --eval-shift");
     }
     let eval_seed = args.eval_seed.unwrap_or_else(|| eval_seed_of(args.seed));
@@ -160,7 +160,7 @@ pub(crate) fn run(args: TrainOfflineArgs) -> anyhow::Result<()> {
         holdout: args.holdout,
         report_every: 500,
         report_windows: 256,
-        device: args.device.or(Some(config.learner.device)),
+        device: args.device,
         name: "rwm train-offline [world model]",
     };
     let mut trained = train_model(&config, &datasets, &stage)?;

@@ -18,8 +18,6 @@
 //! Then every policy on the same 32 fresh episodes (seed derived from `--seed` or
 //! `--eval-seed`, printed) of the nominal and of the shifted robot.
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
-use std::time::Instant;
 
 use anyhow::{bail, Context};
 use rwm_actors::RobotShift;
@@ -99,7 +97,6 @@ pub(crate) fn run(a: &OfflineArgs) -> anyhow::Result<()> {
             a.sim_transitions
         );
     }
-    let exe = std::env::current_exe()?;
     let dir = match &a.keep {
         Some(d) => d.clone(),
         None => std::env::temp_dir().join(format!("rwm-bench-offline-{}", std::process::id())),
@@ -125,20 +122,10 @@ pub(crate) fn run(a: &OfflineArgs) -> anyhow::Result<()> {
         config.display(),
         dir.display()
     );
+    // Each stage's summary: its last line of JSON.
     let stage = |name: &str, args: &[String]| -> anyhow::Result<(f64, serde_json::Value)> {
-        eprintln!("  [{name}] rwm {}", args.join(" "));
-        let started = Instant::now();
-        let out = Command::new(&exe)
-            .args(args)
-            .stdin(Stdio::null())
-            .stderr(Stdio::inherit())
-            .output()
-            .with_context(|| format!("running rwm {name}"))?;
-        if !out.status.success() {
-            bail!("rwm {name} failed ({})", out.status);
-        }
-        let summary = last_json(&String::from_utf8_lossy(&out.stdout)).unwrap_or_default();
-        Ok((started.elapsed().as_secs_f64(), summary))
+        let (wall_s, stdout) = super::run_stage(name, args)?;
+        Ok((wall_s, last_json(&stdout).unwrap_or_default()))
     };
     let s = |x: &str| x.to_owned();
     let path = |p: &Path| p.display().to_string();
@@ -151,14 +138,7 @@ pub(crate) fn run(a: &OfflineArgs) -> anyhow::Result<()> {
     let per_iteration = 128 * 24;
     let (sim_s, sim_summary) = stage(
         "simulated logs",
-        &[
-            s("train-model-free"),
-            s("--robot"),
-            s("anymal"),
-            s("--envs"),
-            s("128"),
-            s("--steps-per-iteration"),
-            s("24"),
+        &model_free_args(&[
             s("--iterations"),
             a.sim_transitions.div_ceil(per_iteration).to_string(),
             s("--budget-s"),
@@ -171,7 +151,7 @@ pub(crate) fn run(a: &OfflineArgs) -> anyhow::Result<()> {
             path(&sim),
             s("--save"),
             path(&mf_at),
-        ],
+        ]),
     )?;
     let sim_n = sim_summary["transitions"].as_u64().context("rwm train-model-free printed no transition count")?;
     rows.push(Row {
@@ -325,21 +305,14 @@ pub(crate) fn run(a: &OfflineArgs) -> anyhow::Result<()> {
         let mf = dir.join("model-free");
         let (t, summary) = stage(
             "model-free PPO",
-            &[
-                s("train-model-free"),
-                s("--robot"),
-                s("anymal"),
-                s("--envs"),
-                s("128"),
-                s("--steps-per-iteration"),
-                s("24"),
+            &model_free_args(&[
                 s("--budget-s"),
                 a.model_free_budget_s.to_string(),
                 s("--seed"),
                 (a.seed + 1).to_string(),
                 s("--save"),
                 path(&mf),
-            ],
+            ]),
         )?;
         rows.push(Row {
             method: s("model-free PPO (nominal simulator)"),
@@ -383,11 +356,15 @@ pub(crate) fn run(a: &OfflineArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// `policy` (a PPO folder or a learner checkpoint) on 32 fresh episodes of the robot
-/// shifted by `shift`.
+/// `rwm train-model-free` on the quadruped at the comparison's rollout size, then `more`.
+fn model_free_args(more: &[String]) -> Vec<String> {
+    let base = ["train-model-free", "--robot", "anymal", "--envs", "128", "--steps-per-iteration", "24"];
+    base.iter().map(|x| x.to_string()).chain(more.iter().cloned()).collect()
+}
+
+/// `policy` (any folder `rwm play` takes) on 32 fresh episodes of the robot shifted by `shift`.
 fn evaluate_on(task: &str, policy: &Path, shift: RobotShift, seed: u64) -> anyhow::Result<PolicyEvaluation> {
-    let folder =
-        if policy.join("policy").join("policy.json").exists() { policy.join("policy") } else { policy.to_owned() };
+    let folder = crate::roles::export::policy_folder(policy)?;
     let ppo =
         Ppo::load(&folder, tch::Device::Cpu).with_context(|| format!("loading the policy in {}", folder.display()))?;
     Ok(evaluate_policy_watched(

@@ -12,7 +12,6 @@
 //! time, tracking and falls, and the real transitions model-free PPO needed for MBPO-PPO's
 //! level (a lower bound when it did not get there).
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
@@ -98,7 +97,6 @@ struct Row {
 
 /// Runs the comparison and prints the table.
 pub(crate) fn run(t: &Table1) -> anyhow::Result<()> {
-    let exe = std::env::current_exe()?;
     let dir = match &t.keep {
         Some(d) => d.clone(),
         None => std::env::temp_dir().join(format!("rwm-table1-{}", std::process::id())),
@@ -150,20 +148,7 @@ pub(crate) fn run(t: &Table1) -> anyhow::Result<()> {
         dir.display()
     );
     println!("  sizes: {sizes}");
-    let stage = |name: &str, args: &[String]| -> anyhow::Result<(f64, String)> {
-        eprintln!("  [{name}] rwm {}", args.join(" "));
-        let started = Instant::now();
-        let out = Command::new(&exe)
-            .args(args)
-            .stdin(Stdio::null())
-            .stderr(Stdio::inherit())
-            .output()
-            .with_context(|| format!("running rwm {name}"))?;
-        if !out.status.success() {
-            bail!("rwm {name} failed ({})", out.status);
-        }
-        Ok((started.elapsed().as_secs_f64(), String::from_utf8_lossy(&out.stdout).into_owned()))
-    };
+    let stage = super::run_stage;
     let s = |x: &str| x.to_owned();
     let path = |p: &Path| p.display().to_string();
 
