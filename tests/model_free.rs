@@ -74,3 +74,35 @@ fn a_recorded_model_free_run_is_a_dataset_rwm_pretrain_trains_on() {
     assert_eq!(summary["steps"], 20, "{summary}");
     assert!(summary["training_transitions"].as_u64().unwrap() > 1000, "{summary}");
 }
+
+/// `--record-after N`: the recording holds only what PPO collected after its first N
+/// transitions (the end of a run), and `--hidden` sets the actor-critic's layers.
+#[test]
+fn record_after_keeps_the_end_of_the_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("rec");
+    let out = Command::new(env!("CARGO_BIN_EXE_rwm"))
+        .args(["train-model-free", "--robot", "anymal", "--envs", "4", "--steps-per-iteration", "8"])
+        .args(["--iterations", "6", "--print-every-s", "60", "--seed", "5", "--hidden", "16,16"])
+        .args(["--record-after", "96", "--record"])
+        .arg(&rec)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(stdout.contains("\"hidden\":[16,16]"), "{stdout}");
+    let data = rwm_protocol::log::read_dataset(&[rec.join("mcap")]).unwrap();
+    // 6 iterations of 32 transitions, the first 3 left out.
+    assert_eq!(data.transitions(), 3 * 32);
+    assert_eq!(data.batches.iter().map(|b| b.seq).collect::<Vec<_>>(), vec![0, 1, 2]);
+    // The recording starts inside the run: environment 0 is 24 steps into its first episode
+    // or into a later one.
+    let first = &data.batches[0];
+    assert_eq!(first.env[0], 0);
+    assert!(
+        first.episode[0] > 0 || first.step[0] > 0,
+        "{:?} {:?}",
+        first.episode[..4].to_vec(),
+        first.step[..4].to_vec()
+    );
+}

@@ -90,6 +90,14 @@ pub(crate) struct ModelFreeArgs {
     /// suboptimal policies, for `rwm pretrain` (paper A.4.3).
     #[arg(long)]
     pub(crate) record: Option<PathBuf>,
+    /// With --record: leave out the first this many transitions, so that the recording holds
+    /// the policies of the run's end (logs of a nearly trained policy, RWM-U's offline data).
+    #[arg(long, default_value_t = 0, requires = "record")]
+    pub(crate) record_after: u64,
+    /// Hidden layers of the actor and of the critic, e.g. 64,64 (rsl_rl's legged default:
+    /// 512,256,128; the paper's policy: 128,128,128).
+    #[arg(long, value_delimiter = ',', default_values_t = defaults().hidden)]
+    pub(crate) hidden: Vec<usize>,
 }
 
 /// The final JSON line.
@@ -171,6 +179,7 @@ impl ModelFreeArgs {
             steps_per_iteration: self.steps_per_iteration,
             iterations: self.iterations,
             budget_seconds: self.budget_s.is_finite().then_some(self.budget_s),
+            hidden: self.hidden.clone(),
             init_std: self.init_std,
             actor_output_gain: self.actor_output_gain,
             seed: self.seed,
@@ -215,6 +224,8 @@ pub(crate) fn run(args: ModelFreeArgs) -> anyhow::Result<()> {
     let mut reports: Vec<IterationReport> = Vec::new();
     let mut last_print: Option<Instant> = None;
     let mut record_error: Option<anyhow::Error> = None;
+    // Transitions collected so far, for --record-after.
+    let mut collected = 0u64;
     let trained = train_recording(
         &cfg,
         |r| {
@@ -241,6 +252,10 @@ pub(crate) fn run(args: ModelFreeArgs) -> anyhow::Result<()> {
             }
         },
         |steps| {
+            collected += steps.len() as u64;
+            if collected <= args.record_after {
+                return;
+            }
             if let Some(rec) = recording.borrow_mut().as_mut() {
                 rec.push(steps);
             }

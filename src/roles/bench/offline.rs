@@ -3,20 +3,26 @@
 //! 2504.16680, Table I: offline from simulated logs, from simulated + real logs, online).
 //!
 //! Every stage is a real `rwm` process:
-//! 1. *simulated logs*: `rwm train-model-free --record` on the nominal robot until it has
-//!    recorded `--sim-transitions` (the data of a sequence of learning policies); its final
-//!    policy is the model-free row at those transitions;
+//! 1. *simulated logs*: `rwm train-model-free --record --record-after` on the nominal robot
+//!    for `--sim-learning-transitions`, of which the last `--sim-transitions` are recorded
+//!    (the logs of a policy as it finishes learning, with its exploration); its final policy
+//!    is the model-free row;
 //! 2. *"real" logs*: that policy deployed on the shifted robot (`rwm play --shift --record`),
 //!    `--shifted-transitions` of them, as a first deployment of a simulator-trained policy
 //!    would be logged;
-//! 3. *offline*: `rwm train-offline` on all the simulated logs, and on the first
-//!    `sim - shifted` of them with the shifted logs (weighted `--shifted-weight`);
+//! 3. *offline*, once per seed of `--seeds`, `--jobs` at a time: `rwm train-offline` on all
+//!    the simulated logs, and on the first `sim - shifted` of them with the shifted logs
+//!    (weighted `--shifted-weight`);
 //! 4. *online MBPO-PPO* on the nominal simulator: `rwm pretrain` on the simulated logs,
 //!    `rwm launch --pretrained` for `--online-budget-s`;
-//! 5. *model-free PPO* on the nominal simulator for `--model-free-budget-s`.
+//! 5. *model-free PPO* from scratch on the nominal simulator for `--model-free-budget-s`
+//!    (off by default: the first row is model-free PPO already).
 //!
 //! Then every policy on the same 32 fresh episodes (seed derived from `--seed` or
-//! `--eval-seed`, printed) of the nominal and of the shifted robot.
+//! `--eval-seed`, printed) of the nominal and of the shifted robot, and each offline row's
+//! mean and spread over its seeds. With `--keep DIR` each finished stage leaves its summary
+//! in `DIR/<stage>.json`, and a second run with the same DIR takes it instead of running the
+//! stage again, so a stopped comparison goes on where it stopped.
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context};
@@ -36,9 +42,14 @@ pub(crate) struct OfflineArgs {
     /// Task (its built-in robot is used); anymal_velocity.
     #[arg(long, default_value = "anymal_velocity")]
     pub(crate) task: String,
-    /// Simulated transitions recorded (the offline-from-simulation row's data).
+    /// Simulated transitions recorded (the offline-from-simulation row's data): the last
+    /// ones of the model-free run.
     #[arg(long, default_value_t = 1_000_000)]
     pub(crate) sim_transitions: u64,
+    /// Transitions of the model-free run whose end is recorded (policy 64 x 64, rsl_rl's
+    /// init std 1; 6.6 M is where it tracks at about 0.9).
+    #[arg(long, default_value_t = 6_604_800)]
+    pub(crate) sim_learning_transitions: u64,
     /// Transitions recorded on the shifted robot; the mixed row trains on these and the
     /// first `sim - shifted` simulated ones.
     #[arg(long, default_value_t = 200_000)]
@@ -58,19 +69,27 @@ pub(crate) struct OfflineArgs {
     /// Policy budget of each offline row, seconds.
     #[arg(long, default_value_t = 1200.0)]
     pub(crate) policy_budget_s: f64,
+    /// Seeds of each offline row (--seed, --seed + 1, ...), each trained from the same logs.
+    #[arg(long, default_value_t = 3)]
+    pub(crate) seeds: u64,
+    /// Offline runs at once (each uses one core).
+    #[arg(long, default_value_t = 2)]
+    pub(crate) jobs: usize,
     /// Fine-tuning budget of online MBPO-PPO (configs/anymal-2core.toml), seconds; 0 skips it.
     #[arg(long, default_value_t = 2400.0)]
     pub(crate) online_budget_s: f64,
-    /// Budget of model-free PPO on the nominal simulator, seconds; 0 skips it.
-    #[arg(long, default_value_t = 420.0)]
+    /// Budget of model-free PPO from scratch on the nominal simulator, seconds; 0 (the
+    /// default) skips it, the logs' own run being the model-free row.
+    #[arg(long, default_value_t = 0.0)]
     pub(crate) model_free_budget_s: f64,
-    /// Seed of every stage.
+    /// Seed of the logs and of the first offline run.
     #[arg(long, default_value_t = 0)]
     pub(crate) seed: u64,
     /// Seed of the final evaluation episodes (default: derived from --seed).
     #[arg(long)]
     pub(crate) eval_seed: Option<u64>,
-    /// Keep the runs' folders here instead of a temporary one.
+    /// Keep the runs' folders here instead of a temporary one; a finished stage found here
+    /// is not run again.
     #[arg(long)]
     pub(crate) keep: Option<PathBuf>,
 }
@@ -78,11 +97,59 @@ pub(crate) struct OfflineArgs {
 /// One row: how a policy was made and how it does on both robots.
 struct Row {
     method: String,
+    /// The offline rows' seed, to group them.
+    seed: Option<u64>,
     sim: u64,
     shifted: u64,
     online: u64,
     wall_s: f64,
     policy: PathBuf,
+}
+
+/// A stage's wall time and summary (its last line of JSON), from `dir/<key>.json` if an
+/// earlier run with the same folder finished it, else by running it (after removing what a
+/// stopped run of it left in `outputs`) and saving them there.
+fn cached_stage(
+    dir: &Path,
+    key: &str,
+    name: &str,
+    args: &[String],
+    outputs: &[&Path],
+) -> anyhow::Result<(f64, serde_json::Value)> {
+    let file = dir.join(format!("{key}.json"));
+    if let Ok(text) = std::fs::read_to_string(&file) {
+        let saved: serde_json::Value = serde_json::from_str(&text)
+            .with_context(|| format!("reading {} (delete it to run the stage again)", file.display()))?;
+        if saved["args"] == serde_json::json!(identity(args)) {
+            eprintln!("  [{name}] finished before: {}", file.display());
+            let wall_s = saved["wall_s"].as_f64().with_context(|| format!("{} has no wall_s", file.display()))?;
+            return Ok((wall_s, saved["summary"].clone()));
+        }
+        eprintln!("  [{name}] {} was made with other flags: running the stage again", file.display());
+    }
+    for out in outputs {
+        if out.exists() {
+            std::fs::remove_dir_all(out)
+                .with_context(|| format!("removing {} left by a stopped run", out.display()))?;
+        }
+    }
+    let (wall_s, stdout) = super::run_stage(name, args)?;
+    let summary = last_json(&stdout).unwrap_or_default();
+    let saved = serde_json::json!({ "args": identity(args), "wall_s": wall_s, "summary": summary });
+    std::fs::write(&file, serde_json::to_string_pretty(&saved)?)
+        .with_context(|| format!("writing {}", file.display()))?;
+    Ok((wall_s, summary))
+}
+
+/// What makes a stage the same stage: its flags, less the port and cluster name that every
+/// launch picks afresh.
+fn identity(args: &[String]) -> Vec<String> {
+    let mut out = Vec::with_capacity(args.len());
+    for (i, arg) in args.iter().enumerate() {
+        let fresh = i > 0 && matches!(args[i - 1].as_str(), "--listen" | "--cluster");
+        out.push(if fresh { String::from("*") } else { arg.clone() });
+    }
+    out
 }
 
 /// Runs the comparison and prints the table.
@@ -96,6 +163,16 @@ pub(crate) fn run(a: &OfflineArgs) -> anyhow::Result<()> {
             a.shifted_transitions,
             a.sim_transitions
         );
+    }
+    if a.sim_learning_transitions < a.sim_transitions {
+        bail!(
+            "--sim-learning-transitions {} must be at least --sim-transitions {}: the logs are the end of that run",
+            a.sim_learning_transitions,
+            a.sim_transitions
+        );
+    }
+    if a.seeds == 0 || a.jobs == 0 {
+        bail!("--seeds {} and --jobs {} must be at least 1", a.seeds, a.jobs);
     }
     let dir = match &a.keep {
         Some(d) => d.clone(),
@@ -114,51 +191,59 @@ pub(crate) fn run(a: &OfflineArgs) -> anyhow::Result<()> {
     std::fs::write(&online_config, super::table1::TWO_CORE_CONFIG)?;
     let eval_seed = a.eval_seed.unwrap_or_else(|| super::table1::eval_seed_of(a.seed) + 17);
     println!(
-        "rwm bench offline: {} on anymal, {} simulated + {} shifted ({}) transitions; offline rows {}; final evaluation seed {eval_seed}; runs in {}",
+        "rwm bench offline: {} on anymal, the last {} of {} simulated + {} shifted ({}) transitions; offline rows {} x {} seeds; final evaluation seed {eval_seed}; runs in {}",
         a.task,
         a.sim_transitions,
+        a.sim_learning_transitions,
         a.shifted_transitions,
         a.shift,
         config.display(),
+        a.seeds,
         dir.display()
     );
-    // Each stage's summary: its last line of JSON.
-    let stage = |name: &str, args: &[String]| -> anyhow::Result<(f64, serde_json::Value)> {
-        let (wall_s, stdout) = super::run_stage(name, args)?;
-        Ok((wall_s, last_json(&stdout).unwrap_or_default()))
-    };
     let s = |x: &str| x.to_owned();
     let path = |p: &Path| p.display().to_string();
     let seed = a.seed.to_string();
     let mut rows = Vec::new();
 
-    // 1. Simulated logs, and the model-free policy at those transitions.
+    // 1. Simulated logs: the end of a model-free run, and its final policy.
     let sim = dir.join("sim");
     let mf_at = dir.join("model-free-at-data");
     let per_iteration = 128 * 24;
-    let (sim_s, sim_summary) = stage(
+    let iterations = a.sim_learning_transitions.div_ceil(per_iteration);
+    let record_after = (iterations * per_iteration).saturating_sub(a.sim_transitions);
+    let (sim_s, sim_summary) = cached_stage(
+        &dir,
+        "sim-logs",
         "simulated logs",
         &model_free_args(&[
+            s("--hidden"),
+            s("64,64"),
             s("--iterations"),
-            a.sim_transitions.div_ceil(per_iteration).to_string(),
+            iterations.to_string(),
             s("--budget-s"),
             s("1000000"),
-            s("--init-std"),
-            s("0.5"),
+            s("--eval-every"),
+            s("200"),
             s("--seed"),
             seed.clone(),
             s("--record"),
             path(&sim),
+            s("--record-after"),
+            record_after.to_string(),
             s("--save"),
             path(&mf_at),
         ]),
+        &[&sim, &mf_at],
     )?;
-    let sim_n = sim_summary["transitions"].as_u64().context("rwm train-model-free printed no transition count")?;
+    let learned = sim_summary["transitions"].as_u64().context("rwm train-model-free printed no transition count")?;
+    let sim_n = rwm_protocol::log::read_dataset(&[sim.join("mcap")])?.transitions() as u64;
     rows.push(Row {
-        method: s("model-free PPO at the logs' size"),
-        sim: sim_n,
+        method: s("model-free PPO (its last transitions: the logs)"),
+        seed: None,
+        sim: 0,
         shifted: 0,
-        online: 0,
+        online: learned,
         wall_s: sim_s,
         policy: mf_at.clone(),
     });
@@ -166,7 +251,9 @@ pub(crate) fn run(a: &OfflineArgs) -> anyhow::Result<()> {
     // 2. The "real" logs: that policy on the shifted robot.
     let shifted = dir.join("shifted");
     let episodes = a.shifted_transitions.div_ceil(1000).max(1);
-    let (shifted_s, _) = stage(
+    let (shifted_s, _) = cached_stage(
+        &dir,
+        "shifted-logs",
         "shifted logs",
         &[
             s("play"),
@@ -185,11 +272,31 @@ pub(crate) fn run(a: &OfflineArgs) -> anyhow::Result<()> {
             s("--record"),
             path(&shifted),
         ],
+        &[&shifted],
     )?;
     let shifted_n = rwm_protocol::log::read_dataset(&[shifted.join("mcap")])?.transitions() as u64;
 
-    // 3. Offline, from simulation alone and from both.
-    let offline = |name: &str, out: &Path, data: &[String]| -> anyhow::Result<(f64, serde_json::Value)> {
+    // 3. Offline, from simulation alone and from both, every seed, `--jobs` at a time.
+    let kept = sim_n - shifted_n.min(sim_n);
+    let sim_only = vec![s("--dataset"), path(&sim.join("mcap"))];
+    let mixed = vec![
+        s("--dataset"),
+        path(&sim.join("mcap")),
+        s("--dataset"),
+        path(&shifted.join("mcap")),
+        s("--weights"),
+        format!("1,{}", a.shifted_weight),
+        s("--max-transitions"),
+        format!("{kept},0"),
+    ];
+    // (row, key, data, seed)
+    let mut offline_runs = Vec::new();
+    for k in 0..a.seeds {
+        let run_seed = a.seed + k;
+        offline_runs.push((0usize, format!("offline-sim-{run_seed}"), &sim_only, run_seed));
+        offline_runs.push((1usize, format!("offline-mixed-{run_seed}"), &mixed, run_seed));
+    }
+    let offline_args = |key: &str, data: &[String], run_seed: u64| -> Vec<String> {
         let mut args = vec![s("train-offline"), s("--config"), path(&config)];
         args.extend(data.iter().cloned());
         args.extend([
@@ -204,50 +311,68 @@ pub(crate) fn run(a: &OfflineArgs) -> anyhow::Result<()> {
             s("--eval-seed"),
             eval_seed.to_string(),
             s("--seed"),
-            seed.clone(),
+            run_seed.to_string(),
             s("--out"),
-            path(out),
+            path(&dir.join(key)),
         ]);
-        stage(name, &args)
+        args
     };
-    let (t, summary) =
-        offline("offline, simulated logs", &dir.join("offline-sim"), &[s("--dataset"), path(&sim.join("mcap"))])?;
-    rows.push(Row {
-        method: s("offline (rwm train-offline), simulated logs"),
-        sim: sim_n,
-        shifted: 0,
-        online: 0,
-        wall_s: t,
-        policy: PathBuf::from(summary["checkpoint"].as_str().context("rwm train-offline wrote no checkpoint")?),
-    });
-    let kept = sim_n - shifted_n.min(sim_n);
-    let (t, summary) = offline(
-        "offline, simulated + shifted logs",
-        &dir.join("offline-mixed"),
-        &[
-            s("--dataset"),
-            path(&sim.join("mcap")),
-            s("--dataset"),
-            path(&shifted.join("mcap")),
-            s("--weights"),
-            format!("1,{}", a.shifted_weight),
-            s("--max-transitions"),
-            format!("{kept},0"),
-        ],
-    )?;
-    rows.push(Row {
-        method: format!("offline, simulated + shifted logs (x{})", a.shifted_weight),
-        sim: kept,
-        shifted: shifted_n,
-        online: 0,
-        wall_s: t + shifted_s,
-        policy: PathBuf::from(summary["checkpoint"].as_str().context("rwm train-offline wrote no checkpoint")?),
-    });
+    let mut finished: Vec<(usize, u64, f64, serde_json::Value)> = Vec::new();
+    for wave in offline_runs.chunks(a.jobs) {
+        let results: Vec<anyhow::Result<(f64, serde_json::Value)>> = std::thread::scope(|scope| {
+            let handles: Vec<_> = wave
+                .iter()
+                .map(|(row, key, data, run_seed)| {
+                    let args = offline_args(key, data, *run_seed);
+                    let name = format!(
+                        "offline, {}, seed {run_seed}",
+                        if *row == 0 { "simulated logs" } else { "simulated + shifted logs" }
+                    );
+                    let dir = &dir;
+                    scope.spawn(move || cached_stage(dir, key, &name, &args, &[&dir.join(key)]))
+                })
+                .collect();
+            handles
+                .into_iter()
+                .map(|h| h.join().unwrap_or_else(|_| Err(anyhow::anyhow!("an offline stage panicked"))))
+                .collect()
+        });
+        for ((row, _, _, run_seed), result) in wave.iter().zip(results) {
+            let (t, summary) = result?;
+            finished.push((*row, *run_seed, t, summary));
+        }
+    }
+    for (row, run_seed, t, summary) in finished {
+        let policy = PathBuf::from(summary["checkpoint"].as_str().context("rwm train-offline wrote no checkpoint")?);
+        rows.push(if row == 0 {
+            Row {
+                method: format!("offline, simulated logs, seed {run_seed}"),
+                seed: Some(run_seed),
+                sim: sim_n,
+                shifted: 0,
+                online: 0,
+                wall_s: t,
+                policy,
+            }
+        } else {
+            Row {
+                method: format!("offline, sim + shifted x{}, seed {run_seed}", a.shifted_weight),
+                seed: Some(run_seed),
+                sim: kept,
+                shifted: shifted_n,
+                online: 0,
+                wall_s: t + shifted_s,
+                policy,
+            }
+        });
+    }
 
     // 4. Online MBPO-PPO on the nominal simulator, pretrained on the simulated logs.
     if a.online_budget_s > 0.0 {
         let pretrained = dir.join("pretrained");
-        let (pre_s, _) = stage(
+        let (pre_s, _) = cached_stage(
+            &dir,
+            "online-pretrain",
             "online: pretrain",
             &[
                 s("pretrain"),
@@ -264,9 +389,12 @@ pub(crate) fn run(a: &OfflineArgs) -> anyhow::Result<()> {
                 s("--out"),
                 path(&pretrained),
             ],
+            &[&pretrained],
         )?;
         let port = free_local_port()?;
-        let (launch_s, summary) = stage(
+        let (launch_s, summary) = cached_stage(
+            &dir,
+            "online-fine-tune",
             "online: fine-tune",
             &[
                 s("launch"),
@@ -285,6 +413,7 @@ pub(crate) fn run(a: &OfflineArgs) -> anyhow::Result<()> {
                 s("--cluster"),
                 format!("offline-{port}"),
             ],
+            &[&dir.join("online")],
         )?;
         let online = summary["recorder"]["transitions"]
             .as_u64()
@@ -292,6 +421,7 @@ pub(crate) fn run(a: &OfflineArgs) -> anyhow::Result<()> {
         let policy = summary["final_evaluation"]["policy"].as_str().context("rwm launch made no final evaluation")?;
         rows.push(Row {
             method: s("online MBPO-PPO (nominal simulator)"),
+            seed: None,
             sim: sim_n,
             shifted: 0,
             online,
@@ -300,12 +430,16 @@ pub(crate) fn run(a: &OfflineArgs) -> anyhow::Result<()> {
         });
     }
 
-    // 5. Model-free PPO on the nominal simulator.
+    // 5. Model-free PPO from scratch on the nominal simulator.
     if a.model_free_budget_s > 0.0 {
         let mf = dir.join("model-free");
-        let (t, summary) = stage(
+        let (t, summary) = cached_stage(
+            &dir,
+            "model-free",
             "model-free PPO",
             &model_free_args(&[
+                s("--hidden"),
+                s("64,64"),
                 s("--budget-s"),
                 a.model_free_budget_s.to_string(),
                 s("--seed"),
@@ -313,9 +447,11 @@ pub(crate) fn run(a: &OfflineArgs) -> anyhow::Result<()> {
                 s("--save"),
                 path(&mf),
             ]),
+            &[&mf],
         )?;
         rows.push(Row {
-            method: s("model-free PPO (nominal simulator)"),
+            method: s("model-free PPO from scratch"),
+            seed: None,
             sim: 0,
             shifted: 0,
             online: summary["transitions"].as_u64().context("rwm train-model-free printed no transition count")?,
@@ -330,9 +466,14 @@ pub(crate) fn run(a: &OfflineArgs) -> anyhow::Result<()> {
         "  {:<48} {:>10} {:>9} {:>10} {:>8}  {:>16}  {:>16}",
         "method", "sim logs", "shifted", "online sim", "wall (s)", "nominal robot", "shifted robot"
     );
+    // Offline scores by row kind (0 sim, 1 mixed): (nominal, shifted) per seed.
+    let mut by_kind: [Vec<(f64, f64)>; 2] = [Vec::new(), Vec::new()];
     for r in &rows {
         let nominal = evaluate_on(&a.task, &r.policy, RobotShift::default(), eval_seed)?;
         let shifted = evaluate_on(&a.task, &r.policy, a.shift, eval_seed)?;
+        if r.seed.is_some() {
+            by_kind[usize::from(r.shifted > 0)].push((nominal.score, shifted.score));
+        }
         println!(
             "  {:<48} {:>10} {:>9} {:>10} {:>8.0}  {:>9.3} {:>2}/{:<3}  {:>9.3} {:>2}/{:<3}",
             r.method,
@@ -348,12 +489,26 @@ pub(crate) fn run(a: &OfflineArgs) -> anyhow::Result<()> {
             shifted.episodes()
         );
     }
+    for (kind, scores) in ["offline, simulated logs", "offline, sim + shifted"].iter().zip(&by_kind) {
+        let (n, sh): (Vec<f64>, Vec<f64>) = scores.iter().copied().unzip();
+        let (nm, ns) = mean_sd(&n);
+        let (sm, ss) = mean_sd(&sh);
+        println!("  {kind}, {} seeds: nominal {nm:.3} +- {ns:.3}, shifted {sm:.3} +- {ss:.3}", scores.len());
+    }
     println!("  (tracking and falls of 32; shifted robot {}; evaluation seed {eval_seed})", a.shift);
     println!("  RWM-U (Table I, ANYmal D, real robot): offline 1 M simulated 0.82, 800 k simulated + 200 k real 0.91 +- 0.03, online PPO 0.88");
     if a.keep.is_none() {
         let _ = std::fs::remove_dir_all(&dir);
     }
     Ok(())
+}
+
+/// Mean and sample standard deviation (0 for fewer than two values).
+fn mean_sd(v: &[f64]) -> (f64, f64) {
+    let n = v.len().max(1) as f64;
+    let mean = v.iter().sum::<f64>() / n;
+    let var = if v.len() > 1 { v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0) } else { 0.0 };
+    (mean, var.sqrt())
 }
 
 /// `rwm train-model-free` on the quadruped at the comparison's rollout size, then `more`.
@@ -376,4 +531,45 @@ fn evaluate_on(task: &str, policy: &Path, shift: RobotShift, seed: u64) -> anyho
         &WatchOptions { shift, ..WatchOptions::default() },
         &mut |_, _| {},
     )?)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_stage_is_the_same_whatever_port_its_launch_picked() {
+        let args = |port: &str| -> Vec<String> {
+            ["launch", "--duration", "60", "--listen", port, "--cluster", port].iter().map(|s| s.to_string()).collect()
+        };
+        assert_eq!(identity(&args("tcp/127.0.0.1:7001")), identity(&args("tcp/127.0.0.1:7002")));
+        let mut longer = args("x");
+        longer[2] = "120".into();
+        assert_ne!(identity(&longer), identity(&args("x")));
+    }
+
+    #[test]
+    fn a_finished_stage_is_taken_from_its_file_and_a_changed_one_runs_again() {
+        let dir = tempfile::tempdir().unwrap();
+        let args: Vec<String> = vec!["--version".into()];
+        // A saved stage with these flags: its summary comes back without running anything.
+        let saved = serde_json::json!({ "args": identity(&args), "wall_s": 12.5, "summary": { "transitions": 7 } });
+        std::fs::write(dir.path().join("k.json"), saved.to_string()).unwrap();
+        let (wall_s, summary) = cached_stage(dir.path(), "k", "test", &args, &[]).unwrap();
+        assert_eq!((wall_s, summary["transitions"].as_u64()), (12.5, Some(7)));
+        // Other flags: the stage runs (here `rwm --version` through the test binary fails,
+        // which shows it was started) and what it left is removed first.
+        let left = dir.path().join("left");
+        std::fs::create_dir_all(&left).unwrap();
+        let other: Vec<String> = vec!["--no-such-flag".into()];
+        assert!(cached_stage(dir.path(), "k", "test", &other, &[&left]).is_err());
+        assert!(!left.exists());
+    }
+
+    #[test]
+    fn mean_and_spread() {
+        let (m, s) = mean_sd(&[0.8, 0.9, 1.0]);
+        assert!((m - 0.9).abs() < 1e-12 && (s - 0.1).abs() < 1e-12, "{m} {s}");
+        assert_eq!(mean_sd(&[0.5]), (0.5, 0.0));
+    }
 }
