@@ -256,10 +256,12 @@ impl Imagination {
             out.policy_obs.extend_from_slice(&pobs);
             out.action.extend(to_vec(&sample.actions));
             out.log_prob.extend(to_vec(&sample.log_prob));
-            out.value.extend(to_vec(&sample.value));
+            let values = to_vec(&sample.value);
+            out.value.extend_from_slice(&values);
             hidden = new_hidden;
             let mut ended: Vec<usize> = Vec::new();
             let mut timed_out: Vec<usize> = Vec::new();
+            let mut stopped: Vec<usize> = Vec::new();
             for e in 0..envs {
                 let EnvState { reward, command, age } = &mut self.state[e];
                 let r = task.reward(
@@ -295,7 +297,9 @@ impl Imagination {
                 if terminated || truncated {
                     ended.push(e);
                 }
-                if truncated {
+                if uncertain {
+                    stopped.push(e);
+                } else if truncated {
                     timed_out.push(e);
                 }
             }
@@ -310,7 +314,16 @@ impl Imagination {
                 let v = to_vec(&policy.value(&Tensor::from_slice(&pobs).view([envs as i64, p as i64]).to(device)));
                 out.timeout_value[row..row + envs].copy_from_slice(&v);
                 out.last_policy_obs.clone_from(&pobs);
-            } else if !timed_out.is_empty() {
+            } else {
+                // An episode stopped for leaving the data ends where the model is unsure, so
+                // the critic's value there is as unreliable as the forecast (and can lie far
+                // outside the values the learner checks): the value of the last state the
+                // data covers, V(o_t), bootstraps it instead.
+                for &e in &stopped {
+                    out.timeout_value[row + e] = values[e];
+                }
+            }
+            if t + 1 < t_steps && !timed_out.is_empty() {
                 // V(o_final) of the episodes that timed out here, before they restart.
                 let mut rows = vec![0f32; timed_out.len() * p];
                 for (k, &e) in timed_out.iter().enumerate() {

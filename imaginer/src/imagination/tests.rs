@@ -199,7 +199,7 @@ fn the_relative_penalty_and_the_early_stop_follow_the_datas_uncertainty() {
         }
     });
     let ctx = contexts(s.task.as_ref(), 10, 4, 7);
-    let run = |relative: bool, stop: f64| {
+    let imagined = |relative: bool, stop: f64| {
         let cfg = ImaginationConfig {
             steps: 6,
             deterministic_model: true,
@@ -208,17 +208,22 @@ fn the_relative_penalty_and_the_early_stop_follow_the_datas_uncertainty() {
             uncertainty_stop: stop,
             ..ImaginationConfig::default()
         };
-        imagine(&ensemble, &s.policy, s.task.as_ref(), &ctx, 8, &cfg, &mut StdRng::seed_from_u64(8)).unwrap().1
+        imagine(&ensemble, &s.policy, s.task.as_ref(), &ctx, 8, &cfg, &mut StdRng::seed_from_u64(8)).unwrap()
     };
+    let run = |relative: bool, stop: f64| imagined(relative, stop).1;
     let (paper, relative) = (run(false, 0.0), run(true, 0.0));
     let data = relative.data_uncertainty.expect("an ensemble measures u on the data");
     assert!(data.level > 0.0 && data.high >= data.level, "{data:?}");
     let charge = |st: &ImaginationStats| -st.mean_reward;
     assert!(charge(&relative) < charge(&paper), "relative {relative:?} paper {paper:?}");
     assert!(charge(&relative) > -0.1, "a relative charge is never a bonus: {relative:?}");
-    let all = run(false, 1e-9);
+    let (stopped, all) = imagined(false, 1e-9);
     assert_eq!((all.uncertainty_stops, all.terminations), (6 * 8, 0), "{all:?}");
     assert_eq!(all.time_outs, all.uncertainty_stops, "a stop is a time-out: {all:?}");
+    // Inside the rollout a stopped episode bootstraps with the value of its last state in
+    // the data's range, which the learner recomputes; the last row stays V(o_T).
+    let inner = 5 * 8;
+    assert_eq!(stopped.timeout_value[..inner], stopped.value[..inner]);
     assert_eq!(run(false, 1e9).uncertainty_stops, 0);
     let plain = imagine(
         &s.model,
