@@ -321,18 +321,44 @@ fn wait_for(session: &zenoh::Session, keys: &Keys, role: Role) -> anyhow::Result
 /// Runs `rwm ARGS` as one stage of a comparison (its stderr shown, no stdin); returns its
 /// wall time and its stdout.
 fn run_stage(name: &str, args: &[String]) -> anyhow::Result<(f64, String)> {
+    run_stage_logged(name, args, None)
+}
+
+/// [`run_stage`], with every line of the stage's output also written to `log` as it comes,
+/// so that a long stage's progress can be followed (`tail -f`).
+fn run_stage_logged(name: &str, args: &[String], log: Option<&std::path::Path>) -> anyhow::Result<(f64, String)> {
+    use std::io::{BufRead, Write};
     eprintln!("  [{name}] rwm {}", args.join(" "));
+    let mut log = match log {
+        Some(p) => {
+            eprintln!("  [{name}] its output: {}", p.display());
+            Some(std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?)
+        }
+        None => None,
+    };
     let started = Instant::now();
-    let out = Command::new(std::env::current_exe()?)
+    let mut child = Command::new(std::env::current_exe()?)
         .args(args)
         .stdin(Stdio::null())
+        .stdout(Stdio::piped())
         .stderr(Stdio::inherit())
-        .output()
+        .spawn()
         .with_context(|| format!("running rwm {name}"))?;
-    if !out.status.success() {
-        bail!("rwm {name} failed ({})", out.status);
+    let mut stdout = String::new();
+    let pipe = child.stdout.take().context("the stage's output pipe")?;
+    for line in std::io::BufReader::new(pipe).lines() {
+        let line = line.with_context(|| format!("reading the output of rwm {name}"))?;
+        if let Some(f) = log.as_mut() {
+            writeln!(f, "{line}").with_context(|| format!("writing the log of rwm {name}"))?;
+        }
+        stdout.push_str(&line);
+        stdout.push('\n');
     }
-    Ok((started.elapsed().as_secs_f64(), String::from_utf8_lossy(&out.stdout).into_owned()))
+    let status = child.wait().with_context(|| format!("waiting for rwm {name}"))?;
+    if !status.success() {
+        bail!("rwm {name} failed ({status})");
+    }
+    Ok((started.elapsed().as_secs_f64(), stdout))
 }
 
 fn last_json(stdout: &str) -> Option<serde_json::Value> {

@@ -133,7 +133,7 @@ fn cached_stage(
                 .with_context(|| format!("removing {} left by a stopped run", out.display()))?;
         }
     }
-    let (wall_s, stdout) = super::run_stage(name, args)?;
+    let (wall_s, stdout) = super::run_stage_logged(name, args, Some(&dir.join(format!("{key}.log"))))?;
     let summary = last_json(&stdout).unwrap_or_default();
     let saved = serde_json::json!({ "args": identity(args), "wall_s": wall_s, "summary": summary });
     std::fs::write(&file, serde_json::to_string_pretty(&saved)?)
