@@ -106,3 +106,23 @@ fn record_after_keeps_the_end_of_the_run() {
         first.step[..4].to_vec()
     );
 }
+
+/// `--record-every K`: one iteration in K is recorded, from the first on.
+#[test]
+fn record_every_spans_the_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("rec");
+    let out = Command::new(env!("CARGO_BIN_EXE_rwm"))
+        .args(["train-model-free", "--robot", "anymal", "--envs", "4", "--steps-per-iteration", "8"])
+        .args(["--iterations", "7", "--print-every-s", "60", "--seed", "5", "--record-every", "3", "--record"])
+        .arg(&rec)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let data = rwm_protocol::log::read_dataset(&[rec.join("mcap")]).unwrap();
+    // Iterations 0, 3 and 6 of 32 transitions each; the first starts the episodes.
+    assert_eq!(data.transitions(), 3 * 32);
+    assert_eq!((data.batches[0].episode[0], data.batches[0].step[0]), (0, 0));
+    let second = &data.batches[1];
+    assert!(second.episode[0] > 0 || second.step[0] > 0, "iteration 3 goes on from the run's state");
+}

@@ -94,6 +94,11 @@ pub(crate) struct ModelFreeArgs {
     /// the policies of the run's end (logs of a nearly trained policy, RWM-U's offline data).
     #[arg(long, default_value_t = 0, requires = "record")]
     pub(crate) record_after: u64,
+    /// With --record: keep one PPO iteration in this many (the 1st, the K+1st, ...), so
+    /// that a recording of a given size spans the whole run, from the first policy to the
+    /// last (the mix of policies offline learning needs: falls as well as walking).
+    #[arg(long, default_value_t = 1, requires = "record", value_parser = clap::value_parser!(u64).range(1..))]
+    pub(crate) record_every: u64,
     /// Hidden layers of the actor and of the critic, e.g. 64,64 (rsl_rl's legged default:
     /// 512,256,128; the paper's policy: 128,128,128).
     #[arg(long, value_delimiter = ',', default_values_t = defaults().hidden)]
@@ -224,8 +229,9 @@ pub(crate) fn run(args: ModelFreeArgs) -> anyhow::Result<()> {
     let mut reports: Vec<IterationReport> = Vec::new();
     let mut last_print: Option<Instant> = None;
     let mut record_error: Option<anyhow::Error> = None;
-    // Transitions collected so far, for --record-after.
+    // Transitions collected so far, for --record-after, and the iteration collecting.
     let mut collected = 0u64;
+    let iteration = std::cell::Cell::new(0u64);
     let trained = train_recording(
         &cfg,
         |r| {
@@ -250,10 +256,11 @@ pub(crate) fn run(args: ModelFreeArgs) -> anyhow::Result<()> {
                     record_error.get_or_insert(e);
                 }
             }
+            iteration.set(r.iteration as u64 + 1);
         },
         |steps| {
             collected += steps.len() as u64;
-            if collected <= args.record_after {
+            if collected <= args.record_after || iteration.get() % args.record_every != 0 {
                 return;
             }
             if let Some(rec) = recording.borrow_mut().as_mut() {

@@ -3,10 +3,11 @@
 //! 2504.16680, Table I: offline from simulated logs, from simulated + real logs, online).
 //!
 //! Every stage is a real `rwm` process:
-//! 1. *simulated logs*: `rwm train-model-free --record --record-after` on the nominal robot
-//!    for `--sim-learning-transitions`, of which the last `--sim-transitions` are recorded
-//!    (the logs of a policy as it finishes learning, with its exploration); its final policy
-//!    is the model-free row;
+//! 1. *simulated logs*: `rwm train-model-free --record --record-every K` on the nominal robot
+//!    for `--sim-learning-transitions`, one iteration in K recorded so that the logs hold
+//!    `--sim-transitions` from every stage of learning (falls, stumbles and walking: the
+//!    logs of only the run's end, a policy that no longer falls, teach the model no falls
+//!    and PPO exploits that, docs/results.md); its final policy is the model-free row;
 //! 2. *"real" logs*: that policy deployed on the shifted robot (`rwm play --shift --record`),
 //!    `--shifted-transitions` of them, as a first deployment of a simulator-trained policy
 //!    would be logged;
@@ -42,13 +43,13 @@ pub(crate) struct OfflineArgs {
     /// Task (its built-in robot is used); anymal_velocity.
     #[arg(long, default_value = "anymal_velocity")]
     pub(crate) task: String,
-    /// Simulated transitions recorded (the offline-from-simulation row's data): the last
-    /// ones of the model-free run.
+    /// Simulated transitions recorded (the offline-from-simulation row's data), spread over
+    /// the model-free run.
     #[arg(long, default_value_t = 1_000_000)]
     pub(crate) sim_transitions: u64,
-    /// Transitions of the model-free run whose end is recorded (policy 64 x 64, rsl_rl's
-    /// init std 1; 6.6 M is where it tracks at about 0.9).
-    #[arg(long, default_value_t = 6_604_800)]
+    /// Transitions of the model-free run the logs are drawn from (policy 64 x 64, rsl_rl's
+    /// init std 1; it tracks at about 0.9 after 6.6 M).
+    #[arg(long, default_value_t = 7_000_000)]
     pub(crate) sim_learning_transitions: u64,
     /// Transitions recorded on the shifted robot; the mixed row trains on these and the
     /// first `sim - shifted` simulated ones.
@@ -191,7 +192,7 @@ pub(crate) fn run(a: &OfflineArgs) -> anyhow::Result<()> {
     std::fs::write(&online_config, super::table1::TWO_CORE_CONFIG)?;
     let eval_seed = a.eval_seed.unwrap_or_else(|| super::table1::eval_seed_of(a.seed) + 17);
     println!(
-        "rwm bench offline: {} on anymal, the last {} of {} simulated + {} shifted ({}) transitions; offline rows {} x {} seeds; final evaluation seed {eval_seed}; runs in {}",
+        "rwm bench offline: {} on anymal, {} of {} simulated + {} shifted ({}) transitions; offline rows {} x {} seeds; final evaluation seed {eval_seed}; runs in {}",
         a.task,
         a.sim_transitions,
         a.sim_learning_transitions,
@@ -206,12 +207,12 @@ pub(crate) fn run(a: &OfflineArgs) -> anyhow::Result<()> {
     let seed = a.seed.to_string();
     let mut rows = Vec::new();
 
-    // 1. Simulated logs: the end of a model-free run, and its final policy.
+    // 1. Simulated logs: one iteration in `every` of a model-free run, and its final policy.
     let sim = dir.join("sim");
     let mf_at = dir.join("model-free-at-data");
     let per_iteration = 128 * 24;
     let iterations = a.sim_learning_transitions.div_ceil(per_iteration);
-    let record_after = (iterations * per_iteration).saturating_sub(a.sim_transitions);
+    let every = (iterations * per_iteration / a.sim_transitions).max(1);
     let (sim_s, sim_summary) = cached_stage(
         &dir,
         "sim-logs",
@@ -229,8 +230,8 @@ pub(crate) fn run(a: &OfflineArgs) -> anyhow::Result<()> {
             seed.clone(),
             s("--record"),
             path(&sim),
-            s("--record-after"),
-            record_after.to_string(),
+            s("--record-every"),
+            every.to_string(),
             s("--save"),
             path(&mf_at),
         ]),
