@@ -81,13 +81,14 @@ pub const BUILTIN_ROBOTS: [BuiltinRobot; 5] = [
 ];
 
 /// Names of the tasks [`task_by_name`] knows.
-pub const TASKS: [&str; 7] = [
+pub const TASKS: [&str; 8] = [
     "pendulum_swingup",
     "cartpole_swingup",
     "anymal_velocity",
     "g1_velocity",
     "g1_velocity_table_s6",
     "g1_velocity_gait",
+    "g1_velocity_stride",
     "arm_reach",
 ];
 

@@ -106,6 +106,13 @@
 //!   for its height along the clock's swing ([`G1Velocity::feet_phase`]). Because the phase is
 //!   read back from the state, the world model predicts the clock and imagination pays the
 //!   term from its own forecast.
+//! - `g1_velocity_stride` ([`G1_STRIDE_TERMS`]) is the gait variant plus `feet_contact_phase`
+//!   (weight 0.5, while |c_xy| > 0.1): the number of feet whose contact matches the clock
+//!   ([`G1Velocity::feet_contact_phase`]; a foot is down below [`G1Config::foot_down_height`],
+//!   and swings in the first 1 - [`G1Config::gait_stance_share`] of its phase, the right half
+//!   a period after the left), after unitree_rl_gym's G1 `contact` term. `feet_phase` pays a
+//!   height profile, which a policy can half earn by lifting both feet a little; this term
+//!   pays the alternation of contacts itself.
 //! - Reward state (per environment): `[a_{t-1} (29), air time of each foot (2, s), stance
 //!   time of each foot (2, s), the foot that touched down last (1), whether each foot's
 //!   last touch-down alternated (2)]`.
@@ -303,6 +310,26 @@ pub const G1_GAIT_TERMS: [RewardTerm; 13] = [
     RewardTerm { name: "feet_phase", weight: 1.0 },
 ];
 
+/// Reward terms of `g1_velocity_stride`, in [`RewardOutput::terms`] order: the gait set and
+/// unitree_rl_gym's G1 `contact` term (`feet_contact_phase`), which pays each foot whose
+/// contact matches the clock (down in its stance share, up in its swing).
+pub const G1_STRIDE_TERMS: [RewardTerm; 14] = [
+    RewardTerm { name: "track_lin_vel_xy", weight: 1.0 },
+    RewardTerm { name: "track_ang_vel_z", weight: 1.0 },
+    RewardTerm { name: "lin_vel_z", weight: -0.2 },
+    RewardTerm { name: "ang_vel_xy", weight: -0.05 },
+    RewardTerm { name: "joint_torque", weight: -2e-6 },
+    RewardTerm { name: "joint_acc", weight: -1e-7 },
+    RewardTerm { name: "action_rate", weight: -0.005 },
+    RewardTerm { name: "feet_air_time_biped", weight: 0.75 },
+    RewardTerm { name: "feet_slide", weight: -0.1 },
+    RewardTerm { name: "flat_orientation", weight: -1.0 },
+    RewardTerm { name: "joint_deviation", weight: -0.1 },
+    RewardTerm { name: "termination", weight: -200.0 },
+    RewardTerm { name: "feet_phase", weight: 1.0 },
+    RewardTerm { name: "feet_contact_phase", weight: 0.5 },
+];
+
 /// Which reward terms and commands a G1 task uses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum G1Rewards {
@@ -313,6 +340,9 @@ pub enum G1Rewards {
     /// Isaac Lab's set with a gait clock in the state and Playground's `feet_phase`
     /// ([`G1_GAIT_TERMS`]): task `g1_velocity_gait`.
     Gait,
+    /// The gait set with unitree_rl_gym's contact-phase term ([`G1_STRIDE_TERMS`]): task
+    /// `g1_velocity_stride`.
+    Stride,
 }
 
 impl G1Rewards {
@@ -322,6 +352,7 @@ impl G1Rewards {
             G1Rewards::IsaacLab => &G1_ISAAC_LAB_TERMS,
             G1Rewards::TableS6 => &G1_TABLE_S6_TERMS,
             G1Rewards::Gait => &G1_GAIT_TERMS,
+            G1Rewards::Stride => &G1_STRIDE_TERMS,
         }
     }
 
@@ -331,17 +362,20 @@ impl G1Rewards {
             G1Rewards::IsaacLab => "g1_velocity",
             G1Rewards::TableS6 => "g1_velocity_table_s6",
             G1Rewards::Gait => "g1_velocity_gait",
+            G1Rewards::Stride => "g1_velocity_stride",
         }
     }
 
     /// Whether the world-model state ends in the gait clock (sin, cos of 2 pi phi).
     pub fn has_clock(self) -> bool {
-        self == G1Rewards::Gait
+        matches!(self, G1Rewards::Gait | G1Rewards::Stride)
     }
 
     /// The reward set of task `name`, if it is a G1 velocity task.
     pub fn of_task(name: &str) -> Option<Self> {
-        [G1Rewards::IsaacLab, G1Rewards::TableS6, G1Rewards::Gait].into_iter().find(|r| r.task_name() == name)
+        [G1Rewards::IsaacLab, G1Rewards::TableS6, G1Rewards::Gait, G1Rewards::Stride]
+            .into_iter()
+            .find(|r| r.task_name() == name)
     }
 }
 
@@ -495,6 +529,9 @@ pub struct G1Config {
     /// `g1_velocity_gait`: `feet_phase` = exp(-sum_f (h_f - h*_f)^2 / this) (default:
     /// 0.01 m^2, Playground's).
     pub gait_phase_scale: f32,
+    /// `g1_velocity_stride`: the share of each clock period a foot should be down (default:
+    /// 0.55, unitree_rl_gym's G1: both feet are down for a tenth of the period).
+    pub gait_stance_share: f32,
     /// Std of the foot clearance (default: 0.05).
     pub clearance_std: f32,
     /// Factor on the foot speed inside tanh (default: 2.0).
@@ -547,6 +584,7 @@ impl Default for G1Config {
             gait_hz: 1.25,
             gait_swing_height: 0.08,
             gait_phase_scale: 0.01,
+            gait_stance_share: 0.55,
             clearance_std: 0.05,
             clearance_tanh: 2.0,
             randomize: true,
@@ -633,7 +671,7 @@ impl G1Config {
         Some(match G1Rewards::of_task(name)? {
             G1Rewards::IsaacLab => Self::default(),
             G1Rewards::TableS6 => Self::table_s6(),
-            G1Rewards::Gait => Self { rewards: G1Rewards::Gait, ..Self::default() },
+            r @ (G1Rewards::Gait | G1Rewards::Stride) => Self { rewards: r, ..Self::default() },
         })
     }
 
@@ -735,6 +773,23 @@ impl G1Velocity {
             })
             .sum();
         (-error / c.gait_phase_scale).exp()
+    }
+
+    /// unitree_rl_gym's G1 `contact` term from the gait clock and the sole heights (left,
+    /// right): the number of feet whose contact (height below [`G1Config::foot_down_height`])
+    /// matches the clock. Each foot swings for the first 1 - [`G1Config::gait_stance_share`]
+    /// of its phase, the left starting at phi = 0 and the right half a period later, as in
+    /// [`Self::feet_phase`], and stands for the rest.
+    pub fn feet_contact_phase(&self, clock: &[f32], heights: &[f32]) -> f32 {
+        let c = &self.config;
+        let phase = clock[0].atan2(clock[1]).rem_euclid(2.0 * PI) / (2.0 * PI);
+        (0..2)
+            .filter(|&f| {
+                let phi = (phase + 0.5 * f as f32).fract();
+                let stance = phi >= 1.0 - c.gait_stance_share;
+                stance == (heights[f] < c.foot_down_height)
+            })
+            .count() as f32
     }
 }
 
@@ -845,8 +900,12 @@ impl Task for G1Velocity {
         let torque = sum_sq(&next_obs[obs::JOINT_TORQUE]);
         let orientation = g[0] * g[0] + g[1] * g[1];
         let fallen = (body_contacts > 0.0) as u8 as f32;
-        let feet_phase =
-            if c.rewards.has_clock() && moving { self.feet_phase(&next_obs[obs::CLOCK], heights) } else { 0.0 };
+        let (feet_phase, contact_phase) = if c.rewards.has_clock() && moving {
+            let clock = &next_obs[obs::CLOCK];
+            (self.feet_phase(clock, heights), self.feet_contact_phase(clock, heights))
+        } else {
+            (0.0, 0.0)
+        };
         state.values[PREV_ACTION].copy_from_slice(&action[..G1_NUM_JOINTS]);
         let terminated = next_obs.iter().any(|x| !x.is_finite());
         // Isaac Lab's terms; the gait set is the same with feet_phase last.
@@ -889,6 +948,13 @@ impl Task for G1Velocity {
                 values[..isaac_lab.len()].copy_from_slice(&isaac_lab);
                 values[isaac_lab.len()] = feet_phase;
                 weighted_reward(self.dt(), &G1_GAIT_TERMS, &values, terminated)
+            }
+            G1Rewards::Stride => {
+                let mut values = [0.0; G1_STRIDE_TERMS.len()];
+                values[..isaac_lab.len()].copy_from_slice(&isaac_lab);
+                values[isaac_lab.len()] = feet_phase;
+                values[isaac_lab.len() + 1] = contact_phase;
+                weighted_reward(self.dt(), &G1_STRIDE_TERMS, &values, terminated)
             }
         }
     }
@@ -1130,10 +1196,11 @@ mod tests {
             ("g1_velocity", &G1_ISAAC_LAB_TERMS[..], [0.0, 1.0]),
             ("g1_velocity_table_s6", &G1_TABLE_S6_TERMS[..], [-1.0, 1.0]),
             ("g1_velocity_gait", &G1_GAIT_TERMS[..], [0.0, 1.0]),
+            ("g1_velocity_stride", &G1_STRIDE_TERMS[..], [0.0, 1.0]),
         ] {
             let t = G1Velocity::new(G1Config::for_task(name).unwrap());
             assert_eq!(t.name(), name);
-            let clock = if name == "g1_velocity_gait" { 2 } else { 0 };
+            let clock = if t.config().rewards.has_clock() { 2 } else { 0 };
             assert_eq!((t.layouts().observation.dim, t.layouts().policy_observation.dim), (96 + clock, 99 + clock));
             assert_eq!(t.reward_terms(), terms);
             assert_eq!(t.config().command_ranges[0], vx);
@@ -1189,6 +1256,33 @@ mod tests {
         };
         assert_eq!(phase_of([0.0, 0.0, 0.0]), 0.0);
         assert!((phase_of([0.5, 0.0, 0.0]) - 0.02).abs() < 1e-6, "weight 1 x dt");
+    }
+
+    /// unitree_rl_gym's contact term on hand-made clocks and soles: early in the left foot's
+    /// swing share, the left up and the right down match both feet; a shuffle (both down)
+    /// or the wrong foot up matches fewer; in the last tenth of the period both feet should
+    /// be down. In the reward it pays only while a command asks to move, at weight 0.5.
+    #[test]
+    fn contact_phase_pays_the_foot_the_clock_names() {
+        let t = G1Velocity::new(G1Config::for_task("g1_velocity_stride").unwrap());
+        let clock = |phi: f32| [(2.0 * PI * phi).sin(), (2.0 * PI * phi).cos()];
+        let at = |phi: f32, left: f32, right: f32| t.feet_contact_phase(&clock(phi), &[left, right]);
+        assert_eq!(at(0.2, 0.05, 0.0), 2.0, "left swings, right stands");
+        assert_eq!(at(0.2, 0.0, 0.0), 1.0, "both down: the left should be up");
+        assert_eq!(at(0.2, 0.0, 0.05), 0.0, "the wrong foot up");
+        assert_eq!(at(0.7, 0.0, 0.05), 2.0, "half a period on, the right swings");
+        assert_eq!(at(0.97, 0.0, 0.0), 2.0, "double support at the end of the period");
+        assert_eq!(at(0.47, 0.0, 0.0), 2.0, "and half a period before it");
+        let mut next = resting();
+        next.extend_from_slice(&clock(0.2));
+        let mut privileged = vec![0.0; 30];
+        privileged[privileged::FOOT_HEIGHT].copy_from_slice(&[0.05, 0.0]);
+        let paid = |command: [f32; 3]| {
+            let out = t.reward(&mut t.new_reward_state(), &next, &[0.0; 29], &next, &privileged, &command);
+            term_in(&G1_STRIDE_TERMS, &out, "feet_contact_phase")
+        };
+        assert_eq!(paid([0.0, 0.0, 0.0]), 0.0);
+        assert!((paid([0.5, 0.0, 0.0]) - 0.5 * 2.0 * 0.02).abs() < 1e-6, "weight 0.5, two feet, dt");
     }
 
     /// Isaac Lab's gait terms (without the alternation condition) on hand-made foot states:

@@ -39,7 +39,7 @@ pub(crate) use sim_task::{ActuatorRole, BaseState, BodySensors, EpisodePhysics, 
 use rand::RngCore;
 
 /// The most reward terms a task may have (the length of [`RewardOutput::terms`]).
-pub(crate) const MAX_REWARD_TERMS: usize = 13;
+pub(crate) const MAX_REWARD_TERMS: usize = 16;
 
 /// Per-environment memory of a reward (previous action for the action rate, previous
 /// joint velocity for the joint acceleration, contact timers for feet air time).
