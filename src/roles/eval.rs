@@ -72,7 +72,7 @@ pub(crate) struct WorldModelArgs {
     /// First seed (seeds are first, first + 1, ...).
     #[arg(long, default_value_t = defaults().first_seed)]
     pub(crate) first_seed: u64,
-    /// Output folder (default: runs/eval-<unix time>).
+    /// Output folder (default: runs/eval-<unix time>-<process id>).
     #[arg(long)]
     pub(crate) out: Option<PathBuf>,
     /// Forecast steps H evaluated on held-out windows.
@@ -291,7 +291,8 @@ fn world_model(args: WorldModelArgs) -> anyhow::Result<()> {
         Some(dir) => dir.clone(),
         None => {
             let t = SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_secs());
-            PathBuf::from("runs").join(format!("eval-{t}"))
+            // The process id as well: two suites started in the same second get a folder each.
+            PathBuf::from("runs").join(format!("eval-{t}-{}", std::process::id()))
         }
     };
     let mut last_print = Instant::now() - Duration::from_secs(60);
