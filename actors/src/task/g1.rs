@@ -294,41 +294,27 @@ pub const G1_ISAAC_LAB_TERMS: [RewardTerm; 12] = [
 /// Reward terms of `g1_velocity_gait`, in [`RewardOutput::terms`] order: Isaac Lab's G1 set
 /// and MuJoCo Playground's G1 `feet_phase` term (weight 1.0), which pays each foot for
 /// following the gait clock's swing height.
-pub const G1_GAIT_TERMS: [RewardTerm; 13] = [
-    RewardTerm { name: "track_lin_vel_xy", weight: 1.0 },
-    RewardTerm { name: "track_ang_vel_z", weight: 1.0 },
-    RewardTerm { name: "lin_vel_z", weight: -0.2 },
-    RewardTerm { name: "ang_vel_xy", weight: -0.05 },
-    RewardTerm { name: "joint_torque", weight: -2e-6 },
-    RewardTerm { name: "joint_acc", weight: -1e-7 },
-    RewardTerm { name: "action_rate", weight: -0.005 },
-    RewardTerm { name: "feet_air_time_biped", weight: 0.75 },
-    RewardTerm { name: "feet_slide", weight: -0.1 },
-    RewardTerm { name: "flat_orientation", weight: -1.0 },
-    RewardTerm { name: "joint_deviation", weight: -0.1 },
-    RewardTerm { name: "termination", weight: -200.0 },
-    RewardTerm { name: "feet_phase", weight: 1.0 },
-];
+pub const G1_GAIT_TERMS: [RewardTerm; 13] =
+    appended(&G1_ISAAC_LAB_TERMS, &[RewardTerm { name: "feet_phase", weight: 1.0 }]);
 
 /// Reward terms of `g1_velocity_stride`, in [`RewardOutput::terms`] order: the gait set and
 /// unitree_rl_gym's G1 `contact` term (`feet_contact_phase`), which pays each foot whose
 /// contact matches the clock (down in its stance share, up in its swing).
-pub const G1_STRIDE_TERMS: [RewardTerm; 14] = [
-    RewardTerm { name: "track_lin_vel_xy", weight: 1.0 },
-    RewardTerm { name: "track_ang_vel_z", weight: 1.0 },
-    RewardTerm { name: "lin_vel_z", weight: -0.2 },
-    RewardTerm { name: "ang_vel_xy", weight: -0.05 },
-    RewardTerm { name: "joint_torque", weight: -2e-6 },
-    RewardTerm { name: "joint_acc", weight: -1e-7 },
-    RewardTerm { name: "action_rate", weight: -0.005 },
-    RewardTerm { name: "feet_air_time_biped", weight: 0.75 },
-    RewardTerm { name: "feet_slide", weight: -0.1 },
-    RewardTerm { name: "flat_orientation", weight: -1.0 },
-    RewardTerm { name: "joint_deviation", weight: -0.1 },
-    RewardTerm { name: "termination", weight: -200.0 },
-    RewardTerm { name: "feet_phase", weight: 1.0 },
-    RewardTerm { name: "feet_contact_phase", weight: 0.5 },
-];
+pub const G1_STRIDE_TERMS: [RewardTerm; 14] =
+    appended(&G1_GAIT_TERMS, &[RewardTerm { name: "feet_contact_phase", weight: 0.5 }]);
+
+/// `base` followed by `extra`, so that a reward set that adds terms to another names only
+/// what it adds.
+const fn appended<const N: usize, const M: usize>(base: &[RewardTerm; N], extra: &[RewardTerm]) -> [RewardTerm; M] {
+    assert!(N + extra.len() == M, "M must be the length of base and extra together");
+    let mut out = [RewardTerm { name: "", weight: 0.0 }; M];
+    let mut i = 0;
+    while i < M {
+        out[i] = if i < N { base[i] } else { extra[i - N] };
+        i += 1;
+    }
+    out
+}
 
 /// Which reward terms and commands a G1 task uses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -764,7 +750,7 @@ impl G1Velocity {
     /// world model's predicted clock prices a step in imagination as the simulator does.
     pub fn feet_phase(&self, clock: &[f32], heights: &[f32]) -> f32 {
         let c = &self.config;
-        let phase = clock[0].atan2(clock[1]).rem_euclid(2.0 * PI) / (2.0 * PI);
+        let phase = clock_phase(clock);
         let error: f32 = (0..2)
             .map(|f| {
                 let phi = (phase + 0.5 * f as f32).fract();
@@ -782,7 +768,7 @@ impl G1Velocity {
     /// [`Self::feet_phase`], and stands for the rest.
     pub fn feet_contact_phase(&self, clock: &[f32], heights: &[f32]) -> f32 {
         let c = &self.config;
-        let phase = clock[0].atan2(clock[1]).rem_euclid(2.0 * PI) / (2.0 * PI);
+        let phase = clock_phase(clock);
         (0..2)
             .filter(|&f| {
                 let phi = (phase + 0.5 * f as f32).fract();
@@ -791,6 +777,11 @@ impl G1Velocity {
             })
             .count() as f32
     }
+}
+
+/// The gait clock's phase phi in [0, 1) from its (sin, cos of 2 pi phi).
+fn clock_phase(clock: &[f32]) -> f32 {
+    clock[0].atan2(clock[1]).rem_euclid(2.0 * PI) / (2.0 * PI)
 }
 
 impl Task for G1Velocity {
@@ -900,15 +891,16 @@ impl Task for G1Velocity {
         let torque = sum_sq(&next_obs[obs::JOINT_TORQUE]);
         let orientation = g[0] * g[0] + g[1] * g[1];
         let fallen = (body_contacts > 0.0) as u8 as f32;
-        let (feet_phase, contact_phase) = if c.rewards.has_clock() && moving {
+        let clock_terms = if c.rewards.has_clock() && moving {
             let clock = &next_obs[obs::CLOCK];
-            (self.feet_phase(clock, heights), self.feet_contact_phase(clock, heights))
+            let contact = if c.rewards == G1Rewards::Stride { self.feet_contact_phase(clock, heights) } else { 0.0 };
+            [self.feet_phase(clock, heights), contact]
         } else {
-            (0.0, 0.0)
+            [0.0; 2]
         };
         state.values[PREV_ACTION].copy_from_slice(&action[..G1_NUM_JOINTS]);
         let terminated = next_obs.iter().any(|x| !x.is_finite());
-        // Isaac Lab's terms; the gait set is the same with feet_phase last.
+        // Isaac Lab's terms; the clock sets add theirs after them.
         let isaac_lab = [
             track_lin,
             track_ang,
@@ -943,18 +935,13 @@ impl Task for G1Velocity {
                 ];
                 weighted_reward(self.dt(), &G1_TABLE_S6_TERMS, &values, terminated)
             }
-            G1Rewards::Gait => {
-                let mut values = [0.0; G1_GAIT_TERMS.len()];
-                values[..isaac_lab.len()].copy_from_slice(&isaac_lab);
-                values[isaac_lab.len()] = feet_phase;
-                weighted_reward(self.dt(), &G1_GAIT_TERMS, &values, terminated)
-            }
-            G1Rewards::Stride => {
+            r @ (G1Rewards::Gait | G1Rewards::Stride) => {
+                // Isaac Lab's terms, then feet_phase, then (stride) feet_contact_phase.
+                let terms = r.terms();
                 let mut values = [0.0; G1_STRIDE_TERMS.len()];
                 values[..isaac_lab.len()].copy_from_slice(&isaac_lab);
-                values[isaac_lab.len()] = feet_phase;
-                values[isaac_lab.len() + 1] = contact_phase;
-                weighted_reward(self.dt(), &G1_STRIDE_TERMS, &values, terminated)
+                values[isaac_lab.len()..].copy_from_slice(&clock_terms);
+                weighted_reward(self.dt(), terms, &values[..terms.len()], terminated)
             }
         }
     }
